@@ -1,0 +1,50 @@
+"""Run every ``benchmarks/bench_*.py`` module (or those named with ``--only``)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import pkgutil
+import sys
+from pathlib import Path
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # spin-waiting threads wreck timings on shared boxes
+
+from benchmarks.harness import print_table, run_case, write_json  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="tiny sizes, one repeat: only checks the harness runs")
+    parser.add_argument("--only", action="append", default=[], help="module name without bench_ (repeatable)")
+    parser.add_argument("--json", default="reports/benchmarks.json", help="where to write the JSON record")
+    parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads before running")
+    args = parser.parse_args(argv)
+    import torch
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    pkg_dir = Path(__file__).parent
+    names = sorted(m.name[len("bench_"):] for m in pkgutil.iter_modules([str(pkg_dir)]) if m.name.startswith("bench_"))
+    if args.only:
+        unknown = sorted(set(args.only) - set(names))
+        if unknown:
+            parser.error(f"unknown benchmark(s) {unknown}; available: {names}")
+        names = [n for n in names if n in args.only]
+    records = []
+    for name in names:
+        module = importlib.import_module(f"benchmarks.bench_{name}")
+        for case in module.cases(quick=args.quick):
+            if args.quick:
+                case.repeats, case.warmup = 1, 0
+            print(f"[bench] {case.name} ...", file=sys.stderr, flush=True)
+            records.append(run_case(case))
+    print_table(records)
+    write_json(args.json, records)
+    print(f"[bench] wrote {args.json}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

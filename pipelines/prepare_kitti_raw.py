@@ -1,0 +1,6 @@
+"""DVC stage `prepare_kitti_raw`: see :mod:`umdepth.data.prepare` for what it writes."""
+
+from umdepth.commands.prepare_cmd import run_prepare
+
+if __name__ == "__main__":
+    run_prepare("kitti_raw", progress=False)

@@ -1,0 +1,2 @@
+# The embedded default: the dataclass defaults of umdepth.config, nothing overridden.
+{}

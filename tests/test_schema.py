@@ -1,0 +1,105 @@
+"""Config machinery: every error names the dotted key, the bad value and what was expected."""
+
+from __future__ import annotations
+
+from dataclasses import FrozenInstanceError, dataclass
+from typing import Literal
+
+import pytest
+
+from umdepth.schema import ConfigError, from_dict, replace_path, spec, to_dict
+
+
+@dataclass(frozen=True)
+class Inner:
+    frames_per_drive: int = spec(10, min=3)
+    scale: float = spec(1.0, min=0.0, min_exclusive=True, max=4.0)
+    mode: Literal["fast", "exact"] = spec("fast")
+    sizes: tuple[int, ...] = spec((1, 2), min=1)
+    pair: tuple[int, float] = spec((1, 2.0))
+    path: str | None = spec(None)
+
+
+@dataclass(frozen=True)
+class Outer:
+    name: str = spec("x")
+    flag: bool = spec(False)
+    inner: Inner = spec(default_factory=Inner)
+    weights: dict[str, float] = spec(default_factory=dict)
+
+
+def _err(data):
+    with pytest.raises(ConfigError) as info:
+        from_dict(Outer, data, "data")
+    return str(info.value)
+
+
+def test_defaults_and_conversion():
+    cfg = from_dict(Outer, {"inner": {"frames_per_drive": 5, "scale": 2, "sizes": [3, 4], "pair": [2, 3]}, "weights": {"a": 1}})
+    assert cfg.inner.frames_per_drive == 5
+    assert cfg.inner.scale == 2.0 and isinstance(cfg.inner.scale, float)
+    assert cfg.inner.sizes == (3, 4) and cfg.inner.pair == (2, 3.0)
+    assert cfg.weights == {"a": 1.0}
+    assert from_dict(Outer, None) == Outer()
+
+
+def test_frozen():
+    cfg = from_dict(Outer, {})
+    with pytest.raises(FrozenInstanceError):
+        cfg.name = "y"  # type: ignore[misc]
+
+
+def test_wrong_type_names_path_value_and_expectation():
+    assert _err({"inner": {"frames_per_drive": "ten"}}) == 'data.inner.frames_per_drive: expected int, got "ten"'
+
+
+def test_out_of_range():
+    assert _err({"inner": {"frames_per_drive": 2}}) == "data.inner.frames_per_drive: expected int >= 3, got 2"
+    assert "data.inner.scale: expected float > 0.0 and <= 4.0, got 0" in _err({"inner": {"scale": 0}})
+    assert "data.inner.sizes: expected list of int >= 1" in _err({"inner": {"sizes": [1, 0]}})
+
+
+def test_unknown_key_lists_known_keys():
+    msg = _err({"inner": {"frame_per_drive": 4}})
+    assert msg.startswith("data.inner.frame_per_drive: unknown key")
+    assert "frames_per_drive" in msg
+
+
+def test_bool_is_not_int_and_int_is_not_bool():
+    assert "expected int" in _err({"inner": {"frames_per_drive": True}})
+    assert "expected bool" in _err({"flag": 1})
+
+
+def test_literal_and_optional_and_tuple_length():
+    assert 'expected one of "fast", "exact", got "slow"' in _err({"inner": {"mode": "slow"}})
+    assert "expected str or null" in _err({"inner": {"path": 3}})
+    assert "data.inner.pair: expected list of 2" in _err({"inner": {"pair": [1]}})
+    assert "data.inner: expected mapping (Inner)" in _err({"inner": 3})
+
+
+def test_to_dict_round_trip():
+    cfg = from_dict(Outer, {"inner": {"sizes": [5]}})
+    assert from_dict(Outer, to_dict(cfg)) == cfg
+    assert to_dict(cfg)["inner"]["sizes"] == [5]
+
+
+def test_replace_path():
+    d = {"a": {"b": 1}}
+    replace_path(d, "a.c.d", 2)
+    assert d == {"a": {"b": 1, "c": {"d": 2}}}
+    with pytest.raises(ConfigError, match="a.b.x: cannot descend"):
+        replace_path(d, "a.b.x", 3)
+
+
+def test_validate_hook_is_prefixed():
+    @dataclass(frozen=True)
+    class V:
+        lo: int = 0
+        hi: int = 1
+
+        def validate(self):
+            if self.lo >= self.hi:
+                raise ConfigError(f"hi: expected > lo ({self.lo}), got {self.hi}")
+
+    with pytest.raises(ConfigError, match=r"^sec.hi: expected > lo \(5\), got 1$"):
+        from_dict(V, {"lo": 5}, "sec")

@@ -1,0 +1,1 @@
+"""CLI subcommands that are not owned by a library package (config, prepare, ...)."""

@@ -1,0 +1,1 @@
+"""Datasets on disk (synthetic or real) and the loaders that read them."""

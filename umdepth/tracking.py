@@ -1,0 +1,231 @@
+"""The one place that talks to MLflow.
+
+- Default store: ``sqlite:///<repo>/mlflow.db`` with artifacts in ``<repo>/mlartifacts``, where
+  ``<repo>`` is the DVC root (:func:`umdepth.paths.repo_root`), so queued DVC experiments, which
+  run in temporary copies, still land in the repository's store.
+- ``MLFLOW_TRACKING_URI`` (or ``tracking.uri`` in params) overrides the default.
+- The sqlite schema is created once, under a file lock, before any run writes (concurrent first
+  writers would otherwise race on MLflow's schema migration).
+- A remote (http/https) server is probed with a short timeout; an unreachable one fails at once
+  with a clear message instead of MLflow's minutes of retries.
+- Telemetry is off.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import json
+import os
+import subprocess
+import urllib.error
+import urllib.request
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator, Mapping
+
+from umdepth.paths import repo_root
+from umdepth.schema import spec
+
+__all__ = ["TrackingConfig", "TrackingError", "tracking_uri", "init_store", "Tracker", "start_run", "params_hash", "git_commit"]
+
+# Set before mlflow is imported anywhere in the process.
+os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+os.environ.setdefault("DO_NOT_TRACK", "true")
+os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "0")
+os.environ.setdefault("MLFLOW_HTTP_REQUEST_TIMEOUT", "10")
+os.environ.setdefault("GIT_PYTHON_REFRESH", "quiet")
+
+
+class TrackingError(RuntimeError):
+    """The tracking store cannot be reached or initialised."""
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    enabled: bool = spec(True, doc="log runs to MLflow")
+    experiment: str = spec("umdepth", doc="MLflow experiment name")
+    uri: str | None = spec(None, doc="tracking URI; null = sqlite:///<repo>/mlflow.db (MLFLOW_TRACKING_URI wins)")
+    probe_timeout_s: float = spec(3.0, min=0.1, max=60.0, doc="timeout of the reachability probe of a remote server")
+
+
+def tracking_uri(cfg: TrackingConfig | None = None, root: Path | None = None) -> str:
+    """The tracking URI in force: ``MLFLOW_TRACKING_URI``, then ``cfg.uri``, then the repo's sqlite."""
+    env = os.environ.get("MLFLOW_TRACKING_URI")
+    if env:
+        return env
+    if cfg is not None and cfg.uri:
+        return cfg.uri
+    return f"sqlite:///{(root or repo_root()) / 'mlflow.db'}"
+
+
+def _artifact_root(uri: str) -> str | None:
+    if uri.startswith("sqlite:///"):
+        return (Path(uri[len("sqlite:///"):]).parent / "mlartifacts").as_uri()
+    return None
+
+
+def _probe(uri: str, timeout: float) -> None:
+    url = uri.rstrip("/") + "/health"
+    try:
+        with urllib.request.urlopen(url, timeout=timeout) as resp:  # noqa: S310 - user-given tracking server
+            if resp.status >= 500:
+                raise TrackingError(f"MLflow tracking server {uri} answered HTTP {resp.status} on /health")
+    except urllib.error.HTTPError as exc:
+        if exc.code >= 500:
+            raise TrackingError(f"MLflow tracking server {uri} answered HTTP {exc.code} on /health") from exc
+    except (urllib.error.URLError, OSError, TimeoutError) as exc:
+        raise TrackingError(
+            f"MLflow tracking server {uri} is unreachable ({getattr(exc, 'reason', exc)}); "
+            "unset MLFLOW_TRACKING_URI / tracking.uri to use the repository's sqlite store, "
+            "or set tracking.enabled: false"
+        ) from exc
+
+
+def init_store(uri: str, *, timeout: float = 3.0) -> None:
+    """Make the store usable: create the sqlite schema once (locked), or probe a remote server."""
+    if uri.startswith(("http://", "https://")):
+        _probe(uri, timeout)
+        return
+    if not uri.startswith("sqlite:///"):
+        return  # file stores and others need no preparation
+    db = Path(uri[len("sqlite:///"):])
+    db.parent.mkdir(parents=True, exist_ok=True)
+    lock_path = db.with_name(db.name + ".lock")
+    with open(lock_path, "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # one process migrates; the others wait, then find it ready
+        try:
+            from mlflow.store.tracking.sqlalchemy_store import SqlAlchemyStore
+
+            art = _artifact_root(uri)
+            SqlAlchemyStore(uri, art).engine.dispose()
+        except Exception as exc:  # sqlalchemy/alembic raise many types
+            raise TrackingError(f"cannot initialise the MLflow store {uri}: {exc}") from exc
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def params_hash(params: Mapping[str, Any]) -> str:
+    """Stable short hash of a (nested) params mapping."""
+    blob = json.dumps(params, sort_keys=True, default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def git_commit(root: Path | None = None) -> str:
+    """HEAD commit of the repository (``unknown`` outside git), with ``-dirty`` when modified."""
+    cwd = str(root or repo_root())
+    try:
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd, capture_output=True, text=True, timeout=10).stdout.strip()
+        return sha + ("-dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+class Tracker:
+    """Logging handle of one run; every method is a no-op when tracking is disabled."""
+
+    def __init__(self, client: Any | None, run_id: str | None):
+        self._client = client
+        self.run_id = run_id
+
+    @property
+    def active(self) -> bool:
+        return self._client is not None
+
+    def log_params(self, params: Mapping[str, Any]) -> None:
+        if not self.active:
+            return
+        from mlflow.entities import Param
+
+        flat = _flatten(params)
+        items = [Param(k[:250], str(v)[:6000]) for k, v in sorted(flat.items())]
+        for i in range(0, len(items), 100):  # MLflow's batch limit
+            self._client.log_batch(self.run_id, params=items[i : i + 100])
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
+        if not self.active:
+            return
+        import time
+
+        from mlflow.entities import Metric
+
+        ts = int(time.time() * 1000)
+        items = [Metric(k, float(v), ts, int(step or 0)) for k, v in metrics.items() if v is not None]
+        for i in range(0, len(items), 1000):
+            self._client.log_batch(self.run_id, metrics=items[i : i + 1000])
+
+    def set_tags(self, tags: Mapping[str, Any]) -> None:
+        if not self.active:
+            return
+        from mlflow.entities import RunTag
+
+        self._client.log_batch(self.run_id, tags=[RunTag(k, str(v)) for k, v in tags.items()])
+
+    def log_artifact(self, path: str | os.PathLike[str], artifact_path: str | None = None) -> None:
+        if self.active:
+            self._client.log_artifact(self.run_id, str(path), artifact_path)
+
+
+@contextlib.contextmanager
+def start_run(
+    cfg: TrackingConfig,
+    *,
+    stage: str,
+    params: Mapping[str, Any] | None = None,
+    tags: Mapping[str, Any] | None = None,
+    run_name: str | None = None,
+) -> Iterator[Tracker]:
+    """Open an MLflow run for ``stage`` (tags: stage, git commit, params hash, DVC experiment name).
+
+    The run ends FINISHED on success and FAILED on an exception (which propagates).
+    """
+    if not cfg.enabled:
+        yield Tracker(None, None)
+        return
+    uri = tracking_uri(cfg)
+    init_store(uri, timeout=cfg.probe_timeout_s)
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.get_experiment_by_name(cfg.experiment)
+    if exp is None:
+        try:
+            exp_id = client.create_experiment(cfg.experiment, artifact_location=_artifact_root(uri) and f"{_artifact_root(uri)}/{cfg.experiment}")
+        except Exception:  # another process created it between the two calls
+            exp = client.get_experiment_by_name(cfg.experiment)
+            if exp is None:
+                raise
+            exp_id = exp.experiment_id
+    else:
+        exp_id = exp.experiment_id
+    all_tags = {
+        "umdepth.stage": stage,
+        "umdepth.git_commit": git_commit(),
+        "umdepth.params_hash": params_hash(dict(params or {})),
+    }
+    if os.environ.get("DVC_EXP_NAME"):
+        all_tags["dvc.exp_name"] = os.environ["DVC_EXP_NAME"]
+    all_tags.update({k: str(v) for k, v in (tags or {}).items()})
+    run = client.create_run(exp_id, run_name=run_name or stage, tags=all_tags)
+    tracker = Tracker(client, run.info.run_id)
+    status = "FAILED"
+    try:
+        if params:
+            tracker.log_params(params)
+        yield tracker
+        status = "FINISHED"
+    finally:
+        client.set_terminated(run.info.run_id, status=status)
