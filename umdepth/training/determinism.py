@@ -1,0 +1,185 @@
+"""Seeds, RNG state capture and the process settings that make a CPU run bit-identical.
+
+Bit-identical means: the same seed, the same thread count, the same software and a CPU device give
+the same weights after N steps, whether the run was interrupted and resumed or not. What that takes:
+
+- every random generator seeded (:func:`seed_everything`), and its state saved in each checkpoint
+  and restored on resume (:func:`capture_rng`, :func:`restore_rng`);
+- a fixed intra-op thread count (reduction order depends on it), :func:`configure`;
+- ``torch.use_deterministic_algorithms`` (on CPU nearly free: only a few scatter-type kernels have a
+  slower deterministic variant); on CUDA it is warn-only, because some kernels this project uses
+  (e.g. ``grid_sample`` backward) have no deterministic CUDA implementation;
+- data order and augmentation independent of the worker processes: see
+  :mod:`umdepth.training.data_order`, which derives each item's randomness from
+  ``(seed, epoch, index)`` with :func:`derive_seed`.
+
+``OMP_WAIT_POLICY=PASSIVE`` does not change results but stops idle OpenMP threads from spinning on
+shared machines; it is read when OpenMP starts (before ``import torch``), so it can only be advised
+here (:func:`configure` returns the advice), and the Makefile exports it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import random
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+__all__ = [
+    "derive_seed",
+    "seed_everything",
+    "DeterminismSettings",
+    "configure",
+    "restore_settings",
+    "capture_rng",
+    "restore_rng",
+    "rng_fork",
+    "worker_init_fn",
+]
+
+
+def derive_seed(seed: int, *keys: int | str) -> int:
+    """A 63-bit seed derived from ``seed`` and ``keys``, stable across processes and versions.
+
+    Python's ``hash`` is salted per process, so it cannot be used; a SHA-256 of the JSON of the
+    parts is stable and mixes well (``derive_seed(0, "epoch", 1)`` and ``(0, "epoch", 2)`` are
+    unrelated).
+    """
+    blob = json.dumps([int(seed), *keys], separators=(",", ":")).encode()
+    return int.from_bytes(hashlib.sha256(blob).digest()[:8], "little") >> 1
+
+
+def seed_everything(seed: int) -> None:
+    """Seed python ``random``, numpy's global generator and torch (CPU and every CUDA device).
+
+    Call it before building the model so the weight init is reproducible.
+    """
+    random.seed(seed)
+    np.random.seed(seed % 2**32)  # numpy's legacy seed is 32-bit
+    torch.manual_seed(seed)
+
+
+@dataclass(frozen=True)
+class DeterminismSettings:
+    """The process-wide settings in force (returned by :func:`configure` to allow restoring them)."""
+
+    threads: int
+    deterministic: bool
+    warn_only: bool
+    cudnn_deterministic: bool
+    cudnn_benchmark: bool
+    advice: tuple[str, ...] = ()
+
+
+def _current() -> DeterminismSettings:
+    return DeterminismSettings(
+        threads=torch.get_num_threads(),
+        deterministic=torch.are_deterministic_algorithms_enabled(),
+        warn_only=torch.is_deterministic_algorithms_warn_only_enabled(),
+        cudnn_deterministic=torch.backends.cudnn.deterministic,
+        cudnn_benchmark=torch.backends.cudnn.benchmark,
+    )
+
+
+def configure(*, threads: int, deterministic: bool, device: torch.device | str = "cpu") -> DeterminismSettings:
+    """Set the thread count and determinism flags for a run on ``device``.
+
+    Args:
+        threads: torch intra-op threads (results depend on it: reductions split across threads).
+        deterministic: enable deterministic algorithms (strict on CPU, warn-only on CUDA) and
+            cuDNN determinism (``benchmark`` off: its autotuner may pick different kernels per run).
+        device: where the run computes.
+
+    Returns:
+        The settings that were in force BEFORE the call (pass them to :func:`restore_settings`),
+        with ``advice`` listing environment variables worth setting before the next start.
+    """
+    if threads < 1:
+        raise ValueError(f"threads: expected int >= 1, got {threads}")
+    before = _current()
+    dev = torch.device(device)
+    torch.set_num_threads(threads)
+    if deterministic:
+        if dev.type == "cuda":
+            # cuBLAS reads this when its handle is created; set it for a deterministic matmul.
+            os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+        torch.use_deterministic_algorithms(True, warn_only=dev.type != "cpu")
+        torch.backends.cudnn.deterministic = True
+        torch.backends.cudnn.benchmark = False
+    advice = []
+    if threads > 1 and os.environ.get("OMP_WAIT_POLICY", "").upper() != "PASSIVE":
+        advice.append("set OMP_WAIT_POLICY=PASSIVE before starting Python (idle OpenMP threads otherwise spin on shared cores)")
+    return DeterminismSettings(**{**before.__dict__, "advice": tuple(advice)})
+
+
+def restore_settings(settings: DeterminismSettings) -> None:
+    """Put back settings returned by :func:`configure` (used by tests sharing one process)."""
+    torch.set_num_threads(settings.threads)
+    torch.use_deterministic_algorithms(settings.deterministic, warn_only=settings.warn_only)
+    torch.backends.cudnn.deterministic = settings.cudnn_deterministic
+    torch.backends.cudnn.benchmark = settings.cudnn_benchmark
+
+
+def capture_rng() -> dict[str, Any]:
+    """The states of every global generator, in a form ``torch.load(weights_only=True)`` accepts."""
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    state: dict[str, Any] = {
+        "python": random.getstate(),
+        "numpy": {"kind": kind, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+                  "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
+        "torch": torch.get_rng_state(),
+        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() and torch.cuda.is_initialized() else [],
+    }
+    return state
+
+
+def restore_rng(state: dict[str, Any]) -> None:
+    """Restore states written by :func:`capture_rng`.
+
+    Raises:
+        KeyError: if a generator's state is missing.
+    """
+    py = state["python"]
+    random.setstate((py[0], tuple(py[1]), py[2]))
+    npst = state["numpy"]
+    np.random.set_state((npst["kind"], npst["keys"].numpy().astype(np.uint32), npst["pos"], npst["has_gauss"], npst["cached_gaussian"]))
+    torch.set_rng_state(state["torch"])
+    if state.get("cuda") and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+@contextlib.contextmanager
+def rng_fork() -> Iterator[None]:
+    """Run a block without disturbing the global CPU generators (python, numpy, torch CPU).
+
+    The training loop runs validation inside it, so validating (or not, or at other steps) never
+    changes the random draws of training.
+    """
+    py, npst, th = random.getstate(), np.random.get_state(), torch.get_rng_state()
+    try:
+        yield
+    finally:
+        random.setstate(py)
+        np.random.set_state(npst)
+        torch.set_rng_state(th)
+
+
+def worker_init_fn(worker_id: int) -> None:
+    """DataLoader ``worker_init_fn``: seed python and numpy from the worker's torch seed.
+
+    Torch seeds each worker with ``base_seed + worker_id`` (``base_seed`` drawn from the loader's
+    ``generator``), but leaves python ``random`` and numpy as forked from the parent (every worker
+    would draw the same numbers). Items produced through
+    :class:`umdepth.training.data_order.SeededItems` are reseeded per item anyway; this covers
+    randomness outside ``__getitem__``.
+    """
+    seed = torch.initial_seed()
+    random.seed(seed)
+    np.random.seed(seed % 2**32)

@@ -1,0 +1,453 @@
+"""The one training loop every stage uses: :func:`train`.
+
+Read top to bottom, one step is::
+
+    batch  = next item of the seeded, resumable data stream       (data_order)
+    freeze teacher + pose if this is the freeze step               (schedule)
+    total, terms = step_fn(batch, ctx)      # under bf16 autocast when precision == "bf16"
+    stop with NonFiniteLossError if any term is NaN/inf
+    backward, optional gradient clipping, Adam step, lr scheduler step
+    log loss/<term>, lr, images_per_s every log_every steps        (tracker, progress)
+    validate every val_every steps (and at the end)                (val/<metric>)
+    checkpoint every checkpoint_every steps (and at the end)       (checkpoint)
+
+The step function owns the model's forward pass and the objective; the loop owns everything that
+must be the same for every run: optimiser, schedule, freeze, precision, determinism, checkpoints,
+resume, logging. A run killed at any moment (``kill -9``) and started again with the same params
+resumes from its newest complete checkpoint and ends with the same weights as an uninterrupted
+run (bit-identical on CPU for the same seed and thread count).
+
+Model contract (all optional, duck-typed):
+
+- ``model.param_groups() -> {name: parameters}``: named groups (e.g. ``teacher``, ``pose``,
+  ``student``); ``cfg.freeze_groups`` names the ones frozen at ``cfg.freeze_at``. Without it (and
+  without ``param_groups=``) all trainable parameters form one group ``"all"``.
+- ``model.freeze_teacher()``: called once at the freeze step (and again when a run resumes past
+  it) BEFORE the loop takes the frozen groups out of the update; e.g. to put the teacher in eval
+  mode or stop an EMA. It must be idempotent. Per-module train/eval modes are preserved across
+  validation, so a teacher put in eval mode stays so.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import warnings
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import torch
+from torch import nn
+from torch.utils.data import Dataset
+
+from umdepth.atomic import write_json
+from umdepth.schema import to_dict
+from umdepth.tracking import git_commit, params_hash
+from umdepth.training import checkpoint as ckpt
+from umdepth.training.config import TrainConfig
+from umdepth.training.data_order import make_train_loader
+from umdepth.training.determinism import capture_rng, configure, derive_seed, restore_rng, rng_fork, seed_everything
+from umdepth.training.progress import Progress, Throughput
+from umdepth.training.schedule import (
+    Schedule,
+    build_optimizer,
+    build_scheduler,
+    freeze_groups,
+    group_lrs,
+    resolve_param_groups,
+    run_length,
+)
+
+__all__ = [
+    "StepContext",
+    "StepEnd",
+    "TrainResult",
+    "NonFiniteLossError",
+    "StepFn",
+    "ValidateFn",
+    "train",
+    "resolve_device",
+    "to_device",
+    "CHECKPOINT_DIR",
+    "WEIGHTS_FILE",
+    "METRICS_FILE",
+]
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_DIR = "checkpoints"
+WEIGHTS_FILE = "model.pt"
+METRICS_FILE = "metrics.json"
+
+
+@dataclass(frozen=True)
+class StepContext:
+    """What a step function may need to know about where the run is.
+
+    Attributes:
+        step: 0-based index of the optimiser step being computed.
+        epoch: the epoch it belongs to.
+        total_steps: steps of the whole run.
+        teacher_frozen: whether ``cfg.freeze_groups`` are frozen (no gradient) at this step.
+        device: where the batch and the model are.
+    """
+
+    step: int
+    epoch: int
+    total_steps: int
+    teacher_frozen: bool
+    device: torch.device
+
+
+@dataclass(frozen=True)
+class StepEnd:
+    """Passed to each callback after a step (and after that step's validation and checkpoint)."""
+
+    step: int  # steps completed
+    epoch: int
+    total_steps: int
+    loss: float
+    terms: dict[str, float]
+    model: nn.Module
+    optimizer: torch.optim.Optimizer
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What a finished run leaves behind."""
+
+    steps: int
+    resumed_from: int | None
+    val_metrics: dict[str, float]
+    train_terms: dict[str, float]
+    checkpoint: Path
+    weights: Path
+    metrics: Path
+    params_hash: str
+
+
+class NonFiniteLossError(FloatingPointError):
+    """A loss term (or the gradient norm) became NaN or infinite; the run stops at once."""
+
+    def __init__(self, message: str, *, step: int, terms: Sequence[str]):
+        super().__init__(message)
+        self.step, self.terms = step, tuple(terms)
+
+
+StepFn = Callable[[Any, StepContext], "tuple[torch.Tensor, Mapping[str, torch.Tensor | float]]"]
+ValidateFn = Callable[[nn.Module, int], Mapping[str, float]]
+
+
+class _NullTracker:
+    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None: ...
+    def log_params(self, params: Mapping[str, Any]) -> None: ...
+    def set_tags(self, tags: Mapping[str, Any]) -> None: ...
+    def log_artifact(self, path: Any, artifact_path: str | None = None) -> None: ...
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` -> cuda when available, else cpu; ``cuda`` without a GPU is an error."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("train.device: \"cuda\" requested but torch sees no CUDA device (use \"auto\" or \"cpu\")")
+    return torch.device(name)
+
+
+def to_device(batch: Any, device: torch.device, *, channels_last: bool = False, non_blocking: bool = False) -> Any:
+    """Move every tensor of a (nested dict/list/tuple) batch to ``device``; keys are kept."""
+    if isinstance(batch, torch.Tensor):
+        t = batch.to(device, non_blocking=non_blocking)
+        if channels_last and t.dim() == 4 and t.is_floating_point():
+            t = t.contiguous(memory_format=torch.channels_last)
+        return t
+    if isinstance(batch, Mapping):
+        return {k: to_device(v, device, channels_last=channels_last, non_blocking=non_blocking) for k, v in batch.items()}
+    if isinstance(batch, (list, tuple)):
+        return type(batch)(to_device(v, device, channels_last=channels_last, non_blocking=non_blocking) for v in batch)
+    return batch
+
+
+def _finite_values(total: torch.Tensor, terms: Mapping[str, torch.Tensor | float], *, step: int, epoch: int,
+                   stage: str, last_checkpoint: Path | None) -> tuple[float, dict[str, float]]:
+    """All loss values as floats (one device sync); raise on a NaN/inf term."""
+    if not isinstance(total, torch.Tensor) or total.dim() != 0:
+        raise TypeError(f"step_fn: expected a scalar loss tensor as the first return value, got {type(total).__name__} {getattr(total, 'shape', '')}")
+    if "total" in terms:
+        raise ValueError("step_fn: the term name 'total' is reserved (the loop logs the total as loss/total)")
+    names = list(terms)
+    stacked = torch.stack([total.detach().float().reshape(())] + [torch.as_tensor(terms[n]).detach().float().reshape(()).to(total.device) for n in names])
+    values = stacked.tolist()
+    bad = [n for n, v in zip(["total", *names], values) if not math.isfinite(v)]
+    if bad:
+        shown = ", ".join(f"{n}={v}" for n, v in zip(["total", *names], values))
+        where = f"the last good checkpoint is {last_checkpoint}" if last_checkpoint else "no checkpoint was written yet"
+        raise NonFiniteLossError(
+            f"stage {stage}: non-finite loss at step {step} (epoch {epoch}) in term(s) {', '.join(bad)} ({shown}); "
+            f"the run stopped before applying it, {where}",
+            step=step,
+            terms=bad,
+        )
+    return values[0], dict(zip(names, values[1:]))
+
+
+def _validate(validate: ValidateFn, model: nn.Module, step: int) -> dict[str, float]:
+    # Per-module modes are restored (not model.train()), so parts a freeze hook put in eval mode
+    # stay there; rng_fork keeps validation from changing training's random draws.
+    modes = [(m, m.training) for m in model.modules()]
+    model.eval()
+    try:
+        with rng_fork(), torch.no_grad():
+            metrics = validate(model, step)
+    finally:
+        for m, mode in modes:
+            m.training = mode
+    if not isinstance(metrics, Mapping):
+        raise TypeError(f"validate: expected a mapping of metric name to float, got {type(metrics).__name__}")
+    return {str(k): float(v) for k, v in metrics.items()}
+
+
+def _resume_point(ckpt_dir: Path, resume: bool | Literal["auto"], *, phash: str, stage: str, force: bool) -> ckpt.LoadedCheckpoint | None:
+    if resume is False:
+        old = ckpt.list_checkpoints(ckpt_dir)
+        if old:
+            warnings.warn(f"{ckpt_dir}: resume=False, removing {len(old)} existing checkpoint(s) and starting over", UserWarning, stacklevel=3)
+            for _s, p in old:
+                p.unlink(missing_ok=True)
+        return None
+    if resume not in (True, "auto"):
+        raise ValueError(f"resume: expected True, False or \"auto\", got {resume!r}")
+    latest = ckpt.find_latest(ckpt_dir)
+    if latest is None:
+        if resume is True:
+            raise FileNotFoundError(f"{ckpt_dir}: resume=True but there is no complete checkpoint to resume from")
+        return None
+    ckpt.check_compatible(latest, params_hash=phash, stage=stage, force=force)
+    return latest
+
+
+def train(
+    model: nn.Module,
+    step_fn: StepFn,
+    train_set: Dataset,
+    cfg: TrainConfig,
+    out_dir: str | Path,
+    *,
+    stage: str,
+    params: Mapping[str, Any] | None = None,
+    tracker: Any | None = None,
+    validate: ValidateFn | None = None,
+    param_groups: Mapping[str, Iterable[nn.Parameter]] | None = None,
+    resume: bool | Literal["auto"] = "auto",
+    force: bool = False,
+    callbacks: Sequence[Callable[[StepEnd], None]] = (),
+    collate_fn: Callable[[Sequence[Any]], Any] | None = None,
+) -> TrainResult:
+    """Train ``model`` with ``step_fn`` over ``train_set``; resumable, deterministic, tracked.
+
+    Args:
+        model: every learnable part of the run (its ``state_dict`` is what is checkpointed).
+            Build it after :func:`umdepth.training.determinism.seed_everything` for a
+            reproducible init.
+        step_fn: ``(batch, ctx) -> (total_loss, {"photometric": ..., ...})``; the batch is the
+            collated items of ``train_set`` already on the device.
+        train_set: a map-style dataset (the loop owns the sampler: that is what makes the data
+            order resumable).
+        cfg: the run's :class:`TrainConfig`.
+        out_dir: the stage's output folder: ``checkpoints/``, ``model.pt``, ``metrics.json``.
+        stage: the stage name (stored in checkpoints; a checkpoint of another stage is refused).
+        params: the params mapping whose hash identifies the run (default: ``cfg`` as a dict).
+            Pass everything that changes the result (model, loss, data, train sections).
+        tracker: a :class:`umdepth.tracking.Tracker` (or None).
+        validate: ``(model, step) -> {metric: value}``, called in eval mode under ``no_grad``
+            every ``cfg.val_every`` steps and at the end; logged as ``val/<metric>``.
+        param_groups: named parameter groups (default: ``model.param_groups()`` or one group).
+        resume: ``"auto"``: continue from the newest complete checkpoint in
+            ``out_dir/checkpoints`` if there is one; ``True``: the same but a missing checkpoint
+            is an error; ``False``: delete existing checkpoints and start over.
+        force: resume even from a checkpoint of another params hash or stage (warns).
+        callbacks: called with a :class:`StepEnd` after every step.
+        collate_fn: batch collation (default: torch's ``default_collate``).
+
+    Returns:
+        A :class:`TrainResult`.
+
+    Raises:
+        NonFiniteLossError: a loss term or the gradient norm is NaN/inf (names step and terms;
+            nothing is saved, the previous checkpoint stays).
+        umdepth.training.checkpoint.ParamsMismatchError: the newest checkpoint belongs to other
+            params or another stage (without ``force``).
+        FileNotFoundError: ``resume=True`` and no checkpoint exists.
+    """
+    cfg.validate()
+    tracker = tracker if tracker is not None else _NullTracker()
+    out = Path(out_dir)
+    ckpt_dir = out / CHECKPOINT_DIR
+    device = resolve_device(cfg.device)
+    settings = configure(threads=cfg.threads, deterministic=cfg.deterministic, device=device)
+    for line in settings.advice:
+        log.info("determinism: %s", line)
+    ckpt.remove_stale_temporaries(ckpt_dir)
+
+    run_params = dict(params) if params is not None else to_dict(cfg)
+    try:  # fail now, not at the first checkpoint, if the params cannot be stored in one
+        ckpt.payload_digest({"config": run_params})
+    except TypeError as exc:
+        raise TypeError(f"params: {exc}; pass plain YAML-like values (umdepth.schema.to_dict of the sections)") from None
+    phash, commit = params_hash(run_params), git_commit()
+    per_epoch, total = run_length(cfg, len(train_set))  # type: ignore[arg-type]
+    schedule = Schedule.from_config(cfg, total)
+    frozen_names = tuple(cfg.freeze_groups) if schedule.freeze_step is not None else ()
+
+    model.to(device)
+    if cfg.channels_last:
+        model.to(memory_format=torch.channels_last)
+    groups = resolve_param_groups(model, param_groups)
+    optimizer = build_optimizer(groups, cfg)
+    scheduler = build_scheduler(optimizer, schedule, frozen_names)
+
+    # ---- where to start -------------------------------------------------------------------
+    latest = _resume_point(ckpt_dir, resume, phash=phash, stage=stage, force=force)
+    extra: dict[str, Any] = {}
+    if latest is None:
+        start = 0
+        seed_everything(derive_seed(cfg.seed, "train"))
+    else:
+        p = latest.payload
+        model.load_state_dict(p["model"])
+        optimizer.load_state_dict(p["optimizer"])
+        scheduler.load_state_dict(p["scheduler"])
+        start = int(p["step"])
+        order = p.get("data_order", {})
+        if order.get("items") != len(train_set) or order.get("samples_per_epoch") != per_epoch * cfg.batch_size:  # type: ignore[arg-type]
+            message = (f"{latest.path}: the training set changed since the checkpoint "
+                       f"({order.get('items')} items, {order.get('samples_per_epoch')} samples/epoch then; "
+                       f"{len(train_set)} items, {per_epoch * cfg.batch_size} now)")  # type: ignore[arg-type]
+            if not force:
+                raise ckpt.ParamsMismatchError(message + "; pass force=True to resume anyway")
+            warnings.warn(message, UserWarning, stacklevel=2)
+        # The lr of each group is a pure function of the step: set it from the current schedule.
+        for g in optimizer.param_groups:
+            g["lr"] = g["initial_lr"] * schedule.lr_factor(start, frozen_group=g["name"] in frozen_names)
+        restore_rng(p["rng"])
+        extra = dict(p.get("extra", {}))
+        log.info("%s: resuming from %s (step %d of %d)", stage, latest.path, start, total)
+    tracker.set_tags({"umdepth.resumed_from_step": start, "umdepth.total_steps": total, "umdepth.params_hash": phash})
+
+    model.train()
+    frozen = False
+
+    def apply_freeze() -> None:
+        nonlocal frozen
+        hook = getattr(model, "freeze_teacher", None)
+        if callable(hook):
+            hook()
+        freeze_groups(optimizer, frozen_names)
+        frozen = True
+
+    if schedule.is_frozen(start):
+        apply_freeze()
+
+    def payload(step: int) -> dict[str, Any]:
+        return {
+            "stage": stage,
+            "step": step,
+            "epoch": step // per_epoch,
+            "total_steps": total,
+            "model": model.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "scheduler": scheduler.state_dict(),
+            "rng": capture_rng(),
+            "data_order": {"seed": cfg.seed, "items": len(train_set), "samples_per_epoch": per_epoch * cfg.batch_size,  # type: ignore[arg-type]
+                           "next_sample": step * cfg.batch_size},
+            "config": run_params,
+            "params_hash": phash,
+            "git_commit": commit,
+            "torch_version": str(torch.__version__),
+            "extra": extra,
+        }
+
+    last_path = latest.path if latest is not None else None
+    last_saved = latest.step if latest is not None else None
+    last_terms: dict[str, float] = dict(extra.get("last_terms", {}))
+    val_metrics: dict[str, float] = dict(extra.get("last_val", {}))
+    val_step = extra.get("last_val_step")
+    autocast = cfg.precision == "bf16"
+    bar = Progress(total, start, enabled=cfg.progress, desc=stage)
+    meter = Throughput()
+    loader = make_train_loader(
+        train_set, batch_size=cfg.batch_size, samples_per_epoch=per_epoch * cfg.batch_size, seed=cfg.seed,
+        start_step=start, total_steps=total, num_workers=cfg.num_workers, collate_fn=collate_fn,
+        pin_memory=device.type == "cuda",
+    )
+    step = start
+    try:
+        for batch in loader:
+            if schedule.is_frozen(step) and not frozen:
+                apply_freeze()
+            epoch = step // per_epoch
+            ctx = StepContext(step, epoch, total, frozen, device)
+            batch = to_device(batch, device, channels_last=cfg.channels_last, non_blocking=device.type == "cuda")
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
+                loss, terms = step_fn(batch, ctx)
+            loss_value, term_values = _finite_values(loss, terms, step=step + 1, epoch=epoch, stage=stage, last_checkpoint=last_path)
+            if not loss.requires_grad:
+                raise RuntimeError(f"stage {stage}: the loss at step {step + 1} does not depend on any trainable parameter")
+            lrs = group_lrs(optimizer)  # the lr this step is taken with
+            optimizer.zero_grad(set_to_none=True)  # None (not 0) keeps frozen params out of Adam
+            loss.backward()
+            grad_norm = None
+            if cfg.grad_clip is not None:
+                trainable = [q for g in optimizer.param_groups for q in g["params"] if q.grad is not None]
+                grad_norm = float(torch.nn.utils.clip_grad_norm_(trainable, cfg.grad_clip))
+                if not math.isfinite(grad_norm):
+                    raise NonFiniteLossError(
+                        f"stage {stage}: non-finite gradient norm ({grad_norm}) at step {step + 1} (epoch {epoch}); "
+                        f"the run stopped before applying it, last good checkpoint: {last_path or 'none yet'}",
+                        step=step + 1, terms=["grad_norm"])
+            optimizer.step()
+            scheduler.step()
+            step += 1
+            meter.add(cfg.batch_size)
+            last_terms = {f"loss/{k}": v for k, v in term_values.items()} | {"loss/total": loss_value}
+
+            shown = None
+            if step % cfg.log_every == 0 or step == total:
+                student_lr = next((v for k, v in lrs.items() if k not in frozen_names), next(iter(lrs.values())))
+                metrics = {**last_terms, "lr": student_lr, **{f"lr/{k}": v for k, v in lrs.items()},
+                           "images_per_s": meter.rate(), "epoch": float(epoch)}
+                if grad_norm is not None:
+                    metrics["grad_norm"] = grad_norm
+                tracker.log_metrics(metrics, step=step)
+                shown = {"loss": loss_value, **term_values, "lr": student_lr, "img/s": metrics["images_per_s"]}
+            if validate is not None and ((cfg.val_every and step % cfg.val_every == 0) or step == total):
+                with meter.paused():
+                    val_metrics, val_step = _validate(validate, model, step), step
+                tracker.log_metrics({f"val/{k}": v for k, v in val_metrics.items()}, step=step)
+                bar.write(f"{stage} step {step}: " + ", ".join(f"val/{k} {v:.4g}" for k, v in val_metrics.items()))
+            if step % cfg.checkpoint_every == 0 or step == total:
+                extra = {"last_terms": last_terms, "last_val": val_metrics, "last_val_step": val_step}
+                with meter.paused():
+                    last_path = ckpt.save_checkpoint(ckpt_dir, payload(step), keep_last=cfg.keep_last)
+                last_saved = step
+            bar.update(step, shown, epoch=epoch)
+            for cb in callbacks:
+                cb(StepEnd(step, epoch, total, loss_value, dict(term_values), model, optimizer))
+    finally:
+        bar.close()
+
+    # ---- the end: the final checkpoint was written at step == total; weights and metrics -----
+    if step != total or last_saved != total or last_path is None:
+        raise RuntimeError(f"stage {stage}: the data stream ended at step {step} of {total} (last checkpoint at step {last_saved})")
+    if validate is not None and val_step != total:
+        val_metrics = _validate(validate, model, total)
+        tracker.log_metrics({f"val/{k}": v for k, v in val_metrics.items()}, step=total)
+    weights = out / WEIGHTS_FILE
+    ckpt.save_weights(weights, model.state_dict(), {"stage": stage, "step": total, "config": run_params,
+                                                   "params_hash": phash, "git_commit": commit})
+    metrics_path = out / METRICS_FILE
+    write_json(metrics_path, {"stage": stage, "step": total, "val": val_metrics, "train": last_terms})
+    tracker.log_artifact(metrics_path)
+    return TrainResult(total, start if latest is not None else None, val_metrics, last_terms, last_path, weights, metrics_path, phash)
