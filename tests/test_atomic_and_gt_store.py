@@ -62,3 +62,12 @@ def test_depth_gt_errors(tmp_path):
         save_depth_gt(tmp_path / "g.npz", [np.zeros(3)], ["a"])
     with pytest.raises(DepthGTError, match="2 names"):
         save_depth_gt(tmp_path / "g.npz", [np.zeros((2, 2))], ["a", "b"])
+
+
+def test_atomic_files_get_umask_permissions(tmp_path):
+    import stat
+
+    mask = os.umask(0)
+    os.umask(mask)
+    write_json(tmp_path / "m.json", {})
+    assert stat.S_IMODE((tmp_path / "m.json").stat().st_mode) == 0o666 & ~mask

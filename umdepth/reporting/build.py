@@ -1,0 +1,176 @@
+"""``build_report``: the report stage. Reads only ``artifacts/`` (and the packaged published YAML).
+
+Writes into ``out_dir`` (atomically, each file): ``tables.md``, ``tables.tex``, ``tables.csv``,
+``figures/*.png``, ``mapping.yaml`` (the declared mapping used) and ``README.md`` (the run: profile,
+dataset and resolution of every measured row, git commits, params hashes, warnings, and the SHA-256
+of every artifact read). A partial pipeline still yields a report: what is missing is shown as
+"not run" and listed under the warnings.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from umdepth.atomic import write_bytes, write_text
+from umdepth.reporting.artifacts import ArtifactStore
+from umdepth.reporting.figures import bars_figure, curves_figure, qualitative_figure, trajectory_figure
+from umdepth.reporting.mapping import ReportMapping, mapping_to_yaml
+from umdepth.reporting.published import PublishedTable, load_published
+from umdepth.reporting.resolve import ResolvedTable, resolve_tables
+from umdepth.reporting.tables import render_csv, render_latex, render_markdown
+
+__all__ = ["ReportResult", "build_report", "FIGURES_DIR"]
+
+FIGURES_DIR = "figures"
+
+
+@dataclass(frozen=True)
+class ReportResult:
+    """What a build wrote, and everything it had to warn about."""
+
+    out_dir: Path
+    files: tuple[Path, ...]
+    warnings: tuple[str, ...]
+    tables: tuple[ResolvedTable, ...]
+
+    @property
+    def not_run(self) -> int:
+        """Measured rows without any artifact."""
+        return sum(1 for t in self.tables for r in t.measured if not r.found)
+
+
+def _cell(text: object) -> str:
+    return str(text).replace("|", "\\|")
+
+
+def _readme(result_tables: Sequence[ResolvedTable], warnings: Sequence[str], files: Sequence[Path], out: Path, store: ArtifactStore, built_at: str) -> str:
+    measured = [(t, r) for t in result_tables for r in t.measured]
+    provs = [p for _, r in measured for p in r.provenance]
+
+    def seen(key: str) -> str:
+        vals = sorted({str(p[key]) for p in provs if key in p})
+        return ", ".join(f"`{v}`" for v in vals) if vals else "not recorded in the artifacts"
+
+    n_found = sum(1 for _, r in measured if r.found)
+    lines = [
+        "# UM-Depth report: description of the run",
+        "",
+        "Built by `umdepth report build` from the artifacts only. Measured numbers come from the files listed",
+        "below through the declared mapping (`mapping.yaml` here; schema in `umdepth/reporting/mapping.py`);",
+        "published numbers come from `umdepth/reporting/published_tables.yaml`, typed once from the paper and",
+        "checked against its LaTeX source by `tests/test_reporting.py`. Nothing in the tables is typed by hand.",
+        "",
+        f"- **Profile(s)**: {seen('profile')}",
+        f"- **Datasets of the measured rows**: {seen('dataset')}",
+        f"- **Git commit(s) of the runs**: {seen('git_commit')}",
+        f"- **Params hash(es)**: {seen('params_hash')}",
+        f"- **Report built at commit**: `{built_at}`",
+        f"- **Measured rows**: {len(measured)} declared, {n_found} with artifacts, {len(measured) - n_found} not run",
+        f"- **Warnings**: {len(warnings)} (listed below)",
+        "",
+        "## Measured rows",
+        "",
+        "| Table | Row | Dataset | W×H | Artifacts found | Profile | Seeds | Params hash | Git commit |",
+        "|:--|:--|:--|:-:|:--|:--|:--|:--|:--|",
+    ]
+    for t, r in measured:
+        ps = r.provenance
+
+        def vals(key: str) -> str:
+            return ", ".join(sorted({str(p[key]) for p in ps if key in p})) or "-"
+
+        found = ", ".join(r.found) if r.found else "not run"
+        res = (r.resolution or "?").replace("x", "×")
+        lines.append(f"| {t.spec.id} | {_cell(r.label)} | {_cell(r.dataset)} | {res} | {_cell(found)} ({len(r.found)}/{len(r.artifacts)}) | "
+                     f"{_cell(vals('profile'))} | {_cell(vals('seed'))} | {_cell(vals('params_hash'))} | {_cell(vals('git_commit'))} |")
+    lines += ["", "## Files", ""]
+    lines += [f"- `{f.relative_to(out)}`" for f in files]
+    lines += ["- `README.md` (this file)", "", f"## Warnings ({len(warnings)})", ""]
+    lines += [f"- {w}" for w in warnings] if warnings else ["- none"]
+    lines += ["", "## Artifacts read", "", "| File | SHA-256 |", "|:--|:--|"]
+    lines += [f"| `{p}` | `{h[:16]}` |" for p, h in sorted(store.digests.items())]
+    if not store.digests:
+        lines.append("| (none) | |")
+    return "\n".join(lines) + "\n"
+
+
+def build_report(
+    mapping: ReportMapping,
+    artifacts_root: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    *,
+    repo_root: str | os.PathLike[str] | None = None,
+    published: dict[str, PublishedTable] | None = None,
+) -> ReportResult:
+    """Build every table and figure of the report from ``artifacts_root`` into ``out_dir``.
+
+    Args:
+        mapping: the declared rows and figures (:func:`umdepth.reporting.mapping.default_mapping`).
+        artifacts_root: the ``artifacts/`` folder (layout: :mod:`umdepth.reporting.mapping`).
+        out_dir: where the report goes (``reports/``); stale ``figures/*.png`` of an earlier build
+            that this build does not redraw are removed, so no figure outlives its artifacts.
+        repo_root: what relative image / GT paths in the artifacts are relative to (default: the
+            parent of ``artifacts_root``).
+        published: the paper's tables (default: the packaged YAML).
+
+    Returns:
+        :class:`ReportResult` (files written, warnings, resolved tables). Missing artifacts never raise.
+    """
+    mapping.validate()
+    root = Path(artifacts_root)
+    out = Path(out_dir)
+    repo = Path(repo_root) if repo_root is not None else root.resolve().parent
+    warnings: list[str] = []
+    store = ArtifactStore(root)
+    tables = resolve_tables(mapping, store, published if published is not None else load_published(), warnings)
+
+    figs: dict[str, bytes] = {}
+    for q in mapping.figures.qualitative:
+        png = qualitative_figure(q, store, repo, warnings, mapping.figures.error_max)
+        if png is not None:
+            figs[f"qualitative_{q.name}.png"] = png
+    curves = curves_figure(mapping.figures.curve_stages, root, warnings)
+    if curves is not None:
+        figs["training_curves.png"] = curves
+    if mapping.figures.bars:
+        for t in tables:
+            png = bars_figure(t)
+            if png is not None:
+                figs[f"bars_{t.spec.id}.png"] = png
+    traj_models = mapping.figures.trajectory_models
+    if traj_models:
+        labels = [next((r.label for r in mapping.rows if r.table == "III" and (m == r.model or m in r.artifacts)), m) for m in traj_models]
+        png = trajectory_figure(traj_models, labels, store, warnings)
+        if png is not None:
+            figs["trajectories.png"] = png
+
+    fig_dir = out / FIGURES_DIR
+    files: list[Path] = []
+    for name, png in sorted(figs.items()):
+        write_bytes(fig_dir / name, png)
+        files.append(fig_dir / name)
+    if fig_dir.is_dir():
+        for stale in sorted(fig_dir.glob("*.png")):
+            if stale.name not in figs:
+                stale.unlink()
+
+    preamble = ("# UM-Depth report tables\n\nGenerated by `umdepth report build` from `artifacts/` (see `README.md` for the run). "
+                "Published rows are the paper's numbers as printed, each with its source; measured rows name their dataset, "
+                "resolution and artifact. Measured values: 3 decimals as the paper (2 for odometry); mean ± std over seeds.")
+    texts = {
+        "tables.md": render_markdown(tables, warnings, preamble),
+        "tables.tex": render_latex(tables, warnings),
+        "tables.csv": render_csv(tables),
+        "mapping.yaml": "# The declared mapping this report was built from (umdepth report build --mapping accepts it).\n" + mapping_to_yaml(mapping),
+    }
+    for name, text in texts.items():
+        write_text(out / name, text)
+        files.append(out / name)
+    from umdepth.tracking import git_commit
+
+    write_text(out / "README.md", _readme(tables, warnings, files, out, store, git_commit(repo)))
+    files.append(out / "README.md")
+    return ReportResult(out, tuple(files), tuple(warnings), tuple(tables))

@@ -1,0 +1,142 @@
+"""``umdepth report build|mapping|published|check-paper``: the report from artifacts, and its inputs.
+
+- ``build``: Tables I–IV (+ per-region, uncertainty), figures and the run's README into ``--out``.
+  The mapping is ``--mapping FILE`` (YAML, see ``mapping``) or the default one built from the
+  ``report`` section of ``--params`` (defaults when the file or the section is absent). Exit 0 even
+  with missing artifacts (they are "not run" cells and warnings); ``--strict`` exits 1 then.
+- ``mapping``: print the mapping ``build`` would use, as YAML (a starting point for ``--mapping``).
+- ``published``: print the paper's published tables (from the packaged YAML) as Markdown.
+- ``check-paper``: compare the published YAML with the paper's LaTeX source; exit 1 on a difference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Sequence
+
+__all__ = ["register", "main", "resolve_mapping"]
+
+
+def resolve_mapping(mapping_path: str | None, params_path: str, overrides: Sequence[str] = ()) -> tuple[object, str]:
+    """The mapping to build from, and a line saying where it came from.
+
+    Raises:
+        ConfigError: the mapping file or the ``report`` section is invalid (dotted key path).
+    """
+    from umdepth.config import load_raw_params
+    from umdepth.reporting.mapping import ReportConfig, default_mapping, load_mapping
+    from umdepth.schema import ConfigError, from_dict
+
+    if mapping_path:
+        return load_mapping(mapping_path), f"mapping {mapping_path}"
+    if Path(params_path).is_file():
+        raw = load_raw_params(params_path, overrides)
+        try:
+            cfg = from_dict(ReportConfig, raw.get("report"), "report")
+        except ConfigError as exc:
+            raise ConfigError(f"{params_path}: {exc}") from None
+        where = f"default mapping from {params_path} (report section{'' if 'report' in raw else ' absent: defaults'})"
+        return default_mapping(cfg), where
+    if overrides:
+        raise ConfigError(f"{params_path}: not found, cannot apply --set overrides")
+    return default_mapping(ReportConfig()), f"default mapping ({params_path} not found: defaults)"
+
+
+def _build(args: argparse.Namespace) -> int:
+    from umdepth.reporting.build import build_report
+
+    mapping, where = resolve_mapping(args.mapping, args.params, args.overrides)
+    artifacts = Path(args.artifacts)
+    if not artifacts.is_dir():
+        print(f"umdepth report build: warning: {artifacts} does not exist; every measured row will be 'not run'", file=sys.stderr)
+    result = build_report(mapping, artifacts, args.out)  # type: ignore[arg-type]
+    print(f"report: {len(result.files)} files in {result.out_dir} ({where})")
+    for w in result.warnings:
+        print(f"  warning: {w}")
+    print(f"  {result.not_run} measured row(s) not run, {len(result.warnings)} warning(s)")
+    return 1 if (args.strict and result.warnings) else 0
+
+
+def _mapping(args: argparse.Namespace) -> int:
+    from umdepth.reporting.mapping import mapping_to_yaml
+
+    mapping, where = resolve_mapping(None, args.params, args.overrides)
+    print(f"# {where}\n" + mapping_to_yaml(mapping), end="")  # type: ignore[arg-type]
+    return 0
+
+
+def _published(args: argparse.Namespace) -> int:
+    from umdepth.reporting.mapping import ReportMapping
+    from umdepth.reporting.artifacts import ArtifactStore
+    from umdepth.reporting.published import load_published
+    from umdepth.reporting.resolve import resolve_tables
+    from umdepth.reporting.tables import render_csv, render_markdown
+
+    tables = resolve_tables(ReportMapping(), ArtifactStore(Path(".")), load_published(), [])
+    if args.table:
+        tables = [t for t in tables if t.spec.id == args.table]
+    print(render_csv(tables) if args.csv else render_markdown(tables, ()), end="")
+    return 0
+
+
+def _check_paper(args: argparse.Namespace) -> int:
+    from umdepth.reporting.published import check_against_paper
+
+    tex_path = Path(args.tex)
+    if not tex_path.is_file():
+        raise FileNotFoundError(f"{tex_path}: paper source not found (pass --tex)")
+    errors = check_against_paper(tex_path.read_text(encoding="utf-8"))
+    for e in errors:
+        print(e)
+    print(f"{tex_path}: {'ok, every published number matches' if not errors else f'{len(errors)} difference(s)'}")
+    return 1 if errors else 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``report`` with subcommands ``build``, ``mapping``, ``published``, ``check-paper``."""
+    from umdepth.commands.config_cmd import add_params_args
+
+    rp = subparsers.add_parser("report", help="Tables I-IV and figures from artifacts/ (never typed by hand)")
+    sub = rp.add_subparsers(dest="report_command", required=True, metavar="WHAT")
+
+    b = sub.add_parser("build", help="write tables.md/.tex/.csv, figures/*.png and README.md")
+    b.add_argument("--artifacts", default="artifacts", help="the artifacts folder (default: artifacts)")
+    b.add_argument("--out", default="reports", help="output folder (default: reports)")
+    b.add_argument("--mapping", help="a mapping YAML (default: built from the params' report section)")
+    b.add_argument("--strict", action="store_true", help="exit 1 when anything is missing or inconsistent")
+    add_params_args(b)
+    b.set_defaults(func=_build)
+
+    m = sub.add_parser("mapping", help="print the mapping build would use, as YAML")
+    add_params_args(m)
+    m.set_defaults(func=_mapping)
+
+    p = sub.add_parser("published", help="print the paper's published tables (packaged YAML)")
+    p.add_argument("--table", choices=("I", "II", "III", "IV"), help="only this table")
+    p.add_argument("--csv", action="store_true", help="CSV instead of Markdown")
+    p.set_defaults(func=_published)
+
+    c = sub.add_parser("check-paper", help="compare the published YAML with the paper's LaTeX source")
+    c.add_argument("--tex", default="../shared/paper/um-depth.tex", help="the paper's source (default: ../shared/paper/um-depth.tex)")
+    c.set_defaults(func=_check_paper)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Stand-alone entry: ``python -m umdepth.reporting.cli report ...``."""
+    from umdepth.schema import ConfigError
+
+    parser = argparse.ArgumentParser(prog="umdepth")
+    sub = parser.add_subparsers(dest="command", required=True)
+    register(sub)
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ConfigError, FileNotFoundError) as exc:
+        print(f"umdepth report {args.report_command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,353 @@
+"""The declared mapping of report cells to artifacts, and the artifact schema the stages must write.
+
+The report never types a number: a measured cell is ``artifacts/evaluate/<model>/<file>`` →
+dotted ``key``, declared here; a published cell is a row of ``published_tables.yaml``.
+
+Artifact schema (what the pipeline stages write; paths relative to the artifacts root)
+======================================================================================
+
+``evaluate/<model>/metrics.json`` — depth evaluation of one model (written atomically)::
+
+    {
+      "abs_rel": float, "sq_rel": float, "rmse": float, "rmse_log": float,
+      "a1": float, "a2": float, "a3": float,          # the protocol means (NaN written as null)
+      "dataset": "synthetic-KITTI" | "KITTI Eigen" | "Cityscapes" | ...,   # named on every row
+      "resolution": [width, height],                   # network input (a "WxH" string also accepted)
+      "profile": "embedded" | "smoke" | "paper" | ...,
+      "seed": int, "params_hash": str, "git_commit": str,
+      "protocol": "eigen" | "cityscapes" | "dense" | ...,   # (evaluation CLI writes it) error maps use it
+      "gt_path": "artifacts/prepare_data/.../gt_depth.npz", # optional: the GT the model was scored on
+                                                     #   (relative to the repo root) — error maps
+      "regions": {                                     # optional (synthetic world only)
+        "all" | "dynamic" | "boundary" | "static" | "textureless":
+            {"abs_rel": ..., ..., "a3": ..., "count": int, "n_images": int}
+      },
+      "uncertainty": {                                 # optional (models with an uncertainty head)
+        "ause_abs_rel": float, "aurg_abs_rel": float, "ause_rmse": float, "aurg_rmse": float
+      }                                                # (flat top-level ause_* keys, as written by
+    }                                                  #  `umdepth evaluate depth`, are read too)
+
+``evaluate/<model>/odometry.json`` — one entry per test sequence (keys as the sequence ids are
+printed: ``"09"``, ``"10"``), plus the same provenance keys as above::
+
+    {"09": {"t_err": %, "r_err": deg/100 m, "ate": m, ...}, "10": {...},
+     "dataset": ..., "resolution": [w, h], "profile": ..., "seed": ..., "params_hash": ..., "git_commit": ...}
+
+``evaluate/<model>/trajectories/<seq>_pred.txt`` and ``<seq>_gt.txt`` — optional, KITTI pose
+format (12 numbers per line): the trajectory figure aligns and draws them.
+
+``evaluate/<model>/predictions.npz`` — optional, for the qualitative figures: ``disp`` (N, h, w)
+float32 (or ``depth``), ``names`` (N,) str (the GT's split lines), ``image_paths`` (N,) str (the
+input images, relative to the repo root or absolute); the file written by
+:func:`umdepth.evaluation.cli.save_predictions` plus ``image_paths``. Keep N small (the fixed
+figure images), or the whole test split if it is small.
+
+``<train_stage>/train_log.jsonl`` — optional, the training curves: one JSON object per logged step,
+``{"step": int, "loss/total": float, "loss/<term>": float, ..., "lr": float}``. The training loop
+(``umdepth.training.loop``) does not write it today (per-step losses go only to MLflow); without it
+the curve figure falls back to ``<train_stage>/metrics.json`` (``{"stage", "step", "val", "train":
+{"loss/<term>": last value}}``), which gives one point per term at the final step.
+
+Seeds: a row with ``seeds = (0, 1, 2)`` reads ``evaluate/<model>@seed0`` … ``@seed2`` and shows
+mean ± std; with no seeds it reads ``evaluate/<model>``.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from umdepth.schema import ConfigError, from_dict, spec, to_dict
+
+__all__ = [
+    "Column",
+    "TableSpec",
+    "TABLES",
+    "TableId",
+    "MeasuredRow",
+    "QualitativeSpec",
+    "FigureSpec",
+    "ReportMapping",
+    "RowDecl",
+    "ReportConfig",
+    "default_mapping",
+    "load_mapping",
+    "mapping_to_yaml",
+    "seed_artifact",
+    "EVALUATE_DIR",
+]
+
+EVALUATE_DIR = "evaluate"
+TableId = Literal["I", "II", "III", "IV", "regions", "uncertainty"]
+
+
+@dataclass(frozen=True)
+class Column:
+    """One metric column: ``id`` (also the published YAML's column id), header, artifact key."""
+
+    id: str
+    header: str
+    key: str  # dotted path into the artifact JSON
+    lower_is_better: bool = True
+    fallback: str | None = None  # a second declared key, tried when ``key`` is absent
+
+
+@dataclass(frozen=True)
+class TableSpec:
+    """The shape of one report table (which file each measured row is read from, decimals, ...)."""
+
+    id: str
+    title: str
+    file: str  # metrics.json | odometry.json
+    columns: tuple[Column, ...]
+    decimals: int
+    has_published: bool
+    bar_columns: tuple[str, ...]
+
+
+_DEPTH = (
+    Column("abs_rel", "Abs Rel ↓", "abs_rel"),
+    Column("sq_rel", "Sq Rel ↓", "sq_rel"),
+    Column("rmse", "RMSE ↓", "rmse"),
+    Column("rmse_log", "RMSE log ↓", "rmse_log"),
+    Column("a1", "δ<1.25 ↑", "a1", False),
+    Column("a2", "δ<1.25² ↑", "a2", False),
+    Column("a3", "δ<1.25³ ↑", "a3", False),
+)
+_ODOM = tuple(
+    Column(f"{seq}.{k}", f"{seq} {h}", f"{seq}.{k}") for seq in ("09", "10") for k, h in (("t_err", "t_err (%) ↓"), ("r_err", "r_err (°/100 m) ↓"), ("ate", "ATE (m) ↓"))
+)
+_REGIONS = tuple(Column(r, f"{r} Abs Rel ↓", f"regions.{r}.abs_rel") for r in ("all", "dynamic", "boundary", "static", "textureless"))
+# ``umdepth evaluate depth --out`` writes the AUSE/AURG keys flat at the top level: the fallback.
+_UNCERT = (
+    Column("ause_abs_rel", "AUSE Abs Rel ↓", "uncertainty.ause_abs_rel", True, "ause_abs_rel"),
+    Column("aurg_abs_rel", "AURG Abs Rel ↑", "uncertainty.aurg_abs_rel", False, "aurg_abs_rel"),
+    Column("ause_rmse", "AUSE RMSE ↓", "uncertainty.ause_rmse", True, "ause_rmse"),
+    Column("aurg_rmse", "AURG RMSE ↑", "uncertainty.aurg_rmse", False, "aurg_rmse"),
+)
+
+#: The tables of the report. I–IV mirror the paper (their column ids are the published YAML's).
+TABLES: dict[str, TableSpec] = {
+    "I": TableSpec("I", "Table I — KITTI depth (Eigen split)", "metrics.json", _DEPTH, 3, True, ("abs_rel", "rmse")),
+    "II": TableSpec("II", "Table II — Cityscapes depth", "metrics.json", _DEPTH, 3, True, ("abs_rel", "rmse")),
+    "III": TableSpec("III", "Table III — KITTI Odometry, sequences 09 / 10", "odometry.json", _ODOM, 2, True, ("09.t_err", "10.t_err")),
+    "IV": TableSpec("IV", "Table IV — ablations (KITTI)", "metrics.json", _DEPTH[:4], 3, True, ("abs_rel", "rmse")),
+    "regions": TableSpec("regions", "Per-region depth error (synthetic world: Abs Rel per region)", "metrics.json", _REGIONS, 3, False, ("dynamic", "boundary", "textureless")),
+    "uncertainty": TableSpec("uncertainty", "Uncertainty calibration (sparsification: AUSE / AURG)", "metrics.json", _UNCERT, 4, False, ("ause_abs_rel", "ause_rmse")),
+}
+
+
+def seed_artifact(model: str, seed: int) -> str:
+    """Artifact name of one seed of a model: ``<model>@seed<k>``."""
+    return f"{model}@seed{seed}"
+
+
+@dataclass(frozen=True)
+class MeasuredRow:
+    """One measured row of a report table.
+
+    ``resolution`` / ``dataset`` are what the row is declared to be; the artifact's own
+    ``resolution`` / ``dataset`` keys are shown when present (a disagreement is a warning).
+    """
+
+    table: TableId = spec(doc="report table: I, II, III, IV, regions, uncertainty")
+    label: str = spec(doc="row label, e.g. 'UM-Depth (ours)'")
+    model: str = spec(doc="evaluate/<model>/ artifact folder (the base name when seeds are given)")
+    dataset: str = spec(doc="dataset label named on the row, e.g. 'synthetic-KITTI'")
+    train: str = spec("", doc="training flags as in the paper (M multi-frame, S semantics, F flow)")
+    resolution: str | None = spec(None, doc="expected WxH; null: taken from the artifact")
+    seeds: tuple[int, ...] = spec((), min=0, doc="seeds: read <model>@seed<k> for each; empty: <model>")
+    keys: dict[str, str] = spec(default_factory=dict, doc="column id -> artifact key, overriding the table's")
+    reference: str | None = spec(None, doc="label of the row gaps are compared with (Table IV: the full model)")
+
+    @property
+    def artifacts(self) -> tuple[str, ...]:
+        return tuple(seed_artifact(self.model, s) for s in self.seeds) if self.seeds else (self.model,)
+
+    def validate(self) -> None:
+        if self.table not in TABLES:
+            raise ConfigError(f"table: expected one of {', '.join(TABLES)}, got {self.table!r}")
+        cols = {c.id for c in TABLES[self.table].columns}
+        bad = sorted(set(self.keys) - cols)
+        if bad:
+            raise ConfigError(f"keys.{bad[0]}: not a column of table {self.table} (columns: {', '.join(sorted(cols))})")
+        if len(set(self.seeds)) != len(self.seeds):
+            raise ConfigError(f"seeds: expected distinct seeds, got {list(self.seeds)}")
+
+
+@dataclass(frozen=True)
+class QualitativeSpec:
+    """One qualitative figure: input | prediction per model | error map per model, per image."""
+
+    name: str = spec(doc="figure file stem: figures/qualitative_<name>.png")
+    models: tuple[str, ...] = spec(doc="evaluate/<model> folders holding predictions.npz (first seed artifact for seeded rows)")
+    labels: tuple[str, ...] = spec((), doc="column titles (default: the model names)")
+    images: tuple[int, ...] = spec((0, 1, 2), min=0, doc="fixed indices into the predictions")
+
+    def validate(self) -> None:
+        if self.labels and len(self.labels) != len(self.models):
+            raise ConfigError(f"labels: expected {len(self.models)} labels (one per model), got {len(self.labels)}")
+
+
+@dataclass(frozen=True)
+class FigureSpec:
+    qualitative: tuple[QualitativeSpec, ...] = spec((), doc="qualitative figures")
+    curve_stages: tuple[str, ...] = spec((), doc="training stages whose loss curves are drawn (artifacts/<stage>/)")
+    trajectory_models: tuple[str, ...] = spec((), doc="evaluate/<model> folders with trajectories/ for the odometry figure")
+    error_max: float = spec(0.3, min=0.0, min_exclusive=True, doc="top of the error-map colour scale (absolute relative error)")
+    bars: bool = spec(True, doc="per-table bar charts of the measured rows")
+
+
+@dataclass(frozen=True)
+class ReportMapping:
+    """Everything the report is built from: the measured rows and the figures."""
+
+    rows: tuple[MeasuredRow, ...] = spec(())
+    figures: FigureSpec = spec(default_factory=FigureSpec)
+
+    def validate(self) -> None:
+        seen: set[tuple[str, str]] = set()
+        for i, r in enumerate(self.rows):
+            try:
+                r.validate()
+            except ConfigError as exc:
+                raise ConfigError(f"rows[{i}].{exc}") from None
+            if (r.table, r.label) in seen:
+                raise ConfigError(f"rows: two rows of table {r.table} are labelled {r.label!r}")
+            seen.add((r.table, r.label))
+        for i, r in enumerate(self.rows):
+            if r.reference is not None and (r.table, r.reference) not in seen:
+                raise ConfigError(f"rows[{i}].reference: no row {r.reference!r} in table {r.table}")
+
+
+@dataclass(frozen=True)
+class RowDecl:
+    model: str = spec(doc="evaluate/<model> folder")
+    label: str = spec(doc="row label")
+    train: str = spec("", doc="training flags (M/S/F)")
+
+
+def _decls(*rows: tuple[str, str, str]) -> Any:
+    """A ``tuple[RowDecl, ...]`` field defaulting to ``rows`` (model, label, train)."""
+    return spec(default_factory=lambda: tuple(RowDecl(*r) for r in rows), doc="rows: model (evaluate/<model>), label, train flags")
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    """The ``report`` params section: what the default mapping declares (model names, seeds, datasets).
+
+    The stage names are the lead's; change them here, not in code. A fully custom mapping can be
+    given as YAML instead (``umdepth report build --mapping FILE``; start from ``umdepth report mapping``).
+    A paper profile would set, e.g.::
+
+        report:
+          kitti_dataset: KITTI Eigen
+          cityscapes_dataset: Cityscapes
+          odometry_dataset: KITTI Odometry
+          extra_resolutions: [1024x320]
+          seeds: [0, 1, 2]
+    """
+
+    kitti_dataset: str = spec("synthetic-KITTI", doc="dataset label of the Table I / IV / regions rows")
+    cityscapes_dataset: str = spec("synthetic-Cityscapes", doc="dataset label of the Table II rows")
+    odometry_dataset: str = spec("synthetic-KITTI-Odometry", doc="dataset label of the Table III rows")
+    kitti_rows: tuple[RowDecl, ...] = _decls(("teacher", "Monodepth2-like (teacher)", ""), ("manydepth", "ManyDepth-like", "M"), ("student", "UM-Depth (ours)", "M F"))
+    extra_resolutions: tuple[str, ...] = spec((), doc="further KITTI resolutions trained ('1024x320'): Table I rows also read <model>_<WxH>")
+    cityscapes_rows: tuple[RowDecl, ...] = _decls(("cityscapes_teacher", "Monodepth2-like (teacher)", ""), ("cityscapes_manydepth", "ManyDepth-like", "M"), ("cityscapes_student", "UM-Depth (ours)", "M F"))
+    odometry_rows: tuple[RowDecl, ...] = _decls(("odometry_teacher", "Monodepth2-like pose (teacher)", ""), ("odometry", "UM-Depth (ours)", "M F"))
+    ablation_rows: tuple[RowDecl, ...] = _decls(
+        ("ablation_no_flow", "w/o Optical Flow", ""),
+        ("ablation_no_uncertainty", "w/o Uncertainty (no refine)", ""),
+        ("ablation_uncertainty_no_refine", "w/ Uncertainty (no refine)", ""),
+        ("ablation_no_prompt", "w/o Prompt", ""),
+        ("ablation_resnet34", "w/ ResNet34 Encoder", ""),
+        ("student", "UM-Depth (full)", "M F"),
+    )
+    ablation_reference: str = spec("student", doc="model of the ablation row every other row is compared with")
+    seeds: tuple[int, ...] = spec((), min=0, doc="seeds of the compared rows (ablations + seeded_models); empty: one run each")
+    seeded_models: tuple[str, ...] = spec(("manydepth", "student"), doc="Table I/II/III models that also run with every seed")
+    region_models: tuple[str, ...] = spec(("teacher", "manydepth", "student"), doc="Table I models in the per-region table")
+    uncertainty_models: tuple[str, ...] = spec(("student", "ablation_uncertainty_no_refine"), doc="models in the uncertainty table")
+    qualitative_images: tuple[int, ...] = spec((0, 1, 2), min=0, doc="fixed test images of the qualitative figures")
+    curve_stages: tuple[str, ...] = spec(("train_teacher", "train_student"), doc="stages whose training curves are drawn")
+    error_max: float = spec(0.3, min=0.0, min_exclusive=True, doc="top of the error-map colour scale")
+
+    def validate(self) -> None:
+        models = [r.model for r in self.ablation_rows]
+        if self.ablation_rows and self.ablation_reference not in models:
+            raise ConfigError(f"ablation_reference: expected one of the ablation models {models}, got {self.ablation_reference!r}")
+
+
+def _seeds_for(model: str, cfg: ReportConfig, always: bool = False) -> tuple[int, ...]:
+    return tuple(cfg.seeds) if (always or model in cfg.seeded_models) else ()
+
+
+def default_mapping(cfg: ReportConfig | None = None) -> ReportMapping:
+    """The standard mapping: Tables I–IV, per-region and uncertainty tables, and the figures."""
+    cfg = cfg or ReportConfig()
+    rows: list[MeasuredRow] = []
+    for res in (None, *cfg.extra_resolutions):
+        for d in cfg.kitti_rows:
+            model = d.model if res is None else f"{d.model}_{res}"
+            label = d.label if res is None else f"{d.label} {res}"
+            rows.append(MeasuredRow("I", label, model, cfg.kitti_dataset, d.train, res, _seeds_for(d.model, cfg)))
+    for d in cfg.cityscapes_rows:
+        rows.append(MeasuredRow("II", d.label, d.model, cfg.cityscapes_dataset, d.train, None, _seeds_for(d.model, cfg)))
+    for d in cfg.odometry_rows:
+        rows.append(MeasuredRow("III", d.label, d.model, cfg.odometry_dataset, d.train, None, _seeds_for(d.model, cfg)))
+    ref_label = next((d.label for d in cfg.ablation_rows if d.model == cfg.ablation_reference), None)
+    for d in cfg.ablation_rows:
+        ref = None if d.model == cfg.ablation_reference else ref_label
+        rows.append(MeasuredRow("IV", d.label, d.model, cfg.kitti_dataset, d.train, None, tuple(cfg.seeds), reference=ref))
+    labels = {d.model: d.label for d in (*cfg.ablation_rows, *cfg.kitti_rows)}  # Table I names win
+    for m in cfg.region_models:
+        rows.append(MeasuredRow("regions", labels.get(m, m), m, cfg.kitti_dataset, "", None, _seeds_for(m, cfg, m in {d.model for d in cfg.ablation_rows})))
+    for m in cfg.uncertainty_models:
+        rows.append(MeasuredRow("uncertainty", labels.get(m, m), m, cfg.kitti_dataset, "", None, _seeds_for(m, cfg, m in {d.model for d in cfg.ablation_rows})))
+
+    def first(model: str, seeded: bool) -> str:
+        return seed_artifact(model, cfg.seeds[0]) if (seeded and cfg.seeds) else model
+
+    abl = {d.model for d in cfg.ablation_rows}
+    kitti_q = QualitativeSpec("kitti", tuple(first(d.model, d.model in cfg.seeded_models or d.model in abl) for d in cfg.kitti_rows),
+                              tuple(d.label for d in cfg.kitti_rows), tuple(cfg.qualitative_images))
+    abl_q = QualitativeSpec("ablation", tuple(first(d.model, True) for d in cfg.ablation_rows), tuple(d.label for d in cfg.ablation_rows), tuple(cfg.qualitative_images))
+    city_q = QualitativeSpec("cityscapes", tuple(first(d.model, d.model in cfg.seeded_models) for d in cfg.cityscapes_rows),
+                             tuple(d.label for d in cfg.cityscapes_rows), tuple(cfg.qualitative_images))
+    figures = FigureSpec(
+        qualitative=tuple(q for q in (kitti_q, abl_q, city_q) if q.models),
+        curve_stages=tuple(cfg.curve_stages),
+        trajectory_models=tuple(first(d.model, d.model in cfg.seeded_models) for d in cfg.odometry_rows),
+        error_max=cfg.error_max,
+    )
+    mapping = ReportMapping(tuple(rows), figures)
+    mapping.validate()
+    return mapping
+
+
+def load_mapping(path: str | os.PathLike[str]) -> ReportMapping:
+    """A :class:`ReportMapping` from YAML (``rows: [...]``, ``figures: {...}``).
+
+    Raises:
+        ConfigError: the file is missing, not YAML, or a key is unknown / of the wrong type (dotted path).
+    """
+    p = Path(path)
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: mapping file not found") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{p}: not valid YAML ({exc})") from None
+    try:
+        return from_dict(ReportMapping, data or {}, "")
+    except ConfigError as exc:
+        raise ConfigError(f"{p}: {exc}") from None
+
+
+def mapping_to_yaml(mapping: ReportMapping) -> str:
+    """YAML text of a mapping that :func:`load_mapping` reads back to the same mapping."""
+    return yaml.safe_dump(to_dict(mapping), sort_keys=False, allow_unicode=True, width=120)
