@@ -1,0 +1,266 @@
+"""PBU-HRNet parts (bins, uncertainty, refinement, prompts) and both decoders on random features."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from umdepth.models.bins import BinWidthHead, bin_centres, expected_depth, normalise_widths
+from umdepth.models.depth_decoder import DepthDecoder, stage_reductions
+from umdepth.models.pbu_hrnet import PBUHRNet, PBUHRNetConfig
+from umdepth.models.prompt import PromptedFusion, PromptGenerator
+from umdepth.models.refine import NeighbourhoodRefiner, ResidualLogitRefiner, blend_refined, uncertainty_mask
+from umdepth.models.uncertainty_head import UncertaintyHead, soft_floor_log_var
+from umdepth.schema import ConfigError, from_dict
+
+RESNET = ((8, 8, 16, 32, 64), (2, 4, 8, 16, 32))
+GROUPMAMBA = ((16, 32, 64, 96), (4, 8, 16, 32))
+
+
+def _features(layout, b=2, H=64, W=128, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return [torch.randn(b, c, H // r, W // r, generator=g) for c, r in zip(*layout)]
+
+
+# ---- bins (eqs. 18, 19) ---------------------------------------------------------------------------
+
+
+def test_bin_centres_closed_form():
+    widths = torch.tensor([[0.1, 0.2, 0.3, 0.4]])
+    c = bin_centres(widths, 1.0, 11.0)
+    # d_min + 10 * (b_i / 2 + sum_{j<i} b_j)
+    expect = torch.tensor([[1 + 10 * 0.05, 1 + 10 * (0.1 + 0.1), 1 + 10 * (0.3 + 0.15), 1 + 10 * (0.6 + 0.2)]])
+    torch.testing.assert_close(c, expect)
+
+
+def test_bin_centres_monotone_and_inside_range():
+    g = torch.Generator().manual_seed(1)
+    widths = normalise_widths(torch.randn(16, 128, generator=g) * 3)
+    c = bin_centres(widths, 0.1, 100.0)
+    assert (c[:, 1:] > c[:, :-1]).all()
+    assert (c > 0.1).all() and (c < 100.0).all()
+    # the paper's literal "2 b_i" would not be monotone for these widths: the correction matters
+    before = torch.cumsum(widths, 1) - widths
+    literal = 0.1 + 99.9 * (2 * widths + before)
+    assert not (literal[:, 1:] > literal[:, :-1]).all() or (literal > 100).any()
+
+
+def test_normalise_widths_adabins_linear():
+    w = normalise_widths(torch.tensor([[-1.0, 0.0, 0.9]]))
+    torch.testing.assert_close(w, torch.tensor([[0.1, 0.1, 1.0]]) / 1.2)
+    assert torch.allclose(w.sum(1), torch.ones(1))
+
+
+def test_expected_depth_closed_form_and_one_hot():
+    centres = torch.tensor([[1.0, 2.0, 4.0]])
+    probs = torch.tensor([0.5, 0.25, 0.25]).view(1, 3, 1, 1).expand(1, 3, 2, 2)
+    torch.testing.assert_close(expected_depth(probs, centres), torch.full((1, 1, 2, 2), 0.5 + 0.5 + 1.0))
+    one_hot = torch.zeros(1, 3, 1, 1)
+    one_hot[0, 2] = 1
+    assert expected_depth(one_hot, centres).item() == 4.0
+
+
+def test_bins_gradcheck():
+    g = torch.Generator().manual_seed(2)
+    raw = torch.randn(2, 5, dtype=torch.float64, generator=g, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda r: bin_centres(normalise_widths(r), 0.5, 20.0), (raw,))
+    probs = torch.softmax(torch.randn(2, 5, 3, 3, dtype=torch.float64, generator=g), 1).requires_grad_()
+    centres = torch.rand(2, 5, dtype=torch.float64, generator=g).requires_grad_()
+    assert expected_depth(probs, centres).dtype == torch.float64
+    assert torch.autograd.gradcheck(expected_depth, (probs, centres))
+
+
+def test_bins_errors():
+    with pytest.raises(ValueError, match="widths"):
+        bin_centres(torch.ones(4), 0.1, 10)
+    with pytest.raises(ValueError, match="min_depth"):
+        bin_centres(torch.ones(1, 4) / 4, 10, 1)
+    with pytest.raises(ValueError, match="probs/centres"):
+        expected_depth(torch.ones(1, 4, 2, 2), torch.ones(1, 3))
+    with pytest.raises(ValueError, match="n_bins"):
+        BinWidthHead(8, 1)
+
+
+# ---- uncertainty ------------------------------------------------------------------------------------
+
+
+def test_uncertainty_head_starts_at_init_var_and_floors():
+    head = UncertaintyHead(8, 4, init_var=1e-2, floor=1e-6)
+    s = head(torch.randn(2, 8, 5, 7))
+    assert s.shape == (2, 1, 5, 7)
+    torch.testing.assert_close(s.exp(), torch.full_like(s, 1e-2), rtol=1e-5, atol=0)
+    low = soft_floor_log_var(torch.full((3,), -1e4), 1e-6)
+    torch.testing.assert_close(low, torch.full((3,), math.log(1e-6)))
+    high = soft_floor_log_var(torch.full((1,), 3.0), 1e-6)
+    torch.testing.assert_close(high, torch.full((1,), 3.0))
+    raw = torch.randn(4, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda r: soft_floor_log_var(r, 1e-3), (raw,))
+    assert soft_floor_log_var(torch.zeros(2, dtype=torch.bfloat16), 1e-3).dtype == torch.float32
+    with pytest.raises(ValueError, match="floor"):
+        UncertaintyHead(8, 4, init_var=1e-6, floor=1e-3)
+
+
+# ---- refinement (eqs. 20-22) ------------------------------------------------------------------------
+
+
+def test_uncertainty_mask_top_20_percent_per_image():
+    s = torch.stack([torch.arange(100.0), -torch.arange(100.0)]).view(2, 1, 10, 10)
+    m = uncertainty_mask(s, 0.8)
+    assert m.sum().item() == 40  # 20 of 100 per image
+    assert m[0].view(-1)[80:].eq(1).all() and m[0].view(-1)[:80].eq(0).all()
+    assert m[1].view(-1)[:20].eq(1).all() and m[1].view(-1)[20:].eq(0).all()
+    # strict ">": a constant map marks nothing (no pixel above the 80th percentile)
+    assert uncertainty_mask(torch.zeros(1, 1, 4, 4)).sum() == 0
+    with pytest.raises(ValueError, match="quantile"):
+        uncertainty_mask(s, 1.0)
+    with pytest.raises(ValueError, match="log_var"):
+        uncertainty_mask(torch.zeros(1, 2, 4, 4))
+
+
+def test_blend_refined_selects_by_mask_and_gradcheck():
+    pre, post = torch.full((1, 1, 2, 2), 3.0), torch.full((1, 1, 2, 2), 7.0)
+    mask = torch.tensor([[[[1.0, 0.0], [0.0, 1.0]]]])
+    torch.testing.assert_close(blend_refined(mask, post, pre), torch.tensor([[[[7.0, 3.0], [3.0, 7.0]]]]))
+    a = torch.rand(1, 1, 3, 3, dtype=torch.float64, requires_grad=True)
+    b = torch.rand(1, 1, 3, 3, dtype=torch.float64, requires_grad=True)
+    m = (torch.rand(1, 1, 3, 3, dtype=torch.float64) > 0.5).double()
+    assert torch.autograd.gradcheck(lambda x, y: blend_refined(m, x, y), (a, b))
+
+
+def test_residual_refiner_is_identity_at_init_and_learns():
+    ref = ResidualLogitRefiner(6, 4, hidden=8, dilations=(1, 2, 4))
+    logits = torch.randn(2, 6, 9, 11)
+    feat = torch.randn(2, 4, 9, 11)
+    p = ref(logits, feat, torch.zeros(2, 1, 9, 11), torch.softmax(logits, 1))
+    torch.testing.assert_close(p, torch.softmax(logits, 1))
+    p.pow(2).sum().backward()
+    assert ref.residual[-1].pointwise.weight.grad.abs().sum() > 0  # the zero layer still learns
+    assert ref.log_temperature.grad is not None
+
+
+def test_neighbourhood_refiner_borrows_from_confident_neighbours():
+    probs = torch.zeros(1, 2, 3, 3)
+    probs[:, 0] = 1.0
+    probs[0, :, 1, 1] = torch.tensor([0.0, 1.0])  # the centre disagrees ...
+    s = torch.zeros(1, 1, 3, 3)
+    s[0, 0, 1, 1] = 20.0  # ... and is very uncertain
+    out = NeighbourhoodRefiner(3)(None, None, s, probs)
+    assert out[0, 0, 1, 1] > 0.99  # it takes its confident neighbours' distribution
+    torch.testing.assert_close(out.sum(1), torch.ones(1, 3, 3))
+    g = torch.Generator().manual_seed(3)
+    p64 = torch.softmax(torch.randn(1, 3, 4, 5, dtype=torch.float64, generator=g), 1).requires_grad_()
+    s64 = torch.randn(1, 1, 4, 5, dtype=torch.float64, generator=g)
+    assert torch.autograd.gradcheck(lambda p: NeighbourhoodRefiner(3)(None, None, s64, p), (p64,))
+    with pytest.raises(ValueError, match="kernel"):
+        NeighbourhoodRefiner(4)
+
+
+# ---- prompt ------------------------------------------------------------------------------------------
+
+
+def test_prompt_shapes_and_gradient_to_bank():
+    gen = PromptGenerator(8, 4, prompt_len=3, prompt_size=(2, 5))
+    p = gen(torch.randn(2, 8, 7, 13))
+    assert p.shape == (2, 4, 7, 13)
+    fusion = PromptedFusion(8, prompt=True, prompt_channels=4, prompt_len=3, prompt_size=(2, 5))
+    y = fusion(torch.randn(2, 8, 7, 13))
+    assert y.shape == (2, 8, 7, 13)
+    y.sum().backward()
+    assert fusion.generator.bank.grad.abs().sum() > 0
+    assert PromptedFusion(8, prompt=False).fuse.conv.conv.in_channels == 8
+
+
+# ---- decoders ----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("layout", [RESNET, GROUPMAMBA], ids=["resnet", "groupmamba"])
+@pytest.mark.parametrize(
+    "overrides",
+    [{}, {"prompt": False}, {"refine": False}, {"uncertainty": False, "refine": False}, {"refine_mode": "neighbourhood"}],
+    ids=["full", "no_prompt", "no_refine", "no_uncertainty", "neighbourhood"],
+)
+def test_pbu_hrnet_shapes_and_fields(layout, overrides):
+    cfg = from_dict(PBUHRNetConfig, {"n_bins": 8, **overrides})
+    dec = PBUHRNet(*layout, cfg)
+    out = dec(_features(layout))
+    assert out.bin_centres.shape == (2, 8)
+    for s in (0, 1, 2, 3):
+        p = out[s]
+        h, w = 64 // 2**s, 128 // 2**s
+        assert p.depth.shape == p.disp.shape == p.depth_pre.shape == (2, 1, h, w)
+        assert p.feature.shape == (2, cfg.channels[s], h, w)
+        torch.testing.assert_close(p.disp, 1.0 / p.depth)
+        assert (p.depth > cfg.min_depth).all() and (p.depth < cfg.max_depth).all()
+        assert (p.log_var is not None) == cfg.uncertainty
+        assert (p.depth_post is not None) == (p.uncertainty_mask is not None) == cfg.refine
+        if not cfg.refine:
+            assert torch.equal(p.depth, p.depth_pre)
+
+
+def test_pbu_depth_equals_pre_where_mask_is_zero():
+    torch.manual_seed(0)
+    dec = PBUHRNet(*GROUPMAMBA, PBUHRNetConfig(n_bins=8))
+    for heads in dec.heads.values():  # make variance and refinement non-trivial
+        torch.nn.init.normal_(heads.uncertainty.out.conv.weight, std=0.5)
+        torch.nn.init.normal_(heads.refiner.residual[-1].pointwise.weight, std=0.5)
+    out = dec(_features(GROUPMAMBA))
+    for s in (0, 1, 2, 3):
+        p = out[s]
+        m = p.uncertainty_mask.bool()
+        frac = m.float().mean().item()
+        assert 0.15 < frac <= 0.2 + 2.0 / m[0].numel()  # ties / interpolation: at most one pixel over
+        assert torch.equal(p.depth[~m], p.depth_pre[~m])
+        assert torch.equal(p.depth[m], p.depth_post[m])
+        assert (p.depth_post != p.depth_pre)[m].any()
+
+
+def test_pbu_gradients_reach_every_head():
+    torch.manual_seed(0)
+    dec = PBUHRNet(*RESNET, PBUHRNetConfig(n_bins=8))
+    for heads in dec.heads.values():
+        torch.nn.init.normal_(heads.uncertainty.out.conv.weight, std=0.5)
+    out = dec(_features(RESNET))
+    loss = sum(out[s].depth.mean() + out[s].log_var.mean() for s in out.scales)
+    loss.backward()
+    assert dec.bin_widths.mlp[0].weight.grad.abs().sum() > 0
+    for s, heads in dec.heads.items():
+        assert heads.logits.mlp[0].weight.grad.abs().sum() > 0, s
+        assert heads.refiner.log_temperature.grad is not None, s
+    assert all(f.generator.bank.grad is not None for f in dec.fusions.values())
+
+
+def test_pbu_config_errors():
+    with pytest.raises(ConfigError, match="refine"):
+        from_dict(PBUHRNetConfig, {"uncertainty": False})
+    with pytest.raises(ConfigError, match="channels"):
+        from_dict(PBUHRNetConfig, {"channels": [8, 8]})
+    with pytest.raises(ConfigError, match="max_depth"):
+        from_dict(PBUHRNetConfig, {"min_depth": 10.0, "max_depth": 5.0})
+    with pytest.raises(ConfigError, match="refine_mode"):
+        from_dict(PBUHRNetConfig, {"refine_mode": "attention"})
+    with pytest.raises(ValueError, match="features"):
+        PBUHRNet(*RESNET)(_features(GROUPMAMBA))
+
+
+@pytest.mark.parametrize("layout", [RESNET, GROUPMAMBA], ids=["resnet", "groupmamba"])
+def test_plain_decoder_shapes_and_range(layout):
+    dec = DepthDecoder(*layout, channels=(4, 8, 8, 16, 16))
+    out = dec(_features(layout))
+    assert sorted(out.scales) == [0, 1, 2, 3] and out.bin_centres is None
+    for s, p in out.scales.items():
+        assert p.depth.shape == p.disp.shape == (2, 1, 64 // 2**s, 128 // 2**s)
+        assert (p.disp > 0).all() and (p.disp < 1).all()
+        torch.testing.assert_close(p.depth, 1.0 / (0.01 + (10.0 - 0.01) * p.disp))
+
+
+def test_plain_decoder_errors():
+    with pytest.raises(ValueError, match="reductions"):
+        stage_reductions([2, 4, 16])
+    with pytest.raises(ValueError, match="channels"):
+        DepthDecoder(*RESNET, channels=(4, 8))
+    with pytest.raises(ValueError, match="scales"):
+        DepthDecoder(*RESNET, scales=(5,))
+    with pytest.raises(ValueError, match=r"features\[1\]"):
+        DepthDecoder(*RESNET)([torch.zeros(1, 8, 32, 64), torch.zeros(1, 9, 16, 32), *_features(RESNET, b=1)[2:]])

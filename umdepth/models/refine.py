@@ -1,0 +1,127 @@
+"""Uncertainty-guided refinement of PBU-HRNet: M_u (eq. (20)), p_post, D_post (eq. (21)), D (eq. (22)).
+
+The paper leaves the module producing p_post ("range-map module") unspecified. Two are implemented
+(paper-notes.md options C and B); option A (an AdaBins-style range-attention head) is not:
+
+- ``"residual_logits"`` (C, default): the bin logits are corrected by a residual from three dilated
+  depthwise-separable convs over (logits, feature); the residual's last layer starts at zero and a
+  learnable temperature starts at 1, so at initialisation p_post = p_pre and D = D_pre.
+- ``"neighbourhood"`` (B): p_post is the confidence-weighted mean of p_pre over a k x k window,
+  weights exp(-s) of the detached log-variance: uncertain pixels borrow the distributions of their
+  confident neighbours. No parameters.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+__all__ = [
+    "uncertainty_mask",
+    "blend_refined",
+    "SeparableConv",
+    "ResidualLogitRefiner",
+    "NeighbourhoodRefiner",
+]
+
+
+def uncertainty_mask(log_var: Tensor, quantile: float = 0.8) -> Tensor:
+    """M_u of eq. (20): pixels whose variance exceeds the per-image ``quantile`` of the variances.
+
+    .. math:: M_u = \\sigma^2 > \\epsilon, \\quad \\epsilon = \\text{80th percentile of } \\sigma^2
+
+    The log is monotone, so thresholding s = log sigma^2 at its quantile is the same test. No gradient
+    (the mask is a selection, the variance is detached).
+
+    Args:
+        log_var: (B, 1, h, w) log-variance.
+        quantile: the per-image quantile in (0, 1) (paper: 0.8, the top 20 % are refined).
+
+    Returns:
+        (B, 1, h, w) float mask in {0, 1}.
+    """
+    if log_var.dim() != 4 or log_var.shape[1] != 1:
+        raise ValueError(f"log_var: expected (B, 1, h, w), got {tuple(log_var.shape)}")
+    if not 0.0 < quantile < 1.0:
+        raise ValueError(f"quantile: expected in (0, 1), got {quantile}")
+    s = log_var.detach().float().flatten(1)
+    threshold = torch.quantile(s, quantile, dim=1, keepdim=True)
+    return (s > threshold).to(log_var.dtype).view_as(log_var)
+
+
+def blend_refined(mask: Tensor, depth_post: Tensor, depth_pre: Tensor) -> Tensor:
+    """Eq. (22): ``D = M_u D_post + (1 - M_u) D_pre`` (all (B, 1, h, w))."""
+    return mask * depth_post + (1.0 - mask) * depth_pre
+
+
+class SeparableConv(nn.Module):
+    """Depthwise 3x3 (dilated, zero padded) then pointwise 1x1."""
+
+    def __init__(self, in_channels: int, out_channels: int, dilation: int = 1) -> None:
+        super().__init__()
+        self.depthwise = nn.Conv2d(in_channels, in_channels, 3, padding=dilation, dilation=dilation, groups=in_channels)
+        self.pointwise = nn.Conv2d(in_channels, out_channels, 1)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.pointwise(self.depthwise(x))
+
+
+class ResidualLogitRefiner(nn.Module):
+    """Option C: ``p_post = softmax((logits + R(logits, feature)) / T)``, R zero at init, T = 1 at init.
+
+    Args:
+        n_bins: number of bins (logit channels).
+        feature_channels: channels of the decoder feature.
+        hidden: hidden channels of the separable convs.
+        dilations: one dilation per separable conv (the last conv maps to n_bins, zero-initialised).
+    """
+
+    def __init__(self, n_bins: int, feature_channels: int, hidden: int = 32, dilations: Sequence[int] = (1, 2, 4)) -> None:
+        super().__init__()
+        if len(dilations) < 2:
+            raise ValueError(f"dilations: expected at least 2 separable convs, got {list(dilations)}")
+        layers: list[nn.Module] = []
+        in_c = n_bins + feature_channels
+        for d in dilations[:-1]:
+            layers += [SeparableConv(in_c, hidden, d), nn.ELU(inplace=True)]
+            in_c = hidden
+        last = SeparableConv(in_c, n_bins, dilations[-1])
+        nn.init.zeros_(last.pointwise.weight)
+        nn.init.zeros_(last.pointwise.bias)
+        layers.append(last)
+        self.residual = nn.Sequential(*layers)
+        self.log_temperature = nn.Parameter(torch.zeros(()))
+
+    def forward(self, logits: Tensor, feature: Tensor, log_var: Tensor, probs: Tensor) -> Tensor:
+        """(B, n, h, w) logits + (B, C, h, w) feature -> p_post (B, n, h, w)."""
+        refined = logits + self.residual(torch.cat([logits, feature], dim=1))
+        return torch.softmax(refined.float() / self.log_temperature.exp(), dim=1)
+
+
+class NeighbourhoodRefiner(nn.Module):
+    """Option B: p_post(x) = sum_{y in N(x)} w(y) p_pre(y) / sum w(y), w = exp(-s) (detached).
+
+    Args:
+        kernel: odd window size k.
+    """
+
+    def __init__(self, kernel: int = 5) -> None:
+        super().__init__()
+        if kernel < 3 or kernel % 2 == 0:
+            raise ValueError(f"kernel: expected an odd size >= 3, got {kernel}")
+        self.kernel = kernel
+
+    def forward(self, logits: Tensor, feature: Tensor, log_var: Tensor, probs: Tensor) -> Tensor:
+        dtype = torch.promote_types(probs.dtype, torch.float32)
+        s = log_var.detach().to(dtype)
+        # Shift by the per-image minimum so the best pixel weighs 1; the clamp keeps every weight
+        # above exp(-30) so windows of very uncertain pixels still normalise.
+        rel = (s - s.flatten(1).min(dim=1).values.view(-1, 1, 1, 1)).clamp(max=30.0)
+        w = torch.exp(-rel)
+        pad = self.kernel // 2
+        num = F.avg_pool2d(probs.to(dtype) * w, self.kernel, stride=1, padding=pad)
+        den = F.avg_pool2d(w, self.kernel, stride=1, padding=pad)
+        return num / den
