@@ -1,0 +1,123 @@
+"""Smoothness (eq. (6)), consistency mask and loss (eqs. (7)-(9)), motion mask (eq. (12))."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from umdepth.losses import consistency_loss, consistency_mask, flow_difference, motion_mask, smoothness_loss
+
+
+# ---------------------------------------------------------------- smoothness (eq. 6)
+def test_smoothness_is_zero_on_constant_disparity():
+    img = torch.rand(2, 3, 6, 8)
+    assert smoothness_loss(torch.full((2, 1, 6, 8), 0.3), img) == 0
+
+
+def test_smoothness_hand_value_with_an_image_edge():
+    # disparity ramp 1, 2, 3 (mean 2 -> steps of 0.5 after normalising); the image jumps by 1 between
+    # columns 0 and 1 in every channel, so that step is weighted exp(-1) and the other exp(0)
+    disp = torch.tensor([[1.0, 2.0, 3.0], [1.0, 2.0, 3.0]], dtype=torch.float64).reshape(1, 1, 2, 3)
+    img = torch.tensor([[0.0, 1.0, 1.0], [0.0, 1.0, 1.0]], dtype=torch.float64).expand(1, 3, 2, 3)
+    expected = (0.5 * math.exp(-1) + 0.5) / 2  # x term: mean of two steps; y term: 0
+    assert smoothness_loss(disp, img).item() == pytest.approx(expected, rel=1e-6)
+    # without normalisation the steps are 1
+    assert smoothness_loss(disp, img, normalise=False).item() == pytest.approx(2 * expected, rel=1e-6)
+    # scale invariance of the normalised form
+    assert smoothness_loss(disp * 7, img).item() == pytest.approx(expected, rel=1e-6)
+
+
+def test_smoothness_gradcheck_and_shape_errors():
+    disp = (torch.rand(1, 1, 5, 6, dtype=torch.float64) + 0.5).requires_grad_()
+    img = torch.rand(1, 3, 5, 6, dtype=torch.float64)
+    assert torch.autograd.gradcheck(lambda d: smoothness_loss(d, img), (disp,))
+    with pytest.raises(ValueError, match=r"smoothness_loss: disp: expected shape \(B, 1, H, W\)"):
+        smoothness_loss(torch.ones(1, 2, 5, 6), img)
+    with pytest.raises(ValueError, match=r"smoothness_loss: image: expected shape \(B, C, 5, 6\)"):
+        smoothness_loss(torch.ones(1, 1, 5, 6), torch.ones(1, 3, 4, 6))
+
+
+# ---------------------------------------------------------------- consistency (eqs. 7-9)
+def test_consistency_mask_on_hand_made_ratios():
+    teacher = torch.full((1, 1, 1, 5), 10.0)
+    d_cv = torch.tensor([19.0, 21.0, 10.0 / 1.9, 10.0 / 2.1, 10.0]).reshape(1, 1, 1, 5)
+    m = consistency_mask(d_cv, teacher)
+    # ratio 1.9 either way is trusted (relative difference 0.9); 2.1 either way is not (1.1 > 1)
+    assert m.tolist() == [[[[0.0, 1.0, 0.0, 1.0, 0.0]]]]
+    assert m.dtype == teacher.dtype
+
+
+def test_consistency_mask_counts_augmented_items_and_upsamples_nearest():
+    teacher = torch.full((2, 1, 4, 4), 5.0)
+    d_cv = torch.full((2, 1, 2, 2), 5.0)
+    d_cv[0, 0, 0, 1] = 50.0  # one coarse cell untrusted -> a 2x2 block at full resolution
+    m = consistency_mask(d_cv, teacher, augmented=torch.tensor([False, True]))
+    assert m.shape == (2, 1, 4, 4)
+    assert m[0].sum() == 4 and m[0, 0, :2, 2:].all()
+    assert m[1].all()  # augmented item: cost volume meaningless everywhere
+
+
+def test_consistency_loss_value_and_teacher_gets_no_gradient():
+    depth = torch.tensor([[[[1.0, 2.0], [3.0, 4.0]]]], dtype=torch.float64, requires_grad=True)
+    teacher = torch.tensor([[[[2.0, 2.0], [2.0, 2.0]]]], dtype=torch.float64, requires_grad=True)
+    mask = torch.tensor([[[[1.0, 1.0], [0.0, 1.0]]]], dtype=torch.float64)
+    loss = consistency_loss(depth, teacher, mask)
+    assert loss.item() == pytest.approx((1 + 0 + 2) / 4)
+    loss.backward()
+    assert teacher.grad is None
+    torch.testing.assert_close(depth.grad, torch.tensor([[[[-0.25, 0.0], [0.0, 0.25]]]], dtype=torch.float64))
+    d = (torch.rand(1, 1, 3, 4, dtype=torch.float64) + 1).requires_grad_()
+    t = torch.rand(1, 1, 3, 4, dtype=torch.float64) + 3  # |d - t| stays away from the kink at 0
+    assert torch.autograd.gradcheck(lambda x: consistency_loss(x, t, torch.ones_like(t)), (d,))
+
+
+def test_consistency_bad_input():
+    with pytest.raises(ValueError, match=r"consistency_mask: teacher_depth: expected shape \(B, 1, H, W\)"):
+        consistency_mask(torch.ones(1, 1, 2, 2), torch.ones(1, 2, 2))
+    with pytest.raises(ValueError, match=r"consistency_mask: augmented: expected shape \(1,\)"):
+        consistency_mask(torch.ones(1, 1, 2, 2), torch.ones(1, 1, 2, 2), augmented=torch.ones(2, dtype=torch.bool))
+    with pytest.raises(ValueError, match=r"consistency_loss: depth .* must have one shape"):
+        consistency_loss(torch.ones(1, 1, 2, 2), torch.ones(1, 1, 2, 3), torch.ones(1, 1, 2, 2))
+
+
+# ---------------------------------------------------------------- motion mask (eq. 12)
+def test_motion_mask_marks_the_moving_blob():
+    rigid = torch.zeros(1, 2, 8, 8)
+    flow = rigid.clone()
+    flow[0, 0, 2:4, 2:4] = 3.0
+    flow[0, 1, 2:4, 2:4] = 4.0  # end-point difference 5 px on 4 pixels; mean 20 / 64
+    diff = flow_difference(flow, rigid)
+    assert diff[0, 0, 2, 2] == 5.0 and diff.sum() == 20.0
+    m = motion_mask(flow, rigid)
+    assert m.dtype == torch.bool and m.sum() == 4 and m[0, 0, 2:4, 2:4].all()
+
+
+def test_motion_mask_static_scene_needs_the_floor():
+    g = torch.Generator().manual_seed(0)
+    rigid = torch.zeros(2, 2, 16, 16)
+    flow = 0.1 * torch.randn(2, 2, 16, 16, generator=g)  # flow-teacher noise on a static scene
+    frac = motion_mask(flow, rigid).float().mean().item()
+    assert 0.3 < frac < 0.7  # the paper's mean threshold marks a large part of a static scene as moving
+    assert not motion_mask(flow, rigid, min_threshold=1.0).any()
+
+
+def test_motion_mask_excludes_invalid_pixels():
+    rigid = torch.zeros(1, 2, 4, 4)
+    flow = torch.zeros(1, 2, 4, 4)
+    flow[0, 0, 0, 0] = 100.0  # an out-of-view pixel with garbage flow
+    flow[0, 0, 3, 3] = 2.0
+    valid = torch.ones(1, 1, 4, 4, dtype=torch.bool)
+    valid[0, 0, 0, 0] = False
+    m = motion_mask(flow, rigid, valid=valid)
+    assert m.sum() == 1 and m[0, 0, 3, 3]  # tau = 2 / 15 from valid pixels only
+
+
+def test_motion_mask_bad_input():
+    with pytest.raises(ValueError, match=r"flow_difference: flow: expected shape \(B, 2, H, W\)"):
+        motion_mask(torch.zeros(1, 3, 4, 4), torch.zeros(1, 2, 4, 4))
+    with pytest.raises(ValueError, match=r"min_threshold must be >= 0"):
+        motion_mask(torch.zeros(1, 2, 4, 4), torch.zeros(1, 2, 4, 4), min_threshold=-1.0)
+    with pytest.raises(ValueError, match=r"motion_mask: valid: expected shape"):
+        motion_mask(torch.zeros(1, 2, 4, 4), torch.zeros(1, 2, 4, 4), valid=torch.ones(1, 1, 4, 3, dtype=torch.bool))

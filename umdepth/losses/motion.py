@@ -1,0 +1,78 @@
+r"""Motion mask from optical vs rigid flow (eqs. (10)-(12)).
+
+.. math::
+
+    M_{flow} = \lVert F_{t \to t-1} - \hat F_{t \to t-1} \rVert_2 > \tau, \qquad \tau = \mathrm{mean}_{image}\lVert F - \hat F\rVert_2
+
+``F`` is the optical flow of the (frozen) flow teacher (eq. (10)), ``F_hat`` the rigid flow of the teacher's
+depth and pose (eq. (11), :func:`umdepth.geometry.rigid_flow`), both target -> source in pixels.
+**Semantics: ``M_flow = 1`` marks moving (rigid-motion-violating) pixels**, ``0`` static ones. The mask
+enters the objective only through the isolated triplet loss (eqs. (13)-(15)) as a binary label map; it does
+not weight the photometric loss (the paper does not say so; docs/decisions.d/losses.md).
+
+With ``tau`` the per-image mean only, a fully static scene still marks roughly half its pixels as moving (the
+flow residual's own noise is thresholded at its mean). ``min_threshold`` (pixels) adds an absolute floor,
+``tau = max(mean, min_threshold)``; ``None`` (default) is the paper's rule.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+__all__ = ["flow_difference", "motion_mask"]
+
+
+def flow_difference(flow: Tensor, rigid: Tensor) -> Tensor:
+    """Per-pixel end-point difference ``||F - F_hat||_2``.
+
+    Args:
+        flow: ``(B, 2, H, W)`` optical flow.
+        rigid: ``(B, 2, H, W)`` rigid flow.
+
+    Returns:
+        ``(B, 1, H, W)`` magnitudes in pixels.
+    """
+    for name, f in (("flow", flow), ("rigid", rigid)):
+        if not isinstance(f, Tensor) or f.ndim != 4 or f.shape[1] != 2:
+            shape = tuple(f.shape) if isinstance(f, Tensor) else type(f).__name__
+            raise ValueError(f"flow_difference: {name}: expected shape (B, 2, H, W), got {shape}")
+    if flow.shape != rigid.shape:
+        raise ValueError(f"flow_difference: flow {tuple(flow.shape)} and rigid {tuple(rigid.shape)} must have one shape")
+    return (flow - rigid).norm(dim=1, keepdim=True)
+
+
+@torch.no_grad()
+def motion_mask(
+    flow: Tensor,
+    rigid: Tensor,
+    *,
+    min_threshold: float | None = None,
+    valid: Tensor | None = None,
+) -> Tensor:
+    """``M_flow`` of eq. (12) (no gradient): True where the flows disagree by more than ``tau``.
+
+    Args:
+        flow: ``(B, 2, H, W)`` optical flow ``F_{t->t-1}``.
+        rigid: ``(B, 2, H, W)`` rigid flow ``F_hat_{t->t-1}``.
+        min_threshold: absolute floor on ``tau`` in pixels (``None``: the paper's per-image mean only).
+        valid: ``(B, 1, H, W)`` bool; pixels outside it (e.g. rigid flow leaving the image) are excluded from
+            the mean and never marked moving.
+
+    Returns:
+        ``(B, 1, H, W)`` bool, True = moving.
+    """
+    diff = flow_difference(flow, rigid)
+    if valid is None:
+        tau = diff.mean(dim=(2, 3), keepdim=True)
+    else:
+        if valid.shape != diff.shape:
+            raise ValueError(f"motion_mask: valid: expected shape {tuple(diff.shape)}, got {tuple(valid.shape)}")
+        v = valid.to(diff.dtype)
+        tau = (diff * v).sum(dim=(2, 3), keepdim=True) / v.sum(dim=(2, 3), keepdim=True).clamp(min=1.0)
+    if min_threshold is not None:
+        if min_threshold < 0:
+            raise ValueError(f"motion_mask: min_threshold must be >= 0 pixels, got {min_threshold}")
+        tau = tau.clamp(min=min_threshold)
+    mask = diff > tau
+    return mask if valid is None else mask & valid.to(torch.bool)

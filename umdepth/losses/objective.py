@@ -1,0 +1,330 @@
+r"""The training objective (eqs. (9) and (17)) assembled from named terms chosen at build time.
+
+.. math::
+
+    L_{total} = \frac{1}{S} \sum_{s=0}^{S-1} \bigl(L_{self,s} + \lambda_u L_{u,s} + \lambda_{tri} L_{tri,s}\bigr),
+    \qquad L_{self,s} = (1 - M) L_{ph,s} + L_{consistency,s} + \frac{\lambda_{sm}}{2^s} L_{sm,s}
+
+Terms and their scale aggregation (docs/decisions.d/losses.md):
+
+- ``photometric`` (eqs. (4)-(5), (9)): per scale, the depth is upsampled (as disparity, bilinear) to full
+  resolution, every source is warped (eq. (3)) and ``min_s pe`` is averaged with pixel weights: the automask
+  (single-frame teacher, ``photometric_mask="automask"``), ``1 - M`` normalised by its sum (multi-frame
+  student, ``"consistency"``) or none; then the mean over scales.
+- ``smoothness`` (eq. (6)): at each scale's own resolution, weighted ``1 / 2^s`` (ManyDepth), mean over scales;
+  ``lambda_sm = 1e-3`` is the term weight.
+- ``consistency`` (eq. (8)): ``mean(M |D_s - D_hat|)`` per scale at full resolution, mean over scales; ``M`` is
+  computed once from the scale-0 teacher depth (ManyDepth).
+- ``triplet`` (eq. (15)): over the decoder levels given in ``ObjectiveInputs.triplet_features``, aggregated
+  by ``TripletConfig.scale_weighting`` (paper: mean over levels).
+- ``uncertainty`` (eq. (16)): per scale with a log-variance map, upsampled (bilinear) to full resolution, the
+  residual being that scale's photometric residual; mean over those scales.
+
+``total = sum_k weight_k * term_k``; the returned dict holds each enabled term's *unweighted* value. A term
+left out of ``ObjectiveConfig.terms`` is never computed (nor are the warps if no enabled term needs them).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from umdepth.geometry.warp import warp_image
+from umdepth.losses.consistency import consistency_loss, consistency_mask
+from umdepth.losses.photometric import PhotometricResult, SSIMStats, SSIMWindow, photometric_loss, ssim_stats
+from umdepth.losses.smoothness import smoothness_loss
+from umdepth.losses.triplet import TripletConfig, multiscale_triplet_loss
+from umdepth.losses.uncertainty import uncertainty_loss
+from umdepth.schema import ConfigError, spec
+
+__all__ = ["TERM_NAMES", "LossWeights", "ObjectiveConfig", "ObjectiveInputs", "Objective", "build_objective"]
+
+TermName = Literal["photometric", "smoothness", "consistency", "triplet", "uncertainty"]
+TERM_NAMES: tuple[str, ...] = ("photometric", "smoothness", "consistency", "triplet", "uncertainty")
+
+
+@dataclasses.dataclass(frozen=True)
+class LossWeights:
+    """Term weights of eqs. (9) and (17) (paper values)."""
+
+    photometric: float = spec(1.0, min=0.0, doc="weight of L_ph")
+    smoothness: float = spec(1e-3, min=0.0, doc="lambda_sm of eq. (9) (further / 2^s per scale)")
+    consistency: float = spec(1.0, min=0.0, doc="weight of L_consistency (1 in eq. (9))")
+    triplet: float = spec(0.1, min=0.0, doc="lambda_tri of eq. (17)")
+    uncertainty: float = spec(1.0, min=0.0, doc="lambda_u of eq. (17)")
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectiveConfig:
+    """Which terms the objective holds and how each is computed. Defaults: the UM-Depth student."""
+
+    terms: tuple[TermName, ...] = spec(TERM_NAMES, doc="enabled terms; an ablation removes names here")
+    weights: LossWeights = spec(default_factory=LossWeights, doc="term weights")
+    scales: tuple[int, ...] = spec((0, 1, 2, 3), min=0, doc="decoder scales s (resolution / 2^s); S = len(scales)")
+    alpha: float = spec(0.85, min=0.0, max=1.0, doc="SSIM weight of eq. (4)")
+    ssim_window: SSIMWindow = spec("box3", doc="box3: monodepth2's 3x3 box SSIM; gaussian11: kornia's (comparison only)")
+    photometric_mask: Literal["none", "automask", "consistency"] = spec(
+        "consistency", doc="automask: single-frame teacher; consistency: (1 - M) of eq. (9) for the student"
+    )
+    automask_noise: float = spec(1e-5, min=0.0, doc="tie-break noise of the identity error (0: deterministic)")
+    consistency_threshold: float = spec(1.0, min=0.0, doc="threshold of eq. (7)")
+    smoothness_scale_decay: bool = spec(True, doc="weight the smoothness of scale s by 1 / 2^s (ManyDepth)")
+    padding_mode: Literal["border", "zeros", "reflection"] = spec("border", doc="grid_sample padding of the warp")
+    triplet: TripletConfig = spec(default_factory=TripletConfig, doc="isolated triplet loss switches")
+
+    def validate(self) -> None:
+        if len(set(self.terms)) != len(self.terms):
+            raise ConfigError(f"terms: duplicated names in {list(self.terms)}")
+        if not self.terms:
+            raise ConfigError("terms: expected at least one term, got none")
+        if not self.scales or len(set(self.scales)) != len(self.scales):
+            raise ConfigError(f"scales: expected distinct scale indices, got {list(self.scales)}")
+
+    @classmethod
+    def teacher(cls, **overrides: object) -> ObjectiveConfig:
+        """The single-frame teacher: automasked photometric loss + smoothness (monodepth2/ManyDepth)."""
+        values: dict[str, object] = dict(terms=("photometric", "smoothness"), photometric_mask="automask")
+        values.update(overrides)
+        return cls(**values)  # type: ignore[arg-type]
+
+
+@dataclasses.dataclass
+class ObjectiveInputs:
+    """Everything the objective may read; only what the enabled terms need must be given.
+
+    Attributes:
+        target: ``(B, 3, H, W)`` target image ``I_t`` at full resolution.
+        sources: frame id -> ``(B, 3, H, W)`` source image ``I_s`` (full resolution).
+        poses: frame id -> ``(B, 4, 4)`` ``T_{t->s}`` mapping target-camera points into source ``s``.
+        K: ``(B, 4, 4)`` full-resolution intrinsics; ``inv_K`` its inverse.
+        depth: scale ``s`` -> ``(B, 1, H/2^s, W/2^s)`` predicted depth ``D_t``.
+        disp: scale -> disparity for the smoothness term (default ``1 / depth``; monodepth2 smooths the
+            sigmoid output instead).
+        colour: scale -> ``I_t`` at that scale for the smoothness term (default: area-resized ``target``).
+        teacher_depth: ``(B, 1, H, W)`` teacher depth ``D_hat`` (or scale -> depth; scale 0 gives ``M``).
+        cost_volume_depth: ``(B, 1, h, w)`` arg-min depth of the cost volume ``D_cv``.
+        augmented: ``(B,)`` bool, items with static-camera / zero-pose augmentation (``M = 1``).
+        consistency_mask: a precomputed ``M`` ``(B, 1, H, W)`` (overrides the two inputs above).
+        motion_mask: ``(B, 1, H, W)`` ``M_flow`` (1 = moving).
+        triplet_features: scale -> ``(B, C, H/2^s, W/2^s)`` decoder features for the triplet loss.
+        log_variance: scale -> ``(B, 1, h, w)`` predicted ``s = log sigma^2``.
+    """
+
+    target: Tensor
+    sources: Mapping[int, Tensor] = dataclasses.field(default_factory=dict)
+    poses: Mapping[int, Tensor] = dataclasses.field(default_factory=dict)
+    K: Tensor | None = None
+    inv_K: Tensor | None = None
+    depth: Mapping[int, Tensor] = dataclasses.field(default_factory=dict)
+    disp: Mapping[int, Tensor] | None = None
+    colour: Mapping[int, Tensor] | None = None
+    teacher_depth: Tensor | Mapping[int, Tensor] | None = None
+    cost_volume_depth: Tensor | None = None
+    augmented: Tensor | None = None
+    consistency_mask: Tensor | None = None
+    motion_mask: Tensor | None = None
+    triplet_features: Mapping[int, Tensor] | None = None
+    log_variance: Mapping[int, Tensor] | None = None
+
+
+class _Context:
+    """Per-call cache of the pieces several terms share (warps, ``M``); computed on first use only."""
+
+    def __init__(self, cfg: ObjectiveConfig, inputs: ObjectiveInputs, generator: torch.Generator | None) -> None:
+        self.cfg, self.x, self.generator = cfg, inputs, generator
+        self._full_depth: dict[int, Tensor] = {}
+        self._photometric: dict[int, PhotometricResult] = {}
+        self._mask: Tensor | None = None
+        self._target_stats: SSIMStats | None = None
+
+    def need(self, term: str, field: str) -> object:
+        value = getattr(self.x, field)
+        if value is None or (isinstance(value, Mapping) and len(value) == 0):
+            raise ValueError(f"objective: term {term!r} needs ObjectiveInputs.{field}, which is missing")
+        return value
+
+    def depth_at(self, term: str, s: int) -> Tensor:
+        depth = self.need(term, "depth")
+        assert isinstance(depth, Mapping)
+        if s not in depth:
+            raise ValueError(f"objective: term {term!r} needs ObjectiveInputs.depth[{s}] (scales {list(self.cfg.scales)})")
+        return depth[s]
+
+    def full_depth(self, term: str, s: int) -> Tensor:
+        if s not in self._full_depth:
+            d = self.depth_at(term, s)
+            size = self.x.target.shape[-2:]
+            if d.shape[-2:] != size:
+                # upsample as disparity, as monodepth2/ManyDepth do before converting to depth
+                d = 1.0 / F.interpolate(1.0 / d, size=size, mode="bilinear", align_corners=False)
+            self._full_depth[s] = d
+        return self._full_depth[s]
+
+    def teacher_depth(self, term: str, s: int) -> Tensor:
+        td = self.need(term, "teacher_depth")
+        if isinstance(td, Mapping):
+            if s not in td:
+                raise ValueError(f"objective: term {term!r} needs ObjectiveInputs.teacher_depth[{s}]")
+            return td[s]
+        assert isinstance(td, Tensor)
+        return td
+
+    def mask(self, term: str) -> Tensor:
+        if self._mask is None:
+            if self.x.consistency_mask is not None:
+                self._mask = self.x.consistency_mask
+            else:
+                d_cv = self.need(term, "cost_volume_depth")
+                assert isinstance(d_cv, Tensor)
+                self._mask = consistency_mask(
+                    d_cv, self.teacher_depth(term, 0), self.x.augmented, threshold=self.cfg.consistency_threshold
+                )
+        return self._mask
+
+    def photometric(self, term: str, s: int) -> PhotometricResult:
+        if s not in self._photometric:
+            cfg, x = self.cfg, self.x
+            sources = self.need(term, "sources")
+            poses = self.need(term, "poses")
+            K, inv_K = self.need(term, "K"), self.need(term, "inv_K")
+            assert isinstance(sources, Mapping) and isinstance(poses, Mapping)
+            ids = sorted(sources)
+            missing = [f for f in ids if f not in poses]
+            if missing:
+                raise ValueError(f"objective: term {term!r} needs ObjectiveInputs.poses for frames {missing}")
+            depth = self.full_depth(term, s)
+            warped = [warp_image(sources[f], depth, K, inv_K, poses[f], padding_mode=cfg.padding_mode)[0] for f in ids]  # type: ignore[arg-type]
+            if self._target_stats is None and cfg.ssim_window == "box3":
+                # the full-resolution target is compared at every scale and source: filter it once
+                with torch.no_grad():
+                    self._target_stats = ssim_stats(x.target.detach())
+            weight = None
+            if cfg.photometric_mask == "consistency":
+                weight = 1.0 - self.mask(term)
+            self._photometric[s] = photometric_loss(
+                warped,
+                x.target,
+                identity_sources=[sources[f] for f in ids] if cfg.photometric_mask == "automask" else None,
+                weight=weight,
+                alpha=cfg.alpha,
+                ssim_window=cfg.ssim_window,
+                noise_std=cfg.automask_noise,
+                generator=self.generator,
+                target_stats=self._target_stats,
+            )
+        return self._photometric[s]
+
+
+def _mean(values: list[Tensor]) -> Tensor:
+    return torch.stack(values).mean()
+
+
+def _photometric(ctx: _Context) -> Tensor:
+    return _mean([ctx.photometric("photometric", s).loss for s in ctx.cfg.scales])
+
+
+def _smoothness(ctx: _Context) -> Tensor:
+    x, out = ctx.x, []
+    for s in ctx.cfg.scales:
+        disp = x.disp[s] if x.disp is not None and s in x.disp else 1.0 / ctx.depth_at("smoothness", s)
+        if x.colour is not None and s in x.colour:
+            colour = x.colour[s]
+        elif disp.shape[-2:] == x.target.shape[-2:]:
+            colour = x.target
+        else:
+            colour = F.interpolate(x.target, size=disp.shape[-2:], mode="area")
+        loss = smoothness_loss(disp, colour)
+        out.append(loss / (2.0**s) if ctx.cfg.smoothness_scale_decay else loss)
+    return _mean(out)
+
+
+def _consistency(ctx: _Context) -> Tensor:
+    m = ctx.mask("consistency")
+    losses = []
+    for s in ctx.cfg.scales:
+        teacher = ctx.teacher_depth("consistency", s)
+        depth = ctx.full_depth("consistency", s)
+        if teacher.shape[-2:] != depth.shape[-2:]:
+            teacher = F.interpolate(teacher, size=depth.shape[-2:], mode="bilinear", align_corners=False)
+        losses.append(consistency_loss(depth, teacher, m))
+    return _mean(losses)
+
+
+def _triplet(ctx: _Context) -> Tensor:
+    feats = ctx.need("triplet", "triplet_features")
+    mask = ctx.need("triplet", "motion_mask")
+    assert isinstance(feats, Mapping) and isinstance(mask, Tensor)
+    t = ctx.cfg.triplet
+    return multiscale_triplet_loss(feats, mask, scale_weighting=t.scale_weighting, **t.loss_kwargs())
+
+
+def _uncertainty(ctx: _Context) -> Tensor:
+    log_var = ctx.need("uncertainty", "log_variance")
+    assert isinstance(log_var, Mapping)
+    scales = [s for s in ctx.cfg.scales if s in log_var]
+    if not scales:
+        raise ValueError(
+            f"objective: term 'uncertainty' needs ObjectiveInputs.log_variance at one of scales {list(ctx.cfg.scales)}, "
+            f"got {sorted(log_var)}"
+        )
+    losses = []
+    for s in scales:
+        residual = ctx.photometric("uncertainty", s).residual
+        lv = log_var[s]
+        if lv.shape[-2:] != residual.shape[-2:]:
+            lv = F.interpolate(lv, size=residual.shape[-2:], mode="bilinear", align_corners=False)
+        losses.append(uncertainty_loss(residual, lv))
+    return _mean(losses)
+
+
+_TERM_FUNCTIONS: dict[str, Callable[[_Context], Tensor]] = {
+    "photometric": _photometric,
+    "smoothness": _smoothness,
+    "consistency": _consistency,
+    "triplet": _triplet,
+    "uncertainty": _uncertainty,
+}
+
+
+class Objective:
+    """Callable objective holding only the enabled terms (see module docstring). Stateless between calls."""
+
+    def __init__(self, config: ObjectiveConfig) -> None:
+        config.validate()  # a config built directly (not through from_dict) is checked here
+        self.config = config
+        self.terms: tuple[tuple[str, float, Callable[[_Context], Tensor]], ...] = tuple(
+            (name, float(getattr(config.weights, name)), _TERM_FUNCTIONS[name]) for name in config.terms
+        )
+
+    def __call__(self, inputs: ObjectiveInputs, *, generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, Tensor]]:
+        """Evaluate the enabled terms.
+
+        Args:
+            inputs: network outputs and batch tensors (:class:`ObjectiveInputs`).
+            generator: random generator of the automasking noise (reproducible runs).
+
+        Returns:
+            ``(total, terms)``: ``total = sum(weight * value)`` (scalar with graph); ``terms`` maps each enabled
+            term name to its unweighted scalar value.
+        """
+        ctx = _Context(self.config, inputs, generator)
+        values: dict[str, Tensor] = {}
+        total: Tensor | None = None
+        for name, weight, fn in self.terms:
+            value = fn(ctx)
+            values[name] = value
+            # sum in at least float32 (terms computed under bf16 autocast are promoted; float64 stays)
+            contribution = value.to(torch.promote_types(value.dtype, torch.float32)) * weight
+            total = contribution if total is None else total + contribution
+        assert total is not None  # ObjectiveConfig.validate forbids an empty term list
+        return total, values
+
+
+def build_objective(config: ObjectiveConfig | None = None) -> Objective:
+    """The objective of ``config`` (default: the UM-Depth student, all five terms)."""
+    return Objective(config or ObjectiveConfig())
