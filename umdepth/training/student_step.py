@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -41,9 +41,9 @@ import torch
 from torch import Tensor
 from torch.utils.data import Dataset
 
+from umdepth.geometry.camera import pixel_grid
 from umdepth.geometry.flow import rigid_flow
 from umdepth.geometry.warp import inside_image
-from umdepth.geometry.camera import pixel_grid
 from umdepth.losses import Objective, ObjectiveConfig, ObjectiveInputs, build_objective, motion_mask
 from umdepth.models.pbu_hrnet import PBUHRNet
 from umdepth.models.pose import pose_source_from_target
@@ -61,6 +61,7 @@ __all__ = [
     "matching_flags",
     "StudentItems",
     "make_student_step",
+    "run_student_training",
 ]
 
 
@@ -304,7 +305,8 @@ def make_student_step(
         if "triplet" in terms:
             f = cfg.flow_source
             flow = _get(batch, ("flow", 0, f), "the triplet term needs the cached optical flow: wrap the dataset in StudentItems with a flow cache")
-            with torch.no_grad():
+            # fp32 even under bf16 autocast: pixel coordinates need more than bf16's 8 mantissa bits
+            with torch.no_grad(), torch.autocast(device.type, enabled=False):
                 rigid = rigid_flow(teacher_depth.detach().float(), K.float(), inv_K.float(), poses[f].detach().float())
                 h, w = rigid.shape[-2:]
                 landing = (rigid + pixel_grid(h, w, device=device, dtype=rigid.dtype)).permute(0, 2, 3, 1)
@@ -340,3 +342,82 @@ def make_student_step(
         return total, logged
 
     return step
+
+
+def run_student_training(
+    *,
+    train_set: Dataset,
+    out_dir: str | os.PathLike[str],
+    stage: str,
+    train_cfg: Any,
+    teacher_cfg: Any,
+    pose_cfg: Any,
+    student_cfg: Any,
+    objective_cfg: ObjectiveConfig | None = None,
+    step_cfg: StudentStepConfig | None = None,
+    matching: MatchingAugmentationConfig = MatchingAugmentationConfig(),
+    flow_cache: str | os.PathLike[str] | None = None,
+    teacher_weights: str | os.PathLike[str] | None = None,
+    val_set: Dataset | None = None,
+    val_cfg: Any = None,
+    params: Mapping[str, Any] | None = None,
+    intrinsics: Any = None,
+    tracker: Any = None,
+    resume: Any = "auto",
+) -> Any:
+    """One student stage end to end (``train_student``, ``train_ablation@*``, ``train_odometry``, ``train_cityscapes``).
+
+    Seeds, builds the :class:`StudentSystem`, initialises teacher + pose from ``teacher_weights``
+    (when given), wraps ``train_set`` in :class:`StudentItems` (matching flags from ``train_cfg.seed``,
+    flow from ``flow_cache``), and calls :func:`umdepth.training.train` with the step of
+    :func:`make_student_step`, the validator of :func:`umdepth.training.validation.make_depth_validator`
+    (when ``val_set`` is given) and ``params`` extended by ``"model"`` = the model description (so
+    ``umdepth predict`` can rebuild the network from ``<out_dir>/model.pt``).
+
+    Args:
+        train_set: the training items (a sequence dataset with ``is_train=True``); its
+            ``height``/``width`` are recorded as the training resolution.
+        out_dir: the stage's output folder (checkpoints/, model.pt, metrics.json).
+        stage: the stage name (checkpoint compatibility).
+        train_cfg: :class:`umdepth.training.TrainConfig`.
+        teacher_cfg, pose_cfg, student_cfg: the architecture sections.
+        objective_cfg: student objective (default UM-Depth; see :func:`student_objective_config`).
+        step_cfg, matching: :class:`StudentStepConfig`, :class:`MatchingAugmentationConfig`.
+        flow_cache: the ``prepare_flow`` folder (required when the objective has ``triplet``).
+        teacher_weights: the ``train_teacher`` stage's ``model.pt`` (None: teacher trained from its
+            own initialisation, as ManyDepth does).
+        val_set, val_cfg: validation items and :class:`umdepth.training.validation.ValidationConfig`.
+        params: the stage's params sections (plain mapping), hashed into the checkpoints.
+        intrinsics: the training camera's normalised K for inference (default KITTI's fixed K).
+        tracker, resume: passed to :func:`umdepth.training.train`.
+
+    Returns:
+        :class:`umdepth.training.TrainResult`.
+    """
+    from umdepth.schema import to_dict
+    from umdepth.training.determinism import seed_everything
+    from umdepth.training.loop import train
+    from umdepth.training.student_system import build_student_system, init_from_teacher_run, model_description
+    from umdepth.training.validation import make_depth_validator
+
+    objective_cfg = objective_cfg or ObjectiveConfig()
+    step_cfg = step_cfg or StudentStepConfig()
+    if "triplet" in objective_cfg.terms and flow_cache is None:
+        raise ConfigError("flow_cache: the objective has the triplet term, which reads the cached optical flow: give the prepare_flow folder")
+    seed_everything(derive_seed(train_cfg.seed, "init"))  # the weight init is part of the seeded run
+    system = build_student_system(teacher_cfg, pose_cfg, student_cfg)
+    if teacher_weights is not None:
+        init_from_teacher_run(system, teacher_weights)
+    cache = None if "triplet" not in objective_cfg.terms else flow_cache
+    items = StudentItems(train_set, cache, seed=train_cfg.seed, matching=matching)
+    description = model_description(
+        "student", teacher=teacher_cfg, pose=pose_cfg, student=student_cfg,
+        height=int(getattr(train_set, "height")), width=int(getattr(train_set, "width")),
+        intrinsics=intrinsics, lookup_offset=step_cfg.lookup_id,
+    )  # fmt: skip
+    run_params = dict(params) if params is not None else {"train": to_dict(train_cfg)}
+    run_params.update(model=description, objective=to_dict(objective_cfg), student_step=to_dict(step_cfg), matching=to_dict(matching),
+                      teacher_weights=None if teacher_weights is None else os.fspath(teacher_weights))  # fmt: skip
+    validate = make_depth_validator(val_set, val_cfg) if val_set is not None else None
+    step = make_student_step(system, objective_cfg, step_cfg=step_cfg)
+    return train(system, step, items, train_cfg, out_dir, stage=stage, params=run_params, tracker=tracker, validate=validate, resume=resume)

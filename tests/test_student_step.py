@@ -1,0 +1,273 @@
+"""The full UM-Depth student step on a tiny synthetic world: loss goes down, every term is logged and
+finite, an ablation never computes its removed term, the freeze stops teacher/pose (and the depth
+range) while the student trains, the flow comes from the cache, teacher init from the teacher run,
+training-time validation = the evaluation protocol, and the Cityscapes wiring (lookup = frame - 2)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from torch.utils.data import default_collate
+
+import umdepth.losses.objective as objective_module
+import umdepth.training.student_step as student_step
+from umdepth.data.cityscapes import CityscapesDataset
+from umdepth.data.kitti_raw import KittiRawDataset
+from umdepth.data.splits import read_split
+from umdepth.data.synthetic.config import SyntheticCityscapesConfig, SyntheticKittiRawConfig
+from umdepth.data.synthetic.scene_config import SceneConfig
+from umdepth.data.synthetic.write_cityscapes import write_cityscapes
+from umdepth.data.synthetic.write_kitti_raw import write_kitti_raw
+from umdepth.evaluation import depth_eval_config, evaluate_depth
+from umdepth.inference.predict import DepthPredictor
+from umdepth.models.build import TABLE_IV_STUDENT_OVERRIDES, CostVolumeConfig, PoseConfig, StudentConfig, TeacherConfig, build_pose, build_teacher, with_overrides
+from umdepth.models.encoders import EncoderConfig
+from umdepth.models.flow import FlowProvider
+from umdepth.models.pbu_hrnet import PBUHRNetConfig
+from umdepth.schema import ConfigError
+from umdepth.training import TrainConfig, seed_everything, train
+from umdepth.training.checkpoint import CheckpointError, save_weights
+from umdepth.training.flow_cache import FlowCache, compute_flow_cache
+from umdepth.training.loop import StepContext, StepEnd
+from umdepth.training.student_step import (
+    ABLATION_TERMS,
+    MatchingAugmentationConfig,
+    StudentItems,
+    StudentStepConfig,
+    make_student_step,
+    run_student_training,
+    student_objective_config,
+)
+from umdepth.training.student_system import build_student_system, init_from_teacher_run
+from umdepth.training.teacher_step import TeacherSystem
+from umdepth.training.validation import ValidationConfig, make_depth_validator, student_disparity
+
+H, W = 64, 64  # the smallest size whose stride-32 level (2 x 2) the reflection padding accepts
+RAW = SyntheticKittiRawConfig(dates=("2011_09_26",), drives_per_date=2, frames_per_drive=5, width=128, height=64, test_drives=1,
+                              val_fraction=0.0, stereo=False, lidar="none", truth="test", truth_flow=False)  # fmt: skip
+CITY = SyntheticCityscapesConfig(train_cities=("aachen",), val_cities=("frankfurt",), test_cities=("berlin",), sequences_per_city=1,
+                                 frames_per_sequence=5, annotated_frame=2, width=128, height=64)  # fmt: skip
+NO_MATCHING = MatchingAugmentationConfig(static_camera_prob=0.0, zero_cost_volume_prob=0.0)
+
+
+@pytest.fixture(autouse=True)
+def _restore_torch_settings():
+    """train() sets threads and deterministic algorithms process-wide: put them back for other tests."""
+    threads, det, warn = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled()
+    yield
+    torch.set_num_threads(threads)
+    torch.use_deterministic_algorithms(det, warn_only=warn)
+
+
+def tiny_configs(decoder: str = "pbu_hrnet") -> tuple[TeacherConfig, PoseConfig, StudentConfig]:
+    teacher = TeacherConfig(encoder=EncoderConfig(name="resnet18", width=0.0625), decoder_channels=(4, 4, 8, 8, 16))
+    pose = PoseConfig(encoder=EncoderConfig(name="resnet18", width=0.0625, num_input_images=2), hidden_channels=8)
+    student = StudentConfig(
+        encoder=EncoderConfig(name="groupmamba", stem_channels=8, dims=(16, 16, 16, 16), depths=(1, 1, 1, 1)),
+        pbu=PBUHRNetConfig(channels=(4, 4, 8, 8, 8, 8), n_bins=8, bin_width_hidden=8, bin_logit_hidden=8, prompt_size=(2, 4), refine_hidden=4),
+        plain_channels=(4, 4, 8, 8, 16),
+        cost_volume=CostVolumeConfig(num_depth_bins=8),
+    )
+    if decoder == "plain":
+        student = with_overrides(student, {**TABLE_IV_STUDENT_OVERRIDES["manydepth_baseline"], "encoder.width": 0.0625})
+    return teacher, pose, student
+
+
+def tiny_system(decoder: str = "pbu_hrnet"):
+    seed_everything(0)
+    return build_student_system(*tiny_configs(decoder))
+
+
+class CountingDIS(FlowProvider):
+    """DIS-like stand-in that counts its calls (and returns a smooth, image-dependent flow)."""
+
+    name = "counting"
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def compute(self, img_t, img_ref, frames):
+        self.calls += 1
+        h, w = img_t.shape[:2]
+        shift = float(np.mean(img_t.astype(np.float32) - img_ref.astype(np.float32))) / 8.0
+        return np.stack([np.full((h, w), 1.0 + shift), np.linspace(-1.0, 1.0, w)[None].repeat(h, 0)], axis=-1)
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    base = tmp_path_factory.mktemp("student_world")
+    write_kitti_raw(base / "kitti", base / "splits", RAW, SceneConfig(), seed=3, workers=0, progress=False)
+    provider = CountingDIS()
+    train_lines = read_split(base / "splits" / "train_files.txt")
+    flow_ds = KittiRawDataset(base / "kitti", train_lines, H, W, frame_ids=(0, -1, 1), load_truth=False)
+    compute_flow_cache(flow_ds, provider, base / "flow", progress=False)
+    return base, provider, train_lines
+
+
+def train_items(world, *, is_train: bool, matching: MatchingAugmentationConfig = MatchingAugmentationConfig(), lines=None) -> StudentItems:
+    base, _, train_lines = world
+    ds = KittiRawDataset(base / "kitti", lines or train_lines, H, W, frame_ids=(0, -1, 1), is_train=is_train, seed=0, load_truth=False)
+    return StudentItems(ds, FlowCache(base / "flow", height=H, width=W), seed=0, matching=matching)
+
+
+def run_cfg(**kw) -> TrainConfig:
+    values = dict(epochs=1, batch_size=2, lr=1e-3, threads=1, device="cpu", progress=False, log_every=1, checkpoint_every=1000)
+    values.update(kw)
+    return TrainConfig(**values)
+
+
+def test_fixed_batch_loss_goes_down_and_every_term_is_logged(world, tmp_path):
+    system = tiny_system()
+    items = train_items(world, is_train=False, matching=NO_MATCHING, lines=world[2][:2])  # one fixed batch of 2
+    ends: list[StepEnd] = []
+    train(system, make_student_step(system), items, run_cfg(steps_per_epoch=12, freeze_at=None), tmp_path, stage="train_student", callbacks=[ends.append])
+    expected = set(ABLATION_TERMS["um_depth"]) | {"teacher/photometric", "teacher/smoothness"}
+    assert all(set(e.terms) == expected for e in ends)
+    assert all(np.isfinite(v) for e in ends for v in e.terms.values())
+    assert ends[-1].loss < 0.8 * ends[0].loss
+    assert ends[-1].terms["consistency"] < ends[0].terms["consistency"]
+    assert ends[-1].terms["teacher/photometric"] < ends[0].terms["teacher/photometric"]
+
+
+def test_freeze_stops_teacher_pose_and_range_and_flow_is_read_from_the_cache(world, tmp_path):
+    system = tiny_system()
+    items = train_items(world, is_train=True)
+    calls_before = world[1].calls
+    snapshot: dict[str, dict[str, torch.Tensor]] = {}
+    ends: list[StepEnd] = []
+
+    def at_freeze(end: StepEnd) -> None:
+        ends.append(end)
+        if end.step == 4:  # 4 steps done; freeze_at 0.5 of 8 freezes from the 5th step on
+            snapshot.update({n: {k: v.clone() for k, v in getattr(system, n).state_dict().items()} for n in ("teacher", "pose", "student")})
+            snapshot["range"] = {"min": system.student.depth_range.min_depth.clone(), "max": system.student.depth_range.max_depth.clone()}
+
+    train(system, make_student_step(system), items, run_cfg(steps_per_epoch=8, freeze_at=0.5), tmp_path, stage="train_student", callbacks=[at_freeze])
+    for name in ("teacher", "pose"):
+        now = getattr(system, name).state_dict()
+        assert all(torch.equal(now[k], v) for k, v in snapshot[name].items()), name  # weights and BN statistics
+    assert any(not torch.equal(system.student.state_dict()[k], v) for k, v in snapshot["student"].items())
+    assert system.teacher_frozen and not system.teacher.training and not system.pose.training and system.student.training
+    assert torch.equal(system.student.depth_range.min_depth, snapshot["range"]["min"])
+    assert torch.equal(system.student.depth_range.max_depth, snapshot["range"]["max"])
+    assert all("teacher/photometric" in e.terms for e in ends[:4]) and all("teacher/photometric" not in e.terms for e in ends[4:])
+    # the flow was read from the cache for every item, never recomputed
+    assert items.cache.reads == 8 * 2 and world[1].calls == calls_before
+
+
+def _one_batch(items: StudentItems, n: int = 2) -> dict:
+    return default_collate([items[i] for i in range(n)])
+
+
+def test_ablation_without_triplet_never_computes_it_or_the_motion_mask(world, monkeypatch):
+    system = tiny_system()
+    calls = {"triplet": 0, "motion": 0}
+    real_triplet, real_motion = objective_module.multiscale_triplet_loss, student_step.motion_mask
+
+    def counting_triplet(*a, **k):
+        calls["triplet"] += 1
+        return real_triplet(*a, **k)
+
+    def counting_motion(*a, **k):
+        calls["motion"] += 1
+        return real_motion(*a, **k)
+
+    monkeypatch.setattr(objective_module, "multiscale_triplet_loss", counting_triplet)
+    monkeypatch.setattr(student_step, "motion_mask", counting_motion)
+    ctx = StepContext(0, 0, 10, False, torch.device("cpu"))
+    base, _, lines = world
+    no_flow = StudentItems(KittiRawDataset(base / "kitti", lines, H, W, load_truth=False), None, matching=NO_MATCHING)
+    total, terms = make_student_step(system, student_objective_config("wo_optical_flow"))(_one_batch(no_flow), ctx)
+    assert set(terms) == set(ABLATION_TERMS["wo_optical_flow"]) | {"teacher/photometric", "teacher/smoothness"}
+    assert calls == {"triplet": 0, "motion": 0} and torch.isfinite(total)
+    with pytest.raises(KeyError, match="cached optical flow"):  # the full objective needs the flow keys
+        make_student_step(system)(_one_batch(no_flow), ctx)
+    make_student_step(system)(_one_batch(train_items(world, is_train=False)), ctx)
+    assert calls == {"triplet": 1, "motion": 1}  # the counters do see the full objective's calls
+
+
+def test_manydepth_baseline_step_and_model_objective_mismatch(world):
+    system = tiny_system("plain")
+    ctx = StepContext(0, 0, 10, True, torch.device("cpu"))  # after the freeze: no teacher terms
+    total, terms = make_student_step(system, student_objective_config("manydepth_baseline"))(_one_batch(train_items(world, is_train=False)), ctx)
+    assert set(terms) == {"photometric", "smoothness", "consistency"} and torch.isfinite(total) and total.requires_grad
+    with pytest.raises(ConfigError, match="uncertainty head"):
+        make_student_step(system, student_objective_config("um_depth"))
+    with pytest.raises(ConfigError, match="ablation"):
+        student_objective_config("wo_everything")
+    with pytest.raises(ConfigError, match="flow_source"):
+        make_student_step(system, student_objective_config("manydepth_baseline"), step_cfg=StudentStepConfig(source_ids=(1,)))
+
+
+def test_matching_flags_are_a_function_of_the_item_seed_with_paper_rates():
+    cfg = MatchingAugmentationConfig()
+    draws = [student_step.matching_flags(7, e, i, cfg) for e in range(4) for i in range(1000)]
+    assert draws == [student_step.matching_flags(7, e, i, cfg) for e in range(4) for i in range(1000)]
+    static = np.mean([s for s, _ in draws])
+    zero = np.mean([z for _, z in draws])
+    assert abs(static - 0.25) < 0.03 and abs(zero - 0.25) < 0.03 and not any(s and z for s, z in draws)
+    assert draws[:1000] != draws[1000:2000]  # another epoch, other flags
+    with pytest.raises(ConfigError, match="sum to <= 1"):
+        MatchingAugmentationConfig(0.6, 0.6).validate()
+
+
+def test_teacher_and_pose_initialise_from_the_teacher_run(tmp_path):
+    t_cfg, p_cfg, _ = tiny_configs()
+    seed_everything(1)
+    teacher_run = TeacherSystem(build_teacher(t_cfg), build_pose(p_cfg))
+    save_weights(tmp_path / "model.pt", teacher_run.state_dict(), {"stage": "train_teacher"})
+    system = tiny_system()
+    meta = init_from_teacher_run(system, tmp_path / "model.pt")
+    assert meta["stage"] == "train_teacher"
+    assert all(torch.equal(a, b) for a, b in zip(system.teacher.state_dict().values(), teacher_run.depth.state_dict().values()))
+    assert all(torch.equal(a, b) for a, b in zip(system.pose.state_dict().values(), teacher_run.pose.state_dict().values()))
+    with pytest.raises(FileNotFoundError, match="train_teacher"):
+        init_from_teacher_run(system, tmp_path / "missing.pt")
+    wider = TeacherSystem(build_teacher(dataclasses.replace(t_cfg, decoder_channels=(8, 8, 8, 8, 16))), build_pose(p_cfg))
+    save_weights(tmp_path / "wider.pt", wider.state_dict(), {})
+    with pytest.raises(CheckpointError, match="teacher weights do not fit"):
+        init_from_teacher_run(system, tmp_path / "wider.pt")
+
+
+def test_validation_is_the_evaluation_protocol(world):
+    base, _, _ = world
+    system = tiny_system().eval()
+    val = KittiRawDataset(base / "kitti", read_split(base / "splits" / "test_files.txt"), H, W, frame_ids=(0, -1), load_truth=True)
+    cfg = ValidationConfig(protocol="dense", gt_key="truth_depth", batch_size=2)
+    metrics = make_depth_validator(val, cfg)(system, 0)
+    with torch.no_grad():
+        batch = default_collate([{k: v for k, v in val[i].items() if k != "name"} for i in range(len(val))])
+        disp = student_disparity(system, batch).numpy()[:, 0]
+    expected = evaluate_depth([val[i]["truth_depth"][0].numpy() for i in range(len(val))], disp, depth_eval_config("dense"))
+    assert metrics["n_images"] == len(val) and np.isfinite(metrics["abs_rel"])
+    for k, v in expected.metrics.items():
+        assert metrics[k] == pytest.approx(v, rel=1e-6)
+    with pytest.raises(KeyError, match="no GT key 'depth_gt'"):
+        make_depth_validator(val, ValidationConfig(protocol="dense"))(system, 0)
+
+
+def test_cityscapes_wiring_lookup_is_frame_minus_two(tmp_path):
+    write_cityscapes(tmp_path / "cs", tmp_path / "cs_splits", CITY, SceneConfig(), seed=3, workers=0, progress=False)
+    ds = CityscapesDataset(tmp_path / "cs", "train", H, W, frame_ids=(0, -1, 1), frame_stride=2, is_train=True, seed=0)
+    assert ds.frame_path(0, -1).name.split("_")[2] == f"{int(ds.frame_path(0, 0).name.split('_')[2]) - 2:06d}"
+    provider = CountingDIS()
+    compute_flow_cache(CityscapesDataset(tmp_path / "cs", "train", H, W, frame_ids=(0, -1, 1), frame_stride=2), provider, tmp_path / "flow", progress=False)
+    assert provider.calls == len(ds)
+    teacher, pose, student = tiny_configs()
+    val = CityscapesDataset(tmp_path / "cs", "test", H, W, frame_ids=(0, -1), split_lines=tmp_path / "cs_splits" / "test_files.txt")
+    result = run_student_training(
+        train_set=ds, out_dir=tmp_path / "run", stage="train_cityscapes", train_cfg=run_cfg(steps_per_epoch=2, batch_size=1, freeze_at=None),
+        teacher_cfg=teacher, pose_cfg=pose, student_cfg=student, flow_cache=tmp_path / "flow",
+        val_set=val, val_cfg=ValidationConfig(protocol="cityscapes", batch_size=2),
+    )  # fmt: skip
+    assert result.steps == 2 and np.isfinite(result.train_terms["loss/triplet"]) and np.isfinite(result.val_metrics["abs_rel"])
+    assert result.val_metrics["n_images"] == len(val)
+    # the stage's model.pt carries its model description: `umdepth predict` rebuilds the student from it
+    predictor = DepthPredictor.from_checkpoint(result.weights)
+    frame = (val[0][("color", 0, 0)].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+    assert predictor.network == "student" and predictor(frame, frame).depth.shape == frame.shape[:2]
+    with pytest.raises(ConfigError, match="flow_cache"):
+        run_student_training(train_set=ds, out_dir=tmp_path / "x", stage="s", train_cfg=run_cfg(), teacher_cfg=teacher, pose_cfg=pose, student_cfg=student)

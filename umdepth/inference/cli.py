@@ -1,0 +1,69 @@
+"""``umdepth predict``: depth maps of an image folder or a video with a trained checkpoint.
+
+Registered by the top-level CLI (``umdepth/cli.py`` imports this module and calls
+:func:`register`). User errors (missing checkpoint, empty folder, unreadable video, a checkpoint
+without a model description) print one line and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Sequence
+
+__all__ = ["register", "main"]
+
+
+def _run(args: argparse.Namespace) -> int:
+    from umdepth.inference.predict import OUTPUT_FORMATS, PredictError, run_predict
+    from umdepth.schema import ConfigError
+    from umdepth.training.checkpoint import CheckpointError
+
+    formats = OUTPUT_FORMATS if args.format is None else tuple(args.format)
+    try:
+        summary = run_predict(
+            args.input, args.out, args.checkpoint, network=args.network, formats=formats, preview=args.preview,
+            device=args.device, height=args.height, width=args.width, depth_scale=args.scale, progress=not args.quiet,
+        )
+    except (PredictError, CheckpointError, ConfigError, FileNotFoundError) as exc:
+        print(f"umdepth predict: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{summary.frames} frame(s) with the {summary.network} network -> {summary.out_dir} ({len(summary.files)} files)")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``predict`` subcommand (sets ``args.func``)."""
+    p = subparsers.add_parser(
+        "predict",
+        help="depth of an image folder or a video with a trained checkpoint",
+        description="Writes <name>_depth.png (uint16, depth * 256, KITTI convention), <name>_depth.npz (depth, disparity"
+        "[, log_variance]) and <name>_preview.png (magma on disparity) per frame. Depth is in the network's own units "
+        "(monocular self-supervision is scale-free) times --scale.",
+    )
+    p.add_argument("input", help="a folder of images (sorted by name = frame order) or a video file")
+    p.add_argument("--checkpoint", required=True, help="model.pt of a training stage (or a step_*.pt checkpoint)")
+    p.add_argument("--out", required=True, help="output folder (created)")
+    p.add_argument("--network", choices=("auto", "teacher", "student"), default="auto",
+                   help="auto: as trained; student: multi-frame (uses the previous frame); teacher: single frame")
+    p.add_argument("--format", choices=("png16", "npz"), nargs="+", default=None, help="depth outputs (default: both)")
+    p.add_argument("--preview", action=argparse.BooleanOptionalAction, default=True, help="also write a colour preview (default: on)")
+    p.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    p.add_argument("--height", type=int, default=None, help="network input height (default: the training height)")
+    p.add_argument("--width", type=int, default=None, help="network input width (default: the training width)")
+    p.add_argument("--scale", type=float, default=1.0, help="factor on the predicted depth (e.g. a median-scaling ratio)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Stand-alone entry: ``python -m umdepth.inference.cli predict ...``."""
+    parser = argparse.ArgumentParser(prog="umdepth")
+    sub = parser.add_subparsers(dest="command", required=True)
+    register(sub)
+    args = parser.parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
