@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from umdepth.data.images import read_png_uint16, read_rgb, resize_image, write_image
-from umdepth.inference.cli import main as cli_main
+from umdepth.cli import main as cli_main
 from umdepth.inference.cli import register
 from umdepth.inference.predict import (
     DepthPredictor,

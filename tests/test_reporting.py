@@ -449,7 +449,7 @@ def test_dataset_disagreement_is_warned_and_the_artifact_shown(tmp_path):
 # ---- CLI ---------------------------------------------------------------------------------------
 
 def test_cli_build_strict_published_and_check(tree, tmp_path, capsys):
-    from umdepth.reporting.cli import main
+    from umdepth.cli import main
 
     root, _, _ = tree
     args = ["report", "build", "--artifacts", str(root / "artifacts"), "--out", str(tmp_path / "out"), "--params", str(tmp_path / "absent.yaml")]

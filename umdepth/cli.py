@@ -40,16 +40,51 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    from umdepth.data.depth_gt import DepthGTError
-    from umdepth.data.prepare import PrepareError
-    from umdepth.schema import ConfigError
+# Errors a user causes and can fix (bad params, missing or malformed files, an unreachable tracking
+# server, a stopped training run): (module, class) pairs, imported only when a command fails.
+_USER_ERRORS = (
+    ("umdepth.schema", "ConfigError"),
+    ("umdepth.data.depth_gt", "DepthGTError"),
+    ("umdepth.data.prepare", "PrepareError"),
+    ("umdepth.data.kitti_poses", "PoseFileError"),
+    ("umdepth.data.images", "ImageError"),
+    ("umdepth.data.kitti_calib", "CalibError"),
+    ("umdepth.data.velodyne", "VelodyneError"),
+    ("umdepth.data.splits", "SplitError"),
+    ("umdepth.data.oxts", "OxtsError"),
+    ("umdepth.data.kitti_odometry", "OdometryError"),
+    ("umdepth.data.cityscapes", "CityscapesError"),
+    ("umdepth.data.synthetic.truth", "TruthError"),
+    ("umdepth.data.synthetic.write_kitti_raw", "LayoutError"),
+    ("umdepth.evaluation.depth_protocol", "EvaluationInputError"),
+    ("umdepth.models.weights", "WeightsError"),
+    ("umdepth.tracking", "TrackingError"),
+    ("umdepth.training.checkpoint", "CheckpointError"),
+    ("umdepth.training.flow_cache", "FlowCacheError"),
+    ("umdepth.training.loop", "NonFiniteLossError"),
+    ("umdepth.inference.predict", "PredictError"),
+)
 
+
+def _is_user_error(exc: BaseException) -> bool:
+    if isinstance(exc, (UserError, FileNotFoundError)):
+        return True
+    for module_name, class_name in _USER_ERRORS:
+        module = sys.modules.get(module_name)  # an error class can only be raised if its module is loaded
+        cls = getattr(module, class_name, None) if module else None
+        if cls is not None and isinstance(exc, cls):
+            return True
+    return False
+
+
+def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ConfigError, UserError, DepthGTError, PrepareError, FileNotFoundError) as exc:
+    except Exception as exc:
+        if not _is_user_error(exc):
+            raise
         print(f"umdepth {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -219,16 +219,3 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     dp.add_argument("--json", action="store_true", help="print the metrics as one JSON line")
     dp.add_argument("--out", help="write the metrics JSON here (atomic)")
     dp.set_defaults(func=_guard(run_depth))
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Stand-alone entry: ``python -m umdepth.evaluation.cli evaluate ...``."""
-    parser = argparse.ArgumentParser(prog="umdepth")
-    sub = parser.add_subparsers(dest="command", required=True)
-    register(sub)
-    args = parser.parse_args(argv)
-    return int(args.func(args) or 0)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -121,22 +121,3 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     c = sub.add_parser("check-paper", help="compare the published YAML with the paper's LaTeX source")
     c.add_argument("--tex", default="../shared/paper/um-depth.tex", help="the paper's source (default: ../shared/paper/um-depth.tex)")
     c.set_defaults(func=_check_paper)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Stand-alone entry: ``python -m umdepth.reporting.cli report ...``."""
-    from umdepth.schema import ConfigError
-
-    parser = argparse.ArgumentParser(prog="umdepth")
-    sub = parser.add_subparsers(dest="command", required=True)
-    register(sub)
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except (ConfigError, FileNotFoundError) as exc:
-        print(f"umdepth report {args.report_command}: error: {exc}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
