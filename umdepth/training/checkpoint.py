@@ -10,16 +10,19 @@ dict that ``torch.load(weights_only=True)`` reads (tensors, numbers, strings, li
 ``total_steps``    length of the run
 ``model``          ``model.state_dict()``
 ``optimizer``      ``optimizer.state_dict()``; ``scheduler``: ``scheduler.state_dict()``
-``rng``            :func:`umdepth.training.determinism.capture_rng`
-``data_order``     seed, items, samples per epoch, next sample position (the sampler state)
+``rng``            :func:`umdepth.training.determinism.capture_rng` (of process 0 under torchrun)
+``rng_ranks``      under torchrun only: the ``capture_rng`` of every process, by rank
+``data_order``     seed, items, samples per epoch, next sample position (the sampler state,
+                   counted in the global stream of all processes), ``world_size``
 ``config``         the params mapping of the run; ``params_hash``: its hash
 ``git_commit``     :func:`umdepth.tracking.git_commit` at the start of the run
 ``extra``          anything else the loop keeps (last loss terms, ...)
 ``digest``         SHA-256 over everything above (tensors by their bytes)
 =================  =========================================================================
 
-Atomic writes (:func:`umdepth.atomic.torch_save`) mean our own writes are never half-written, even
-under ``kill -9``. The digest catches what atomicity cannot: a file truncated or damaged by a
+Under torchrun only process 0 writes (:mod:`umdepth.training.distributed`); every process reads
+the file process 0 picked. Atomic writes (:func:`umdepth.atomic.torch_save`) mean our own writes
+are never half-written, even under ``kill -9``. The digest catches what atomicity cannot: a file truncated or damaged by a
 user's copy, which ``torch.load`` may read without an error (a flipped byte inside a tensor loads
 silently). :func:`find_latest` skips such files with a warning.
 """

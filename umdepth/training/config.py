@@ -23,12 +23,16 @@ class TrainConfig:
     Length: ``total_steps = epochs * steps_per_epoch``, capped by ``max_steps``; with
     ``steps_per_epoch: null`` an epoch is one pass over the training set (``len // batch_size``,
     the last partial batch dropped, as monodepth2 does).
+
+    Under ``torchrun`` (:mod:`umdepth.training.distributed`) ``batch_size`` is per process: a step
+    consumes ``batch_size x WORLD_SIZE`` items (the global batch) and an epoch is
+    ``len // (batch_size x WORLD_SIZE)`` steps; the lr is not rescaled.
     """
 
     epochs: int = spec(2, min=1, max=10_000, doc="passes over the schedule (paper: 20 KITTI, 5 Cityscapes)")
-    steps_per_epoch: int | None = spec(None, min=1, doc="optimiser steps per epoch; null = len(train set) // batch_size")
+    steps_per_epoch: int | None = spec(None, min=1, doc="optimiser steps per epoch; null = len(train set) // global batch (batch_size x processes)")
     max_steps: int | None = spec(None, min=1, doc="cap on the total steps (smoke runs); the schedule fractions scale with the capped length")
-    batch_size: int = spec(4, min=1, max=4096, doc="images per step (paper: 12)")
+    batch_size: int = spec(4, min=1, max=4096, doc="images per step PER PROCESS (paper: 12); under torchrun the global batch is batch_size x WORLD_SIZE")
     lr: float = spec(1e-4, min=0.0, min_exclusive=True, max=1.0, doc="Adam learning rate (paper: 1e-4)")
     betas: tuple[float, float] = spec((0.9, 0.999), min=0.0, max=1.0, doc="Adam betas")
     weight_decay: float = spec(0.0, min=0.0, max=1.0, doc="Adam L2 weight decay (ManyDepth: 0)")
@@ -49,6 +53,9 @@ class TrainConfig:
     log_every: int = spec(10, min=1, doc="steps between metric logs (loss/<term>, lr, images_per_s)")
     val_every: int | None = spec(None, min=1, doc="steps between validations; null = only at the end")
     progress: bool = spec(True, doc="tqdm bar on a terminal (never under CI); plain lines every log_every otherwise")
+    sync_batchnorm: bool = spec(False, doc="under torchrun with >1 process: BatchNorm statistics over the global batch (SyncBatchNorm, CUDA only); false = per process, as monodepth2/ManyDepth")
+    find_unused_parameters: bool = spec(False, doc="under torchrun: let DDP skip trainable parameters unused in a step (needed e.g. with student_step.teacher_loss: false); the teacher freeze needs no such switch")
+    dist_timeout_s: float = spec(1800.0, min=10.0, max=86_400.0, doc="under torchrun: how long a process waits for the others (process 0 validates and writes checkpoints meanwhile)")
 
     def validate(self) -> None:
         """Cross-field checks (called by :func:`umdepth.schema.from_dict` and by the loop)."""

@@ -26,10 +26,19 @@ Model contract (all optional, duck-typed):
   it) BEFORE the loop takes the frozen groups out of the update; e.g. to put the teacher in eval
   mode or stop an EMA. It must be idempotent. Per-module train/eval modes are preserved across
   validation, so a teacher put in eval mode stays so.
+
+Under ``torchrun`` (``WORLD_SIZE > 1``, :mod:`umdepth.training.distributed`) the same loop runs in
+every process: the step function runs inside DistributedDataParallel (gradients averaged; the
+wrapper is rebuilt at the freeze so the frozen groups are left out), each process takes its slice
+of every global step of the one data stream (``cfg.batch_size`` is per process), the logged loss
+terms are means over the processes, and process 0 alone validates, logs, shows progress and
+writes checkpoints, ``model.pt`` and ``metrics.json``. Every process resumes from the checkpoint
+process 0 picked (each process's RNG state is in it). Callbacks run in every process.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import warnings
@@ -46,6 +55,7 @@ from umdepth.atomic import write_json
 from umdepth.schema import to_dict
 from umdepth.tracking import git_commit, params_hash
 from umdepth.training import checkpoint as ckpt
+from umdepth.training import distributed
 from umdepth.training.config import TrainConfig
 from umdepth.training.data_order import make_train_loader
 from umdepth.training.determinism import capture_rng, configure, derive_seed, restore_rng, rng_fork, seed_everything
@@ -171,21 +181,28 @@ def to_device(batch: Any, device: torch.device, *, channels_last: bool = False, 
 
 
 def _finite_values(total: torch.Tensor, terms: Mapping[str, torch.Tensor | float], *, step: int, epoch: int,
-                   stage: str, last_checkpoint: Path | None) -> tuple[float, dict[str, float]]:
-    """All loss values as floats (one device sync); raise on a NaN/inf term."""
+                   stage: str, last_checkpoint: Path | None, processes: int = 1) -> tuple[float, dict[str, float]]:
+    """All loss values as floats (one device sync); raise on a NaN/inf term.
+
+    With ``processes > 1`` the values are means over the processes (one all-reduce), so every
+    process logs the same numbers and stops at the same step when any of them sees a NaN.
+    """
     if not isinstance(total, torch.Tensor) or total.dim() != 0:
         raise TypeError(f"step_fn: expected a scalar loss tensor as the first return value, got {type(total).__name__} {getattr(total, 'shape', '')}")
     if "total" in terms:
         raise ValueError("step_fn: the term name 'total' is reserved (the loop logs the total as loss/total)")
     names = list(terms)
     stacked = torch.stack([total.detach().float().reshape(())] + [torch.as_tensor(terms[n]).detach().float().reshape(()).to(total.device) for n in names])
+    if processes > 1:
+        stacked = distributed.all_reduce_mean(stacked)
     values = stacked.tolist()
     bad = [n for n, v in zip(["total", *names], values) if not math.isfinite(v)]
     if bad:
         shown = ", ".join(f"{n}={v}" for n, v in zip(["total", *names], values))
         where = f"the last good checkpoint is {last_checkpoint}" if last_checkpoint else "no checkpoint was written yet"
+        over = f" (means over {processes} processes)" if processes > 1 else ""
         raise NonFiniteLossError(
-            f"stage {stage}: non-finite loss at step {step} (epoch {epoch}) in term(s) {', '.join(bad)} ({shown}); "
+            f"stage {stage}: non-finite loss at step {step} (epoch {epoch}) in term(s) {', '.join(bad)} ({shown}){over}; "
             f"the run stopped before applying it, {where}",
             step=step,
             terms=bad,
@@ -228,6 +245,29 @@ def _resume_point(ckpt_dir: Path, resume: bool | Literal["auto"], *, phash: str,
     return latest
 
 
+def _run_length(cfg: TrainConfig, items: int, world: distributed.World) -> tuple[int, int]:
+    """:func:`run_length` with the global batch (per-process batch x processes)."""
+    if not world.distributed:
+        return run_length(cfg, items)
+    try:
+        return run_length(dataclasses.replace(cfg, batch_size=cfg.batch_size * world.world_size), items)
+    except ValueError as exc:
+        raise ValueError(f"{exc} (under torchrun this is the global batch: train.batch_size {cfg.batch_size} per process "
+                         f"x {world.world_size} processes)") from None
+
+
+def _ddp_step(wrapped: nn.Module, batch: Any, ctx: StepContext, stage: str) -> Any:
+    try:
+        return wrapped(batch, ctx)
+    except RuntimeError as exc:
+        if "find_unused_parameters" not in str(exc):
+            raise
+        raise RuntimeError(
+            f"stage {stage}, step {ctx.step + 1}: a trainable parameter took no part in the previous step, so DDP "
+            "cannot finish its gradient reduction; set train.find_unused_parameters: true (DDP's message follows)\n"
+            f"{exc}") from exc
+
+
 def train(
     model: nn.Module,
     step_fn: StepFn,
@@ -268,7 +308,8 @@ def train(
             ``out_dir/checkpoints`` if there is one; ``True``: the same but a missing checkpoint
             is an error; ``False``: delete existing checkpoints and start over.
         force: resume even from a checkpoint of another params hash or stage (warns).
-        callbacks: called with a :class:`StepEnd` after every step.
+        callbacks: called with a :class:`StepEnd` after every step (in every process under
+            torchrun: check :func:`umdepth.training.distributed.is_main` before writing files).
         collate_fn: batch collation (default: torch's ``default_collate``).
 
     Returns:
@@ -282,14 +323,17 @@ def train(
         FileNotFoundError: ``resume=True`` and no checkpoint exists.
     """
     cfg.validate()
-    tracker = tracker if tracker is not None else _NullTracker()
+    device = resolve_device(cfg.device)
+    world = distributed.init(device, timeout_s=cfg.dist_timeout_s)  # a no-op outside torchrun
+    device = distributed.local_device(device)
+    tracker = tracker if tracker is not None and world.is_main else _NullTracker()
     out = Path(out_dir)
     ckpt_dir = out / CHECKPOINT_DIR
-    device = resolve_device(cfg.device)
     settings = configure(threads=cfg.threads, deterministic=cfg.deterministic, device=device)
     for line in settings.advice:
         log.info("determinism: %s", line)
-    ckpt.remove_stale_temporaries(ckpt_dir)
+    if world.is_main:
+        ckpt.remove_stale_temporaries(ckpt_dir)
 
     run_params = dict(params) if params is not None else to_dict(cfg)
     try:  # fail now, not at the first checkpoint, if the params cannot be stored in one
@@ -297,23 +341,43 @@ def train(
     except TypeError as exc:
         raise TypeError(f"params: {exc}; pass plain YAML-like values (umdepth.schema.to_dict of the sections)") from None
     phash, commit = params_hash(run_params), git_commit()
-    per_epoch, total = run_length(cfg, len(train_set))  # type: ignore[arg-type]
+    global_batch = cfg.batch_size * world.world_size  # cfg.batch_size is per process
+    per_epoch, total = _run_length(cfg, len(train_set), world)  # type: ignore[arg-type]
     schedule = Schedule.from_config(cfg, total)
     frozen_names = tuple(cfg.freeze_groups) if schedule.freeze_step is not None else ()
 
     model.to(device)
     if cfg.channels_last:
         model.to(memory_format=torch.channels_last)
+    if cfg.sync_batchnorm and world.distributed:  # same Parameter objects: param groups stay valid
+        distributed.convert_sync_batchnorm(model, device)
     groups = resolve_param_groups(model, param_groups)
     optimizer = build_optimizer(groups, cfg)
     scheduler = build_scheduler(optimizer, schedule, frozen_names)
 
     # ---- where to start -------------------------------------------------------------------
-    latest = _resume_point(ckpt_dir, resume, phash=phash, stage=stage, force=force)
+    # Process 0 picks the checkpoint (and alone deletes old ones with resume=False); the others
+    # load the file it picked, so every process starts from the same state.
+    latest: ckpt.LoadedCheckpoint | None = None
+
+    def lookup() -> str | None:
+        nonlocal latest
+        latest = _resume_point(ckpt_dir, resume, phash=phash, stage=stage, force=force)
+        return None if latest is None else str(latest.path)
+
+    picked = distributed.on_main(lookup, "the lookup of the checkpoint to resume from")
+    if picked is not None and latest is None:
+        try:
+            latest = ckpt.LoadedCheckpoint(Path(picked), ckpt.load_checkpoint(picked))
+        except ckpt.CheckpointError as exc:
+            raise ckpt.CheckpointError(f"{exc} (process {world.rank}: every process loads the checkpoint process 0 picked, "
+                                       "so out_dir must be on a file system all processes see)") from exc
     extra: dict[str, Any] = {}
     if latest is None:
         start = 0
-        seed_everything(derive_seed(cfg.seed, "train"))
+        # Process 0 draws what a single-process run draws; the others their own streams (their
+        # dropout masks and tie-break noise must not repeat process 0's).
+        seed_everything(derive_seed(cfg.seed, "train") if world.rank == 0 else derive_seed(cfg.seed, "train", "rank", world.rank))
     else:
         p = latest.payload
         model.load_state_dict(p["model"])
@@ -321,23 +385,44 @@ def train(
         scheduler.load_state_dict(p["scheduler"])
         start = int(p["step"])
         order = p.get("data_order", {})
-        if order.get("items") != len(train_set) or order.get("samples_per_epoch") != per_epoch * cfg.batch_size:  # type: ignore[arg-type]
+        then_world = int(order.get("world_size", 1))
+        if then_world != world.world_size:
+            message = (f"{latest.path}: written by a run of {then_world} process(es) (global batch {then_world * cfg.batch_size}), "
+                       f"this run has {world.world_size} (global batch {global_batch}); the data order, the epoch length and "
+                       f"the schedule depend on the global batch: launch with torchrun --nproc_per_node {then_world}")
+            if not force:
+                raise ckpt.ParamsMismatchError(message + " (or pass force=True to resume anyway)")
+            warnings.warn(message, UserWarning, stacklevel=2)
+        elif order.get("items") != len(train_set) or order.get("samples_per_epoch") != per_epoch * global_batch:  # type: ignore[arg-type]
             message = (f"{latest.path}: the training set changed since the checkpoint "
                        f"({order.get('items')} items, {order.get('samples_per_epoch')} samples/epoch then; "
-                       f"{len(train_set)} items, {per_epoch * cfg.batch_size} now)")  # type: ignore[arg-type]
+                       f"{len(train_set)} items, {per_epoch * global_batch} now)")  # type: ignore[arg-type]
             if not force:
                 raise ckpt.ParamsMismatchError(message + "; pass force=True to resume anyway")
             warnings.warn(message, UserWarning, stacklevel=2)
         # The lr of each group is a pure function of the step: set it from the current schedule.
         for g in optimizer.param_groups:
             g["lr"] = g["initial_lr"] * schedule.lr_factor(start, frozen_group=g["name"] in frozen_names)
-        restore_rng(p["rng"])
+        ranks_rng = p.get("rng_ranks") or []
+        restore_rng(ranks_rng[world.rank] if world.distributed and world.rank < len(ranks_rng) else p["rng"])
         extra = dict(p.get("extra", {}))
         log.info("%s: resuming from %s (step %d of %d)", stage, latest.path, start, total)
-    tracker.set_tags({"umdepth.resumed_from_step": start, "umdepth.total_steps": total, "umdepth.params_hash": phash})
+    if world.distributed:
+        log.info("%s: process %d of %d, batch %d per process, global batch %d", stage, world.rank, world.world_size, cfg.batch_size, global_batch)
+    tracker.set_tags({"umdepth.resumed_from_step": start, "umdepth.total_steps": total, "umdepth.params_hash": phash,
+                      "umdepth.world_size": world.world_size, "umdepth.global_batch_size": global_batch})
 
     model.train()
     frozen = False
+    wrapped: nn.Module | None = None  # the DDP wrapper of the step under torchrun
+
+    def rewrap() -> None:
+        # DDP waits for a gradient of every parameter that required one when it was built: after
+        # the freeze a new wrapper over the still-trainable parameters replaces the old one (whose
+        # hooks fire no more: it never runs another forward).
+        nonlocal wrapped
+        wrapped = None
+        wrapped = distributed.wrap(model, step_fn, find_unused_parameters=cfg.find_unused_parameters)
 
     def apply_freeze() -> None:
         nonlocal frozen
@@ -346,9 +431,13 @@ def train(
             hook()
         freeze_groups(optimizer, frozen_names)
         frozen = True
+        if wrapped is not None:
+            rewrap()
 
     if schedule.is_frozen(start):
         apply_freeze()
+    if world.distributed:
+        rewrap()
 
     def payload(step: int) -> dict[str, Any]:
         return {
@@ -360,8 +449,8 @@ def train(
             "optimizer": optimizer.state_dict(),
             "scheduler": scheduler.state_dict(),
             "rng": capture_rng(),
-            "data_order": {"seed": cfg.seed, "items": len(train_set), "samples_per_epoch": per_epoch * cfg.batch_size,  # type: ignore[arg-type]
-                           "next_sample": step * cfg.batch_size},
+            "data_order": {"seed": cfg.seed, "items": len(train_set), "samples_per_epoch": per_epoch * global_batch,  # type: ignore[arg-type]
+                           "next_sample": step * global_batch, "world_size": world.world_size},
             "config": run_params,
             "params_hash": phash,
             "git_commit": commit,
@@ -369,18 +458,34 @@ def train(
             "extra": extra,
         }
 
+    def save(step: int) -> Path:
+        # Every process's RNG state goes into process 0's file: a resumed process continues its own stream.
+        ranks_rng = distributed.all_gather_object(capture_rng()) if world.distributed else None
+
+        def write() -> Path:
+            data = payload(step)
+            if ranks_rng is not None:
+                data["rng_ranks"] = ranks_rng
+            return ckpt.save_checkpoint(ckpt_dir, data, keep_last=cfg.keep_last)
+
+        return distributed.on_main(write, f"writing the checkpoint of step {step}")
+
+    def run_validation(step: int) -> dict[str, float]:
+        assert validate is not None
+        return distributed.on_main(lambda: _validate(validate, model, step), f"the validation at step {step}")
+
     last_path = latest.path if latest is not None else None
     last_saved = latest.step if latest is not None else None
     last_terms: dict[str, float] = dict(extra.get("last_terms", {}))
     val_metrics: dict[str, float] = dict(extra.get("last_val", {}))
     val_step = extra.get("last_val_step")
     autocast = cfg.precision == "bf16"
-    bar = Progress(total, start, enabled=cfg.progress, desc=stage)
+    bar = Progress(total, start, enabled=cfg.progress and world.is_main, desc=stage)
     meter = Throughput()
     loader = make_train_loader(
-        train_set, batch_size=cfg.batch_size, samples_per_epoch=per_epoch * cfg.batch_size, seed=cfg.seed,
+        train_set, batch_size=cfg.batch_size, samples_per_epoch=per_epoch * global_batch, seed=cfg.seed,
         start_step=start, total_steps=total, num_workers=cfg.num_workers, collate_fn=collate_fn,
-        pin_memory=device.type == "cuda",
+        pin_memory=device.type == "cuda", rank=world.rank, world_size=world.world_size,
     )
     step = start
     try:
@@ -391,8 +496,9 @@ def train(
             ctx = StepContext(step, epoch, total, frozen, device)
             batch = to_device(batch, device, channels_last=cfg.channels_last, non_blocking=device.type == "cuda")
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
-                loss, terms = step_fn(batch, ctx)
-            loss_value, term_values = _finite_values(loss, terms, step=step + 1, epoch=epoch, stage=stage, last_checkpoint=last_path)
+                loss, terms = step_fn(batch, ctx) if wrapped is None else _ddp_step(wrapped, batch, ctx, stage)
+            loss_value, term_values = _finite_values(loss, terms, step=step + 1, epoch=epoch, stage=stage, last_checkpoint=last_path,
+                                                     processes=world.world_size)
             if not loss.requires_grad:
                 raise RuntimeError(f"stage {stage}: the loss at step {step + 1} does not depend on any trainable parameter")
             lrs = group_lrs(optimizer)  # the lr this step is taken with
@@ -410,7 +516,7 @@ def train(
             optimizer.step()
             scheduler.step()
             step += 1
-            meter.add(cfg.batch_size)
+            meter.add(global_batch)
             last_terms = {f"loss/{k}": v for k, v in term_values.items()} | {"loss/total": loss_value}
 
             shown = None
@@ -424,30 +530,37 @@ def train(
                 shown = {"loss": loss_value, **term_values, "lr": student_lr, "img/s": metrics["images_per_s"]}
             if validate is not None and ((cfg.val_every and step % cfg.val_every == 0) or step == total):
                 with meter.paused():
-                    val_metrics, val_step = _validate(validate, model, step), step
+                    val_metrics, val_step = run_validation(step), step
                 tracker.log_metrics({f"val/{k}": v for k, v in val_metrics.items()}, step=step)
                 bar.write(f"{stage} step {step}: " + ", ".join(f"val/{k} {v:.4g}" for k, v in val_metrics.items()))
             if step % cfg.checkpoint_every == 0 or step == total:
                 extra = {"last_terms": last_terms, "last_val": val_metrics, "last_val_step": val_step}
                 with meter.paused():
-                    last_path = ckpt.save_checkpoint(ckpt_dir, payload(step), keep_last=cfg.keep_last)
+                    last_path = save(step)
                 last_saved = step
             bar.update(step, shown, epoch=epoch)
             for cb in callbacks:
                 cb(StepEnd(step, epoch, total, loss_value, dict(term_values), model, optimizer))
     finally:
         bar.close()
+    wrapped = None
+    distributed.sync_buffers(model)  # the last forward left each process with its own BatchNorm statistics
 
     # ---- the end: the final checkpoint was written at step == total; weights and metrics -----
     if step != total or last_saved != total or last_path is None:
         raise RuntimeError(f"stage {stage}: the data stream ended at step {step} of {total} (last checkpoint at step {last_saved})")
     if validate is not None and val_step != total:
-        val_metrics = _validate(validate, model, total)
+        val_metrics = run_validation(total)
         tracker.log_metrics({f"val/{k}": v for k, v in val_metrics.items()}, step=total)
     weights = out / WEIGHTS_FILE
-    ckpt.save_weights(weights, model.state_dict(), {"stage": stage, "step": total, "config": run_params,
-                                                   "params_hash": phash, "git_commit": commit})
     metrics_path = out / METRICS_FILE
-    write_json(metrics_path, {"stage": stage, "step": total, "val": val_metrics, "train": last_terms})
-    tracker.log_artifact(metrics_path)
+
+    def finish() -> None:
+        ckpt.save_weights(weights, model.state_dict(), {"stage": stage, "step": total, "config": run_params,
+                                                       "params_hash": phash, "git_commit": commit,
+                                                       "world_size": world.world_size, "global_batch_size": global_batch})
+        write_json(metrics_path, {"stage": stage, "step": total, "val": val_metrics, "train": last_terms})
+        tracker.log_artifact(metrics_path)
+
+    distributed.on_main(finish, "writing model.pt and metrics.json")  # the others wait until the files exist
     return TrainResult(total, start if latest is not None else None, val_metrics, last_terms, last_path, weights, metrics_path, phash)
