@@ -1,11 +1,26 @@
-# The paper as one `dvc repro`. Each stage is a thin entry in pipelines/; its `deps` list the
-# library folders it imports (DVC cannot see Python imports) and its `params` the keys it reads.
-# Rendered/prepared datasets are `persist: true`: DVC must not delete a prepared dataset before a
-# re-run (a failing re-run would otherwise destroy what was already there); the writers are
-# idempotent and refuse to mix configs.
+# The paper as one `dvc repro`. Each stage is a thin entry in pipelines/ (run with `python -m`, so the
+# workspace's own umdepth/ is imported: in a queued experiment's temporary copy too); its `deps` list
+# the library folders it imports (DVC cannot see Python imports) and its `params` the keys it reads.
+# Rendered/prepared datasets, flow caches, checkpoint folders and training logs are `persist: true`:
+# DVC must not delete them before a re-run, so a killed stage resumes (the writers are idempotent,
+# the training loop resumes on a matching params hash and starts over otherwise).
+#
+# Seeds: the compared runs (student, ManyDepth-like baseline, every Table IV row) are matrix stages
+# over `report.seeds`; changing one ablation row (`ablations.<row>`) re-runs only
+# train_ablation@<row>-*, evaluate_ablation@<row>-* and report.
+vars:
+  - evaluated:  # evaluate@<model> of the unseeded models: the weights and data it reads, what it writes
+      teacher: {weights: artifacts/train_teacher/model.pt, data: artifacts/prepare_kitti_raw, out: predictions.npz, metrics: metrics.json}
+      odometry_teacher: {weights: artifacts/train_teacher/model.pt, data: artifacts/prepare_odometry, out: trajectories, metrics: odometry.json}
+      odometry: {weights: artifacts/train_odometry/model.pt, data: artifacts/train_odometry/trajectories, out: trajectories, metrics: odometry.json}
+      cityscapes_teacher: {weights: artifacts/train_cityscapes/model.pt, data: artifacts/prepare_cityscapes, out: predictions.npz, metrics: metrics.json}
+      cityscapes_student: {weights: artifacts/train_cityscapes/model.pt, data: artifacts/prepare_cityscapes, out: predictions.npz, metrics: metrics.json}
+      cityscapes_manydepth: {weights: artifacts/train_cityscapes_baseline/manydepth/model.pt, data: artifacts/prepare_cityscapes, out: predictions.npz, metrics: metrics.json}
+  - baseline_names: [manydepth]  # the keys of the `baselines` params section
+
 stages:
   prepare_kitti_raw:
-    cmd: python pipelines/prepare_kitti_raw.py
+    cmd: python -m pipelines.prepare_kitti_raw
     deps:
       - pipelines/prepare_kitti_raw.py
       - umdepth/data
@@ -22,7 +37,7 @@ stages:
           persist: true
 
   prepare_odometry:
-    cmd: python pipelines/prepare_odometry.py
+    cmd: python -m pipelines.prepare_odometry
     deps:
       - pipelines/prepare_odometry.py
       - umdepth/data
@@ -39,7 +54,7 @@ stages:
           persist: true
 
   prepare_cityscapes:
-    cmd: python pipelines/prepare_cityscapes.py
+    cmd: python -m pipelines.prepare_cityscapes
     deps:
       - pipelines/prepare_cityscapes.py
       - umdepth/data
@@ -54,3 +69,664 @@ stages:
     outs:
       - artifacts/prepare_cityscapes:
           persist: true
+
+  # ---- optical-flow cache of the training pairs (frozen flow teacher, computed once) ------------
+  prepare_flow:
+    foreach:
+      kitti: {prepare: artifacts/prepare_kitti_raw, run: student}
+      odometry: {prepare: artifacts/prepare_odometry, run: odometry}
+      cityscapes: {prepare: artifacts/prepare_cityscapes, run: cityscapes}
+    do:
+      cmd: python -m pipelines.prepare_flow ${key}
+      deps:
+        - pipelines/prepare_flow.py
+        - umdepth/stages/flow.py
+        - umdepth/stages/common.py
+        - umdepth/stages/runs.py
+        - umdepth/stages/sections.py
+        - umdepth/training/flow_cache.py
+        - umdepth/models/flow
+        - umdepth/data
+        - umdepth/config.py
+        - umdepth/schema.py
+        - ${item.prepare}
+      params:
+        - models.flow
+        - flow_cache
+        - training.${item.run}.height
+        - training.${item.run}.width
+        - training.${item.run}.step
+        - report.extra_resolutions
+      outs:
+        - artifacts/prepare_flow/${key}:
+            persist: true
+
+  # ---- training ---------------------------------------------------------------------------------
+  train_teacher:
+    cmd: python -m pipelines.train_teacher
+    deps:
+      - pipelines/train_teacher.py
+      - pipelines/train_student.py
+      - umdepth/stages/train.py
+      - umdepth/stages/common.py
+      - umdepth/stages/runs.py
+      - umdepth/stages/sections.py
+      - umdepth/training
+      - umdepth/models
+      - umdepth/losses
+      - umdepth/geometry
+      - umdepth/data
+      - umdepth/evaluation
+      - umdepth/config.py
+      - umdepth/schema.py
+      - umdepth/tracking.py
+      - umdepth/reporting/mapping.py
+      - artifacts/prepare_kitti_raw
+    params:
+      - data.kitti_raw
+      - data.synthetic.seed
+      - data.synthetic.scene
+      - data.synthetic.kitti_raw
+      - models.teacher
+      - models.pose
+      - training.teacher
+    outs:
+      - artifacts/train_teacher/checkpoints:
+          persist: true
+      - artifacts/train_teacher/train_log.jsonl:
+          persist: true
+      - artifacts/train_teacher/model.pt
+    metrics:
+      - artifacts/train_teacher/metrics.json
+    plots:
+      - artifacts/train_teacher/train_log.csv
+      - artifacts/train_teacher/val_log.csv
+
+  train_student:
+    matrix:
+      seed: ${report.seeds}
+    cmd: python -m pipelines.train_student student student --seed ${item.seed}
+    deps:
+      - pipelines/train_teacher.py
+      - pipelines/train_student.py
+      - umdepth/stages/train.py
+      - umdepth/stages/common.py
+      - umdepth/stages/runs.py
+      - umdepth/stages/sections.py
+      - umdepth/training
+      - umdepth/models
+      - umdepth/losses
+      - umdepth/geometry
+      - umdepth/data
+      - umdepth/evaluation
+      - umdepth/config.py
+      - umdepth/schema.py
+      - umdepth/tracking.py
+      - umdepth/reporting/mapping.py
+      - artifacts/prepare_kitti_raw
+      - artifacts/prepare_flow/kitti
+      - artifacts/train_teacher/model.pt
+    params:
+      - data.kitti_raw
+      - data.synthetic.seed
+      - data.synthetic.scene
+      - data.synthetic.kitti_raw
+      - models
+      - flow_cache
+      - training.student
+    outs:
+      - artifacts/train_student/seed${item.seed}/checkpoints:
+          persist: true
+      - artifacts/train_student/seed${item.seed}/train_log.jsonl:
+          persist: true
+      - artifacts/train_student/seed${item.seed}/model.pt
+    metrics:
+      - artifacts/train_student/seed${item.seed}/metrics.json
+    plots:
+      - artifacts/train_student/seed${item.seed}/train_log.csv
+      - artifacts/train_student/seed${item.seed}/val_log.csv
+
+  train_baseline:
+    matrix:
+      name: ${baseline_names}
+      seed: ${report.seeds}
+    cmd: python -m pipelines.train_student baseline ${item.name} --seed ${item.seed}
+    deps:
+      - pipelines/train_teacher.py
+      - pipelines/train_student.py
+      - umdepth/stages/train.py
+      - umdepth/stages/common.py
+      - umdepth/stages/runs.py
+      - umdepth/stages/sections.py
+      - umdepth/training
+      - umdepth/models
+      - umdepth/losses
+      - umdepth/geometry
+      - umdepth/data
+      - umdepth/evaluation
+      - umdepth/config.py
+      - umdepth/schema.py
+      - umdepth/tracking.py
+      - umdepth/reporting/mapping.py
+      - artifacts/prepare_kitti_raw
+      - artifacts/prepare_flow/kitti
+      - artifacts/train_teacher/model.pt
+    params:
+      - data.kitti_raw
+      - data.synthetic.seed
+      - data.synthetic.scene
+      - data.synthetic.kitti_raw
+      - models
+      - flow_cache
+      - training.student
+      - baselines.${item.name}
+    outs:
+      - artifacts/train_baseline/${item.name}/seed${item.seed}/checkpoints:
+          persist: true
+      - artifacts/train_baseline/${item.name}/seed${item.seed}/train_log.jsonl:
+          persist: true
+      - artifacts/train_baseline/${item.name}/seed${item.seed}/model.pt
+    metrics:
+      - artifacts/train_baseline/${item.name}/seed${item.seed}/metrics.json
+    plots:
+      - artifacts/train_baseline/${item.name}/seed${item.seed}/train_log.csv
+      - artifacts/train_baseline/${item.name}/seed${item.seed}/val_log.csv
+
+  train_ablation:
+    matrix:
+      row: ${ablations}
+      seed: ${report.seeds}
+    cmd: python -m pipelines.train_student ablation ${item.row} --seed ${item.seed}
+    deps:
+      - pipelines/train_teacher.py
+      - pipelines/train_student.py
+      - umdepth/stages/train.py
+      - umdepth/stages/common.py
+      - umdepth/stages/runs.py
+      - umdepth/stages/sections.py
+      - umdepth/training
+      - umdepth/models
+      - umdepth/losses
+      - umdepth/geometry
+      - umdepth/data
+      - umdepth/evaluation
+      - umdepth/config.py
+      - umdepth/schema.py
+      - umdepth/tracking.py
+      - umdepth/reporting/mapping.py
+      - artifacts/prepare_kitti_raw
+      - artifacts/prepare_flow/kitti
+      - artifacts/train_teacher/model.pt
+    params:
+      - data.kitti_raw
+      - data.synthetic.seed
+      - data.synthetic.scene
+      - data.synthetic.kitti_raw
+      - models
+      - flow_cache
+      - training.student
+      - ablations.${item.row}
+    outs:
+      - artifacts/train_ablation/${item.row}/seed${item.seed}/checkpoints:
+          persist: true
+      - artifacts/train_ablation/${item.row}/seed${item.seed}/train_log.jsonl:
+          persist: true
+      - artifacts/train_ablation/${item.row}/seed${item.seed}/model.pt
+    metrics:
+      - artifacts/train_ablation/${item.row}/seed${item.seed}/metrics.json
+    plots:
+      - artifacts/train_ablation/${item.row}/seed${item.seed}/train_log.csv
+      - artifacts/train_ablation/${item.row}/seed${item.seed}/val_log.csv
+
+  train_odometry:
+    cmd: python -m pipelines.train_odometry
+    deps:
+      - pipelines/train_teacher.py
+      - pipelines/train_student.py
+      - umdepth/stages/train.py
+      - umdepth/stages/common.py
+      - umdepth/stages/runs.py
+      - umdepth/stages/sections.py
+      - umdepth/training
+      - umdepth/models
+      - umdepth/losses
+      - umdepth/geometry
+      - umdepth/data
+      - umdepth/evaluation
+      - umdepth/config.py
+      - umdepth/schema.py
+      - umdepth/tracking.py
+      - umdepth/reporting/mapping.py
+      - artifacts/prepare_kitti_raw
+      - pipelines/train_odometry.py
+      - artifacts/prepare_odometry
+      - artifacts/prepare_flow/odometry
+      - artifacts/train_teacher/model.pt
+    params:
+      - data.odometry
+      - data.synthetic.seed
+      - data.synthetic.scene
+      - data.synthetic.odometry
+      - models
+      - flow_cache
+      - training.odometry
+    outs:
+      - artifacts/train_odometry/checkpoints:
+          persist: true
+      - artifacts/train_odometry/train_log.jsonl:
+          persist: true
+      - artifacts/train_odometry/model.pt
+      - artifacts/train_odometry/pose_net.pt
+      - artifacts/train_odometry/trajectories
+    metrics:
+      - artifacts/train_odometry/metrics.json
+    plots:
+      - artifacts/train_odometry/train_log.csv
+
+  train_cityscapes:
+    cmd: python -m pipelines.train_cityscapes
+    deps:
+      - pipelines/train_teacher.py
+      - pipelines/train_student.py
+      - umdepth/stages/train.py
+      - umdepth/stages/common.py
+      - umdepth/stages/runs.py
+      - umdepth/stages/sections.py
+      - umdepth/training
+      - umdepth/models
+      - umdepth/losses
+      - umdepth/geometry
+      - umdepth/data
+      - umdepth/evaluation
+      - umdepth/config.py
+      - umdepth/schema.py
+      - umdepth/tracking.py
+      - umdepth/reporting/mapping.py
+      - artifacts/prepare_kitti_raw
+      - pipelines/train_cityscapes.py
+      - artifacts/prepare_cityscapes
+      - artifacts/prepare_flow/cityscapes
+      - artifacts/train_teacher/model.pt
+    params:
+      - data.cityscapes
+      - data.synthetic.seed
+      - data.synthetic.scene
+      - data.synthetic.cityscapes
+      - models
+      - flow_cache
+      - training.cityscapes
+    outs:
+      - artifacts/train_cityscapes/checkpoints:
+          persist: true
+      - artifacts/train_cityscapes/train_log.jsonl:
+          persist: true
+      - artifacts/train_cityscapes/model.pt
+    metrics:
+      - artifacts/train_cityscapes/metrics.json
+    plots:
+      - artifacts/train_cityscapes/train_log.csv
+
+  train_cityscapes_baseline:
+    foreach: ${baseline_names}
+    do:
+      cmd: python -m pipelines.train_cityscapes --baseline ${item}
+      deps:
+        - pipelines/train_teacher.py
+        - pipelines/train_student.py
+        - umdepth/stages/train.py
+        - umdepth/stages/common.py
+        - umdepth/stages/runs.py
+        - umdepth/stages/sections.py
+        - umdepth/training
+        - umdepth/models
+        - umdepth/losses
+        - umdepth/geometry
+        - umdepth/data
+        - umdepth/evaluation
+        - umdepth/config.py
+        - umdepth/schema.py
+        - umdepth/tracking.py
+        - umdepth/reporting/mapping.py
+        - artifacts/prepare_kitti_raw
+        - pipelines/train_cityscapes.py
+        - artifacts/prepare_cityscapes
+        - artifacts/train_teacher/model.pt
+      params:
+        - data.cityscapes
+        - data.synthetic.seed
+        - data.synthetic.scene
+        - data.synthetic.cityscapes
+        - models
+        - training.cityscapes
+        - baselines.${item}
+      outs:
+        - artifacts/train_cityscapes_baseline/${item}/checkpoints:
+            persist: true
+        - artifacts/train_cityscapes_baseline/${item}/train_log.jsonl:
+            persist: true
+        - artifacts/train_cityscapes_baseline/${item}/model.pt
+      metrics:
+        - artifacts/train_cityscapes_baseline/${item}/metrics.json
+      plots:
+        - artifacts/train_cityscapes_baseline/${item}/train_log.csv
+
+  # ---- extra KITTI resolutions of Table I (report.extra_resolutions; none in the embedded profile) --
+  train_teacher_hires:
+    foreach: ${report.extra_resolutions}
+    do:
+      cmd: python -m pipelines.train_teacher --resolution ${item}
+      deps:
+        - pipelines/train_teacher.py
+        - pipelines/train_student.py
+        - umdepth/stages/train.py
+        - umdepth/stages/common.py
+        - umdepth/stages/runs.py
+        - umdepth/stages/sections.py
+        - umdepth/training
+        - umdepth/models
+        - umdepth/losses
+        - umdepth/geometry
+        - umdepth/data
+        - umdepth/evaluation
+        - umdepth/config.py
+        - umdepth/schema.py
+        - umdepth/tracking.py
+        - umdepth/reporting/mapping.py
+        - artifacts/prepare_kitti_raw
+      params:
+        - data.kitti_raw
+        - data.synthetic
+        - models.teacher
+        - models.pose
+        - training.teacher
+      outs:
+        - artifacts/train_teacher_${item}/checkpoints:
+            persist: true
+        - artifacts/train_teacher_${item}/train_log.jsonl:
+            persist: true
+        - artifacts/train_teacher_${item}/model.pt
+      metrics:
+        - artifacts/train_teacher_${item}/metrics.json
+
+  train_student_hires:
+    matrix:
+      res: ${report.extra_resolutions}
+      seed: ${report.seeds}
+    cmd: python -m pipelines.train_student student student --seed ${item.seed} --resolution ${item.res}
+    deps:
+      - pipelines/train_teacher.py
+      - pipelines/train_student.py
+      - umdepth/stages/train.py
+      - umdepth/stages/common.py
+      - umdepth/stages/runs.py
+      - umdepth/stages/sections.py
+      - umdepth/training
+      - umdepth/models
+      - umdepth/losses
+      - umdepth/geometry
+      - umdepth/data
+      - umdepth/evaluation
+      - umdepth/config.py
+      - umdepth/schema.py
+      - umdepth/tracking.py
+      - umdepth/reporting/mapping.py
+      - artifacts/prepare_kitti_raw
+      - artifacts/prepare_flow/kitti
+      - artifacts/train_teacher_${item.res}/model.pt
+    params:
+      - data.kitti_raw
+      - data.synthetic
+      - models
+      - flow_cache
+      - training.student
+    outs:
+      - artifacts/train_hires/student_${item.res}/seed${item.seed}/checkpoints:
+          persist: true
+      - artifacts/train_hires/student_${item.res}/seed${item.seed}/train_log.jsonl:
+          persist: true
+      - artifacts/train_hires/student_${item.res}/seed${item.seed}/model.pt
+    metrics:
+      - artifacts/train_hires/student_${item.res}/seed${item.seed}/metrics.json
+
+  train_baseline_hires:
+    matrix:
+      name: ${baseline_names}
+      res: ${report.extra_resolutions}
+      seed: ${report.seeds}
+    cmd: python -m pipelines.train_student baseline ${item.name} --seed ${item.seed} --resolution ${item.res}
+    deps:
+      - pipelines/train_teacher.py
+      - pipelines/train_student.py
+      - umdepth/stages/train.py
+      - umdepth/stages/common.py
+      - umdepth/stages/runs.py
+      - umdepth/stages/sections.py
+      - umdepth/training
+      - umdepth/models
+      - umdepth/losses
+      - umdepth/geometry
+      - umdepth/data
+      - umdepth/evaluation
+      - umdepth/config.py
+      - umdepth/schema.py
+      - umdepth/tracking.py
+      - umdepth/reporting/mapping.py
+      - artifacts/prepare_kitti_raw
+      - artifacts/train_teacher_${item.res}/model.pt
+    params:
+      - data.kitti_raw
+      - data.synthetic
+      - models
+      - training.student
+      - baselines.${item.name}
+    outs:
+      - artifacts/train_hires/${item.name}_${item.res}/seed${item.seed}/checkpoints:
+          persist: true
+      - artifacts/train_hires/${item.name}_${item.res}/seed${item.seed}/train_log.jsonl:
+          persist: true
+      - artifacts/train_hires/${item.name}_${item.res}/seed${item.seed}/model.pt
+    metrics:
+      - artifacts/train_hires/${item.name}_${item.res}/seed${item.seed}/metrics.json
+
+  # ---- evaluation: one stage per model (and seed); metrics JSON = DVC metrics -------------------
+  evaluate:
+    foreach: ${evaluated}
+    do:
+      cmd: python -m pipelines.evaluate ${key}
+      deps:
+        - pipelines/evaluate.py
+        - umdepth/stages/evaluate.py
+        - umdepth/stages/common.py
+        - umdepth/stages/runs.py
+        - umdepth/stages/sections.py
+        - umdepth/evaluation
+        - umdepth/training
+        - umdepth/models
+        - umdepth/data
+        - umdepth/config.py
+        - umdepth/schema.py
+        - umdepth/reporting/mapping.py
+        - ${item.weights}
+        - ${item.data}
+      params:
+        - evaluation
+      outs:
+        - artifacts/evaluate/${key}/${item.out}
+      metrics:
+        - artifacts/evaluate/${key}/${item.metrics}
+
+  evaluate_student:
+    matrix:
+      seed: ${report.seeds}
+    cmd: python -m pipelines.evaluate student --seed ${item.seed}
+    deps:
+      - pipelines/evaluate.py
+      - umdepth/stages/evaluate.py
+      - umdepth/stages/common.py
+      - umdepth/stages/runs.py
+      - umdepth/stages/sections.py
+      - umdepth/evaluation
+      - umdepth/training
+      - umdepth/models
+      - umdepth/data
+      - umdepth/config.py
+      - umdepth/schema.py
+      - umdepth/reporting/mapping.py
+      - artifacts/prepare_kitti_raw
+      - artifacts/train_student/seed${item.seed}/model.pt
+    params:
+      - evaluation
+    outs:
+      - artifacts/evaluate/student@seed${item.seed}/predictions.npz
+    metrics:
+      - artifacts/evaluate/student@seed${item.seed}/metrics.json
+
+  evaluate_baseline:
+    matrix:
+      name: ${baseline_names}
+      seed: ${report.seeds}
+    cmd: python -m pipelines.evaluate ${item.name} --seed ${item.seed}
+    deps:
+      - pipelines/evaluate.py
+      - umdepth/stages/evaluate.py
+      - umdepth/stages/common.py
+      - umdepth/stages/runs.py
+      - umdepth/stages/sections.py
+      - umdepth/evaluation
+      - umdepth/training
+      - umdepth/models
+      - umdepth/data
+      - umdepth/config.py
+      - umdepth/schema.py
+      - umdepth/reporting/mapping.py
+      - artifacts/prepare_kitti_raw
+      - artifacts/train_baseline/${item.name}/seed${item.seed}/model.pt
+    params:
+      - evaluation
+    outs:
+      - artifacts/evaluate/${item.name}@seed${item.seed}/predictions.npz
+    metrics:
+      - artifacts/evaluate/${item.name}@seed${item.seed}/metrics.json
+
+  evaluate_ablation:
+    matrix:
+      row: ${ablations}
+      seed: ${report.seeds}
+    cmd: python -m pipelines.evaluate ablation_${item.row} --seed ${item.seed}
+    deps:
+      - pipelines/evaluate.py
+      - umdepth/stages/evaluate.py
+      - umdepth/stages/common.py
+      - umdepth/stages/runs.py
+      - umdepth/stages/sections.py
+      - umdepth/evaluation
+      - umdepth/training
+      - umdepth/models
+      - umdepth/data
+      - umdepth/config.py
+      - umdepth/schema.py
+      - umdepth/reporting/mapping.py
+      - artifacts/prepare_kitti_raw
+      - artifacts/train_ablation/${item.row}/seed${item.seed}/model.pt
+    params:
+      - evaluation
+    outs:
+      - artifacts/evaluate/ablation_${item.row}@seed${item.seed}/predictions.npz
+    metrics:
+      - artifacts/evaluate/ablation_${item.row}@seed${item.seed}/metrics.json
+
+  evaluate_teacher_hires:
+    foreach: ${report.extra_resolutions}
+    do:
+      cmd: python -m pipelines.evaluate teacher_${item}
+      deps:
+        - pipelines/evaluate.py
+        - umdepth/stages/evaluate.py
+        - umdepth/evaluation
+        - umdepth/training
+        - umdepth/models
+        - umdepth/data
+        - artifacts/prepare_kitti_raw
+        - artifacts/train_teacher_${item}/model.pt
+      params:
+        - evaluation
+      outs:
+        - artifacts/evaluate/teacher_${item}/predictions.npz
+      metrics:
+        - artifacts/evaluate/teacher_${item}/metrics.json
+
+  evaluate_hires:
+    matrix:
+      model: [student, manydepth]
+      res: ${report.extra_resolutions}
+      seed: ${report.seeds}
+    cmd: python -m pipelines.evaluate ${item.model}_${item.res} --seed ${item.seed}
+    deps:
+      - pipelines/evaluate.py
+      - umdepth/stages/evaluate.py
+      - umdepth/evaluation
+      - umdepth/training
+      - umdepth/models
+      - umdepth/data
+      - artifacts/prepare_kitti_raw
+      - artifacts/train_hires/${item.model}_${item.res}/seed${item.seed}/model.pt
+    params:
+      - evaluation
+    outs:
+      - artifacts/evaluate/${item.model}_${item.res}@seed${item.seed}/predictions.npz
+    metrics:
+      - artifacts/evaluate/${item.model}_${item.res}@seed${item.seed}/metrics.json
+
+  # ---- the report: Tables I-IV, figures, README (explicit outs: reports/benchmarks*.json lives there too)
+  report:
+    cmd: python -m pipelines.report
+    deps:
+      - pipelines/report.py
+      - umdepth/stages/report.py
+      - umdepth/reporting
+      - umdepth/config.py
+      - artifacts/evaluate
+      - artifacts/train_teacher/train_log.jsonl
+      - artifacts/train_student
+    params:
+      - report
+    outs:
+      - reports/tables.md:
+          cache: false
+      - reports/tables.tex:
+          cache: false
+      - reports/tables.csv:
+          cache: false
+      - reports/README.md:
+          cache: false
+      - reports/mapping.yaml:
+          cache: false
+      - reports/figures
+    plots:
+      - reports/plots/rows.json:
+          cache: false
+          template: bar_horizontal
+          x: abs_rel
+          y: row
+
+plots:
+  - training_loss:
+      title: Training loss (total)
+      template: linear
+      x: step
+      y:
+        artifacts/train_teacher/train_log.csv: loss/total
+        artifacts/train_odometry/train_log.csv: loss/total
+        artifacts/train_cityscapes/train_log.csv: loss/total
+  - validation_abs_rel:
+      title: Validation Abs Rel (step 0 = untrained)
+      template: linear
+      x: step
+      y:
+        artifacts/train_teacher/val_log.csv: val/abs_rel
+  - rows_abs_rel:
+      title: Abs Rel per measured row (all tables)
+      template: bar_horizontal
+      x: abs_rel
+      y:
+        reports/plots/rows.json: row

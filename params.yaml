@@ -80,7 +80,7 @@ data:
       val_fraction: 0.1  # fraction of the training frames moved to val
       stereo: true  # also render image_03 (the right camera)
       lidar: all  # drives whose velodyne scans are written
-      truth: all  # drives whose sidecar truth is written
+      truth: test  # drives whose sidecar truth is written (test: what the evaluation reads)
       truth_flow: true  # store flow to the previous frame in the sidecar truth
       test_frame_step: 1  # every n-th interior frame of a test drive enters test_files.txt
     odometry:
@@ -108,3 +108,516 @@ tracking:
   experiment: umdepth  # MLflow experiment name
   uri: null  # tracking URI; null = sqlite:///<repo>/mlflow.db (MLFLOW_TRACKING_URI wins)
   probe_timeout_s: 3.0  # timeout of the reachability probe of a remote server
+# architectures shared by every run
+models:
+  # single-frame teacher theta_single (paper: ResNet18 + monodepth2 decoder)
+  teacher:
+    # paper: resnet18, width 1
+    encoder:
+      name: resnet18  # encoder family / preset
+      width: 0.5  # ResNet channel multiplier (1 = torchvision widths)
+      stem_channels: null  # GroupMamba stem width (variant 'groupmamba' only)
+      dims: null  # GroupMamba stage widths, 4 stages, each divisible by 4
+      depths: null  # GroupMamba blocks per stage, 4 stages
+      mlp_ratios: null  # GroupMamba FFN expansion per stage
+      d_state: 1  # GroupMamba SSM state size (official: 1)
+      drop_path: 0.0  # GroupMamba stochastic-depth rate (linear over blocks)
+      num_input_images: 1  # RGB frames stacked on the channel axis (pose net: 2)
+      weights: null  # path of an ImageNet checkpoint to load by parameter name
+      scan_impl: fast  # selective-scan implementation (GroupMamba)
+      input_norm: auto  # input normalisation inside the encoder (see base.py)
+    decoder_channels: [16, 32, 64, 128, 256]  # widths at strides 1..16 (paper: 16, 32, 64, 128, 256)
+    scales: [0, 1, 2, 3]
+    min_depth: 0.1  # disp_to_depth range (monodepth2: 0.1)
+    max_depth: 100.0  # disp_to_depth range (monodepth2: 100)
+  # pose net theta_pose shared by teacher, student and cost volume (paper: ResNet18)
+  pose:
+    # paper: resnet18, width 1, 2 images
+    encoder:
+      name: resnet18  # encoder family / preset
+      width: 0.5  # ResNet channel multiplier (1 = torchvision widths)
+      stem_channels: null  # GroupMamba stem width (variant 'groupmamba' only)
+      dims: null  # GroupMamba stage widths, 4 stages, each divisible by 4
+      depths: null  # GroupMamba blocks per stage, 4 stages
+      mlp_ratios: null  # GroupMamba FFN expansion per stage
+      d_state: 1  # GroupMamba SSM state size (official: 1)
+      drop_path: 0.0  # GroupMamba stochastic-depth rate (linear over blocks)
+      num_input_images: 2  # RGB frames stacked on the channel axis (pose net: 2)
+      weights: null  # path of an ImageNet checkpoint to load by parameter name
+      scan_impl: fast  # selective-scan implementation (GroupMamba)
+      input_norm: auto  # input normalisation inside the encoder (see base.py)
+    hidden_channels: 64  # pose decoder width (monodepth2: 256)
+    output_scale: 0.01  # factor on the 6 outputs (monodepth2: 0.01)
+  # multi-frame student theta_multi (paper: GroupMamba-Tiny + cost volume + PBU-HRNet)
+  student:
+    # paper: groupmamba_tiny; Table IV: resnet34; baseline: resnet18
+    encoder:
+      name: groupmamba  # encoder family / preset
+      width: 1.0  # ResNet channel multiplier (1 = torchvision widths)
+      stem_channels: null  # GroupMamba stem width (variant 'groupmamba' only)
+      dims: null  # GroupMamba stage widths, 4 stages, each divisible by 4
+      depths: null  # GroupMamba blocks per stage, 4 stages
+      mlp_ratios: null  # GroupMamba FFN expansion per stage
+      d_state: 1  # GroupMamba SSM state size (official: 1)
+      drop_path: 0.0  # GroupMamba stochastic-depth rate (linear over blocks)
+      num_input_images: 1  # RGB frames stacked on the channel axis (pose net: 2)
+      weights: null  # path of an ImageNet checkpoint to load by parameter name
+      scan_impl: fast  # selective-scan implementation (GroupMamba)
+      input_norm: auto  # input normalisation inside the encoder (see base.py)
+    decoder: pbu_hrnet  # 'plain' = monodepth2 sigmoid-disparity decoder (ManyDepth-like baseline)
+    # PBU-HRNet knobs (pbu.scales also sets the plain decoder's scales)
+    pbu:
+      channels: [8, 16, 24, 32, 48, 64]  # decoder widths at strides 1, 2, 4, 8, 16, 32 (paper: 16, 32, 64, 128, 256, 256)
+      scales: [0, 1, 2, 3]  # output scales (s -> H / 2**s)
+      min_depth: 0.05  # d_min of the bins (ManyDepth range 0.1)
+      max_depth: 2.0  # d_max of the bins (ManyDepth range 100)
+      n_bins: 32  # number of adaptive bins (paper profile: 128, SQLdepth; AdaBins 256)
+      bin_width_hidden: 64  # hidden width of the bin-width MLP
+      bin_logit_hidden: 32  # hidden channels of the per-pixel bin-logit MLP (at least C_s)
+      prompt: true  # Table IV 'w/o Prompt' switches this off
+      prompt_len: 5  # learnable maps per prompt bank (PromptIR: 5)
+      prompt_ratio: 0.5  # prompt channels / feature channels
+      prompt_size: [6, 20]  # stored (h, w) of each prompt map
+      uncertainty: true  # predict log sigma^2 per scale (Table IV 'w/o Uncertainty')
+      uncertainty_init_var: 0.01  # sigma^2 at initialisation
+      uncertainty_floor: 1.0e-06  # soft floor of sigma^2
+      refine: true  # uncertainty-masked refinement, eqs. (20)-(22) (Table IV 'no refine')
+      refine_mode: residual_logits  # p_post module (options C / B)
+      refine_quantile: 0.8  # per-image variance quantile of M_u (paper: 0.8)
+      refine_hidden: 32  # hidden channels of the residual-logit refiner
+      refine_dilations: [1, 2, 4]  # dilations of the refiner's separable convs
+      refine_kernel: 5  # window of the neighbourhood refiner (odd)
+    plain_channels: [8, 16, 32, 64, 128]  # plain decoder widths at strides 1..16 (paper: 16..256)
+    plain_min_depth: 0.1  # plain decoder disp_to_depth range
+    plain_max_depth: 100.0  # plain decoder disp_to_depth range
+    cost_volume:
+      num_depth_bins: 96  # depth hypotheses (ManyDepth: 96)
+      matching_reduction: 4  # stride of the matched features (ManyDepth: 4)
+      edge_margin: 2.0  # border pixels excluded from matching (ManyDepth: 2)
+      chunk: 16  # hypotheses warped per grid_sample call (memory knob, no effect on values)
+      init_min_depth: 0.1  # starting min of the range (ManyDepth: 0.1)
+      init_max_depth: 10.0  # starting max of the range (ManyDepth: 10)
+      momentum: 0.99  # EMA momentum of the range
+      min_scale: 0.9  # widening of the teacher's minimum
+      max_scale: 1.1  # widening of the teacher's maximum
+      floor: 0.1  # lower bound of the widened minimum
+      reduction: mean_of_images  # batch statistic of the teacher depth
+  # frozen optical-flow teacher of eq. (10) (paper: RPKNet); run once by prepare_flow
+  flow:
+    method: dis  # dis: OpenCV DIS (no weights); rpknet: the paper's (ptlflow + weights); oracle: true flow
+    dis_preset: medium  # OpenCV DIS preset
+    rpknet_weights: null  # rpknet: path of a ptlflow RPKNet checkpoint (e.g. rpknet-kitti)
+    rpknet_iters: 32  # rpknet: refinement iterations (32 with the released weights)
+    rpknet_group_norm_groups: 4  # rpknet: group_norm_num_groups (4 for the released weights; class default 8 loads but is wrong)
+    device: cpu  # rpknet: torch device
+# prepare_flow: the flow of every training pair, computed once by models.flow
+flow_cache:
+  source_ids: [-1]  # source frame ids per item (eq. (10): t -> t-1)
+  dtype: float16  # stored precision (float16: 0.06 px steps at 100 px, half the disk)
+  resolution: train  # train: flow of the height x width frames; native: of the frames as read, resized
+  workers: 0  # DataLoader processes that read and resize the frames (the provider runs in the main process)
+# one section per training run (resolution, schedule, objective, step, validation)
+training:
+  # train_teacher: KITTI raw, Monodepth2-like
+  teacher:
+    height: 64  # training height (multiple of 32; paper: 192)
+    width: 192  # training width (multiple of 32; paper: 640)
+    # length, Adam, schedule, checkpoints (freeze_at must be null: teacher and pose both train)
+    train:
+      epochs: 6  # passes over the schedule (paper: 20 KITTI, 5 Cityscapes)
+      steps_per_epoch: null  # optimiser steps per epoch; null = len(train set) // global batch (batch_size x processes)
+      max_steps: null  # cap on the total steps (smoke runs); the schedule fractions scale with the capped length
+      batch_size: 4  # images per step PER PROCESS (paper: 12); under torchrun the global batch is batch_size x WORLD_SIZE
+      lr: 0.0001  # Adam learning rate (paper: 1e-4)
+      betas: [0.9, 0.999]  # Adam betas
+      weight_decay: 0.0  # Adam L2 weight decay (ManyDepth: 0)
+      lr_decay_factor: 0.1  # lr multiplier for the final part of the run (paper: 0.1)
+      lr_decay_at: 0.75  # fraction of the run after which lr is multiplied by lr_decay_factor (paper: last 5 of 20 epochs = 0.75; 1 = never)
+      freeze_at: null  # fraction of the run from which the freeze_groups (teacher + pose) stop training (ManyDepth: epoch 15 of 20); null = never
+      freeze_groups: [teacher, pose]  # parameter groups frozen at freeze_at
+      checkpoint_every: 100  # steps between checkpoints (one is always written at the end)
+      keep_last: 3  # checkpoints kept; older ones are deleted after a newer one is complete
+      seed: 0  # seed of weights init, data order, augmentation and every other random draw
+      threads: 2  # torch intra-op threads; a run is bit-identical on CPU for the same seed and threads
+      deterministic: true  # torch.use_deterministic_algorithms (strict on CPU, warn-only on CUDA) and cuDNN determinism
+      device: auto  # auto = cuda when available
+      precision: fp32  # bf16 = autocast of the forward pass and loss (weights and optimiser stay fp32)
+      channels_last: false  # channels-last memory format for the model and the 4-D inputs
+      num_workers: 0  # DataLoader worker processes (results do not depend on it)
+      grad_clip: null  # max global gradient norm; null = no clipping
+      log_every: 5  # steps between metric logs (loss/<term>, lr, images_per_s)
+      val_every: 100  # steps between validations; null = only at the end
+      progress: false  # tqdm bar on a terminal (never under CI); plain lines every log_every otherwise
+      sync_batchnorm: false  # under torchrun with >1 process: BatchNorm statistics over the global batch (SyncBatchNorm, CUDA only); false = per process, as monodepth2/ManyDepth
+      find_unused_parameters: false  # under torchrun: let DDP skip trainable parameters unused in a step (needed e.g. with student_step.teacher_loss: false); the teacher freeze needs no such switch
+      dist_timeout_s: 1800.0  # under torchrun: how long a process waits for the others (process 0 validates and writes checkpoints meanwhile)
+    # automasked photometric (eqs. 4-5) + smoothness (eq. 6)
+    objective:
+      terms: [photometric, smoothness]  # enabled terms; an ablation removes names here
+      # term weights
+      weights:
+        photometric: 1.0  # weight of L_ph
+        smoothness: 0.001  # lambda_sm of eq. (9) (further / 2^s per scale)
+        consistency: 1.0  # weight of L_consistency (1 in eq. (9))
+        triplet: 0.1  # lambda_tri of eq. (17)
+        uncertainty: 1.0  # lambda_u of eq. (17)
+      scales: [0, 1, 2, 3]  # decoder scales s (resolution / 2^s); S = len(scales)
+      alpha: 0.85  # SSIM weight of eq. (4)
+      ssim_window: box3  # box3: monodepth2's 3x3 box SSIM; gaussian11: kornia's (comparison only)
+      photometric_mask: automask  # automask: single-frame teacher; consistency: (1 - M) of eq. (9) for the student
+      automask_noise: 1.0e-05  # tie-break noise of the identity error (0: deterministic)
+      consistency_threshold: 1.0  # threshold of eq. (7)
+      smoothness_scale_decay: true  # weight the smoothness of scale s by 1 / 2^s (ManyDepth)
+      padding_mode: border  # grid_sample padding of the warp
+      # isolated triplet loss switches
+      triplet:
+        kernel_size: 5  # k: window side (odd); the paper leaves it open, TriDepth uses 5
+        margin: 0.65  # m0 of eq. (15)
+        distance: squared  # squared: ||f_i - f_j||^2 (paper); plain: its square root (TriDepth)
+        negative: mean  # mean negative distance (paper) or hardest negative (TriDepth)
+        count_rule: greater_than_k  # |P+| > k and |P-| > k (paper) or >= k - 1 (TriDepth)
+        anchor_in_positives: false  # count the anchor itself as a positive (TriDepth)
+        out_of_image: exclude  # window pixels outside the image: excluded, or zero-feature negatives (TriDepth)
+        scale_weighting: mean  # mean over feature levels (paper) or sum of L_s / 2^s (TriDepth)
+        recompute: true  # recompute gathered windows in backward (memory O(k N C) instead of O(k^2 N C))
+    source_ids: [-1, 1]  # source frames of the photometric loss (monodepth2: -1, +1)
+    # flip + colour jitter of the training items
+    augment:
+      colour_prob: 0.5  # probability of colour jitter per item
+      flip_prob: 0.5  # probability of a horizontal flip per item
+      brightness: 0.2  # brightness factor drawn from [1-b, 1+b]
+      contrast: 0.2  # contrast factor drawn from [1-c, 1+c]
+      saturation: 0.2  # saturation factor drawn from [1-s, 1+s]
+      hue: 0.1  # hue shift drawn from [-h, h] (fraction of the circle)
+    # val-split scoring during training (null: none)
+    validation:
+      protocol: eigen  # evaluation preset (umdepth.evaluation.depth_eval_config); synthetic dense truth: dense
+      gt_key: depth_gt  # item key of the GT map (truth_depth: the synthetic sidecar)
+      median_scaling: true  # per-image median scaling (monocular models)
+      max_items: null  # score this many items, evenly spaced over the split (null: all)
+      batch_size: 4  # images per forward pass
+      network: teacher  # which depth network of the system is scored
+      lookup_id: -1  # the student's lookup frame id (the val items must carry it)
+  # train_student (and every ablation / the ManyDepth-like baseline): KITTI raw
+  student:
+    height: 64  # training height (multiple of 32; paper: 192 KITTI, 128 Cityscapes)
+    width: 192  # training width (multiple of 32; paper: 640 KITTI, 416 Cityscapes)
+    # length, Adam, schedule, teacher freeze (ManyDepth: freeze_at 0.75), checkpoints
+    train:
+      epochs: 2  # passes over the schedule (paper: 20 KITTI, 5 Cityscapes)
+      steps_per_epoch: null  # optimiser steps per epoch; null = len(train set) // global batch (batch_size x processes)
+      max_steps: 80  # cap on the total steps (smoke runs); the schedule fractions scale with the capped length
+      batch_size: 4  # images per step PER PROCESS (paper: 12); under torchrun the global batch is batch_size x WORLD_SIZE
+      lr: 0.001  # Adam learning rate (paper: 1e-4)
+      betas: [0.9, 0.999]  # Adam betas
+      weight_decay: 0.0  # Adam L2 weight decay (ManyDepth: 0)
+      lr_decay_factor: 0.1  # lr multiplier for the final part of the run (paper: 0.1)
+      lr_decay_at: 0.75  # fraction of the run after which lr is multiplied by lr_decay_factor (paper: last 5 of 20 epochs = 0.75; 1 = never)
+      freeze_at: 0.0  # fraction of the run from which the freeze_groups (teacher + pose) stop training (ManyDepth: epoch 15 of 20); null = never
+      freeze_groups: [teacher, pose]  # parameter groups frozen at freeze_at
+      checkpoint_every: 40  # steps between checkpoints (one is always written at the end)
+      keep_last: 3  # checkpoints kept; older ones are deleted after a newer one is complete
+      seed: 0  # seed of weights init, data order, augmentation and every other random draw
+      threads: 2  # torch intra-op threads; a run is bit-identical on CPU for the same seed and threads
+      deterministic: true  # torch.use_deterministic_algorithms (strict on CPU, warn-only on CUDA) and cuDNN determinism
+      device: auto  # auto = cuda when available
+      precision: fp32  # bf16 = autocast of the forward pass and loss (weights and optimiser stay fp32)
+      channels_last: false  # channels-last memory format for the model and the 4-D inputs
+      num_workers: 0  # DataLoader worker processes (results do not depend on it)
+      grad_clip: null  # max global gradient norm; null = no clipping
+      log_every: 5  # steps between metric logs (loss/<term>, lr, images_per_s)
+      val_every: 40  # steps between validations; null = only at the end
+      progress: false  # tqdm bar on a terminal (never under CI); plain lines every log_every otherwise
+      sync_batchnorm: false  # under torchrun with >1 process: BatchNorm statistics over the global batch (SyncBatchNorm, CUDA only); false = per process, as monodepth2/ManyDepth
+      find_unused_parameters: false  # under torchrun: let DDP skip trainable parameters unused in a step (needed e.g. with student_step.teacher_loss: false); the teacher freeze needs no such switch
+      dist_timeout_s: 1800.0  # under torchrun: how long a process waits for the others (process 0 validates and writes checkpoints meanwhile)
+    # the student objective, eq. (17) (its terms: the full model; ablations replace them)
+    objective:
+      terms: [photometric, smoothness, consistency, triplet, uncertainty]  # enabled terms; an ablation removes names here
+      # term weights
+      weights:
+        photometric: 1.0  # weight of L_ph
+        smoothness: 0.001  # lambda_sm of eq. (9) (further / 2^s per scale)
+        consistency: 1.0  # weight of L_consistency (1 in eq. (9))
+        triplet: 0.1  # lambda_tri of eq. (17)
+        uncertainty: 1.0  # lambda_u of eq. (17)
+      scales: [0, 1, 2, 3]  # decoder scales s (resolution / 2^s); S = len(scales)
+      alpha: 0.85  # SSIM weight of eq. (4)
+      ssim_window: box3  # box3: monodepth2's 3x3 box SSIM; gaussian11: kornia's (comparison only)
+      photometric_mask: consistency  # automask: single-frame teacher; consistency: (1 - M) of eq. (9) for the student
+      automask_noise: 1.0e-05  # tie-break noise of the identity error (0: deterministic)
+      consistency_threshold: 1.0  # threshold of eq. (7)
+      smoothness_scale_decay: true  # weight the smoothness of scale s by 1 / 2^s (ManyDepth)
+      padding_mode: border  # grid_sample padding of the warp
+      # isolated triplet loss switches
+      triplet:
+        kernel_size: 5  # k: window side (odd); the paper leaves it open, TriDepth uses 5
+        margin: 0.65  # m0 of eq. (15)
+        distance: squared  # squared: ||f_i - f_j||^2 (paper); plain: its square root (TriDepth)
+        negative: mean  # mean negative distance (paper) or hardest negative (TriDepth)
+        count_rule: greater_than_k  # |P+| > k and |P-| > k (paper) or >= k - 1 (TriDepth)
+        anchor_in_positives: false  # count the anchor itself as a positive (TriDepth)
+        out_of_image: exclude  # window pixels outside the image: excluded, or zero-feature negatives (TriDepth)
+        scale_weighting: mean  # mean over feature levels (paper) or sum of L_s / 2^s (TriDepth)
+        recompute: true  # recompute gathered windows in backward (memory O(k N C) instead of O(k^2 N C))
+    # source / lookup / flow frames, motion-mask floor, triplet scales, teacher loss
+    step:
+      source_ids: [-1, 1]  # source frames of the photometric loss (ManyDepth: -1, +1)
+      lookup_id: -1  # frame id of the cost volume's lookup frame (ManyDepth: -1; Cityscapes: -1 with frame_stride 2)
+      flow_source: -1  # frame id of the cached flow and rigid flow of eqs. (10)-(12) (paper: t -> t-1)
+      motion_min_threshold: null  # absolute floor (pixels) on tau of eq. (12); null = the paper's per-image mean
+      triplet_scales: [1, 2, 3]  # decoder scales whose features enter eq. (15) (TriDepth: H/2, H/4, H/8)
+      teacher_loss: true  # train teacher + pose on their own objective until the freeze (ManyDepth: yes)
+    # ManyDepth's matching augmentation
+    matching:
+      static_camera_prob: 0.25  # P(lookup := current frame) per item (ManyDepth: 0.25)
+      zero_cost_volume_prob: 0.25  # P(zero cost volume) per item (ManyDepth: 0.25, the zeroed pose)
+    # flip + colour jitter of the training items
+    augment:
+      colour_prob: 0.5  # probability of colour jitter per item
+      flip_prob: 0.5  # probability of a horizontal flip per item
+      brightness: 0.2  # brightness factor drawn from [1-b, 1+b]
+      contrast: 0.2  # contrast factor drawn from [1-c, 1+c]
+      saturation: 0.2  # saturation factor drawn from [1-s, 1+s]
+      hue: 0.1  # hue shift drawn from [-h, h] (fraction of the circle)
+    # val-split scoring during training (null: none)
+    validation:
+      protocol: eigen  # evaluation preset (umdepth.evaluation.depth_eval_config); synthetic dense truth: dense
+      gt_key: depth_gt  # item key of the GT map (truth_depth: the synthetic sidecar)
+      median_scaling: true  # per-image median scaling (monocular models)
+      max_items: null  # score this many items, evenly spaced over the split (null: all)
+      batch_size: 4  # images per forward pass
+      network: student  # which depth network of the system is scored
+      lookup_id: -1  # the student's lookup frame id (the val items must carry it)
+    init_from_teacher: true  # initialise teacher + pose from the train_teacher stage's weights (else their own init, as ManyDepth)
+  # train_odometry: the student recipe on KITTI Odometry 00-08 (no depth GT: no validation)
+  odometry:
+    height: 64  # training height (multiple of 32; paper: 192 KITTI, 128 Cityscapes)
+    width: 192  # training width (multiple of 32; paper: 640 KITTI, 416 Cityscapes)
+    # length, Adam, schedule, teacher freeze (ManyDepth: freeze_at 0.75), checkpoints
+    train:
+      epochs: 2  # passes over the schedule (paper: 20 KITTI, 5 Cityscapes)
+      steps_per_epoch: null  # optimiser steps per epoch; null = len(train set) // global batch (batch_size x processes)
+      max_steps: 40  # cap on the total steps (smoke runs); the schedule fractions scale with the capped length
+      batch_size: 4  # images per step PER PROCESS (paper: 12); under torchrun the global batch is batch_size x WORLD_SIZE
+      lr: 0.001  # Adam learning rate (paper: 1e-4)
+      betas: [0.9, 0.999]  # Adam betas
+      weight_decay: 0.0  # Adam L2 weight decay (ManyDepth: 0)
+      lr_decay_factor: 0.1  # lr multiplier for the final part of the run (paper: 0.1)
+      lr_decay_at: 0.75  # fraction of the run after which lr is multiplied by lr_decay_factor (paper: last 5 of 20 epochs = 0.75; 1 = never)
+      freeze_at: 0.0  # fraction of the run from which the freeze_groups (teacher + pose) stop training (ManyDepth: epoch 15 of 20); null = never
+      freeze_groups: [teacher, pose]  # parameter groups frozen at freeze_at
+      checkpoint_every: 20  # steps between checkpoints (one is always written at the end)
+      keep_last: 3  # checkpoints kept; older ones are deleted after a newer one is complete
+      seed: 0  # seed of weights init, data order, augmentation and every other random draw
+      threads: 2  # torch intra-op threads; a run is bit-identical on CPU for the same seed and threads
+      deterministic: true  # torch.use_deterministic_algorithms (strict on CPU, warn-only on CUDA) and cuDNN determinism
+      device: auto  # auto = cuda when available
+      precision: fp32  # bf16 = autocast of the forward pass and loss (weights and optimiser stay fp32)
+      channels_last: false  # channels-last memory format for the model and the 4-D inputs
+      num_workers: 0  # DataLoader worker processes (results do not depend on it)
+      grad_clip: null  # max global gradient norm; null = no clipping
+      log_every: 5  # steps between metric logs (loss/<term>, lr, images_per_s)
+      val_every: null  # steps between validations; null = only at the end
+      progress: false  # tqdm bar on a terminal (never under CI); plain lines every log_every otherwise
+      sync_batchnorm: false  # under torchrun with >1 process: BatchNorm statistics over the global batch (SyncBatchNorm, CUDA only); false = per process, as monodepth2/ManyDepth
+      find_unused_parameters: false  # under torchrun: let DDP skip trainable parameters unused in a step (needed e.g. with student_step.teacher_loss: false); the teacher freeze needs no such switch
+      dist_timeout_s: 1800.0  # under torchrun: how long a process waits for the others (process 0 validates and writes checkpoints meanwhile)
+    # the student objective, eq. (17) (its terms: the full model; ablations replace them)
+    objective:
+      terms: [photometric, smoothness, consistency, triplet, uncertainty]  # enabled terms; an ablation removes names here
+      # term weights
+      weights:
+        photometric: 1.0  # weight of L_ph
+        smoothness: 0.001  # lambda_sm of eq. (9) (further / 2^s per scale)
+        consistency: 1.0  # weight of L_consistency (1 in eq. (9))
+        triplet: 0.1  # lambda_tri of eq. (17)
+        uncertainty: 1.0  # lambda_u of eq. (17)
+      scales: [0, 1, 2, 3]  # decoder scales s (resolution / 2^s); S = len(scales)
+      alpha: 0.85  # SSIM weight of eq. (4)
+      ssim_window: box3  # box3: monodepth2's 3x3 box SSIM; gaussian11: kornia's (comparison only)
+      photometric_mask: consistency  # automask: single-frame teacher; consistency: (1 - M) of eq. (9) for the student
+      automask_noise: 1.0e-05  # tie-break noise of the identity error (0: deterministic)
+      consistency_threshold: 1.0  # threshold of eq. (7)
+      smoothness_scale_decay: true  # weight the smoothness of scale s by 1 / 2^s (ManyDepth)
+      padding_mode: border  # grid_sample padding of the warp
+      # isolated triplet loss switches
+      triplet:
+        kernel_size: 5  # k: window side (odd); the paper leaves it open, TriDepth uses 5
+        margin: 0.65  # m0 of eq. (15)
+        distance: squared  # squared: ||f_i - f_j||^2 (paper); plain: its square root (TriDepth)
+        negative: mean  # mean negative distance (paper) or hardest negative (TriDepth)
+        count_rule: greater_than_k  # |P+| > k and |P-| > k (paper) or >= k - 1 (TriDepth)
+        anchor_in_positives: false  # count the anchor itself as a positive (TriDepth)
+        out_of_image: exclude  # window pixels outside the image: excluded, or zero-feature negatives (TriDepth)
+        scale_weighting: mean  # mean over feature levels (paper) or sum of L_s / 2^s (TriDepth)
+        recompute: true  # recompute gathered windows in backward (memory O(k N C) instead of O(k^2 N C))
+    # source / lookup / flow frames, motion-mask floor, triplet scales, teacher loss
+    step:
+      source_ids: [-1, 1]  # source frames of the photometric loss (ManyDepth: -1, +1)
+      lookup_id: -1  # frame id of the cost volume's lookup frame (ManyDepth: -1; Cityscapes: -1 with frame_stride 2)
+      flow_source: -1  # frame id of the cached flow and rigid flow of eqs. (10)-(12) (paper: t -> t-1)
+      motion_min_threshold: null  # absolute floor (pixels) on tau of eq. (12); null = the paper's per-image mean
+      triplet_scales: [1, 2, 3]  # decoder scales whose features enter eq. (15) (TriDepth: H/2, H/4, H/8)
+      teacher_loss: true  # train teacher + pose on their own objective until the freeze (ManyDepth: yes)
+    # ManyDepth's matching augmentation
+    matching:
+      static_camera_prob: 0.25  # P(lookup := current frame) per item (ManyDepth: 0.25)
+      zero_cost_volume_prob: 0.25  # P(zero cost volume) per item (ManyDepth: 0.25, the zeroed pose)
+    # flip + colour jitter of the training items
+    augment:
+      colour_prob: 0.5  # probability of colour jitter per item
+      flip_prob: 0.5  # probability of a horizontal flip per item
+      brightness: 0.2  # brightness factor drawn from [1-b, 1+b]
+      contrast: 0.2  # contrast factor drawn from [1-c, 1+c]
+      saturation: 0.2  # saturation factor drawn from [1-s, 1+s]
+      hue: 0.1  # hue shift drawn from [-h, h] (fraction of the circle)
+    validation: null  # val-split scoring during training (null: none)
+    init_from_teacher: true  # initialise teacher + pose from the train_teacher stage's weights (else their own init, as ManyDepth)
+  # train_cityscapes (and its ManyDepth-like baseline): the student recipe on Cityscapes (paper: 416x128, 5 epochs)
+  cityscapes:
+    height: 64  # training height (multiple of 32; paper: 192 KITTI, 128 Cityscapes)
+    width: 192  # training width (multiple of 32; paper: 640 KITTI, 416 Cityscapes)
+    # length, Adam, schedule, teacher freeze (ManyDepth: freeze_at 0.75), checkpoints
+    train:
+      epochs: 2  # passes over the schedule (paper: 20 KITTI, 5 Cityscapes)
+      steps_per_epoch: null  # optimiser steps per epoch; null = len(train set) // global batch (batch_size x processes)
+      max_steps: 40  # cap on the total steps (smoke runs); the schedule fractions scale with the capped length
+      batch_size: 4  # images per step PER PROCESS (paper: 12); under torchrun the global batch is batch_size x WORLD_SIZE
+      lr: 0.001  # Adam learning rate (paper: 1e-4)
+      betas: [0.9, 0.999]  # Adam betas
+      weight_decay: 0.0  # Adam L2 weight decay (ManyDepth: 0)
+      lr_decay_factor: 0.1  # lr multiplier for the final part of the run (paper: 0.1)
+      lr_decay_at: 0.75  # fraction of the run after which lr is multiplied by lr_decay_factor (paper: last 5 of 20 epochs = 0.75; 1 = never)
+      freeze_at: 0.0  # fraction of the run from which the freeze_groups (teacher + pose) stop training (ManyDepth: epoch 15 of 20); null = never
+      freeze_groups: [teacher, pose]  # parameter groups frozen at freeze_at
+      checkpoint_every: 20  # steps between checkpoints (one is always written at the end)
+      keep_last: 3  # checkpoints kept; older ones are deleted after a newer one is complete
+      seed: 0  # seed of weights init, data order, augmentation and every other random draw
+      threads: 2  # torch intra-op threads; a run is bit-identical on CPU for the same seed and threads
+      deterministic: true  # torch.use_deterministic_algorithms (strict on CPU, warn-only on CUDA) and cuDNN determinism
+      device: auto  # auto = cuda when available
+      precision: fp32  # bf16 = autocast of the forward pass and loss (weights and optimiser stay fp32)
+      channels_last: false  # channels-last memory format for the model and the 4-D inputs
+      num_workers: 0  # DataLoader worker processes (results do not depend on it)
+      grad_clip: null  # max global gradient norm; null = no clipping
+      log_every: 5  # steps between metric logs (loss/<term>, lr, images_per_s)
+      val_every: null  # steps between validations; null = only at the end
+      progress: false  # tqdm bar on a terminal (never under CI); plain lines every log_every otherwise
+      sync_batchnorm: false  # under torchrun with >1 process: BatchNorm statistics over the global batch (SyncBatchNorm, CUDA only); false = per process, as monodepth2/ManyDepth
+      find_unused_parameters: false  # under torchrun: let DDP skip trainable parameters unused in a step (needed e.g. with student_step.teacher_loss: false); the teacher freeze needs no such switch
+      dist_timeout_s: 1800.0  # under torchrun: how long a process waits for the others (process 0 validates and writes checkpoints meanwhile)
+    # the student objective, eq. (17) (its terms: the full model; ablations replace them)
+    objective:
+      terms: [photometric, smoothness, consistency, triplet, uncertainty]  # enabled terms; an ablation removes names here
+      # term weights
+      weights:
+        photometric: 1.0  # weight of L_ph
+        smoothness: 0.001  # lambda_sm of eq. (9) (further / 2^s per scale)
+        consistency: 1.0  # weight of L_consistency (1 in eq. (9))
+        triplet: 0.1  # lambda_tri of eq. (17)
+        uncertainty: 1.0  # lambda_u of eq. (17)
+      scales: [0, 1, 2, 3]  # decoder scales s (resolution / 2^s); S = len(scales)
+      alpha: 0.85  # SSIM weight of eq. (4)
+      ssim_window: box3  # box3: monodepth2's 3x3 box SSIM; gaussian11: kornia's (comparison only)
+      photometric_mask: consistency  # automask: single-frame teacher; consistency: (1 - M) of eq. (9) for the student
+      automask_noise: 1.0e-05  # tie-break noise of the identity error (0: deterministic)
+      consistency_threshold: 1.0  # threshold of eq. (7)
+      smoothness_scale_decay: true  # weight the smoothness of scale s by 1 / 2^s (ManyDepth)
+      padding_mode: border  # grid_sample padding of the warp
+      # isolated triplet loss switches
+      triplet:
+        kernel_size: 5  # k: window side (odd); the paper leaves it open, TriDepth uses 5
+        margin: 0.65  # m0 of eq. (15)
+        distance: squared  # squared: ||f_i - f_j||^2 (paper); plain: its square root (TriDepth)
+        negative: mean  # mean negative distance (paper) or hardest negative (TriDepth)
+        count_rule: greater_than_k  # |P+| > k and |P-| > k (paper) or >= k - 1 (TriDepth)
+        anchor_in_positives: false  # count the anchor itself as a positive (TriDepth)
+        out_of_image: exclude  # window pixels outside the image: excluded, or zero-feature negatives (TriDepth)
+        scale_weighting: mean  # mean over feature levels (paper) or sum of L_s / 2^s (TriDepth)
+        recompute: true  # recompute gathered windows in backward (memory O(k N C) instead of O(k^2 N C))
+    # source / lookup / flow frames, motion-mask floor, triplet scales, teacher loss
+    step:
+      source_ids: [-1, 1]  # source frames of the photometric loss (ManyDepth: -1, +1)
+      lookup_id: -1  # frame id of the cost volume's lookup frame (ManyDepth: -1; Cityscapes: -1 with frame_stride 2)
+      flow_source: -1  # frame id of the cached flow and rigid flow of eqs. (10)-(12) (paper: t -> t-1)
+      motion_min_threshold: null  # absolute floor (pixels) on tau of eq. (12); null = the paper's per-image mean
+      triplet_scales: [1, 2, 3]  # decoder scales whose features enter eq. (15) (TriDepth: H/2, H/4, H/8)
+      teacher_loss: true  # train teacher + pose on their own objective until the freeze (ManyDepth: yes)
+    # ManyDepth's matching augmentation
+    matching:
+      static_camera_prob: 0.25  # P(lookup := current frame) per item (ManyDepth: 0.25)
+      zero_cost_volume_prob: 0.25  # P(zero cost volume) per item (ManyDepth: 0.25, the zeroed pose)
+    # flip + colour jitter of the training items
+    augment:
+      colour_prob: 0.5  # probability of colour jitter per item
+      flip_prob: 0.5  # probability of a horizontal flip per item
+      brightness: 0.2  # brightness factor drawn from [1-b, 1+b]
+      contrast: 0.2  # contrast factor drawn from [1-c, 1+c]
+      saturation: 0.2  # saturation factor drawn from [1-s, 1+s]
+      hue: 0.1  # hue shift drawn from [-h, h] (fraction of the circle)
+    validation: null  # val-split scoring during training (null: none)
+    init_from_teacher: true  # initialise teacher + pose from the train_teacher stage's weights (else their own init, as ManyDepth)
+# Table IV rows: stage train_ablation@<row>-<seed> = training.student with these overrides (report model ablation_<row>)
+ablations:
+  no_flow:
+    model: {}  # overrides of models.student (nested mapping or dotted keys)
+    terms: [photometric, smoothness, consistency, uncertainty]  # objective terms of this run (photometric, smoothness, consistency, triplet, uncertainty)
+  no_uncertainty:
+    model: {pbu: {refine: false, uncertainty: false}}  # overrides of models.student (nested mapping or dotted keys)
+    terms: [photometric, smoothness, consistency, triplet]  # objective terms of this run (photometric, smoothness, consistency, triplet, uncertainty)
+  uncertainty_no_refine:
+    model: {pbu: {refine: false}}  # overrides of models.student (nested mapping or dotted keys)
+    terms: [photometric, smoothness, consistency, triplet, uncertainty]  # objective terms of this run (photometric, smoothness, consistency, triplet, uncertainty)
+  no_prompt:
+    model: {pbu: {prompt: false}}  # overrides of models.student (nested mapping or dotted keys)
+    terms: [photometric, smoothness, consistency, triplet, uncertainty]  # objective terms of this run (photometric, smoothness, consistency, triplet, uncertainty)
+  resnet34:
+    model: {encoder: {depths: null, dims: null, mlp_ratios: null, name: resnet34, stem_channels: null, width: 0.25}}  # overrides of models.student (nested mapping or dotted keys)
+    terms: [photometric, smoothness, consistency, triplet, uncertainty]  # objective terms of this run (photometric, smoothness, consistency, triplet, uncertainty)
+# baselines under the same conditions (Monodepth2-like = the teacher run)
+baselines:
+  # ManyDepth-like: the student run with ResNet18, plain decoder, no flow / uncertainty / prompt / bins terms
+  manydepth:
+    model: {decoder: plain, encoder: {depths: null, dims: null, mlp_ratios: null, name: resnet18, stem_channels: null, width: 0.25}}  # overrides of models.student (nested mapping or dotted keys)
+    terms: [photometric, smoothness, consistency]  # objective terms of this run (photometric, smoothness, consistency, triplet, uncertainty)
+# evaluate@<model>: protocols, per-region and uncertainty metrics
+evaluation:
+  kitti: {protocol: eigen}  # KITTI depth protocol: a preset name + field overrides (depth_config_from_dict)
+  cityscapes: {protocol: cityscapes}  # Cityscapes depth protocol (ManyDepth's crop)
+  # KITTI devkit odometry protocol (segments 100-800 m, 7-DoF alignment)
+  odometry:
+    align: 7dof  # alignment of the estimate to GT before the errors
+    segment_lengths: [100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0]  # segment lengths in metres (devkit: 100..800)
+    step_frames: 10  # a segment starts every step_frames frames (devkit: 10)
+    snippet_frames: 5  # frames per snippet of the monodepth2 snippet ATE
+  per_region: true  # per-region errors (dynamic / boundary / static / texture-less) where the synthetic truth exists
+  # boundary band and aggregation of the per-region errors
+  regions:
+    boundary_px: 5  # half-width k of the boundary band (pixels each side of a dynamic-mask edge)
+    aggregate: per_image  # per_image: mean of per-image errors over images where the region is non-empty; pooled: one error over all region pixels
+  uncertainty: true  # sparsification AUSE / AURG for models with an uncertainty head
+  # removal steps of the sparsification curves
+  sparsification:
+    n_intervals: 50  # removal fractions 0, 1/n, ..., (n-1)/n (mono-uncertainty: 50)
+  batch_size: 4  # images per forward pass
+  figure_images: 8  # first N test predictions stored in predictions.npz for the figures
+  device: auto  # auto = cuda when available
+# report rows and figures; report.seeds are THE seeds of the compared runs (student, manydepth, ablations) and report.extra_resolutions the extra KITTI training sizes
+report:
+  kitti_dataset: synthetic-KITTI  # dataset label of the Table I / IV / regions rows
+  cityscapes_dataset: synthetic-Cityscapes  # dataset label of the Table II rows
+  odometry_dataset: synthetic-KITTI-Odometry  # dataset label of the Table III rows
+  kitti_rows: [{label: Monodepth2-like (teacher), model: teacher, train: ''}, {label: ManyDepth-like, model: manydepth, train: M}, {label: UM-Depth (ours), model: student, train: M F}]  # rows: model (evaluate/<model>), label, train flags
+  extra_resolutions: []  # further KITTI resolutions trained ('1024x320'): Table I rows also read <model>_<WxH>
+  cityscapes_rows: [{label: Monodepth2-like (teacher), model: cityscapes_teacher, train: ''}, {label: ManyDepth-like, model: cityscapes_manydepth, train: M}, {label: UM-Depth (ours), model: cityscapes_student, train: M F}]  # rows: model (evaluate/<model>), label, train flags
+  odometry_rows: [{label: Monodepth2-like pose (teacher), model: odometry_teacher, train: ''}, {label: UM-Depth (ours), model: odometry, train: M F}]  # rows: model (evaluate/<model>), label, train flags
+  ablation_rows: [{label: w/o Optical Flow, model: ablation_no_flow, train: ''}, {label: w/o Uncertainty (no refine), model: ablation_no_uncertainty, train: ''}, {label: w/ Uncertainty (no refine), model: ablation_uncertainty_no_refine, train: ''}, {label: w/o Prompt, model: ablation_no_prompt, train: ''}, {label: w/ ResNet34 Encoder, model: ablation_resnet34, train: ''}, {label: UM-Depth (full), model: student, train: M F}]  # rows: model (evaluate/<model>), label, train flags
+  ablation_reference: student  # model of the ablation row every other row is compared with
+  seeds: [0]  # seeds of the compared rows (ablations + seeded_models); empty: one run each
+  seeded_models: [manydepth, student]  # Table I/II/III models that also run with every seed
+  region_models: [teacher, manydepth, student]  # Table I models in the per-region table
+  uncertainty_models: [student, ablation_uncertainty_no_refine]  # models in the uncertainty table
+  qualitative_images: [0, 1, 2]  # fixed test images of the qualitative figures
+  curve_stages: [train_teacher, train_student]  # stages whose training curves are drawn
+  error_max: 0.3  # top of the error-map colour scale

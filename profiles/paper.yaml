@@ -16,3 +16,64 @@ data:
     source: real
     root: data/cityscapes
     test_split_file: data/splits/cityscapes/test_files.txt
+# Architectures (paper, Implementation Details): ResNet18 teacher and pose net, GroupMamba-Tiny student
+# with PBU-HRNet at the paper's widths, RPKNet optical flow. ImageNet weights are loaded from the paths
+# below (not shipped; no downloads): put the checkpoints there or edit the paths.
+models:
+  teacher:
+    encoder: {name: resnet18, width: 1.0, weights: data/weights/resnet18_imagenet.pth}
+    decoder_channels: [16, 32, 64, 128, 256]
+  pose:
+    encoder: {name: resnet18, width: 1.0, num_input_images: 2, weights: data/weights/resnet18_imagenet.pth}
+    hidden_channels: 256
+  student:
+    encoder: {name: groupmamba_tiny, weights: data/weights/groupmamba_tiny_imagenet.pth}
+    pbu: {channels: [16, 32, 64, 128, 256, 256], min_depth: 0.1, max_depth: 100.0, n_bins: 128, bin_width_hidden: 256, bin_logit_hidden: 64, refine_hidden: 32}
+    plain_channels: [16, 32, 64, 128, 256]
+  flow: {method: rpknet, rpknet_weights: data/weights/rpknet-kitti.ckpt, device: cuda}
+flow_cache: {workers: 8}
+# Adam 1e-4, batch 12, 20 epochs (5 on Cityscapes), lr x0.1 for the last quarter, teacher + pose frozen
+# from epoch 15 of 20 (ManyDepth), 640x192 KITTI / KITTI Odometry, 416x128 Cityscapes.
+training:
+  teacher:
+    height: 192
+    width: 640
+    train: {epochs: 20, batch_size: 12, lr: 0.0001, freeze_at: null, checkpoint_every: 2000, log_every: 50, val_every: 5000, threads: 8, num_workers: 8, progress: true}
+    validation: {max_items: 1000, batch_size: 12}
+  student:
+    height: 192
+    width: 640
+    train: {epochs: 20, max_steps: null, batch_size: 12, lr: 0.0001, freeze_at: 0.75, checkpoint_every: 2000, log_every: 50, val_every: 5000, threads: 8, num_workers: 8, progress: true}
+    validation: {max_items: 1000, batch_size: 12}
+  odometry:
+    height: 192
+    width: 640
+    train: {epochs: 20, max_steps: null, batch_size: 12, lr: 0.0001, freeze_at: 0.75, checkpoint_every: 2000, log_every: 50, threads: 8, num_workers: 8, progress: true}
+  cityscapes:
+    height: 128
+    width: 416
+    train: {epochs: 5, max_steps: null, batch_size: 12, lr: 0.0001, freeze_at: 0.75, checkpoint_every: 2000, log_every: 50, threads: 8, num_workers: 8, progress: true}
+# Table IV rows at the paper's widths (the ResNet34 encoder with its ImageNet weights).
+ablations:
+  no_flow: {model: {}, terms: [photometric, smoothness, consistency, uncertainty]}
+  no_uncertainty: {model: {pbu: {refine: false, uncertainty: false}}, terms: [photometric, smoothness, consistency, triplet]}
+  uncertainty_no_refine: {model: {pbu: {refine: false}}, terms: [photometric, smoothness, consistency, triplet, uncertainty]}
+  no_prompt: {model: {pbu: {prompt: false}}, terms: [photometric, smoothness, consistency, triplet, uncertainty]}
+  resnet34:
+    model: {encoder: {name: resnet34, width: 1.0, weights: data/weights/resnet34_imagenet.pth, stem_channels: null, dims: null, depths: null, mlp_ratios: null}}
+    terms: [photometric, smoothness, consistency, triplet, uncertainty]
+baselines:
+  manydepth:
+    model: {decoder: plain, encoder: {name: resnet18, width: 1.0, weights: data/weights/resnet18_imagenet.pth, stem_channels: null, dims: null, depths: null, mlp_ratios: null}}
+    terms: [photometric, smoothness, consistency]
+evaluation:
+  batch_size: 12
+  device: auto
+# Rows name the real datasets; Table I also trains at 1024x320; three seeds of every compared row
+# (`dvc exp run -S 'report.seeds=[0]'` for one run each, as the paper).
+report:
+  kitti_dataset: KITTI Eigen
+  cityscapes_dataset: Cityscapes
+  odometry_dataset: KITTI Odometry
+  extra_resolutions: [1024x320]
+  seeds: [0, 1, 2]

@@ -16,6 +16,7 @@ from typing import Sequence
 _COMMANDS = (
     "umdepth.commands.config_cmd",
     "umdepth.commands.prepare_cmd",
+    "umdepth.commands.compare_cmd",
     "umdepth.evaluation.cli",
     "umdepth.inference.cli",
     "umdepth.reporting.cli",

@@ -9,13 +9,26 @@ architectures) is switched by one command, ``umdepth config apply-profile NAME``
 :mod:`umdepth.schema`: unknown keys, wrong types and out-of-range values fail with the dotted key
 path, the bad value and what was expected.
 
-Stages receive only their section (``params.data.kitti_raw``, ...), never this module's globals.
+Stages receive only their section (``params.data.kitti_raw``, ``params.training.student``, ...),
+never this module's globals. The pipeline sections (``models``, ``flow_cache``, ``training``,
+``ablations``, ``baselines``, ``evaluation``, ``report``) are defined in :mod:`umdepth.stages.sections`
+(and :class:`umdepth.reporting.mapping.ReportConfig`); :meth:`Params.validate` checks that they agree
+with each other and with the stage graph of ``dvc.yaml`` (every ablation row has a report row, the
+seeded models are the ones the graph seeds, ...).
+
+A params mapping (``params.yaml`` or a profile overlay) is merged onto the dataclass defaults section
+by section before it is parsed (:func:`merge_onto_defaults`): a partial section such as
+``training: {teacher: {train: {max_steps: 10}}}`` keeps every other value of *that section's* default
+(the teacher's ``freeze_at: null``, its batch size, ...), not of the field type's own defaults.
+Mappings that are values (``ablations``, an override set's ``model``) are replaced as a whole, so a
+row removed from ``params.yaml`` stays removed.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
+import typing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, Mapping, Sequence
@@ -23,8 +36,19 @@ from typing import Any, Literal, Mapping, Sequence
 import yaml
 
 from umdepth.data.synthetic.config import SyntheticConfig
+from umdepth.reporting.mapping import ReportConfig
 from umdepth.schema import ConfigError, from_dict, replace_path, spec, to_dict
+from umdepth.stages.sections import (
+    BaselinesSection,
+    EvaluationSection,
+    ModelsSection,
+    TrainingSection,
+    VariantConfig,
+    default_ablations,
+    parse_resolution,
+)
 from umdepth.tracking import TrackingConfig
+from umdepth.training.flow_cache import FlowCacheConfig
 
 __all__ = [
     "Params",
@@ -35,6 +59,7 @@ __all__ = [
     "load_params",
     "load_raw_params",
     "profile_params",
+    "merge_onto_defaults",
     "apply_profile",
     "render_params_yaml",
     "available_profiles",
@@ -103,14 +128,110 @@ class DataConfig:
     synthetic: SyntheticConfig = spec(default_factory=SyntheticConfig)
 
 
+#: Models of the report that the stage graph of dvc.yaml produces (Params.validate checks the report section).
+KITTI_MODELS = ("teacher", "manydepth", "student")
+CITYSCAPES_MODELS = ("cityscapes_teacher", "cityscapes_manydepth", "cityscapes_student")
+ODOMETRY_MODELS = ("odometry_teacher", "odometry")
+SEEDED_MODELS = ("manydepth", "student")  # + every ablation row: the compared rows
+
+
 @dataclass(frozen=True)
 class Params:
     profile: str = spec(DEFAULT_PROFILE, doc="the profile this file was generated from (umdepth config apply-profile NAME)")
     data: DataConfig = spec(default_factory=DataConfig)
     tracking: TrackingConfig = spec(default_factory=TrackingConfig)
+    models: ModelsSection = spec(default_factory=ModelsSection, doc="architectures shared by every run")
+    flow_cache: FlowCacheConfig = spec(default_factory=FlowCacheConfig, doc="prepare_flow: the flow of every training pair, computed once by models.flow")
+    training: TrainingSection = spec(default_factory=TrainingSection, doc="one section per training run (resolution, schedule, objective, step, validation)")
+    ablations: dict[str, VariantConfig] = spec(
+        default_factory=default_ablations,
+        doc="Table IV rows: stage train_ablation@<row>-<seed> = training.student with these overrides (report model ablation_<row>)",
+    )
+    baselines: BaselinesSection = spec(default_factory=BaselinesSection, doc="baselines under the same conditions (Monodepth2-like = the teacher run)")
+    evaluation: EvaluationSection = spec(default_factory=EvaluationSection, doc="evaluate@<model>: protocols, per-region and uncertainty metrics")
+    report: ReportConfig = spec(
+        default_factory=lambda: ReportConfig(seeds=(0,)),
+        doc="report rows and figures; report.seeds are THE seeds of the compared runs (student, manydepth, ablations) and report.extra_resolutions the extra KITTI training sizes",
+    )
 
     def to_dict(self) -> dict[str, Any]:
         return to_dict(self)
+
+    def validate(self) -> None:
+        """Cross-section checks: the report must describe what the stage graph of dvc.yaml produces."""
+        for row, variant in self.ablations.items():
+            _check_variant(f"ablations.{row}", variant, self)
+        _check_variant("baselines.manydepth", self.baselines.manydepth, self)
+        rep = self.report
+        if not rep.seeds:
+            raise ConfigError("report.seeds: the pipeline runs every compared row once per seed, expected at least one seed (e.g. [0]), got []")
+        if sorted(rep.seeded_models) != sorted(SEEDED_MODELS):
+            raise ConfigError(f"report.seeded_models: dvc.yaml seeds exactly {list(SEEDED_MODELS)} (and the ablations), got {list(rep.seeded_models)}")
+        if rep.ablation_reference != "student":
+            raise ConfigError(f"report.ablation_reference: the Table IV reference is the student run, expected 'student', got {rep.ablation_reference!r}")
+        declared = {r.model for r in rep.ablation_rows} - {rep.ablation_reference}
+        produced = {f"ablation_{row}" for row in self.ablations}
+        for model in sorted(produced - declared):
+            raise ConfigError(f"report.ablation_rows: no row for {model} (ablations.{model[len('ablation_'):]}); add {{model: {model}, label: ..., train: ''}}")
+        for model in sorted(declared - produced):
+            raise ConfigError(f"report.ablation_rows: row {model} has no ablations.{model.removeprefix('ablation_')} to train it")
+        produced_all = set(KITTI_MODELS) | set(CITYSCAPES_MODELS) | set(ODOMETRY_MODELS) | produced
+        for key, rows, allowed in (("kitti_rows", rep.kitti_rows, KITTI_MODELS), ("cityscapes_rows", rep.cityscapes_rows, CITYSCAPES_MODELS),
+                                   ("odometry_rows", rep.odometry_rows, ODOMETRY_MODELS)):
+            bad = [r.model for r in rows if r.model not in allowed]
+            if bad:
+                raise ConfigError(f"report.{key}: the pipeline produces models {list(allowed)}, not {bad}")
+        for key in ("region_models", "uncertainty_models"):
+            bad = [m for m in getattr(rep, key) if m not in produced_all]
+            if bad:
+                raise ConfigError(f"report.{key}: no stage produces {bad}")
+        for i, res in enumerate(rep.extra_resolutions):
+            parse_resolution(res, f"report.extra_resolutions[{i}]")
+
+
+def _check_variant(where: str, variant: VariantConfig, params: Params) -> None:
+    """The override set must build a valid student config whose decoder has what the terms need."""
+    try:
+        student = variant.student_config(params.models.student)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}.{exc}") from None
+    if "uncertainty" in variant.terms and not (student.decoder == "pbu_hrnet" and student.pbu.uncertainty):
+        raise ConfigError(f"{where}.terms: 'uncertainty' needs a student with an uncertainty head (decoder pbu_hrnet, pbu.uncertainty: true)")
+
+
+def _section_type(tp: Any) -> Any:
+    """The dataclass of a field annotation (also inside ``X | None``), else None."""
+    if dataclasses.is_dataclass(tp):
+        return tp
+    args = [a for a in typing.get_args(tp) if a is not type(None)]
+    if len(args) == 1 and dataclasses.is_dataclass(args[0]):
+        return args[0]
+    return None
+
+
+def merge_onto_defaults(cls: type, overlay: Mapping[str, Any], defaults: Any = None) -> dict[str, Any]:
+    """``overlay`` merged onto the defaults of section ``cls``, section by section (see the module docstring).
+
+    Args:
+        cls: the section dataclass.
+        overlay: the plain mapping read from YAML.
+        defaults: the default instance of the section (default ``cls()``); nested sections use
+            the parent's default value of that field, so a partial section keeps *its* defaults.
+
+    Unknown keys and wrongly typed values are kept as they are: :func:`umdepth.schema.from_dict`
+    then rejects them with their dotted path.
+    """
+    default_obj = defaults if defaults is not None else cls()
+    hints = typing.get_type_hints(cls)
+    out = to_dict(default_obj)
+    for key, value in overlay.items():
+        sub = _section_type(hints[key]) if key in hints else None
+        default_value = getattr(default_obj, key, None)
+        if sub is not None and isinstance(value, Mapping) and dataclasses.is_dataclass(default_value):
+            out[key] = merge_onto_defaults(sub, value, default_value)
+        else:
+            out[key] = value
+    return out
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:
@@ -157,7 +278,7 @@ def load_params(path: str | os.PathLike[str] = "params.yaml", overrides: Sequenc
     """
     where = str(path)
     try:
-        return from_dict(Params, load_raw_params(path, overrides))
+        return from_dict(Params, merge_onto_defaults(Params, load_raw_params(path, overrides)))
     except ConfigError as exc:
         raise ConfigError(f"{where}: {exc}") from None
 
@@ -190,7 +311,7 @@ def profile_params(name: str, params_path: str | os.PathLike[str] = "params.yaml
         key, value = parse_override(text)
         replace_path(data, key, value)
     try:
-        return from_dict(Params, data)
+        return from_dict(Params, merge_onto_defaults(Params, data))
     except ConfigError as exc:
         raise ConfigError(f"{overlay_path}: {exc}") from None
 
@@ -205,6 +326,14 @@ def _emit(obj: Any, indent: int, lines: list[str]) -> None:
                 lines.append(f"{pad}# {doc}")
             lines.append(f"{pad}{fld.name}:")
             _emit(value, indent + 1, lines)
+            continue
+        if isinstance(value, dict) and value and all(dataclasses.is_dataclass(v) for v in value.values()):
+            if doc:  # a mapping of sections (the ablation rows): one block per entry
+                lines.append(f"{pad}# {doc}")
+            lines.append(f"{pad}{fld.name}:")
+            for key, section in value.items():
+                lines.append(f"{pad}  {key}:")
+                _emit(section, indent + 2, lines)
             continue
         text = yaml.safe_dump(to_dict(value), default_flow_style=True, width=10_000).strip()
         if text.endswith("\n..."):

@@ -1,0 +1,11 @@
+"""DVC stages `train_cityscapes` and `train_cityscapes_baseline@<name>`: see :mod:`umdepth.stages.train`."""
+
+import argparse
+
+from umdepth.config import load_params
+from umdepth.stages.train import run_train_cityscapes
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--baseline", default=None, help="train baselines.<name> instead of the full model")
+    run_train_cityscapes(load_params(), baseline=p.parse_args().baseline)

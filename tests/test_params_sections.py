@@ -1,0 +1,162 @@
+"""Every profile and every ablation / baseline config instantiates; the pipeline sections' rules hold.
+
+Configs only (and the smoke profile's tiny networks, built but never run), so this file is fast.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import yaml
+
+from umdepth.config import Params, apply_profile, available_profiles, load_params, merge_onto_defaults, profile_params, render_params_yaml
+from umdepth.losses import ObjectiveConfig
+from umdepth.models.build import TABLE_IV_STUDENT_OVERRIDES, paper_pose_config, paper_student_config, paper_teacher_config
+from umdepth.schema import ConfigError, from_dict, to_dict
+from umdepth.stages.sections import ABLATION_ROWS, VariantConfig, flatten_overrides, nest_overrides, parse_resolution
+from umdepth.training.student_step import ABLATION_TERMS
+
+PROFILES = ("embedded", "smoke", "paper")
+
+
+@pytest.fixture(scope="module")
+def profiles() -> dict[str, Params]:
+    return {name: profile_params(name) for name in PROFILES}
+
+
+def test_every_profile_is_available_and_round_trips_through_params_yaml(profiles, tmp_path):
+    assert set(PROFILES) <= set(available_profiles())
+    for name, params in profiles.items():
+        text = render_params_yaml(params)
+        assert from_dict(Params, yaml.safe_load(text)) == params, name
+        path = tmp_path / f"{name}.yaml"
+        assert apply_profile(name, path) == params
+        assert load_params(path) == params
+
+
+def test_every_ablation_and_baseline_builds_its_student_and_objective(profiles):
+    for name, params in profiles.items():
+        base = params.models.student
+        variants = {**{f"ablations.{k}": v for k, v in params.ablations.items()}, "baselines.manydepth": params.baselines.manydepth}
+        for where, variant in variants.items():
+            student = variant.student_config(base)
+            objective = variant.objective_config(params.training.student.objective)
+            assert objective.terms == variant.terms, (name, where)
+            for key, value in variant.overrides().items():  # every override landed where it says
+                node = student
+                for part in key.split("."):
+                    node = getattr(node, part)
+                assert node == value, (name, where, key)
+            if "uncertainty" in objective.terms:
+                assert student.decoder == "pbu_hrnet" and student.pbu.uncertainty, (name, where)
+
+
+def test_ablation_rows_are_the_library_table_iv_rows(profiles):
+    emb = profiles["embedded"]
+    assert set(emb.ablations) == set(ABLATION_ROWS)
+    for row, lib in ABLATION_ROWS.items():
+        v = emb.ablations[row]
+        assert v.terms == ABLATION_TERMS[lib]
+        expected = dict(TABLE_IV_STUDENT_OVERRIDES.get(lib, {}))
+        got = v.overrides()
+        got.pop("encoder.width", None)  # the profile chooses the ResNet width
+        assert got == expected, row
+    assert emb.baselines.manydepth.terms == ABLATION_TERMS["manydepth_baseline"]
+    assert emb.baselines.manydepth.student_config(emb.models.student).decoder == "plain"
+    assert {r.model for r in emb.report.ablation_rows} == {f"ablation_{k}" for k in emb.ablations} | {"student"}
+
+
+def test_paper_profile_holds_the_papers_values(profiles):
+    p = profiles["paper"]
+    assert p.models.student == paper_student_config("data/weights/groupmamba_tiny_imagenet.pth")
+    assert p.models.teacher == paper_teacher_config("data/weights/resnet18_imagenet.pth")
+    assert p.models.pose == paper_pose_config("data/weights/resnet18_imagenet.pth")
+    assert p.models.flow.method == "rpknet" and p.models.flow.rpknet_weights
+    kitti = p.training.student
+    assert (kitti.width, kitti.height, p.training.cityscapes.width, p.training.cityscapes.height) == (640, 192, 416, 128)
+    assert (kitti.train.batch_size, kitti.train.lr, kitti.train.epochs, p.training.cityscapes.train.epochs) == (12, 1e-4, 20, 5)
+    assert kitti.train.lr_decay_at == 0.75 and kitti.train.freeze_at == 0.75 and p.training.teacher.train.freeze_at is None
+    assert p.report.extra_resolutions == ("1024x320",) and p.data.kitti_raw.source == "real"
+    resnet34 = p.ablations["resnet34"].student_config(p.models.student)
+    assert resnet34.encoder.name == "resnet34" and resnet34.encoder.width == 1.0
+
+
+def test_smoke_networks_of_every_variant_are_built_and_accept_their_objective(profiles):
+    from umdepth.training.student_step import make_student_step
+    from umdepth.training.student_system import build_student_system
+
+    s = profiles["smoke"]
+    for variant in (*s.ablations.values(), s.baselines.manydepth, VariantConfig()):
+        system = build_student_system(s.models.teacher, s.models.pose, variant.student_config(s.models.student))
+        make_student_step(system, variant.objective_config(s.training.student.objective), step_cfg=s.training.student.step)
+
+
+def test_a_partial_section_keeps_that_sections_defaults_and_mappings_are_replaced():
+    rows = {**to_dict(Params().ablations), "no_flow": {"model": {}}}
+    merged = merge_onto_defaults(Params, {"training": {"teacher": {"train": {"max_steps": 7}}}, "ablations": rows})
+    params = from_dict(Params, merged)
+    teacher = params.training.teacher.train
+    assert teacher.max_steps == 7 and teacher.freeze_at is None  # not TrainConfig's own 0.75
+    assert teacher.batch_size == Params().training.teacher.train.batch_size
+    # a row is a value: given without terms it gets VariantConfig's (all five), not the default row's
+    assert params.ablations["no_flow"].terms == ObjectiveConfig().terms != Params().ablations["no_flow"].terms
+
+
+def test_overrides_nested_and_dotted_are_the_same():
+    dotted = {"pbu.prompt": False, "encoder.name": "resnet18", "decoder": "plain"}
+    assert flatten_overrides(nest_overrides(dotted)) == dotted
+    base = Params().models.student
+    assert VariantConfig(model=nest_overrides(dotted)).student_config(base) == VariantConfig(model=dotted).student_config(base)
+    with pytest.raises(ConfigError, match="pbu.prompt: given twice"):
+        VariantConfig(model={"pbu.prompt": False, "pbu": {"prompt": True}}).overrides()
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        ({"ablations": {"bad": {"model": {"pbu": {"no_such": 1}}, "terms": ["photometric"]}}}, r"ablations\.bad\.model: .*no_such: unknown key"),
+        ({"ablations": {"no_prompt": {"model": {"pbu": {"uncertainty": False, "refine": False}}}}}, r"ablations\.no_prompt\.terms: 'uncertainty' needs"),
+        ({"ablations": {"no_prompt": {"colour": 1}}}, r"ablations\.no_prompt\.colour: unknown key"),
+        ({"ablations": {"x": {"terms": ["photometric", "photometric"]}}}, r"ablations\.x\.terms: expected distinct"),
+        ({"report": {"seeds": []}}, r"report\.seeds: .*at least one seed"),
+        ({"report": {"seeded_models": ["student"]}}, r"report\.seeded_models"),
+        ({"report": {"extra_resolutions": ["1000x300"]}}, r"report\.extra_resolutions\[0\]: .*multiples of 32"),
+        ({"report": {"kitti_rows": [{"model": "nope", "label": "x"}]}}, r"report\.kitti_rows: .*not \['nope'\]"),
+        ({"training": {"teacher": {"train": {"freeze_at": 0.5}}}}, r"training\.teacher\.train\.freeze_at: .*expected null"),
+        ({"training": {"student": {"height": 100}}}, r"training\.student\.height: expected a multiple of 32"),
+        ({"evaluation": {"kitti": {"protocol": "nyu"}}}, r"evaluation\.kitti\.protocol: expected one of"),
+    ],
+)
+def test_bad_pipeline_params_fail_with_the_dotted_key(change, match):
+    data = merge_onto_defaults(Params, change)
+    with pytest.raises(ConfigError, match=match):
+        from_dict(Params, data)
+
+
+def test_an_ablation_row_without_a_report_row_is_an_error():
+    rows = {**to_dict(Params().ablations), "extra": {"model": {}, "terms": ["photometric", "smoothness"]}}
+    with pytest.raises(ConfigError, match=r"report\.ablation_rows: no row for ablation_extra"):
+        from_dict(Params, merge_onto_defaults(Params, {"ablations": rows}))
+    fewer = {k: v for k, v in to_dict(Params().ablations).items() if k != "no_prompt"}
+    with pytest.raises(ConfigError, match=r"row ablation_no_prompt has no ablations\.no_prompt"):
+        from_dict(Params, merge_onto_defaults(Params, {"ablations": fewer}))
+
+
+def test_parse_resolution():
+    assert parse_resolution("1024x320") == (1024, 320) and parse_resolution("640×192") == (640, 192)
+    for bad in ("1024", "axb", "1000x320", "0x0"):
+        with pytest.raises(ConfigError, match="res"):
+            parse_resolution(bad, "res")
+
+
+def test_params_yaml_of_the_repository_is_the_embedded_profile():
+    """The committed params.yaml is what `umdepth config apply-profile embedded` writes."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "params.yaml"
+    assert path.read_text() == render_params_yaml(profile_params("embedded"))
+
+
+def test_the_embedded_defaults_are_the_dataclass_defaults():
+    assert profile_params("embedded") == dataclasses.replace(Params(), profile="embedded")

@@ -1,0 +1,160 @@
+"""The whole paper graph on the smoke profile: `dvc repro` from a clean copy of the repository.
+
+Checks that the report holds Tables I-IV with every expected row, that every measured number is the
+value of the artifact it names, that the paper rows are the published data, that a second `dvc repro`
+is a no-op, and that changing one ablation's override re-runs only that row, its evaluation and the
+report. Several minutes on 2 cores: marked slow (`make test-slow`).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+TRACKED = ["dvc.yaml", "pipelines", "profiles", "umdepth", ".dvc/config", ".dvcignore", "pyproject.toml"]
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
+
+
+def _copy_repo(dst: Path) -> None:
+    for rel in TRACKED:
+        src = REPO / rel
+        if not src.exists():
+            continue
+        if src.is_dir():
+            shutil.copytree(src, dst / rel, ignore=shutil.ignore_patterns("__pycache__", "tmp", "cache"))
+        else:
+            (dst / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dst / rel)
+
+
+def _run(cmd: list[str], cwd: Path) -> str:
+    env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "UMDEPTH_REPO_ROOT": str(cwd), "OMP_WAIT_POLICY": "PASSIVE"}
+    env.pop("DVC_ROOT", None)
+    env.pop("MLFLOW_TRACKING_URI", None)
+    proc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=1500)
+    assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}"
+    return proc.stdout + proc.stderr
+
+
+def _dig(data: dict, key: str):
+    node = data
+    for part in key.split("."):
+        node = node[part]
+    return node
+
+
+@pytest.fixture(scope="module")
+def smoke_repo(tmp_path_factory):
+    pytest.importorskip("dvc")
+    root = tmp_path_factory.mktemp("smoke_repo")
+    _copy_repo(root)
+    _run(["git", "init", "-q"], root)
+    _run([str(BIN / "python"), "-m", "umdepth.cli", "config", "apply-profile", "smoke"], root)
+    out = _run(["dvc", "repro"], root)
+    return root, out
+
+
+def test_every_stage_ran_and_the_report_has_every_table_and_row(smoke_repo):
+    root, out = smoke_repo
+    from umdepth.config import load_params
+    from umdepth.reporting.mapping import TABLES, default_mapping
+
+    params = load_params(root / "params.yaml")
+    stages = set(yaml.safe_load((root / "dvc.lock").read_text())["stages"])
+    expected = {"train_teacher", "train_student@0", "train_baseline@manydepth-0", "train_odometry", "train_cityscapes", "report",
+                *(f"train_ablation@{r}-0" for r in params.ablations), *(f"evaluate_ablation@{r}-0" for r in params.ablations)}
+    assert expected <= stages, expected - stages
+    md = (root / "reports" / "tables.md").read_text()
+    for table in ("I", "II", "III", "IV"):
+        assert TABLES[table].title in md
+    mapping = default_mapping(params.report)
+    for row in mapping.rows:
+        assert f"| {row.label} |" in md, row.label
+    assert "not run" not in md
+    for name in ("tables.tex", "tables.csv", "README.md", "plots/rows.json"):
+        assert (root / "reports" / name).is_file()
+    assert (root / "reports" / "figures" / "training_curves.png").is_file()
+    assert (root / "reports" / "figures" / "trajectories.png").is_file()
+
+
+def test_measured_numbers_equal_their_artifacts_and_paper_rows_the_published_data(smoke_repo):
+    root, _ = smoke_repo
+    from umdepth.config import load_params
+    from umdepth.reporting.mapping import TABLES, default_mapping
+    from umdepth.reporting.published import load_published
+
+    params = load_params(root / "params.yaml")
+    rows = list(csv.DictReader(io.StringIO((root / "reports" / "tables.csv").read_text())))
+    declared = {(r.table, r.label): r for r in default_mapping(params.report).rows}
+    measured = [r for r in rows if r["kind"] == "measured"]
+    assert measured
+    checked = 0
+    for r in measured:
+        decl = declared[(r["table"], r["row"])]
+        spec = TABLES[r["table"]]
+        col = next(c for c in spec.columns if c.id == r["column"])
+        values = []
+        for artifact in decl.artifacts:
+            data = json.loads((root / "artifacts" / "evaluate" / artifact / spec.file).read_text())
+            try:
+                values.append(_dig(data, col.key))
+            except KeyError:
+                values.append(_dig(data, col.fallback)) if col.fallback else None
+        values = [v for v in values if v is not None]
+        if not values or r["value"] == "":
+            continue
+        assert math.isclose(float(r["value"]), sum(values) / len(values), rel_tol=1e-12, abs_tol=1e-12), (r["table"], r["row"], r["column"])
+        checked += 1
+    assert checked >= len(measured) * 0.9  # a few cells may be NaN (e.g. an empty region)
+    published = load_published()
+    paper_rows = [r for r in rows if r["kind"] == "published"]
+    assert paper_rows
+    for r in paper_rows:
+        table = published[r["table"]]
+        match = [row for row in table.rows if (row.display or row.method) == r["row"] and (row.resolution or "") == r["resolution"]]
+        assert len(match) == 1, (r["table"], r["row"], r["resolution"])
+        printed = match[0].values[list(table.columns).index(r["column"])]
+        assert r["display"] == ("-" if printed is None else printed), (r["table"], r["row"], r["column"])
+
+
+def test_second_repro_is_a_noop_and_one_ablation_change_reruns_only_its_row(smoke_repo):
+    root, _ = smoke_repo
+    again = _run(["dvc", "repro"], root)
+    assert "Running stage" not in again
+    params_path = root / "params.yaml"
+    text = params_path.read_text()
+    new = text.replace("  no_prompt:\n    model: {pbu: {prompt: false}}", "  no_prompt:\n    model: {pbu: {prompt: false, prompt_len: 3}}")
+    assert new != text
+    params_path.write_text(new)
+    dry = _run(["dvc", "repro", "--dry"], root)
+    ran = {line.split("'")[1] for line in dry.splitlines() if line.startswith("Running stage")}
+    assert ran == {"train_ablation@no_prompt-0", "evaluate_ablation@no_prompt-0", "report"}, ran
+    params_path.write_text(text)
+    assert "Running stage" not in _run(["dvc", "repro", "--dry"], root)
+
+
+def test_compare_prints_the_ablation_rows(smoke_repo):
+    root, _ = smoke_repo
+    table = _run([str(BIN / "python"), "-m", "umdepth.cli", "compare"], root)
+    assert "ablation_no_prompt" in table and "student" in table and "abs_rel" in table
+    as_csv = _run([str(BIN / "python"), "-m", "umdepth.cli", "compare", "--csv", "--profile", "smoke", "--seed", "0"], root)
+    rows = list(csv.DictReader(io.StringIO(as_csv)))
+    assert {r["model"] for r in rows} == {"ablation_no_flow", "ablation_no_uncertainty", "ablation_uncertainty_no_refine", "ablation_no_prompt",
+                                          "ablation_resnet34", "student"}
+    metrics = json.loads((root / "artifacts" / "evaluate" / "student@seed0" / "metrics.json").read_text())
+    assert float(next(r for r in rows if r["model"] == "student")["abs_rel"]) == metrics["abs_rel"]
+    from_mlflow = _run([str(BIN / "python"), "-m", "umdepth.cli", "compare", "--source", "mlflow", "--csv"], root)
+    assert float(next(r for r in csv.DictReader(io.StringIO(from_mlflow)) if r["model"] == "student")["abs_rel"]) == pytest.approx(metrics["abs_rel"])
