@@ -17,7 +17,7 @@ monodepth2 finds duplicate pixels with ``sub2ind(shape, r, c) = r * (W - 1) + c 
 merges pixel ``(r, W - 1)`` with ``(r + 1, 0)``. ``duplicates="monodepth2"`` (default) reproduces that
 exactly, so the maps equal the published ``gt_depths.npz`` bit for bit; ``"min"`` keys duplicates by the
 true pixel. The two differ only in the first and last image column, outside the Garg crop, so the
-Eigen metrics are the same either way (see docs/decisions.d/data.md).
+Eigen metrics are the same either way (see docs/decisions.md, data section).
 """
 
 from __future__ import annotations

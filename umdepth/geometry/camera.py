@@ -190,7 +190,7 @@ def scale_intrinsics(K: Tensor, sx: float, sy: float, *, exact_centres: bool = F
     Default (monodepth2 semantics, what the reference trainings use): rows 0 and 1 of ``K`` are multiplied by
     ``sx`` and ``sy``. With integer pixel centres the exact relation for an ``align_corners=False`` resize
     is ``c' = (c + 0.5) s - 0.5``; ``exact_centres=True`` applies it (the difference is below a pixel and
-    matters only at coarse scales; see docs/decisions.d/losses.md).
+    matters only at coarse scales; see docs/decisions.md, losses section).
 
     Args:
         K: ``(B, 3, 3)`` or ``(B, 4, 4)`` intrinsics (``(3, 3)``/``(4, 4)`` unbatched accepted).

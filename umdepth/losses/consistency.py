@@ -13,7 +13,7 @@ ManyDepth's augmentation (static camera: lookup frame := target; zeroed pose) co
 
 Threshold: eq. (7) uses ``> 1``; ManyDepth keeps pixels with both ratios ``< 1``, i.e. masks ``>= 1``. They
 differ only on exact equality; we follow the paper. Eq. (8) writes a sum; ManyDepth (and we) average over
-all pixels so the loss does not scale with resolution (docs/decisions.d/losses.md).
+all pixels so the loss does not scale with resolution (docs/decisions.md, losses section).
 """
 
 from __future__ import annotations

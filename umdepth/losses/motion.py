@@ -8,7 +8,7 @@ r"""Motion mask from optical vs rigid flow (eqs. (10)-(12)).
 depth and pose (eq. (11), :func:`umdepth.geometry.rigid_flow`), both target -> source in pixels.
 **Semantics: ``M_flow = 1`` marks moving (rigid-motion-violating) pixels**, ``0`` static ones. The mask
 enters the objective only through the isolated triplet loss (eqs. (13)-(15)) as a binary label map; it does
-not weight the photometric loss (the paper does not say so; docs/decisions.d/losses.md).
+not weight the photometric loss (the paper does not say so; docs/decisions.md, losses section).
 
 With ``tau`` the per-image mean only, a fully static scene still marks roughly half its pixels as moving (the
 flow residual's own noise is thresholded at its mean). ``min_threshold`` (pixels) adds an absolute floor,

@@ -5,7 +5,7 @@ r"""The training objective (eqs. (9) and (17)) assembled from named terms chosen
     L_{total} = \frac{1}{S} \sum_{s=0}^{S-1} \bigl(L_{self,s} + \lambda_u L_{u,s} + \lambda_{tri} L_{tri,s}\bigr),
     \qquad L_{self,s} = (1 - M) L_{ph,s} + L_{consistency,s} + \frac{\lambda_{sm}}{2^s} L_{sm,s}
 
-Terms and their scale aggregation (docs/decisions.d/losses.md):
+Terms and their scale aggregation (docs/decisions.md, losses section):
 
 - ``photometric`` (eqs. (4)-(5), (9)): per scale, the depth is upsampled (as disparity, bilinear) to full
   resolution, every source is warped (eq. (3)) and ``min_s pe`` is averaged with pixel weights: the automask

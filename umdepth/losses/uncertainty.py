@@ -6,7 +6,7 @@ r"""Aleatoric uncertainty loss (eq. (16)) and the uncertainty mask (eq. (20)).
         = \frac{1}{N} \sum_i \bigl(r_i^2 e^{-s_i} + s_i\bigr), \quad s = \log\sigma^2, \qquad
     M_u = \sigma^2 > \epsilon_{80\%}
 
-Stable form (docs/decisions.d/losses.md): the network predicts ``s = log sigma^2`` directly, softly floored
+Stable form (docs/decisions.md, losses section): the network predicts ``s = log sigma^2`` directly, softly floored
 (:func:`soft_log_variance`: ``logaddexp(raw, log floor)`` >= ``log floor``), so the loss stays bounded below
 when the residual goes to 0 and ``exp(-s)`` cannot overflow. The loss is evaluated in float32 (also under
 bf16/fp16 autocast). The residual ``r`` is **detached**: eq. (16) then only trains the variance head; with

@@ -7,7 +7,7 @@ learnable maps (prompt_channels x h_p x w_p) is mixed per image by softmax weigh
 the globally pooled feature, resized (bilinear) to the feature's size and passed through a 3x3 conv.
 :class:`PromptedFusion` is the "subsequent layer": a 3x3 conv + ELU from the concatenation back to the
 feature's channel count. With prompts switched off the same fusion conv runs on F alone, so the
-ablation removes exactly the prompt (see docs/decisions.d/networks.md).
+ablation removes exactly the prompt (see docs/decisions.md, networks section).
 """
 
 from __future__ import annotations

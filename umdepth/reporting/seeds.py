@@ -1,6 +1,6 @@
 """Aggregation over seeds: mean ± std of a metric, and whether a gap between two rows exceeds the spread.
 
-Rule (docs/decisions.d/reporting.md): with values x_1..x_n of one row,
+Rule (docs/decisions.md, reporting section): with values x_1..x_n of one row,
 
 .. math::
 

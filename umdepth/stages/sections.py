@@ -130,7 +130,7 @@ def _check_size(height: int, width: int) -> None:
 
 def _embedded_teacher() -> TeacherConfig:
     # Half-width ResNet18 + monodepth2's decoder widths: the quarter-width default of models/build.py
-    # does not learn depth within an embedded run's few hundred steps (docs/decisions.d/pipeline.md).
+    # does not learn depth within an embedded run's few hundred steps (docs/decisions.md, pipeline section).
     return TeacherConfig(encoder=EncoderConfig(name="resnet18", width=0.5), decoder_channels=MONODEPTH2_CHANNELS)
 
 
