@@ -141,7 +141,7 @@ def _embedded_pose() -> PoseConfig:
 def _embedded_student() -> StudentConfig:
     # Bins over [0.05, 2] network units: the range a trained embedded teacher's depth spans (median
     # scaling ratio ~100 on the synthetic world); over the paper's [0.1, 100] all of it falls in the
-    # first bin and the student cannot learn structure in a short run (pipeline.md).
+    # first bin and the student cannot learn structure in a short run (docs/decisions.md, pipeline section).
     return StudentConfig(pbu=PBUHRNetConfig(min_depth=0.05, max_depth=2.0))
 
 
