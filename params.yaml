@@ -405,7 +405,7 @@ training:
       weight_decay: 0.0  # Adam L2 weight decay (ManyDepth: 0)
       lr_decay_factor: 0.1  # lr multiplier for the final part of the run (paper: 0.1)
       lr_decay_at: 0.75  # fraction of the run after which lr is multiplied by lr_decay_factor (paper: last 5 of 20 epochs = 0.75; 1 = never)
-      freeze_at: 0.0  # fraction of the run from which the freeze_groups (teacher + pose) stop training (ManyDepth: epoch 15 of 20); null = never
+      freeze_at: 0.75  # fraction of the run from which the freeze_groups (teacher + pose) stop training (ManyDepth: epoch 15 of 20); null = never
       freeze_groups: [teacher, pose]  # parameter groups frozen at freeze_at
       checkpoint_every: 20  # steps between checkpoints (one is always written at the end)
       keep_last: 3  # checkpoints kept; older ones are deleted after a newer one is complete
@@ -489,7 +489,7 @@ training:
       weight_decay: 0.0  # Adam L2 weight decay (ManyDepth: 0)
       lr_decay_factor: 0.1  # lr multiplier for the final part of the run (paper: 0.1)
       lr_decay_at: 0.75  # fraction of the run after which lr is multiplied by lr_decay_factor (paper: last 5 of 20 epochs = 0.75; 1 = never)
-      freeze_at: 0.0  # fraction of the run from which the freeze_groups (teacher + pose) stop training (ManyDepth: epoch 15 of 20); null = never
+      freeze_at: 0.75  # fraction of the run from which the freeze_groups (teacher + pose) stop training (ManyDepth: epoch 15 of 20); null = never
       freeze_groups: [teacher, pose]  # parameter groups frozen at freeze_at
       checkpoint_every: 20  # steps between checkpoints (one is always written at the end)
       keep_last: 3  # checkpoints kept; older ones are deleted after a newer one is complete

@@ -136,14 +136,17 @@ def test_second_repro_is_a_noop_and_one_ablation_change_reruns_only_its_row(smok
     assert "Running stage" not in again
     params_path = root / "params.yaml"
     text = params_path.read_text()
-    new = text.replace("  no_prompt:\n    model: {pbu: {prompt: false}}", "  no_prompt:\n    model: {pbu: {prompt: false, prompt_len: 3}}")
+    new = text.replace("  no_prompt:\n    model: {pbu: {prompt: false}}", "  no_prompt:\n    model: {pbu: {prompt: false, refine_hidden: 6}}")
     assert new != text
     params_path.write_text(new)
-    dry = _run(["dvc", "repro", "--dry"], root)
-    ran = {line.split("'")[1] for line in dry.splitlines() if line.startswith("Running stage")}
+    # `dvc repro --dry` lists only the first changed stage (it cannot know that its outputs will
+    # change), so the edit is reproduced for real: the smoke stages take seconds.
+    out = _run(["dvc", "repro"], root)
+    ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
     assert ran == {"train_ablation@no_prompt-0", "evaluate_ablation@no_prompt-0", "report"}, ran
     params_path.write_text(text)
-    assert "Running stage" not in _run(["dvc", "repro", "--dry"], root)
+    _run(["dvc", "repro"], root)
+    assert "Running stage" not in _run(["dvc", "repro"], root)
 
 
 def test_compare_prints_the_ablation_rows(smoke_repo):

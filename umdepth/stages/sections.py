@@ -166,7 +166,9 @@ def _student_train() -> TrainConfig:
 
 
 def _short_student_train() -> TrainConfig:
-    return dataclasses.replace(_student_train(), max_steps=40, val_every=None, checkpoint_every=20)
+    # freeze_at 0.75 (ManyDepth): these runs exist to adapt teacher + pose to their dataset (the odometry
+    # row IS the pose net; the Cityscapes Monodepth2-like row is the run's teacher), so they must train.
+    return dataclasses.replace(_student_train(), max_steps=40, val_every=None, checkpoint_every=20, freeze_at=0.75)
 
 
 @dataclass(frozen=True)
