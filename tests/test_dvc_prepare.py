@@ -2,11 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import shutil
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 import yaml
@@ -14,29 +9,8 @@ import yaml
 from umdepth.config import Params, render_params_yaml
 from umdepth.schema import from_dict
 
-REPO = Path(__file__).resolve().parents[1]
-BIN = Path(sys.executable).parent
-TRACKED = ["dvc.yaml", "pipelines", "profiles", "umdepth", ".dvc/config", ".dvcignore", "pyproject.toml"]
-
-
-def _copy_repo(dst: Path) -> None:
-    for rel in TRACKED:
-        src = REPO / rel
-        if not src.exists():
-            continue
-        if src.is_dir():
-            shutil.copytree(src, dst / rel, ignore=shutil.ignore_patterns("__pycache__", "tmp", "cache"))
-        else:
-            (dst / rel).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, dst / rel)
-
-
-def _run(cmd: list[str], cwd: Path) -> str:
-    env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "UMDEPTH_REPO_ROOT": str(cwd)}
-    env.pop("DVC_ROOT", None)
-    proc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{proc.stdout}\n{proc.stderr}"
-    return proc.stdout + proc.stderr
+from tests.repo_copy import copy_repo as _copy_repo
+from tests.repo_copy import run as _run
 
 
 def test_dvc_repro_prepare_then_noop(tmp_path):

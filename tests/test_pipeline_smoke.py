@@ -12,41 +12,19 @@ import csv
 import io
 import json
 import math
-import os
-import shutil
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 import yaml
 
-REPO = Path(__file__).resolve().parents[1]
-BIN = Path(sys.executable).parent
-TRACKED = ["dvc.yaml", "pipelines", "profiles", "umdepth", ".dvc/config", ".dvcignore", "pyproject.toml"]
+from tests.repo_copy import BIN, copy_repo as _copy_repo
+from tests.repo_copy import run
+
+
+def _run(cmd: list[str], cwd) -> str:
+    return run(cmd, cwd, timeout=1500)
+
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
-
-
-def _copy_repo(dst: Path) -> None:
-    for rel in TRACKED:
-        src = REPO / rel
-        if not src.exists():
-            continue
-        if src.is_dir():
-            shutil.copytree(src, dst / rel, ignore=shutil.ignore_patterns("__pycache__", "tmp", "cache"))
-        else:
-            (dst / rel).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, dst / rel)
-
-
-def _run(cmd: list[str], cwd: Path) -> str:
-    env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "UMDEPTH_REPO_ROOT": str(cwd), "OMP_WAIT_POLICY": "PASSIVE"}
-    env.pop("DVC_ROOT", None)
-    env.pop("MLFLOW_TRACKING_URI", None)
-    proc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=1500)
-    assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}"
-    return proc.stdout + proc.stderr
 
 
 def _dig(data: dict, key: str):

@@ -25,12 +25,11 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import time
 from pathlib import Path
 from typing import Any
 
-from umdepth.atomic import write_json
+from umdepth.atomic import write_bytes, write_json
 from umdepth.config import CityscapesSource, DataConfig, KittiRawSource, OdometrySource
 from umdepth.data.splits import read_cityscapes_split, read_split
 
@@ -84,10 +83,7 @@ def _copy_split(src: str | None, dst: Path, key: str) -> None:
     p = Path(src).expanduser()
     if not p.is_file():
         raise PrepareError(f"{key}: split file {p} not found")
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dst.with_name(f".{dst.name}.tmp")
-    shutil.copyfile(p, tmp)
-    os.replace(tmp, dst)
+    write_bytes(dst, p.read_bytes())
 
 
 def _check_kitti_images(root: Path, split_file: Path, ext: str) -> int:
