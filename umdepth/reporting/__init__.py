@@ -7,8 +7,10 @@ cell is a row of ``published_tables.yaml`` (typed once, checked against the pape
 Modules: :mod:`.mapping` (declared rows, table shapes, artifact schema, ``ReportConfig``),
 :mod:`.published` (the paper's numbers, the check against its source), :mod:`.paper_tex` (LaTeX
 table parser), :mod:`.artifacts` (reading artifacts, never raising), :mod:`.seeds` (mean ± std,
-gap vs seed spread), :mod:`.resolve` (mapping → cells), :mod:`.tables` (Markdown / LaTeX / CSV),
-:mod:`.figures`, :mod:`.build` (``build_report``), :mod:`.cli` (``umdepth report ...``).
+gap vs seed spread), :mod:`.resolve` (mapping → cells, comparison blocks), :mod:`.tables` (Markdown /
+LaTeX with best-per-block bold / CSV),
+:mod:`.figures`, :mod:`.map_figures` (uncertainty maps, motion masks), :mod:`.build` (``build_report``),
+:mod:`.cli` (``umdepth report ...``).
 """
 
 from __future__ import annotations

@@ -2,8 +2,9 @@
 
 Writes into ``out_dir`` (atomically, each file): ``tables.md``, ``tables.tex``, ``tables.csv``,
 ``figures/*.png``, ``mapping.yaml`` (the declared mapping used) and ``README.md`` (the run: profile,
-dataset and resolution of every measured row, git commits, params hashes, warnings, and the SHA-256
-of every artifact read). A partial pipeline still yields a report: what is missing is shown as
+dataset and resolution of every measured row, git commits, params hashes, every figure embedded
+with a caption naming what it shows and the artifacts it came from, warnings, and the SHA-256 of
+every artifact read). A partial pipeline still yields a report: what is missing is shown as
 "not run" and listed under the warnings.
 """
 
@@ -17,6 +18,7 @@ from pathlib import Path
 from umdepth.atomic import write_bytes, write_text
 from umdepth.reporting.artifacts import ArtifactStore
 from umdepth.reporting.figures import bars_figure, curves_figure, qualitative_figure, trajectory_figure
+from umdepth.reporting.map_figures import motion_figure, uncertainty_figure
 from umdepth.reporting.mapping import ReportMapping, mapping_to_yaml
 from umdepth.reporting.published import PublishedTable, load_published
 from umdepth.reporting.resolve import ResolvedTable, resolve_tables
@@ -46,7 +48,17 @@ def _cell(text: object) -> str:
     return str(text).replace("|", "\\|")
 
 
-def _readme(result_tables: Sequence[ResolvedTable], warnings: Sequence[str], files: Sequence[Path], out: Path, store: ArtifactStore, built_at: str) -> str:
+def _alt(name: str) -> str:
+    """Markdown image alt text: the figure's file stem (the caption above the image says the rest)."""
+    return Path(name).stem
+
+
+def _evaluated(models: Sequence[str]) -> str:
+    return ", ".join(f"`evaluate/{m}/predictions.npz`" for m in models)
+
+
+def _readme(result_tables: Sequence[ResolvedTable], warnings: Sequence[str], files: Sequence[Path], out: Path, store: ArtifactStore, built_at: str,
+            captions: dict[str, str] | None = None) -> str:
     measured = [(t, r) for t in result_tables for r in t.measured]
     provs = [p for _, r in measured for p in r.provenance]
 
@@ -86,7 +98,12 @@ def _readme(result_tables: Sequence[ResolvedTable], warnings: Sequence[str], fil
         res = (r.resolution or "?").replace("x", "×")
         lines.append(f"| {t.spec.id} | {_cell(r.label)} | {_cell(r.dataset)} | {res} | {_cell(found)} ({len(r.found)}/{len(r.artifacts)}) | "
                      f"{_cell(vals('profile'))} | {_cell(vals('seed'))} | {_cell(vals('params_hash'))} | {_cell(vals('git_commit'))} |")
-    lines += ["", "## Files", ""]
+    lines += ["", f"## Figures ({len(captions or {})})", ""]
+    for name, caption in sorted((captions or {}).items()):
+        lines += [f"### `{FIGURES_DIR}/{name}`", "", caption, "", f"![{_alt(name)}]({FIGURES_DIR}/{name})", ""]
+    if not captions:
+        lines += ["- none drawn (see the warnings)", ""]
+    lines += ["## Files", ""]
     lines += [f"- `{f.relative_to(out)}`" for f in files]
     lines += ["- `README.md` (this file)", "", f"## Warnings ({len(warnings)})", ""]
     lines += [f"- {w}" for w in warnings] if warnings else ["- none"]
@@ -128,24 +145,38 @@ def build_report(
     tables = resolve_tables(mapping, store, published if published is not None else load_published(), warnings)
 
     figs: dict[str, bytes] = {}
-    for q in mapping.figures.qualitative:
-        png = qualitative_figure(q, store, repo, warnings, mapping.figures.error_max)
+    captions: dict[str, str] = {}
+
+    def add(name: str, png: bytes | None, caption: str) -> None:
         if png is not None:
-            figs[f"qualitative_{q.name}.png"] = png
+            figs[name], captions[name] = png, caption
+
+    for q in mapping.figures.qualitative:
+        labels = ", ".join(q.labels or q.models)
+        add(f"qualitative_{q.name}.png", qualitative_figure(q, store, repo, warnings, mapping.figures.error_max),
+            f"Qualitative depth ({q.name}): input, predicted disparity of {labels} and their abs. rel. error against the GT "
+            f"(0–{mapping.figures.error_max:g}) on test images {list(q.images)} (from {_evaluated(q.models)} and the GT each `metrics.json` names).")
+    for q in mapping.figures.uncertainty_maps:
+        out_fig = uncertainty_figure(q, store, repo, warnings, mapping.figures.error_max)
+        if out_fig is not None:
+            add(f"uncertainty_{q.name}.png", *out_fig)
+    for q in mapping.figures.motion_masks:
+        out_fig = motion_figure(q, store, repo, warnings)
+        if out_fig is not None:
+            add(f"motion_{q.name}.png", *out_fig)
     curves = curves_figure(mapping.figures.curve_stages, root, warnings)
-    if curves is not None:
-        figs["training_curves.png"] = curves
+    add("training_curves.png", curves, "Training curves: every `loss/*` term against the step for "
+        + ", ".join(f"`{s}`" for s in mapping.figures.curve_stages) + " (from `artifacts/<stage>/train_log.jsonl`, else its final `metrics.json`).")
     if mapping.figures.bars:
         for t in tables:
-            png = bars_figure(t)
-            if png is not None:
-                figs[f"bars_{t.spec.id}.png"] = png
+            add(f"bars_{t.spec.id}.png", bars_figure(t), f"{t.spec.title}: bars of {', '.join(t.spec.bar_columns)} for the measured rows "
+                "(± std over seeds; from the `metrics.json` / `odometry.json` each row's Source names).")
     traj_models = mapping.figures.trajectory_models
     if traj_models:
         labels = [next((r.label for r in mapping.rows if r.table == "III" and (m == r.model or m in r.artifacts)), m) for m in traj_models]
-        png = trajectory_figure(traj_models, labels, store, warnings)
-        if png is not None:
-            figs["trajectories.png"] = png
+        add("trajectories.png", trajectory_figure(traj_models, labels, store, warnings),
+            f"Odometry trajectories of {', '.join(labels)} on sequences 09 / 10, 7-DoF aligned to the GT, seen from above "
+            f"(from {', '.join(f'`evaluate/{m}/trajectories/`' for m in traj_models)}).")
 
     fig_dir = out / FIGURES_DIR
     files: list[Path] = []
@@ -171,6 +202,6 @@ def build_report(
         files.append(out / name)
     from umdepth.tracking import git_commit
 
-    write_text(out / "README.md", _readme(tables, warnings, files, out, store, git_commit(repo)))
+    write_text(out / "README.md", _readme(tables, warnings, files, out, store, git_commit(repo), captions))
     files.append(out / "README.md")
     return ReportResult(out, tuple(files), tuple(warnings), tuple(tables))

@@ -24,8 +24,14 @@ Artifact schema (what the pipeline stages write; paths relative to the artifacts
       },
       "uncertainty": {                                 # optional (models with an uncertainty head)
         "ause_abs_rel": float, "aurg_abs_rel": float, "ause_rmse": float, "aurg_rmse": float
-      }                                                # (flat top-level ause_* keys, as written by
-    }                                                  #  `umdepth evaluate depth`, are read too)
+      },                                               # (flat top-level ause_* keys, as written by
+                                                       #  `umdepth evaluate depth`, are read too)
+      "motion_mask": {                                 # optional (students trained with M_flow, synthetic truth)
+        "iou": float, "precision": float, "recall": float,   # M_flow (eqs. (10)-(12)) vs the truth's
+        "pred_fraction": float, "truth_fraction": float,     #   moving objects, pooled over the valid
+        "tp": int, "fp": int, "fn": int, "pixels": int, "n_images": int, ...  # pixels of the figure images
+      }
+    }
 
 ``evaluate/<model>/odometry.json`` — one entry per test sequence (keys as the sequence ids are
 printed: ``"09"``, ``"10"``), plus the same provenance keys as above::
@@ -40,7 +46,12 @@ format (12 numbers per line): the trajectory figure aligns and draws them.
 float32 (or ``depth``), ``names`` (N,) str (the GT's split lines), ``image_paths`` (N,) str (the
 input images, relative to the repo root or absolute); the file written by
 :func:`umdepth.evaluation.cli.save_predictions` plus ``image_paths``. Keep N small (the fixed
-figure images), or the whole test split if it is small.
+figure images), or the whole test split if it is small. Optional, for the map figures (all
+(N, h, w) at the network's size unless noted): ``uncert`` float sigma^2 (eq. (16)), ``refine_mask``
+bool M_u (eq. (20)), ``sparse_fractions`` (K,) with ``sparse_curve_<m>`` / ``sparse_oracle_<m>`` (K,)
+(the split's mean sparsification curves, m = abs_rel, rmse); ``motion_mask`` bool M_flow (eq. (12),
+True = moving), ``motion_valid`` bool, ``flow_residual`` float16 ||F - F_hat|| (px), ``motion_tau``
+(N,) float (eq. (12)'s threshold), ``truth_dynamic`` bool (the synthetic truth's moving objects).
 
 ``<train_stage>/train_log.jsonl`` — optional, the training curves: one JSON object per logged step,
 ``{"step": int, "loss/total": float, "loss/<term>": float, ..., "lr": float}``. The training loop
@@ -82,7 +93,7 @@ __all__ = [
 ]
 
 EVALUATE_DIR = "evaluate"
-TableId = Literal["I", "II", "III", "IV", "regions", "uncertainty"]
+TableId = Literal["I", "II", "III", "IV", "regions", "motion", "uncertainty"]
 
 
 @dataclass(frozen=True)
@@ -94,6 +105,7 @@ class Column:
     key: str  # dotted path into the artifact JSON
     lower_is_better: bool = True
     fallback: str | None = None  # a second declared key, tried when ``key`` is absent
+    ranked: bool = True  # False: a descriptive column (e.g. a pixel share) that has no "best" to bold
 
 
 @dataclass(frozen=True)
@@ -107,6 +119,7 @@ class TableSpec:
     decimals: int
     has_published: bool
     bar_columns: tuple[str, ...]
+    note: str = ""  # printed under the table whenever it has rows
 
 
 _DEPTH = (
@@ -123,6 +136,14 @@ _ODOM = tuple(
 )
 _REGIONS = tuple(Column(r, f"{r} Abs Rel ↓", f"regions.{r}.abs_rel") for r in ("all", "dynamic", "boundary", "static", "textureless"))
 # ``umdepth evaluate depth --out`` writes the AUSE/AURG keys flat at the top level: the fallback.
+# The motion mask M_flow (eqs. (10)-(12)) against the synthetic truth's moving objects (evaluate: figure images).
+_MOTION = (
+    Column("iou", "IoU ↑", "motion_mask.iou", False),
+    Column("precision", "Precision ↑", "motion_mask.precision", False),
+    Column("recall", "Recall ↑", "motion_mask.recall", False),
+    Column("pred_fraction", "Marked moving", "motion_mask.pred_fraction", False, ranked=False),
+    Column("truth_fraction", "Truly moving", "motion_mask.truth_fraction", False, ranked=False),
+)
 _UNCERT = (
     Column("ause_abs_rel", "AUSE Abs Rel ↓", "uncertainty.ause_abs_rel", True, "ause_abs_rel"),
     Column("aurg_abs_rel", "AURG Abs Rel ↑", "uncertainty.aurg_abs_rel", False, "aurg_abs_rel"),
@@ -137,6 +158,10 @@ TABLES: dict[str, TableSpec] = {
     "III": TableSpec("III", "Table III — KITTI Odometry, sequences 09 / 10", "odometry.json", _ODOM, 2, True, ("09.t_err", "10.t_err")),
     "IV": TableSpec("IV", "Table IV — ablations (KITTI)", "metrics.json", _DEPTH[:4], 3, True, ("abs_rel", "rmse")),
     "regions": TableSpec("regions", "Per-region depth error (synthetic world: Abs Rel per region)", "metrics.json", _REGIONS, 3, False, ("dynamic", "boundary", "textureless")),
+    "motion": TableSpec("motion", "Per-region: motion mask M_flow (eqs. (10)-(12)) vs the synthetic truth's moving objects (figure images)",
+                        "metrics.json", _MOTION, 3, False, ("iou", "precision", "recall"),
+                        "Pooled over the valid pixels of the first evaluation.figure_images test images (the figure's); M_flow as training builds it "
+                        "(the run's flow provider, its teacher depth and pose). 'Truly moving' is also the precision a random mask would reach."),
     "uncertainty": TableSpec("uncertainty", "Uncertainty calibration (sparsification: AUSE / AURG)", "metrics.json", _UNCERT, 4, False, ("ause_abs_rel", "ause_rmse")),
 }
 
@@ -154,7 +179,7 @@ class MeasuredRow:
     ``resolution`` / ``dataset`` keys are shown when present (a disagreement is a warning).
     """
 
-    table: TableId = spec(doc="report table: I, II, III, IV, regions, uncertainty")
+    table: TableId = spec(doc="report table: I, II, III, IV, regions, motion, uncertainty")
     label: str = spec(doc="row label, e.g. 'UM-Depth (ours)'")
     model: str = spec(doc="evaluate/<model>/ artifact folder (the base name when seeds are given)")
     dataset: str = spec(doc="dataset label named on the row, e.g. 'synthetic-KITTI'")
@@ -196,6 +221,12 @@ class QualitativeSpec:
 @dataclass(frozen=True)
 class FigureSpec:
     qualitative: tuple[QualitativeSpec, ...] = spec((), doc="qualitative figures")
+    uncertainty_maps: tuple[QualitativeSpec, ...] = spec(
+        (), doc="figures/uncertainty_<name>.png: input | disparity | sigma^2 | M_u | error per model and image, + sparsification curves; "
+                "models whose predictions.npz has no 'uncert' (no uncertainty head) are skipped")
+    motion_masks: tuple[QualitativeSpec, ...] = spec(
+        (), doc="figures/motion_<name>.png: input | ||F - F_hat|| | M_flow | truth moving objects | agreement per model and image; "
+                "models whose predictions.npz has no 'motion_mask' are skipped")
     curve_stages: tuple[str, ...] = spec((), doc="training stages whose loss curves are drawn (artifacts/<stage>/)")
     trajectory_models: tuple[str, ...] = spec((), doc="evaluate/<model> folders with trajectories/ for the odometry figure")
     error_max: float = spec(0.3, min=0.0, min_exclusive=True, doc="top of the error-map colour scale (absolute relative error)")
@@ -210,6 +241,12 @@ class ReportMapping:
     figures: FigureSpec = spec(default_factory=FigureSpec)
 
     def validate(self) -> None:
+        for kind in ("qualitative", "uncertainty_maps", "motion_masks"):
+            for i, q in enumerate(getattr(self.figures, kind)):
+                try:
+                    q.validate()
+                except ConfigError as exc:
+                    raise ConfigError(f"figures.{kind}[{i}].{exc}") from None
         seen: set[tuple[str, str]] = set()
         for i, r in enumerate(self.rows):
             try:
@@ -272,6 +309,7 @@ class ReportConfig:
     seeded_models: tuple[str, ...] = spec(("manydepth", "student"), doc="Table I/II/III models that also run with every seed")
     region_models: tuple[str, ...] = spec(("teacher", "manydepth", "student"), doc="Table I models in the per-region table")
     uncertainty_models: tuple[str, ...] = spec(("student", "ablation_uncertainty_no_refine"), doc="models in the uncertainty table")
+    motion_models: tuple[str, ...] = spec(("student",), doc="models in the motion-mask table and figure (their evaluation stores M_flow: students trained with the triplet term)")
     qualitative_images: tuple[int, ...] = spec((0, 1, 2), min=0, doc="fixed test images of the qualitative figures")
     curve_stages: tuple[str, ...] = spec(("train_teacher", "train_student"), doc="stages whose training curves are drawn")
     error_max: float = spec(0.3, min=0.0, min_exclusive=True, doc="top of the error-map colour scale")
@@ -306,6 +344,8 @@ def default_mapping(cfg: ReportConfig | None = None) -> ReportMapping:
     labels = {d.model: d.label for d in (*cfg.ablation_rows, *cfg.kitti_rows)}  # Table I names win
     for m in cfg.region_models:
         rows.append(MeasuredRow("regions", labels.get(m, m), m, cfg.kitti_dataset, "", None, _seeds_for(m, cfg, m in {d.model for d in cfg.ablation_rows})))
+    for m in cfg.motion_models:
+        rows.append(MeasuredRow("motion", labels.get(m, m), m, cfg.kitti_dataset, "", None, _seeds_for(m, cfg, m in {d.model for d in cfg.ablation_rows})))
     for m in cfg.uncertainty_models:
         rows.append(MeasuredRow("uncertainty", labels.get(m, m), m, cfg.kitti_dataset, "", None, _seeds_for(m, cfg, m in {d.model for d in cfg.ablation_rows})))
 
@@ -318,8 +358,16 @@ def default_mapping(cfg: ReportConfig | None = None) -> ReportMapping:
     abl_q = QualitativeSpec("ablation", tuple(first(d.model, True) for d in cfg.ablation_rows), tuple(d.label for d in cfg.ablation_rows), tuple(cfg.qualitative_images))
     city_q = QualitativeSpec("cityscapes", tuple(first(d.model, d.model in cfg.seeded_models) for d in cfg.cityscapes_rows),
                              tuple(d.label for d in cfg.cityscapes_rows), tuple(cfg.qualitative_images))
+    # Uncertainty maps: the student and every Table IV row (the figure keeps those with an uncertainty head).
+    unc_models = list(dict.fromkeys([cfg.ablation_reference, *(d.model for d in cfg.ablation_rows)]))
+    unc_q = QualitativeSpec("kitti", tuple(first(m, m in cfg.seeded_models or m in abl) for m in unc_models), tuple(labels.get(m, m) for m in unc_models),
+                            tuple(cfg.qualitative_images))
+    motion_q = QualitativeSpec("kitti", tuple(first(m, m in cfg.seeded_models or m in abl) for m in cfg.motion_models), tuple(labels.get(m, m) for m in cfg.motion_models),
+                               tuple(cfg.qualitative_images))
     figures = FigureSpec(
         qualitative=tuple(q for q in (kitti_q, abl_q, city_q) if q.models),
+        uncertainty_maps=tuple(q for q in (unc_q,) if q.models),
+        motion_masks=tuple(q for q in (motion_q,) if q.models),
         curve_stages=tuple(cfg.curve_stages),
         trajectory_models=tuple(first(d.model, d.model in cfg.seeded_models) for d in cfg.odometry_rows),
         error_max=cfg.error_max,

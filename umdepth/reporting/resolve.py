@@ -17,10 +17,12 @@ from umdepth.reporting.mapping import EVALUATE_DIR, TABLES, MeasuredRow, ReportM
 from umdepth.reporting.published import PublishedTable
 from umdepth.reporting.seeds import GapVerdict, SeedStats, aggregate, compare
 
-__all__ = ["Cell", "ResolvedRow", "ResolvedTable", "resolve_tables", "WITHIN_MARK", "TABLE_ORDER"]
+__all__ = ["Cell", "ResolvedRow", "ResolvedTable", "resolve_tables", "WITHIN_MARK", "TABLE_ORDER", "PAPER_ROW", "with_blocks"]
 
 WITHIN_MARK = "†"
-TABLE_ORDER = ("I", "II", "III", "IV", "regions", "uncertainty")
+#: How the report names the paper's own rows (``display`` in published_tables.yaml); each closes a block of its table.
+PAPER_ROW = "UM-Depth (paper)"
+TABLE_ORDER = ("I", "II", "III", "IV", "regions", "motion", "uncertainty")
 CellStatus = Literal["ok", "published", "not reported", "not run", "no key", "NaN", "unreadable"]
 
 
@@ -65,6 +67,7 @@ class ResolvedRow:
     found: tuple[str, ...] = ()  # the ones that exist
     provenance: tuple[dict[str, Any], ...] = ()  # per found artifact
     reference: str | None = None
+    block: str = ""  # rows of one block are comparable (best-per-column marking): see comparison_block
 
 
 @dataclass(frozen=True)
@@ -187,6 +190,34 @@ def _with_verdicts(rows: list[ResolvedRow], spec: TableSpec) -> tuple[list[Resol
     return out, notes
 
 
+def with_blocks(rows: Sequence[ResolvedRow]) -> list[ResolvedRow]:
+    """Rows with their comparison ``block``: which rows a best-per-column mark compares.
+
+    Published rows: consecutive groups, each closed by the paper's own row (:data:`PAPER_ROW`), which
+    is how the paper groups and bolds Table I (640x192 methods, then the high-resolution ones) and
+    every other table (one group). Measured rows: one block per (dataset, resolution), so a synthetic
+    row is never ranked against KITTI rows or rows of another size; a measured row without any value
+    (not run) takes the block of its neighbours.
+    """
+    out, group = [], 0
+    # A row without a single value (not run) compares nothing: it joins the block of the rows around it
+    # (the previous measured row, else the next one) rather than splitting them with rules.
+    keys = [None if (r.kind == "measured" and all(c.stats is None for c in r.cells)) else f"measured:{r.dataset}@{r.resolution or '?'}" for r in rows]
+    measured = [i for i, r in enumerate(rows) if r.kind == "measured"]
+    for i in measured:
+        if keys[i] is None:
+            before = [keys[j] for j in measured if j < i and keys[j] is not None]
+            after = [keys[j] for j in measured if j > i and keys[j] is not None]
+            keys[i] = before[-1] if before else (after[0] if after else f"measured:{rows[i].dataset}@{rows[i].resolution or '?'}")
+    for i, r in enumerate(rows):
+        if r.kind == "published":
+            out.append(dataclasses.replace(r, block=f"published:{group}"))
+            group += r.label == PAPER_ROW
+        else:
+            out.append(dataclasses.replace(r, block=keys[i]))
+    return out
+
+
 def resolve_tables(mapping: ReportMapping, store: ArtifactStore, published: dict[str, PublishedTable], warnings: list[str]) -> list[ResolvedTable]:
     """Every table that has published rows or declared measured rows, in report order.
 
@@ -205,6 +236,9 @@ def resolve_tables(mapping: ReportMapping, store: ArtifactStore, published: dict
         if not rows:
             continue
         rows, notes = _with_verdicts(rows, spec)
+        rows = with_blocks(rows)
+        if spec.note:
+            notes = [spec.note, *notes]
         measured = [r for r in rows if r.kind == "measured"]
         datasets = sorted({r.dataset for r in measured})
         if len(datasets) > 1:

@@ -4,9 +4,19 @@
 
 - depth models: ``metrics.json`` (the protocol means of :func:`umdepth.evaluation.evaluate_depth` on
   the test split, ``regions`` from the synthetic truth artifact, ``uncertainty`` (AUSE / AURG) where
-  the network predicts sigma^2, and the provenance keys ``dataset``, ``resolution``, ``profile``,
-  ``seed``, ``params_hash``, ``git_commit``, ``protocol``, ``gt_path``) and ``predictions.npz`` (the
-  first ``evaluation.figure_images`` disparities with ``names`` and ``image_paths``, for the figures);
+  the network predicts sigma^2, ``motion_mask`` (agreement of M_flow with the truth's moving
+  objects, below), and the provenance keys ``dataset``, ``resolution``, ``profile``, ``seed``,
+  ``params_hash``, ``git_commit``, ``protocol``, ``gt_path``) and ``predictions.npz`` (for the
+  figures: the first ``evaluation.figure_images`` disparities with ``names`` and ``image_paths``;
+  for a network with an uncertainty head also sigma^2 ``uncert``, the refinement mask ``refine_mask``
+  M_u of eq. (20) where the decoder refines, and the split's mean sparsification curves
+  ``sparse_fractions`` / ``sparse_curve_<m>`` / ``sparse_oracle_<m>``);
+- students trained with the motion mask (objective term ``triplet``): on the figure images, the motion
+  mask M_flow of eqs. (10)-(12) as training builds it (the run's own flow provider and floor, the
+  student's teacher depth and pose net), stored as ``motion_mask``, ``motion_valid``,
+  ``flow_residual`` (||F - F_hat||, float16), ``motion_tau``, and, where the synthetic truth exists,
+  ``truth_dynamic`` (the truth's moving objects at the network size) with the pooled agreement
+  (IoU / precision / recall) in ``metrics.json["motion_mask"]``;
 - pose models (``odometry``, ``odometry_teacher``): ``odometry.json`` (one entry per test sequence,
   :func:`umdepth.evaluation.evaluate_odometry`, + provenance) and ``trajectories/<NN>_pred.txt`` /
   ``<NN>_gt.txt``.
@@ -20,6 +30,7 @@ from __future__ import annotations
 
 import os
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +43,7 @@ from umdepth.stages.common import cityscapes_test_dataset, kitti_split_dataset, 
 from umdepth.stages.runs import ModelSource, evaluate_dir, model_source, prepare_dir
 from umdepth.tracking import git_commit, start_run
 
-__all__ = ["run_evaluate", "DATASET_LABELS", "dataset_label", "predict_split"]
+__all__ = ["run_evaluate", "DATASET_LABELS", "dataset_label", "predict_split", "SplitPrediction", "motion_maps", "mask_agreement", "resize_mask"]
 
 #: The dataset named on a report row: (prepared dataset, source) -> label.
 DATASET_LABELS: dict[tuple[str, str], str] = {
@@ -83,9 +94,24 @@ def _load_system(src: ModelSource, device: torch.device) -> tuple[Any, dict[str,
     return system.to(device).eval(), description, meta
 
 
+@dataclass(frozen=True)
+class SplitPrediction:
+    """What :func:`predict_split` returns (N test items, scale 0, the network's size h x w).
+
+    Attributes:
+        disp: (N, h, w) float32 disparities ``1 / D``.
+        variance: (N, h, w) float32 sigma^2 = exp(log_var) of eq. (16); None without an uncertainty head.
+        refine_mask: (N, h, w) bool M_u of eq. (20); None where the decoder does not refine.
+    """
+
+    disp: np.ndarray
+    variance: np.ndarray | None = None
+    refine_mask: np.ndarray | None = None
+
+
 @torch.no_grad()
-def predict_split(system: Any, dataset: Any, network: str, *, batch_size: int, device: torch.device, lookup_id: int = -1) -> tuple[np.ndarray, np.ndarray | None]:
-    """(N, H, W) disparities ``1 / D`` at scale 0 (and sigma^2 for a student with an uncertainty head).
+def predict_split(system: Any, dataset: Any, network: str, *, batch_size: int, device: torch.device, lookup_id: int = -1) -> SplitPrediction:
+    """Disparities ``1 / D`` at scale 0 of every item, and sigma^2 / M_u where the student returns them.
 
     The same predictions as training-time validation (:mod:`umdepth.training.validation`): the
     student reads the un-augmented (target, lookup) pair; a missing lookup frame gets the zero cost
@@ -99,8 +125,8 @@ def predict_split(system: Any, dataset: Any, network: str, *, batch_size: int, d
 
     disps: list[np.ndarray] = []
     variances: list[np.ndarray] = []
-    keep = lambda it: {k: v for k, v in it.items() if k != "depth_gt" and not (isinstance(k, str) and k.startswith("truth_"))}  # noqa: E731
-    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=lambda items: torch.utils.data.default_collate([keep(i) for i in items]))
+    masks: list[np.ndarray] = []
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=_collate)
     for batch in loader:
         batch = to_device(batch, device)
         if network == "teacher":
@@ -113,8 +139,172 @@ def predict_split(system: Any, dataset: Any, network: str, *, batch_size: int, d
         disps.append((1.0 / out[0].depth).float().cpu().numpy()[:, 0])
         if out[0].log_var is not None:
             variances.append(torch.exp(out[0].log_var).float().cpu().numpy()[:, 0])
+        if out[0].uncertainty_mask is not None:
+            masks.append(out[0].uncertainty_mask.cpu().numpy()[:, 0] > 0.5)
     disp = np.concatenate(disps) if disps else np.zeros((0, 1, 1), np.float32)
-    return disp, (np.concatenate(variances) if variances else None)
+    return SplitPrediction(disp, np.concatenate(variances) if variances else None, np.concatenate(masks) if masks else None)
+
+
+def _collate(items: list[dict[Any, Any]]) -> Any:
+    # GT and truth maps are not batched: their sizes need not match the network's.
+    keep = [{k: v for k, v in it.items() if k != "depth_gt" and not (isinstance(k, str) and k.startswith("truth_"))} for it in items]
+    return torch.utils.data.default_collate(keep)
+
+
+def resize_mask(mask: np.ndarray, height: int, width: int) -> np.ndarray:
+    """(N, H, W) bool masks at (height, width): a pixel is set when at least half its area is.
+
+    Area majority (``INTER_AREA`` of the 0/1 map, >= 0.5) keeps a thin object's share of the pixels
+    when shrinking, which nearest-neighbour sampling would drop or keep by chance.
+    """
+    import cv2
+
+    m = np.asarray(mask, dtype=bool)
+    if m.ndim != 3:
+        raise ValueError(f"resize_mask: expected (N, H, W) masks, got shape {m.shape}")
+    if m.shape[1:] == (height, width):
+        return m.copy()
+    interp = cv2.INTER_AREA if height <= m.shape[1] and width <= m.shape[2] else cv2.INTER_LINEAR
+    return np.stack([cv2.resize(x.astype(np.float32), (width, height), interpolation=interp) >= 0.5 for x in m]) if len(m) else np.zeros((0, height, width), bool)
+
+
+def mask_agreement(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) -> dict[str, float | int]:
+    """Pooled agreement of a predicted mask with a truth mask over the ``valid`` pixels of all images.
+
+    Args:
+        pred: (N, H, W) bool, e.g. the motion mask M_flow (True = moving).
+        truth: (N, H, W) bool, e.g. the truth's moving objects.
+        valid: (N, H, W) bool pixels where ``pred`` is defined (default: all).
+
+    Returns:
+        ``iou`` = TP / (TP + FP + FN), ``precision`` = TP / (TP + FP), ``recall`` = TP / (TP + FN)
+        (NaN when the denominator is 0), ``pred_fraction`` / ``truth_fraction`` (share of valid pixels
+        marked; the truth fraction is the precision of a random mask), ``tp``, ``fp``, ``fn``,
+        ``pixels`` (valid pixels) and ``n_images``.
+    """
+    p, t = np.asarray(pred, dtype=bool), np.asarray(truth, dtype=bool)
+    v = np.ones_like(p) if valid is None else np.asarray(valid, dtype=bool)
+    if not p.shape == t.shape == v.shape:
+        raise ValueError(f"mask_agreement: pred {p.shape}, truth {t.shape} and valid {v.shape} must have one shape")
+    tp, fp, fn = int((p & t & v).sum()), int((p & ~t & v).sum()), int((~p & t & v).sum())
+    n = int(v.sum())
+
+    def ratio(a: int, b: int) -> float:
+        return a / b if b else float("nan")
+
+    return {"iou": ratio(tp, tp + fp + fn), "precision": ratio(tp, tp + fp), "recall": ratio(tp, tp + fn),
+            "pred_fraction": ratio(int((p & v).sum()), n), "truth_fraction": ratio(int((t & v).sum()), n),
+            "tp": tp, "fp": fp, "fn": fn, "pixels": n, "n_images": int(p.shape[0]) if p.ndim == 3 else 1}
+
+
+@torch.no_grad()
+def motion_maps(system: Any, batch: dict[Any, Any], flow: torch.Tensor, *, source_id: int = -1, min_threshold: float | None = None) -> dict[str, torch.Tensor]:
+    """M_flow of eqs. (10)-(12) for a batch, built as the student's training step builds it.
+
+    The rigid flow F_hat_{t->s} (eq. (11)) comes from the student system's teacher depth and shared
+    pose net on the un-augmented frames; pixels whose rigid flow leaves the image, and items whose
+    frame ``source_id`` is missing (``("valid", source_id)`` False), are excluded from tau's mean
+    and never marked moving (:func:`umdepth.losses.motion_mask`).
+
+    Args:
+        system: a :class:`umdepth.training.student_system.StudentSystem` in eval mode.
+        batch: items with ``("color", 0, 0)``, ``("color", source_id, 0)``, ``("K", 0)``, ``("inv_K", 0)``.
+        flow: (B, 2, H, W) optical flow F_{t->s} of eq. (10), pixels, on the network's grid.
+        source_id: the frame of the flow (the run's ``student_step.flow_source``).
+        min_threshold: the run's ``student_step.motion_min_threshold`` (None: tau = the per-image mean).
+
+    Returns:
+        ``mask`` (B, 1, H, W) bool (True = moving), ``valid`` (B, 1, H, W) bool, ``residual``
+        (B, 1, H, W) ||F - F_hat|| in pixels, ``tau`` (B,) the threshold of eq. (12).
+    """
+    from umdepth.geometry.camera import pixel_grid
+    from umdepth.geometry.flow import rigid_flow
+    from umdepth.geometry.warp import inside_image
+    from umdepth.losses.motion import flow_difference, motion_mask
+    from umdepth.models.pose import pose_source_from_target
+
+    target, source = batch[("color", 0, 0)], batch[("color", source_id, 0)]
+    depth = system.teacher(target)[0].depth.float()
+    pose = pose_source_from_target(system.pose, target, source, source_id).float()
+    rigid = rigid_flow(depth, batch[("K", 0)].float(), batch[("inv_K", 0)].float(), pose)
+    b, _, h, w = rigid.shape
+    if flow.shape != rigid.shape:
+        raise ValueError(f"motion_maps: flow: expected shape {tuple(rigid.shape)} (the network's grid), got {tuple(flow.shape)}")
+    landing = (rigid + pixel_grid(h, w, device=rigid.device, dtype=rigid.dtype)).permute(0, 2, 3, 1)
+    valid = inside_image(landing, torch.ones_like(rigid[:, :1]), h, w)
+    ok = batch.get(("valid", source_id))
+    if ok is not None:
+        valid = valid & ok.to(device=valid.device, dtype=torch.bool).view(b, 1, 1, 1)
+    flow = flow.float()
+    mask = motion_mask(flow, rigid, min_threshold=min_threshold, valid=valid)
+    residual = flow_difference(flow, rigid)
+    v = valid.to(residual.dtype)
+    tau = (residual * v).sum(dim=(1, 2, 3)) / v.sum(dim=(1, 2, 3)).clamp(min=1.0)  # as motion_mask computes it
+    if min_threshold is not None:
+        tau = tau.clamp(min=min_threshold)
+    return {"mask": mask, "valid": valid, "residual": residual, "tau": tau}
+
+
+def _run_flow_settings(meta: dict[str, Any], params: Params) -> tuple[Any, str, int, float | None] | None:
+    """(flow config, flow resolution, flow source id, motion floor) of the run; None: no motion mask in its training."""
+    from umdepth.models.flow.base import FlowConfig
+    from umdepth.schema import from_dict
+
+    config = meta.get("config") or {}
+    terms = (config.get("objective") or {}).get("terms") or ()
+    if "triplet" not in terms:
+        return None
+    flow = config.get("flow") or {}
+    provider = from_dict(FlowConfig, flow["provider"], "model.pt config.flow.provider") if flow.get("provider") else params.models.flow
+    resolution = str((flow.get("cache") or {}).get("resolution", params.flow_cache.resolution))
+    step = config.get("student_step") or {}
+    return provider, resolution, int(step.get("flow_source", -1)), step.get("motion_min_threshold")
+
+
+def _motion_arrays(params: Params, src: ModelSource, system: Any, meta: dict[str, Any], n: int, h: int, w: int,
+                   device: torch.device, truth_dynamic: np.ndarray | None) -> tuple[dict[str, np.ndarray], dict[str, Any] | None]:
+    """The motion-mask arrays of the first ``n`` test items and their agreement with the truth."""
+    from umdepth.data.images import resize_image
+    from umdepth.models.flow import build_flow_provider
+    from umdepth.training.flow_cache import resize_flow
+    from umdepth.training.loop import to_device
+
+    settings = _run_flow_settings(meta, params)
+    if settings is None or n == 0:
+        return {}, None
+    flow_cfg, resolution, source_id, floor = settings
+    if flow_cfg.method == "oracle":
+        print(f"evaluate {src.artifact}: motion mask not computed (the oracle flow provider needs the synthetic truth's flow per frame pair)")
+        return {}, None
+    provider = build_flow_provider(flow_cfg)
+    frames = (0, source_id)
+    if src.dataset == "kitti":
+        ds = kitti_split_dataset("test", height=h, width=w, frame_ids=frames, with_gt=False)
+    else:
+        ds = cityscapes_test_dataset(height=h, width=w, frame_ids=frames)
+    masks, valids, residuals, taus = [], [], [], []
+    for i in range(n):
+        raw, _ = ds.load_frames(i)
+        if raw.get(source_id) is None:
+            raw[source_id] = raw[0]  # a blank neighbour: the item's ("valid", f) is False, the mask empty
+        # The flow cache's rule: the provider sees the network-size frames ("train") or the frames as read.
+        pair = [np.ascontiguousarray(resize_image(raw[f], h, w)) if resolution == "train" else raw[f] for f in (0, source_id)]
+        flow = resize_flow(provider(pair[0], pair[1]), h, w)
+        batch = to_device(_collate([ds[i]]), device)
+        maps = motion_maps(system, batch, torch.from_numpy(flow.transpose(2, 0, 1).copy())[None].to(device), source_id=source_id, min_threshold=floor)
+        masks.append(maps["mask"][0, 0].cpu().numpy())
+        valids.append(maps["valid"][0, 0].cpu().numpy())
+        residuals.append(maps["residual"][0, 0].cpu().numpy())
+        taus.append(float(maps["tau"][0]))
+    arrays = {"motion_mask": np.stack(masks), "motion_valid": np.stack(valids),
+              "flow_residual": np.stack(residuals).astype(np.float16), "motion_tau": np.asarray(taus, np.float32)}
+    agreement = None
+    if truth_dynamic is not None:
+        arrays["truth_dynamic"] = resize_mask(truth_dynamic[:n], h, w)
+        agreement = {**mask_agreement(arrays["motion_mask"], arrays["truth_dynamic"], arrays["motion_valid"]),
+                     "flow_provider": str(getattr(provider, "name", flow_cfg.method)), "flow_source": source_id,
+                     "min_threshold": floor, "images": "figure images (the first evaluation.figure_images test items)"}
+    return arrays, agreement
 
 
 def _names(dataset: Any) -> list[str]:
@@ -164,16 +354,25 @@ def _evaluate_depth(params: Params, src: ModelSource, out: Path, device: torch.d
     gt = load_gt(gt_path)
     if tuple(getattr(gt, "names", names)) != tuple(names):
         raise ValueError(f"{gt_path}: its maps are not in the order of the test split ({len(names)} items)")
-    disp, var = predict_split(system, ds, src.network, batch_size=ev.batch_size, device=device, lookup_id=lookup)
+    pred = predict_split(system, ds, src.network, batch_size=ev.batch_size, device=device, lookup_id=lookup)
+    disp, var = pred.disp, pred.variance
     result = evaluate_depth(gt, disp, cfg)
     metrics: dict[str, Any] = {**result.to_dict(), **_provenance(params, src, description, meta), "gt_path": _relative(gt_path)}
+    curves: dict[str, np.ndarray] = {}
     if var is not None and ev.uncertainty:
         unc = evaluate_uncertainty(gt, disp, var, cfg, ev.sparsification)
         metrics["uncertainty"] = {k: unc[k] for k in ("ause_abs_rel", "aurg_abs_rel", "ause_rmse", "aurg_rmse", "n_images")}
-    if ev.per_region and m.get("truth"):
+        # the split's mean sparsification curves, for the uncertainty figure (lists would clutter DVC's metrics)
+        curves["sparse_fractions"] = np.asarray(unc["fractions"], np.float32)
+        for k, v in unc.items():
+            if k.startswith(("curve_", "oracle_")) and len(v):
+                curves[f"sparse_{k}"] = np.asarray(v, np.float32)
+    truth = None
+    if m.get("truth"):
         truth = load_truth_artifact(prepare_dir(prepared) / m["truth"])
         if tuple(str(n) for n in truth["names"]) != tuple(names):
             raise ValueError(f"{prepare_dir(prepared) / m['truth']}: its frames are not the test split's")
+    if ev.per_region and truth is not None:
         # dense truth: no crop, the protocol's range, scaling and top-fraction (Cityscapes' bonnet)
         dense = depth_config_from_dict({"protocol": "dense", "min_depth": cfg.min_depth, "max_depth": cfg.max_depth,
                                         "median_scaling": cfg.median_scaling, "gt_keep_top": cfg.gt_keep_top}, "evaluation")
@@ -187,6 +386,14 @@ def _evaluate_depth(params: Params, src: ModelSource, out: Path, device: torch.d
     }
     if var is not None:
         arrays["uncert"] = var[:n_fig].astype(np.float32)
+    if pred.refine_mask is not None:
+        arrays["refine_mask"] = pred.refine_mask[:n_fig]
+    arrays.update(curves)
+    if src.network == "student":
+        motion, agreement = _motion_arrays(params, src, system, meta, n_fig, h, w, device, None if truth is None else truth["dynamic"])
+        arrays.update(motion)
+        if agreement is not None:
+            metrics["motion_mask"] = agreement
     save_npz(out / "predictions.npz", **arrays)
     metrics = json_ready(metrics)
     write_json(out / "metrics.json", metrics)

@@ -1,0 +1,291 @@
+"""Per-pixel map figures: the student's uncertainty (eqs. (16), (20)) and its motion mask (eqs. (10)-(12)).
+
+Both read ``evaluate/<model>/predictions.npz`` (schema: :mod:`umdepth.reporting.mapping`) and return
+``(PNG bytes, caption)`` or None; the caption carries the numbers the figure shows, computed from the
+artifacts (never typed), and names the artifacts it came from. Deterministic like
+:mod:`umdepth.reporting.figures` (bare ``Figure``, no PNG software stamp, fixed order).
+
+- **Uncertainty maps**: one row per (model, image): input | disparity (magma, as the qualitative
+  figures) | predicted sigma^2 on a log10 scale | the refinement mask M_u of eq. (20) (white = refined;
+  "no refinement" where the decoder does not refine) | absolute relative error against the model's
+  GT (its ``metrics.json`` protocol). A last row holds the split's sparsification curves (error after
+  removing the most uncertain fraction, solid; the oracle order by the true error, dashed) when the
+  predictions carry them. Models without ``uncert`` (no uncertainty head) are listed in the caption,
+  not drawn.
+- **Motion masks**: one row per (model, image): input | ||F - F_hat|| in pixels (with tau of eq. (12))
+  | M_flow (white = moving) | the synthetic truth's moving objects | agreement (green: both, red: M_flow
+  only, blue: truth only, grey: outside the mask's valid pixels). The caption quotes the pooled IoU /
+  precision / recall of the model's ``metrics.json["motion_mask"]`` (the evaluate stage computed them on
+  the same arrays) and each image's IoU is in its row label.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from umdepth.reporting.artifacts import ArtifactStore
+from umdepth.reporting.figures import _dilate_sparse, _load_gt, _load_predictions, _note, error_map, figure_png
+from umdepth.reporting.mapping import QualitativeSpec
+
+__all__ = ["uncertainty_figure", "motion_figure", "image_iou", "FigureOut"]
+
+#: (PNG bytes, one-line caption)
+FigureOut = tuple[bytes, str]
+
+_MOTION_KEYS = ("motion_mask", "motion_valid", "flow_residual", "motion_tau")
+_SPARSE_METRICS = ("abs_rel", "rmse")
+
+
+def image_iou(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> float:
+    """TP / (TP + FP + FN) of one image's masks over its valid pixels (NaN when both are empty)."""
+    p, t, v = (np.asarray(a, dtype=bool) for a in (pred, truth, valid))
+    union = int(((p | t) & v).sum())
+    return float(((p & t) & v).sum()) / union if union else float("nan")
+
+
+def _arrays(store: ArtifactStore, model: str, keys: Sequence[str]) -> dict[str, np.ndarray]:
+    """The extra arrays of ``evaluate/<model>/predictions.npz`` (those of ``keys`` it holds)."""
+    path = store.path(model, "predictions.npz")
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in keys if k in z.files}
+
+
+def _short(name: str, n: int = 30) -> str:
+    """A row label that fits beside a panel: the tail of a long split line."""
+    return name if len(name) <= n else "…" + name[-(n - 1):]
+
+
+def _off(ax: Any) -> None:
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def _input(ax: Any, preds: dict[str, Any], j: int, root: Path, warnings: list[str], where: str) -> None:
+    from umdepth.data.images import ImageError, read_rgb
+
+    paths = preds.get("image_paths")
+    if not paths or j >= len(paths):
+        _note(ax, "input not available")
+        warnings.append(f"{where}: no image_paths in the predictions")
+        return
+    p = Path(paths[j])
+    try:
+        ax.imshow(read_rgb(p if p.is_absolute() else root / p))
+        _off(ax)
+    except (FileNotFoundError, ImageError) as exc:
+        warnings.append(f"{where}: input: {exc}")
+        _note(ax, "input not available")
+
+
+def _disparity(ax: Any, preds: dict[str, Any], j: int) -> None:
+    disp = preds["pred"][j] if preds["kind"] == "disparity" else 1.0 / np.maximum(preds["pred"][j], 1e-6)
+    ax.imshow(disp, cmap="magma", vmin=float(np.min(disp)), vmax=float(np.percentile(disp, 95)))
+    _off(ax)
+
+
+def _candidates(spec: QualitativeSpec, store: ArtifactStore, warnings: list[str], fig_name: str, required: str, why: str
+                ) -> tuple[list[tuple[str, str, dict[str, Any]]], list[str]]:
+    """(model, label, predictions) of the models whose predictions hold ``required``; labels of the others."""
+    labels = spec.labels or spec.models
+    drawn, skipped = [], []
+    for model, label in zip(spec.models, labels):
+        preds = _load_predictions(store, model, warnings, fig_name)
+        if preds is None:
+            continue
+        if required not in _arrays(store, model, (required,)):
+            skipped.append(f"{label} ({why})")
+            continue
+        drawn.append((model, label, preds))
+    return drawn, skipped
+
+
+def _images(spec: QualitativeSpec, n: int, warnings: list[str], fig_name: str, model: str) -> list[int]:
+    images = [i for i in spec.images if i < n]
+    if len(images) < len(spec.images):
+        warnings.append(f"figure {fig_name}: {model}: images {[i for i in spec.images if i >= n]} out of range ({n} predictions)")
+    return images
+
+
+def uncertainty_figure(spec: QualitativeSpec, store: ArtifactStore, repo_root: str | Path, warnings: list[str], error_max: float = 0.3) -> FigureOut | None:
+    """Input | disparity | log10 sigma^2 | M_u | error per (model, image), and the sparsification curves.
+
+    Returns None (with a warning) when no model of ``spec`` has an uncertainty head in its predictions.
+    """
+    root = Path(repo_root)
+    fig_name = f"uncertainty_{spec.name}"
+    drawn, skipped = _candidates(spec, store, warnings, fig_name, "uncert", "no uncertainty head")
+    if not drawn:
+        warnings.append(f"figure {fig_name}: not drawn, none of {list(spec.models)} has sigma^2 ('uncert') in predictions.npz")
+        return None
+    rows: list[tuple[str, str, dict[str, Any], dict[str, np.ndarray], int]] = []
+    extra: dict[str, dict[str, np.ndarray]] = {}
+    for model, label, preds in drawn:
+        keys = ("uncert", "refine_mask", "sparse_fractions", *(f"sparse_{k}_{m}" for k in ("curve", "oracle") for m in _SPARSE_METRICS))
+        extra[model] = _arrays(store, model, keys)
+        rows += [(model, label, preds, extra[model], j) for j in _images(spec, preds["pred"].shape[0], warnings, fig_name, model)]
+    if not rows:
+        return None
+    curves = [(label, extra[m]) for m, label, _ in drawn if "sparse_fractions" in extra[m]]
+    h, w = rows[0][2]["pred"].shape[1:]
+    ncols = 5
+    panel = 2.4
+    heights = [panel * h / w] * len(rows) + ([panel * 1.1] if curves else [])
+    fig = Figure(figsize=(panel * ncols + 0.8, sum(heights) + 0.8))
+    gs = fig.add_gridspec(len(heights), ncols, height_ratios=heights)
+    gt_cache: dict[str, Any] = {}
+    titles = ("input", "disparity", r"$\log_{10}\sigma^2$", r"$M_u$ (eq. 20): refined", "abs. rel. error")
+    refined_share: dict[str, float] = {}
+    for r, (model, label, preds, arr, j) in enumerate(rows):
+        axes = [fig.add_subplot(gs[r, c]) for c in range(ncols)]
+        if r == 0:
+            for ax, t in zip(axes, titles):
+                ax.set_title(t, fontsize=8)
+        name = preds["names"][j] if preds.get("names") else f"#{j}"
+        _input(axes[0], preds, j, root, warnings, f"figure {fig_name}: {model} image {j}")
+        axes[0].set_ylabel(f"{label}\n{_short(name)}", fontsize=5)
+        _disparity(axes[1], preds, j)
+        log_var = np.log10(np.maximum(arr["uncert"][j].astype(np.float64), 1e-12))
+        lo, hi = (float(v) for v in np.percentile(log_var, (1, 99)))
+        im = axes[2].imshow(log_var, cmap="viridis", vmin=lo, vmax=max(hi, lo + 1e-6))
+        cb = fig.colorbar(im, ax=axes[2], fraction=0.046, pad=0.02)
+        cb.ax.tick_params(labelsize=5)
+        _off(axes[2])
+        if "refine_mask" in arr:
+            axes[3].imshow(arr["refine_mask"][j].astype(np.float32), cmap="gray", vmin=0.0, vmax=1.0, interpolation="nearest")
+            _off(axes[3])
+            refined_share[label] = float(np.mean(arr["refine_mask"]))
+        else:
+            _note(axes[3], "no M_u stored\n(decoder without refinement)")
+        gt = _load_gt(store, root, preds["metrics"], warnings, gt_cache)
+        gnames = getattr(gt, "names", None) if gt is not None else None
+        gi = None
+        if gt is not None:
+            gi = (gnames.index(name) if name in gnames else None) if (gnames and preds.get("names")) else (j if j < len(gt) else None)
+        if gi is None:
+            _note(axes[4], "no GT")
+        else:
+            err = error_map(np.asarray(gt[gi]), preds["pred"][j], str(preds["metrics"].get("protocol", "eigen")), preds["kind"])
+            axes[4].set_facecolor("0.85")
+            axes[4].imshow(_dilate_sparse(err), cmap="inferno", vmin=0.0, vmax=error_max, interpolation="nearest")
+            _off(axes[4])
+    if curves:
+        for k, metric in enumerate(_SPARSE_METRICS):
+            ax = fig.add_subplot(gs[len(rows), 0:2] if k == 0 else gs[len(rows), 3:5])
+            for c, (label, arr) in enumerate(curves):
+                x = arr["sparse_fractions"]
+                colour = f"C{c}"
+                if f"sparse_curve_{metric}" in arr:
+                    ax.plot(x, arr[f"sparse_curve_{metric}"], color=colour, linewidth=1.0, label=f"{label}: by $\\sigma^2$")
+                if f"sparse_oracle_{metric}" in arr:
+                    ax.plot(x, arr[f"sparse_oracle_{metric}"], color=colour, linewidth=1.0, linestyle="--", label=f"{label}: oracle")
+            ax.set_xlabel("fraction of pixels removed (most uncertain first)", fontsize=6)
+            ax.set_ylabel(metric, fontsize=6)
+            ax.set_title(f"sparsification ({metric}, test split)", fontsize=7)
+            ax.tick_params(labelsize=6)
+            ax.legend(fontsize=5)
+    fig.suptitle(f"{spec.name}: predicted uncertainty $\\sigma^2$ (eq. 16), refinement mask $M_u$ (eq. 20), error (inferno, 0–{error_max:g})", fontsize=8)
+    fig.tight_layout()
+    sources = ", ".join(f"`evaluate/{m}/predictions.npz`" for m, _, _ in drawn)
+    parts = [f"σ² (log10), M_u and abs. rel. error of {', '.join(label for _, label, _ in drawn)} on test images {list(spec.images)}"]
+    if refined_share:
+        parts.append("share of pixels refined (M_u = 1): " + ", ".join(f"{k} {v:.1%}" for k, v in refined_share.items()))
+    if curves:
+        parts.append("with the test split's sparsification curves")
+    if skipped:
+        parts.append("not drawn: " + ", ".join(skipped))
+    return figure_png(fig), "; ".join(parts) + f" (from {sources})."
+
+
+def _fmt(v: Any, pct: bool = False) -> str:
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v):
+        return "n/a"
+    return f"{v:.1%}" if pct else f"{v:.3f}"
+
+
+def motion_figure(spec: QualitativeSpec, store: ArtifactStore, repo_root: str | Path, warnings: list[str]) -> FigureOut | None:
+    """Input | ||F - F_hat|| | M_flow | truth moving objects | agreement, per (model, image).
+
+    Returns None (with a warning) when no model of ``spec`` stored a motion mask.
+    """
+    root = Path(repo_root)
+    fig_name = f"motion_{spec.name}"
+    drawn, skipped = _candidates(spec, store, warnings, fig_name, "motion_mask", "no motion mask stored")
+    if not drawn:
+        warnings.append(f"figure {fig_name}: not drawn, none of {list(spec.models)} has 'motion_mask' in predictions.npz")
+        return None
+    rows = []
+    extra: dict[str, dict[str, np.ndarray]] = {}
+    for model, label, preds in drawn:
+        extra[model] = _arrays(store, model, (*_MOTION_KEYS, "truth_dynamic"))
+        missing = [k for k in _MOTION_KEYS if k not in extra[model]]
+        if missing:
+            warnings.append(f"figure {fig_name}: {store.path(model, 'predictions.npz')}: motion_mask without {missing}; not drawn")
+            continue
+        n = extra[model]["motion_mask"].shape[0]
+        rows += [(model, label, preds, extra[model], j) for j in _images(spec, n, warnings, fig_name, model)]
+    if not rows:
+        return None
+    h, w = rows[0][3]["motion_mask"].shape[1:]
+    ncols, panel = 5, 2.4
+    fig = Figure(figsize=(panel * ncols + 0.8, panel * h / w * len(rows) + 0.9))
+    axes_all = fig.subplots(len(rows), ncols, squeeze=False)
+    titles = ("input", r"$\|F - \hat{F}\|$ (px)", r"$M_{flow}$ (eq. 12): moving", "truth: moving objects", "agreement")
+    for r, (model, label, preds, arr, j) in enumerate(rows):
+        axes = axes_all[r]
+        if r == 0:
+            for ax, t in zip(axes, titles):
+                ax.set_title(t, fontsize=8)
+        name = preds["names"][j] if preds.get("names") and j < len(preds["names"]) else f"#{j}"
+        _input(axes[0], preds, j, root, warnings, f"figure {fig_name}: {model} image {j}")
+        mask, valid = arr["motion_mask"][j].astype(bool), arr["motion_valid"][j].astype(bool)
+        res = arr["flow_residual"][j].astype(np.float32)
+        tau = float(arr["motion_tau"][j])
+        im = axes[1].imshow(np.where(valid, res, np.nan), cmap="viridis", vmin=0.0, vmax=max(float(np.percentile(res[valid], 99)) if valid.any() else 1.0, 1e-3))
+        axes[1].set_facecolor("0.85")
+        cb = fig.colorbar(im, ax=axes[1], fraction=0.046, pad=0.02)
+        cb.ax.tick_params(labelsize=5)
+        axes[1].text(0.02, 0.04, rf"$\tau$ = {tau:.2f} px", transform=axes[1].transAxes, fontsize=6, color="white",
+                     bbox={"facecolor": "black", "alpha": 0.6, "pad": 1.0, "linewidth": 0})
+        _off(axes[1])
+        axes[2].imshow(mask.astype(np.float32), cmap="gray", vmin=0.0, vmax=1.0, interpolation="nearest")
+        _off(axes[2])
+        iou_text = ""
+        if "truth_dynamic" in arr:
+            truth = arr["truth_dynamic"][j].astype(bool)
+            axes[3].imshow(truth.astype(np.float32), cmap="gray", vmin=0.0, vmax=1.0, interpolation="nearest")
+            _off(axes[3])
+            rgb = np.zeros((*mask.shape, 3), np.float32)
+            rgb[mask & truth] = (0.1, 0.8, 0.1)
+            rgb[mask & ~truth] = (0.85, 0.15, 0.1)
+            rgb[~mask & truth] = (0.15, 0.35, 0.95)
+            rgb[~valid] = (0.6, 0.6, 0.6)
+            axes[4].imshow(rgb, interpolation="nearest")
+            _off(axes[4])
+            iou_text = f"\nIoU {_fmt(image_iou(mask, truth, valid))}"
+        else:
+            _note(axes[3], "no truth")
+            _note(axes[4], "no truth")
+        axes[0].set_ylabel(f"{label}\n{_short(name)}{iou_text}", fontsize=5)
+    fig.suptitle(f"{spec.name}: motion mask $M_{{flow}}$ (eqs. 10–12) vs the synthetic truth's moving objects "
+                 "(green both, red M_flow only, blue truth only, grey invalid)", fontsize=8)
+    fig.tight_layout()
+    parts = []
+    for model, label, _ in drawn:
+        status, metrics, _ = store.load(model, "metrics.json")
+        agree = (metrics or {}).get("motion_mask") if status == "ok" else None
+        if isinstance(agree, dict):
+            parts.append(f"{label}: IoU {_fmt(agree.get('iou'))}, precision {_fmt(agree.get('precision'))}, recall {_fmt(agree.get('recall'))} "
+                         f"(marked moving {_fmt(agree.get('pred_fraction'), True)} of valid pixels, truly moving {_fmt(agree.get('truth_fraction'), True)}; "
+                         f"{agree.get('n_images', '?')} images, flow {agree.get('flow_provider', '?')}; `evaluate/{model}/metrics.json`)")
+        else:
+            parts.append(f"{label}: no truth agreement in `evaluate/{model}/metrics.json`")
+    sources = ", ".join(f"`evaluate/{m}/predictions.npz`" for m, _, _ in drawn)
+    text = f"Motion mask M_flow of eqs. (10)–(12) on test images {list(spec.images)} vs the truth's moving objects: " + "; ".join(parts)
+    if skipped:
+        text += "; not drawn: " + ", ".join(skipped)
+    return figure_png(fig), text + f" (maps from {sources})."
