@@ -153,3 +153,51 @@ def test_user_errors(checkpoints, frames, tmp_path, capsys):
     sub = argparse.ArgumentParser().add_subparsers()
     register(sub)
     assert "predict" in sub.choices
+
+
+# ------------------------------------------------------------------------------ precision ----
+#: bf16 autocast vs fp32 on the tiny untrained networks (8-bit mantissa: about 4e-3 per rounding;
+#: measured here: max relative disparity difference 8e-3, median 2e-3, log-variance 1.2e-2).
+BF16_DISP_MAX_REL, BF16_DISP_MEDIAN_REL, BF16_LOG_VAR_ABS = 3e-2, 1e-2, 0.1
+
+
+def _rel(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.abs(a / b - 1.0)
+
+
+@pytest.mark.parametrize("network", ["teacher", "student"])
+def test_bf16_and_channels_last_stay_within_tolerance_of_fp32(checkpoints, frames, network):
+    _, images = frames
+    ref = DepthPredictor.from_checkpoint(checkpoints / f"{network}.pt")
+    exact = ref(images[2], images[1])
+    for channels_last in (False, True):
+        bf16 = DepthPredictor.from_checkpoint(checkpoints / f"{network}.pt", precision="bf16", channels_last=channels_last)
+        got = bf16(images[2], images[1])
+        assert got.depth.dtype == np.float32 and got.depth.shape == exact.depth.shape
+        rel = _rel(got.disparity, exact.disparity)
+        assert rel.max() <= BF16_DISP_MAX_REL and np.median(rel) <= BF16_DISP_MEDIAN_REL
+        assert rel.max() > 0  # autocast really ran in bf16 (an fp32 run would be bit-equal)
+        assert np.allclose(got.depth * got.disparity, 1.0, rtol=1e-5)
+        if network == "student":
+            assert np.abs(got.log_variance - exact.log_variance).max() <= BF16_LOG_VAR_ABS
+    # channels_last alone is a layout change: fp32 numbers to rounding
+    cl = DepthPredictor.from_checkpoint(checkpoints / f"{network}.pt", channels_last=True)(images[2], images[1])
+    assert _rel(cl.disparity, exact.disparity).max() <= 1e-5
+
+
+def test_precision_option_errors_and_cli_flags(checkpoints, frames, tmp_path, capsys):
+    folder, images = frames
+    with pytest.raises(PredictError, match="precision: expected one of fp32, bf16, got 'fp16'"):
+        DepthPredictor.from_checkpoint(checkpoints / "teacher.pt", precision="fp16")  # type: ignore[arg-type]
+    with pytest.raises(PredictError, match="precision"):
+        run_predict(folder, tmp_path / "o", checkpoints / "teacher.pt", precision="half", progress=False)  # type: ignore[arg-type]
+    assert not (tmp_path / "o").exists()  # refused before anything was read or written
+    args = ["predict", str(folder), "--checkpoint", str(checkpoints / "student.pt"), "--out", str(tmp_path / "bf"), "--quiet",
+            "--no-preview", "--format", "npz", "--precision", "bf16", "--channels-last"]
+    assert cli_main(args) == 0
+    with np.load(tmp_path / "bf" / "img_02_depth.npz") as z:
+        expected = DepthPredictor.from_checkpoint(checkpoints / "student.pt", precision="bf16", channels_last=True)(images[2], images[1])
+        assert np.allclose(z["depth"], expected.depth)
+    with pytest.raises(SystemExit) as exc:  # argparse refuses an unknown precision with status 2
+        cli_main(["predict", str(folder), "--checkpoint", str(checkpoints / "teacher.pt"), "--out", str(tmp_path / "x"), "--precision", "fp16"])
+    assert exc.value.code == 2 and "invalid choice: 'fp16'" in capsys.readouterr().err

@@ -23,6 +23,7 @@ def _run(args: argparse.Namespace) -> int:
         summary = run_predict(
             args.input, args.out, args.checkpoint, network=args.network, formats=formats, preview=args.preview,
             device=args.device, height=args.height, width=args.width, depth_scale=args.scale, progress=not args.quiet,
+            precision=args.precision, channels_last=args.channels_last,
         )
     except (PredictError, CheckpointError, ConfigError, FileNotFoundError) as exc:
         print(f"umdepth predict: error: {exc}", file=sys.stderr)
@@ -50,6 +51,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
     p.add_argument("--height", type=int, default=None, help="network input height (default: the training height)")
     p.add_argument("--width", type=int, default=None, help="network input width (default: the training width)")
+    p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
+                   help="fp32 (default, exact) or bf16: bfloat16 autocast of the networks; depth within about 1e-2 "
+                        "relative of fp32; the gain depends on the hardware (benchmarks/bench_predict.py)")
+    p.add_argument("--channels-last", action="store_true",
+                   help="channels-last memory format for the networks and their inputs (default: off)")
     p.add_argument("--scale", type=float, default=1.0, help="factor on the predicted depth (e.g. a median-scaling ratio)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run)

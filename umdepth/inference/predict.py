@@ -17,6 +17,11 @@
   ``log_variance`` for a student with an uncertainty head); ``<name>_preview.png``, the disparity in
   matplotlib's ``magma`` colormap (per-frame range [min, 95th percentile], as monodepth2's previews).
   Video frames are named ``frame_000000``, ...; every file is written atomically.
+- **Precision.** ``precision="bf16"`` runs the networks under ``torch.autocast`` in bfloat16 (weights
+  stay fp32; the depth is converted to fp32 before it is inverted and resized); ``channels_last`` puts
+  the network and its inputs in channels-last memory format. Both change the numbers slightly (bf16
+  has an 8-bit mantissa: relative differences of the order of 1e-2), never the outputs' format;
+  the default ``fp32`` is exact. ``benchmarks/bench_predict.py`` measures what they gain.
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ from umdepth.training.student_system import StudentSystem, description_of, stude
 __all__ = [
     "PredictError",
     "IMAGE_SUFFIXES",
+    "PRECISIONS",
     "OUTPUT_FORMATS",
     "DepthResult",
     "DepthPredictor",
@@ -57,6 +63,8 @@ __all__ = [
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 OUTPUT_FORMATS = ("png16", "npz")
 NetworkChoice = Literal["auto", "teacher", "student"]
+Precision = Literal["fp32", "bf16"]
+PRECISIONS = ("fp32", "bf16")
 
 
 class PredictError(ValueError):
@@ -87,13 +95,20 @@ class DepthPredictor:
         network: ``"teacher"`` or ``"student"`` (``"auto"``: the description's).
         device: torch device.
         height, width: network input size (default: the training size of the description).
+        precision: ``"fp32"`` (exact) or ``"bf16"`` (bfloat16 autocast of the networks; weights stay fp32).
+        channels_last: channels-last memory format for the networks and their 4-D inputs.
 
     Raises:
-        PredictError: ``student`` asked of a teacher-only checkpoint, or a size not divisible by 32.
+        PredictError: ``student`` asked of a teacher-only checkpoint, a size not divisible by 32, or
+            an unknown precision.
     """
 
     def __init__(self, system: nn.Module, description: dict[str, Any], network: NetworkChoice = "auto", *, device: str | torch.device = "cpu",
-                 height: int | None = None, width: int | None = None) -> None:
+                 height: int | None = None, width: int | None = None, precision: Precision = "fp32", channels_last: bool = False) -> None:
+        if precision not in PRECISIONS:
+            raise PredictError(f"precision: expected one of {', '.join(PRECISIONS)}, got {precision!r}")
+        self.precision: Precision = precision
+        self.channels_last = bool(channels_last)
         trained = description["network"]
         self.network = trained if network == "auto" else network
         if self.network not in ("teacher", "student"):
@@ -106,6 +121,8 @@ class DepthPredictor:
             raise PredictError(f"height/width: the networks need multiples of 32 (five stride-2 levels), got {self.height}x{self.width}")
         self.device = torch.device(device)
         self.system = system.to(self.device).eval()
+        if self.channels_last:
+            self.system.to(memory_format=torch.channels_last)
         self.lookup_offset = int(description.get("lookup_offset", -1))
         K = np.eye(4, dtype=np.float32)
         K[:3, :3] = np.asarray(description["intrinsics"], dtype=np.float32)
@@ -115,8 +132,11 @@ class DepthPredictor:
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike[str], network: NetworkChoice = "auto", *, device: str | torch.device = "cpu",
-                        height: int | None = None, width: int | None = None) -> DepthPredictor:
+                        height: int | None = None, width: int | None = None, precision: Precision = "fp32",
+                        channels_last: bool = False) -> DepthPredictor:
         """Load a ``model.pt`` (or a training checkpoint) whose config carries a model description.
+
+        ``precision`` and ``channels_last`` as in :class:`DepthPredictor`.
 
         Raises:
             FileNotFoundError: no such file.
@@ -132,7 +152,7 @@ class DepthPredictor:
             system.load_state_dict(data["model"], strict=True)
         except RuntimeError as exc:
             raise CheckpointError(f"{p}: the weights do not fit the model description they carry: {exc}") from None
-        return cls(system, description, network, device=device, height=height, width=width)
+        return cls(system, description, network, device=device, height=height, width=width, precision=precision, channels_last=channels_last)
 
     @property
     def uses_previous(self) -> bool:
@@ -144,13 +164,24 @@ class DepthPredictor:
             got = f"{image.dtype} {image.shape}" if isinstance(image, np.ndarray) else type(image).__name__
             raise PredictError(f"{what}: expected an (H, W, 3) uint8 RGB image, got {got}")
         small = np.ascontiguousarray(resize_image(image, self.height, self.width))
-        return torch.from_numpy(small).permute(2, 0, 1).float().div_(255.0)[None].to(self.device)
+        x = torch.from_numpy(small).permute(2, 0, 1).float().div_(255.0)[None].to(self.device)
+        return x.contiguous(memory_format=torch.channels_last) if self.channels_last else x
 
     @torch.no_grad()
     def __call__(self, image: np.ndarray, previous: np.ndarray | None = None) -> DepthResult:
         """Depth of ``image`` (H, W, 3) uint8 RGB; ``previous`` is the frame before it (student only)."""
         target = self._tensor(image, "image")
         H, W = image.shape[:2]
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16"):
+            depth, log_var_t = self._forward(target, previous)
+        # fp32 before inverting: 1 / depth in bf16 would lose digits the fp32 path keeps
+        disp = _resize((1.0 / depth.float())[0, 0].cpu().numpy(), H, W)
+        log_var = None if log_var_t is None else log_var_t[0, 0].float().cpu().numpy()
+        return DepthResult(depth=(1.0 / disp).astype(np.float32), disparity=disp.astype(np.float32),
+                           log_variance=None if log_var is None else _resize(log_var, H, W).astype(np.float32))
+
+    def _forward(self, target: torch.Tensor, previous: np.ndarray | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(1, 1, h, w) depth (and log-variance, student with an uncertainty head) at the network size."""
         log_var = None
         if self.network == "student":
             assert isinstance(self.system, StudentSystem)
@@ -158,15 +189,11 @@ class DepthPredictor:
             lookup = target if first else self._tensor(previous, "previous")
             no_pose = torch.tensor([first], device=self.device)
             out = student_forward(self.system, target, lookup, self.K, lookup_offset=self.lookup_offset, no_pose=no_pose)
-            depth = out[0].depth
-            if out[0].log_var is not None:
-                log_var = out[0].log_var[0, 0].float().cpu().numpy()
+            depth, log_var = out[0].depth, out[0].log_var
         else:
             net = self.system.teacher if isinstance(self.system, StudentSystem) else self.system.depth  # type: ignore[union-attr]
             depth = net(target)[0].depth
-        disp = _resize((1.0 / depth)[0, 0].float().cpu().numpy(), H, W)
-        return DepthResult(depth=(1.0 / disp).astype(np.float32), disparity=disp.astype(np.float32),
-                           log_variance=None if log_var is None else _resize(log_var, H, W).astype(np.float32))
+        return depth, log_var
 
 
 # ------------------------------------------------------------------------------ frame sources ----
@@ -339,14 +366,20 @@ def run_predict(
     width: int | None = None,
     depth_scale: float = 1.0,
     progress: bool = True,
+    precision: Precision = "fp32",
+    channels_last: bool = False,
 ) -> PredictSummary:
     """``umdepth predict``: depth of an image folder or a video file with a trained checkpoint.
+
+    ``precision`` (``fp32`` / ``bf16``) and ``channels_last`` as in :class:`DepthPredictor`.
 
     Raises:
         FileNotFoundError: missing checkpoint, folder or video.
         CheckpointError: unreadable checkpoint / no model description.
         PredictError: empty folder, unreadable video, bad options.
     """
+    if precision not in PRECISIONS:  # before any file is read
+        raise PredictError(f"precision: expected one of {', '.join(PRECISIONS)}, got {precision!r}")
     src = Path(source)
     if not src.exists():
         raise FileNotFoundError(f"input {str(src)!r} does not exist (expected an image folder or a video file)")
@@ -354,6 +387,7 @@ def run_predict(
         frames, total = iter_folder(src), len(list_images(src))  # lists (and checks) before loading the model
     else:
         frames, total = iter_video(src), _video_length(src)
-    predictor = DepthPredictor.from_checkpoint(checkpoint, network, device=device, height=height, width=width)
+    predictor = DepthPredictor.from_checkpoint(checkpoint, network, device=device, height=height, width=width, precision=precision,
+                                               channels_last=channels_last)
     n, files = predict_frames(predictor, frames, out_dir, formats=formats, preview=preview, depth_scale=depth_scale, total=total, progress=progress)
     return PredictSummary(n, predictor.network, tuple(files), Path(out_dir))
