@@ -2,10 +2,14 @@
 
 import argparse
 
-from umdepth.config import load_params
-from umdepth.stages.train import run_train_cityscapes
+from umdepth.tracking import prewarm
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--baseline", default=None, help="train baselines.<name> instead of the full model")
-    run_train_cityscapes(load_params(), baseline=p.parse_args().baseline)
+    a = p.parse_args()
+    prewarm()  # MLflow is imported in a worker process while this one imports torch (umdepth.tracking.prewarm)
+    from umdepth.config import load_params
+    from umdepth.stages.train import run_train_cityscapes
+
+    run_train_cityscapes(load_params(), baseline=a.baseline)

@@ -2,10 +2,14 @@
 
 import argparse
 
-from umdepth.config import load_params
-from umdepth.stages.train import run_train_teacher
+from umdepth.tracking import prewarm
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--resolution", default=None, help="an extra KITTI resolution WxH (report.extra_resolutions)")
-    run_train_teacher(load_params(), resolution=p.parse_args().resolution)
+    a = p.parse_args()
+    prewarm()  # MLflow is imported in a worker process while this one imports torch (umdepth.tracking.prewarm)
+    from umdepth.config import load_params
+    from umdepth.stages.train import run_train_teacher
+
+    run_train_teacher(load_params(), resolution=a.resolution)

@@ -3,7 +3,12 @@
 Checks that the report holds Tables I-IV with every expected row, that every measured number is the
 value of the artifact it names, that the paper rows are the published data, that a second `dvc repro`
 is a no-op, and that changing one ablation's override re-runs only that row, its evaluation and the
-report. Several minutes on 2 cores: marked slow (`make test-slow`).
+report.
+
+The graph itself (one `dvc repro` of 31 stages, ~3.5 min on 2 cores since the stages share one MLflow
+server process, see umdepth.tracking.prewarm) and the report checks run in the default test run: CI
+runs the whole graph. The re-run checks (another ~1.5 min) and `umdepth compare` are marked slow
+(`make test-slow`).
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ def _run(cmd: list[str], cwd) -> str:
     return run(cmd, cwd, timeout=1500)
 
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
+pytestmark = pytest.mark.timeout(1800)
 
 
 def _dig(data: dict, key: str):
@@ -108,6 +113,22 @@ def test_measured_numbers_equal_their_artifacts_and_paper_rows_the_published_dat
         assert r["display"] == ("-" if printed is None else printed), (r["table"], r["row"], r["column"])
 
 
+def test_dvc_plots_show_renders_with_the_offline_template_by_default(smoke_repo):
+    """A plain `dvc plots show` picks dvc_plots/offline.html (.dvc/config) and its page loads vega from
+    the committed vendor/ files, never from a CDN (which renders blank without network access)."""
+    import re
+
+    root, _ = smoke_repo
+    _run(["dvc", "plots", "show", "-o", "dvc_plots"], root)
+    html = (root / "dvc_plots" / "index.html").read_text(encoding="utf-8")
+    scripts = re.findall(r'<script src="([^"]+)"', html)
+    assert sorted(scripts) == ["vendor/vega-embed.min.js", "vendor/vega-lite.min.js", "vendor/vega.min.js"]
+    assert all((root / "dvc_plots" / s).stat().st_size > 50_000 for s in scripts)
+    assert "cdn.jsdelivr" not in html and not any(s.startswith(("http:", "https:", "//")) for s in scripts)
+    assert html.count("vegaEmbed(") >= 3  # the training curves and per-row metric plots are there
+
+
+@pytest.mark.slow
 def test_second_repro_is_a_noop_and_one_ablation_change_reruns_only_its_row(smoke_repo):
     root, _ = smoke_repo
     again = _run(["dvc", "repro"], root)
@@ -127,6 +148,7 @@ def test_second_repro_is_a_noop_and_one_ablation_change_reruns_only_its_row(smok
     assert "Running stage" not in _run(["dvc", "repro"], root)
 
 
+@pytest.mark.slow
 def test_compare_prints_the_ablation_rows(smoke_repo):
     root, _ = smoke_repo
     table = _run([str(BIN / "python"), "-m", "umdepth.cli", "compare"], root)

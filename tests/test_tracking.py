@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import socket
 import time
@@ -105,3 +106,119 @@ def test_disabled_tracking_writes_nothing(fake_repo, monkeypatch):
         run.log_metrics({"a": 1.0})
         assert not run.active
     assert not (fake_repo / "mlflow.db").exists()
+
+
+@pytest.fixture(params=["daemon", "private"])
+def server_mode(request, monkeypatch):
+    """Both MLflow server kinds: the per-user daemon (default) and a private worker process."""
+    from umdepth import tracking
+
+    tracking._close_channel()
+    monkeypatch.setenv("UMDEPTH_TRACKING_DAEMON", "1" if request.param == "daemon" else "0")
+    yield request.param
+    tracking._close_channel()
+
+
+def test_prewarmed_server_serves_every_run_of_its_process_and_disabled_tracking_hangs_up(fake_repo, monkeypatch, server_mode):
+    from umdepth import tracking
+
+    monkeypatch.chdir(fake_repo)
+    tracking.prewarm()
+    channel = tracking._channel
+    assert channel is not None and not channel.exited
+    assert (channel._sock is not None) == (server_mode == "daemon")
+    tracking.prewarm()
+    assert tracking._channel is channel  # idempotent: one connection per process
+    cfg = TrackingConfig(experiment="warm")
+    with start_run(cfg, stage="a") as first:
+        first.set_tags({"x": 1})
+    (fake_repo / "note.txt").write_text("hi")
+    with start_run(cfg, stage="b", params={"p": 2}) as second:
+        second.log_artifact("note.txt")  # relative to this process's cwd, not the server's
+    assert tracking._channel is channel  # reused by the second run
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=tracking_uri(cfg))
+    assert client.get_run(first.run_id).data.tags["x"] == "1"
+    assert client.get_run(second.run_id).data.params == {"p": "2"}
+    assert [a.path for a in client.list_artifacts(second.run_id)] == ["note.txt"]
+    with start_run(TrackingConfig(enabled=False), stage="off"):
+        pass
+    assert tracking._channel is None and channel.exited
+
+
+def _run_in_child(uri: str, queue) -> None:
+    from umdepth import tracking
+
+    with tracking.start_run(TrackingConfig(uri=uri, experiment="shared"), stage="child") as run:
+        run.log_metrics({"m": 1.0})
+    queue.put(run.run_id)
+
+
+def test_two_processes_share_one_daemon_and_a_replaced_store_is_not_written_through_a_stale_engine(tmp_path, monkeypatch):
+    from umdepth import tracking
+
+    tracking._close_channel()
+    monkeypatch.setenv("UMDEPTH_TRACKING_DAEMON", "1")
+    monkeypatch.setattr(tracking, "_daemon_retired", False)
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    procs = [ctx.Process(target=_run_in_child, args=(uri, queue)) for _ in range(2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(120)
+    assert [p.exitcode for p in procs] == [0, 0]
+    ids = [queue.get(timeout=5) for _ in procs]
+    from mlflow.tracking import MlflowClient
+
+    assert {MlflowClient(tracking_uri=uri).get_run(i).info.status for i in ids} == {"FINISHED"}
+    (tmp_path / "mlflow.db").unlink()  # the daemon's cached engine points at the deleted file now
+    with start_run(TrackingConfig(uri=uri, experiment="fresh"), stage="after") as run:
+        pass
+    import sqlite3
+
+    # Read the new file directly: this process's MLflow also cached an engine on the deleted one.
+    with contextlib.closing(sqlite3.connect(tmp_path / "mlflow.db")) as db:
+        assert db.execute("SELECT status FROM runs WHERE run_uuid = ?", (run.run_id,)).fetchall() == [("FINISHED",)]
+    assert tracking._channel._proc is not None  # this process moved to a private worker
+    tracking._close_channel()
+
+
+def test_store_error_in_the_server_raises_tracking_error_naming_the_call(tmp_path, server_mode):
+    (tmp_path / "file").write_text("not a folder")
+    cfg = TrackingConfig(uri=f"sqlite:///{tmp_path}/file/mlflow.db")
+    with pytest.raises(TrackingError, match="open"):
+        with start_run(cfg, stage="x"):
+            pass
+
+
+def test_dead_private_worker_is_reported_then_replaced(fake_repo, monkeypatch):
+    from umdepth import tracking
+
+    tracking._close_channel()
+    monkeypatch.setenv("UMDEPTH_TRACKING_DAEMON", "0")
+    monkeypatch.chdir(fake_repo)
+    tracking.prewarm()
+    dead = tracking._channel
+    dead._proc.kill()
+    dead._proc.wait()
+    with pytest.raises(TrackingError, match="worker exited"):
+        dead.request("set_terminated", run_id="r", status="FINISHED")
+    with start_run(TrackingConfig(experiment="again"), stage="x") as run:
+        assert run.active
+    assert tracking._channel is not dead and not tracking._channel.exited
+    tracking._close_channel()
+
+
+def test_a_tracked_process_never_imports_mlflow(tmp_path):
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom umdepth.tracking import TrackingConfig, prewarm, start_run\nprewarm()\n"
+            f"with start_run(TrackingConfig(uri='sqlite:///{tmp_path}/mlflow.db'), stage='s', params={{'a': 1}}) as run:\n"
+            "    run.log_metrics({'m': 1.0})\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('mlflow', 'sqlalchemy', 'alembic', 'torch')))\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=repo_root(), capture_output=True, text=True, timeout=120, check=True).stdout
+    assert out.strip() == "[]"
