@@ -133,6 +133,7 @@ stages:
     outs:
       - artifacts/train_teacher/checkpoints:
           persist: true
+          cache: false  # resume state, not a result: kept in place, never copied into the DVC cache
       - artifacts/train_teacher/train_log.jsonl:
           persist: true
       - artifacts/train_teacher/model.pt
@@ -177,6 +178,7 @@ stages:
     outs:
       - artifacts/train_student/seed${item.seed}/checkpoints:
           persist: true
+          cache: false  # resume state, not a result: kept in place, never copied into the DVC cache
       - artifacts/train_student/seed${item.seed}/train_log.jsonl:
           persist: true
       - artifacts/train_student/seed${item.seed}/model.pt
@@ -223,6 +225,7 @@ stages:
     outs:
       - artifacts/train_baseline/${item.name}/seed${item.seed}/checkpoints:
           persist: true
+          cache: false  # resume state, not a result: kept in place, never copied into the DVC cache
       - artifacts/train_baseline/${item.name}/seed${item.seed}/train_log.jsonl:
           persist: true
       - artifacts/train_baseline/${item.name}/seed${item.seed}/model.pt
@@ -269,6 +272,7 @@ stages:
     outs:
       - artifacts/train_ablation/${item.row}/seed${item.seed}/checkpoints:
           persist: true
+          cache: false  # resume state, not a result: kept in place, never copied into the DVC cache
       - artifacts/train_ablation/${item.row}/seed${item.seed}/train_log.jsonl:
           persist: true
       - artifacts/train_ablation/${item.row}/seed${item.seed}/model.pt
@@ -313,6 +317,7 @@ stages:
     outs:
       - artifacts/train_odometry/checkpoints:
           persist: true
+          cache: false  # resume state, not a result: kept in place, never copied into the DVC cache
       - artifacts/train_odometry/train_log.jsonl:
           persist: true
       - artifacts/train_odometry/model.pt
@@ -347,6 +352,7 @@ stages:
       - artifacts/prepare_cityscapes
       - artifacts/prepare_flow/cityscapes
       - artifacts/train_teacher/model.pt
+      - artifacts/train_student/seed0/model.pt  # training.cityscapes.init_student_from_kitti (seed 0: umdepth.stages.train.KITTI_INIT_SEED)
     params:
       - data.cityscapes
       - data.synthetic.seed
@@ -358,6 +364,7 @@ stages:
     outs:
       - artifacts/train_cityscapes/checkpoints:
           persist: true
+          cache: false  # resume state, not a result: kept in place, never copied into the DVC cache
       - artifacts/train_cityscapes/train_log.jsonl:
           persist: true
       - artifacts/train_cityscapes/model.pt
@@ -391,6 +398,7 @@ stages:
         - pipelines/train_cityscapes.py
         - artifacts/prepare_cityscapes
         - artifacts/train_teacher/model.pt
+        - artifacts/train_baseline/${item}/seed0/model.pt  # training.cityscapes.init_student_from_kitti
       params:
         - data.cityscapes
         - data.synthetic.seed
@@ -402,6 +410,7 @@ stages:
       outs:
         - artifacts/train_cityscapes_baseline/${item}/checkpoints:
             persist: true
+            cache: false  # resume state, not a result: kept in place, never copied into the DVC cache
         - artifacts/train_cityscapes_baseline/${item}/train_log.jsonl:
             persist: true
         - artifacts/train_cityscapes_baseline/${item}/model.pt
@@ -442,6 +451,7 @@ stages:
       outs:
         - artifacts/train_teacher_${item}/checkpoints:
             persist: true
+            cache: false  # resume state, not a result: kept in place, never copied into the DVC cache
         - artifacts/train_teacher_${item}/train_log.jsonl:
             persist: true
         - artifacts/train_teacher_${item}/model.pt
@@ -482,6 +492,7 @@ stages:
     outs:
       - artifacts/train_hires/student_${item.res}/seed${item.seed}/checkpoints:
           persist: true
+          cache: false  # resume state, not a result: kept in place, never copied into the DVC cache
       - artifacts/train_hires/student_${item.res}/seed${item.seed}/train_log.jsonl:
           persist: true
       - artifacts/train_hires/student_${item.res}/seed${item.seed}/model.pt
@@ -522,6 +533,7 @@ stages:
     outs:
       - artifacts/train_hires/${item.name}_${item.res}/seed${item.seed}/checkpoints:
           persist: true
+          cache: false  # resume state, not a result: kept in place, never copied into the DVC cache
       - artifacts/train_hires/${item.name}_${item.res}/seed${item.seed}/train_log.jsonl:
           persist: true
       - artifacts/train_hires/${item.name}_${item.res}/seed${item.seed}/model.pt
@@ -542,6 +554,8 @@ stages:
         - umdepth/evaluation
         - umdepth/training
         - umdepth/models
+        - umdepth/losses
+        - umdepth/geometry
         - umdepth/data
         - umdepth/config.py
         - umdepth/schema.py
@@ -568,6 +582,8 @@ stages:
       - umdepth/evaluation
       - umdepth/training
       - umdepth/models
+      - umdepth/losses
+      - umdepth/geometry
       - umdepth/data
       - umdepth/config.py
       - umdepth/schema.py
@@ -595,6 +611,8 @@ stages:
       - umdepth/evaluation
       - umdepth/training
       - umdepth/models
+      - umdepth/losses
+      - umdepth/geometry
       - umdepth/data
       - umdepth/config.py
       - umdepth/schema.py
@@ -622,6 +640,8 @@ stages:
       - umdepth/evaluation
       - umdepth/training
       - umdepth/models
+      - umdepth/losses
+      - umdepth/geometry
       - umdepth/data
       - umdepth/config.py
       - umdepth/schema.py
@@ -645,6 +665,8 @@ stages:
         - umdepth/evaluation
         - umdepth/training
         - umdepth/models
+        - umdepth/losses
+        - umdepth/geometry
         - umdepth/data
         - artifacts/prepare_kitti_raw
         - artifacts/train_teacher_${item}/model.pt
@@ -667,6 +689,8 @@ stages:
       - umdepth/evaluation
       - umdepth/training
       - umdepth/models
+      - umdepth/losses
+      - umdepth/geometry
       - umdepth/data
       - artifacts/prepare_kitti_raw
       - artifacts/train_hires/${item.model}_${item.res}/seed${item.seed}/model.pt

@@ -147,7 +147,7 @@ models:
       scan_impl: fast  # selective-scan implementation (GroupMamba)
       input_norm: auto  # input normalisation inside the encoder (see base.py)
     hidden_channels: 64  # pose decoder width (monodepth2: 256)
-    output_scale: 0.01  # factor on the 6 outputs (monodepth2: 0.01)
+    output_scale: 0.1  # factor on the 6 outputs (monodepth2: 0.01)
   # multi-frame student theta_multi (paper: GroupMamba-Tiny + cost volume + PBU-HRNet)
   student:
     # paper: groupmamba_tiny; Table IV: resnet34; baseline: resnet18
@@ -169,8 +169,9 @@ models:
     pbu:
       channels: [8, 16, 24, 32, 48, 64]  # decoder widths at strides 1, 2, 4, 8, 16, 32 (paper: 16, 32, 64, 128, 256, 256)
       scales: [0, 1, 2, 3]  # output scales (s -> H / 2**s)
-      min_depth: 0.05  # d_min of the bins (ManyDepth range 0.1)
-      max_depth: 2.0  # d_max of the bins (ManyDepth range 100)
+      bin_range: cost_volume  # fixed: bins over [min_depth, max_depth]; cost_volume: over the student's adaptive matching range (the teacher's scale)
+      min_depth: 0.1  # d_min of the bins (ManyDepth range 0.1; bin_range fixed)
+      max_depth: 100.0  # d_max of the bins (ManyDepth range 100; bin_range fixed)
       n_bins: 32  # number of adaptive bins (paper profile: 128, SQLdepth; AdaBins 256)
       bin_width_hidden: 64  # hidden width of the bin-width MLP
       bin_logit_hidden: 32  # hidden channels of the per-pixel bin-logit MLP (at least C_s)
@@ -181,6 +182,7 @@ models:
       uncertainty: true  # predict log sigma^2 per scale (Table IV 'w/o Uncertainty')
       uncertainty_init_var: 0.01  # sigma^2 at initialisation
       uncertainty_floor: 1.0e-06  # soft floor of sigma^2
+      uncertainty_detach: true  # the variance head reads the decoder feature without gradient: eq. (16) trains the head, not the shared depth features
       refine: true  # uncertainty-masked refinement, eqs. (20)-(22) (Table IV 'no refine')
       refine_mode: residual_logits  # p_post module (options C / B)
       refine_quantile: 0.8  # per-image variance quantile of M_u (paper: 0.8)
@@ -229,6 +231,7 @@ training:
       max_steps: null  # cap on the total steps (smoke runs); the schedule fractions scale with the capped length
       batch_size: 4  # images per step PER PROCESS (paper: 12); under torchrun the global batch is batch_size x WORLD_SIZE
       lr: 0.0001  # Adam learning rate (paper: 1e-4)
+      teacher_lr: null  # Adam lr of the freeze_groups (teacher + pose) while they train; null = lr (ManyDepth: one lr for all)
       betas: [0.9, 0.999]  # Adam betas
       weight_decay: 0.0  # Adam L2 weight decay (ManyDepth: 0)
       lr_decay_factor: 0.1  # lr multiplier for the final part of the run (paper: 0.1)
@@ -309,6 +312,7 @@ training:
       max_steps: 80  # cap on the total steps (smoke runs); the schedule fractions scale with the capped length
       batch_size: 4  # images per step PER PROCESS (paper: 12); under torchrun the global batch is batch_size x WORLD_SIZE
       lr: 0.001  # Adam learning rate (paper: 1e-4)
+      teacher_lr: 0.0001  # Adam lr of the freeze_groups (teacher + pose) while they train; null = lr (ManyDepth: one lr for all)
       betas: [0.9, 0.999]  # Adam betas
       weight_decay: 0.0  # Adam L2 weight decay (ManyDepth: 0)
       lr_decay_factor: 0.1  # lr multiplier for the final part of the run (paper: 0.1)
@@ -390,6 +394,7 @@ training:
       network: student  # which depth network of the system is scored
       lookup_id: -1  # the student's lookup frame id (the val items must carry it)
     init_from_teacher: true  # initialise teacher + pose from the train_teacher stage's weights (else their own init, as ManyDepth)
+    init_student_from_kitti: false  # Cityscapes runs: initialise the student from the KITTI run of seed 0 (train_student, or the baseline's train_baseline) instead of its own init (embedded Cityscapes: a pretrained start in place of ImageNet weights)
   # train_odometry: the student recipe on KITTI Odometry 00-08 (no depth GT: no validation)
   odometry:
     height: 64  # training height (multiple of 32; paper: 192 KITTI, 128 Cityscapes)
@@ -398,16 +403,17 @@ training:
     train:
       epochs: 2  # passes over the schedule (paper: 20 KITTI, 5 Cityscapes)
       steps_per_epoch: null  # optimiser steps per epoch; null = len(train set) // global batch (batch_size x processes)
-      max_steps: 40  # cap on the total steps (smoke runs); the schedule fractions scale with the capped length
+      max_steps: 32  # cap on the total steps (smoke runs); the schedule fractions scale with the capped length
       batch_size: 4  # images per step PER PROCESS (paper: 12); under torchrun the global batch is batch_size x WORLD_SIZE
       lr: 0.001  # Adam learning rate (paper: 1e-4)
+      teacher_lr: 0.0001  # Adam lr of the freeze_groups (teacher + pose) while they train; null = lr (ManyDepth: one lr for all)
       betas: [0.9, 0.999]  # Adam betas
       weight_decay: 0.0  # Adam L2 weight decay (ManyDepth: 0)
       lr_decay_factor: 0.1  # lr multiplier for the final part of the run (paper: 0.1)
       lr_decay_at: 0.75  # fraction of the run after which lr is multiplied by lr_decay_factor (paper: last 5 of 20 epochs = 0.75; 1 = never)
       freeze_at: 0.75  # fraction of the run from which the freeze_groups (teacher + pose) stop training (ManyDepth: epoch 15 of 20); null = never
       freeze_groups: [teacher, pose]  # parameter groups frozen at freeze_at
-      checkpoint_every: 20  # steps between checkpoints (one is always written at the end)
+      checkpoint_every: 16  # steps between checkpoints (one is always written at the end)
       keep_last: 3  # checkpoints kept; older ones are deleted after a newer one is complete
       seed: 0  # seed of weights init, data order, augmentation and every other random draw
       threads: 2  # torch intra-op threads; a run is bit-identical on CPU for the same seed and threads
@@ -474,6 +480,7 @@ training:
       hue: 0.1  # hue shift drawn from [-h, h] (fraction of the circle)
     validation: null  # val-split scoring during training (null: none)
     init_from_teacher: true  # initialise teacher + pose from the train_teacher stage's weights (else their own init, as ManyDepth)
+    init_student_from_kitti: false  # Cityscapes runs: initialise the student from the KITTI run of seed 0 (train_student, or the baseline's train_baseline) instead of its own init (embedded Cityscapes: a pretrained start in place of ImageNet weights)
   # train_cityscapes (and its ManyDepth-like baseline): the student recipe on Cityscapes (paper: 416x128, 5 epochs)
   cityscapes:
     height: 64  # training height (multiple of 32; paper: 192 KITTI, 128 Cityscapes)
@@ -482,16 +489,17 @@ training:
     train:
       epochs: 2  # passes over the schedule (paper: 20 KITTI, 5 Cityscapes)
       steps_per_epoch: null  # optimiser steps per epoch; null = len(train set) // global batch (batch_size x processes)
-      max_steps: 40  # cap on the total steps (smoke runs); the schedule fractions scale with the capped length
+      max_steps: 32  # cap on the total steps (smoke runs); the schedule fractions scale with the capped length
       batch_size: 4  # images per step PER PROCESS (paper: 12); under torchrun the global batch is batch_size x WORLD_SIZE
       lr: 0.001  # Adam learning rate (paper: 1e-4)
+      teacher_lr: 0.0001  # Adam lr of the freeze_groups (teacher + pose) while they train; null = lr (ManyDepth: one lr for all)
       betas: [0.9, 0.999]  # Adam betas
       weight_decay: 0.0  # Adam L2 weight decay (ManyDepth: 0)
       lr_decay_factor: 0.1  # lr multiplier for the final part of the run (paper: 0.1)
       lr_decay_at: 0.75  # fraction of the run after which lr is multiplied by lr_decay_factor (paper: last 5 of 20 epochs = 0.75; 1 = never)
       freeze_at: 0.75  # fraction of the run from which the freeze_groups (teacher + pose) stop training (ManyDepth: epoch 15 of 20); null = never
       freeze_groups: [teacher, pose]  # parameter groups frozen at freeze_at
-      checkpoint_every: 20  # steps between checkpoints (one is always written at the end)
+      checkpoint_every: 16  # steps between checkpoints (one is always written at the end)
       keep_last: 3  # checkpoints kept; older ones are deleted after a newer one is complete
       seed: 0  # seed of weights init, data order, augmentation and every other random draw
       threads: 2  # torch intra-op threads; a run is bit-identical on CPU for the same seed and threads
@@ -558,6 +566,7 @@ training:
       hue: 0.1  # hue shift drawn from [-h, h] (fraction of the circle)
     validation: null  # val-split scoring during training (null: none)
     init_from_teacher: true  # initialise teacher + pose from the train_teacher stage's weights (else their own init, as ManyDepth)
+    init_student_from_kitti: true  # Cityscapes runs: initialise the student from the KITTI run of seed 0 (train_student, or the baseline's train_baseline) instead of its own init (embedded Cityscapes: a pretrained start in place of ImageNet weights)
 # Table IV rows: stage train_ablation@<row>-<seed> = training.student with these overrides (report model ablation_<row>)
 ablations:
   no_flow:
@@ -618,6 +627,7 @@ report:
   seeded_models: [manydepth, student]  # Table I/II/III models that also run with every seed
   region_models: [teacher, manydepth, student]  # Table I models in the per-region table
   uncertainty_models: [student, ablation_uncertainty_no_refine]  # models in the uncertainty table
+  motion_models: [student]  # models in the motion-mask table and figure (their evaluation stores M_flow: students trained with the triplet term)
   qualitative_images: [0, 1, 2]  # fixed test images of the qualitative figures
   curve_stages: [train_teacher, train_student]  # stages whose training curves are drawn
   error_max: 0.3  # top of the error-map colour scale

@@ -1,7 +1,8 @@
 # Offline `dvc plots`: DVC's default HTML template loads vega from a CDN and renders blank without
-# network access. `make -C dvc_plots vendor` fetches the same versions through npm (the ordinary
-# registry client) into dvc_plots/vendor/ (not committed); `make -C dvc_plots show` renders
-# dvc_plots/index.html with the offline template.
+# network access. dvc_plots/vendor/ holds the exact versions DVC's template names (BSD-3-Clause, their
+# LICENSE files beside them), committed so a fresh machine needs no npm; .dvc/config makes
+# dvc_plots/offline.html the default template, so a plain `dvc plots show` (output: dvc_plots/) works.
+# `make -C dvc_plots vendor` fetches any that are missing through npm; `make -C dvc_plots show` renders index.html.
 VEGA        := vega@5.20.2
 VEGA_LITE   := vega-lite@5.2.0
 VEGA_EMBED  := vega-embed@6.18.2
@@ -19,8 +20,8 @@ $(VENDOR)/%.min.js:
 	mv $(VENDOR)/.pack/package/build/$*.min.js $@
 	rm -rf $(VENDOR)/.pack
 
-show: vendor
-	cd .. && $(DVC) plots show --html-template dvc_plots/offline.html -o dvc_plots
+show:
+	cd .. && $(DVC) plots show -o dvc_plots
 
 clean:
-	rm -rf $(VENDOR) index.html static
+	rm -rf index.html static

@@ -26,9 +26,10 @@ models:
   pose:
     encoder: {name: resnet18, width: 1.0, num_input_images: 2, weights: data/weights/resnet18_imagenet.pth}
     hidden_channels: 256
+    output_scale: 0.01
   student:
     encoder: {name: groupmamba_tiny, weights: data/weights/groupmamba_tiny_imagenet.pth}
-    pbu: {channels: [16, 32, 64, 128, 256, 256], min_depth: 0.1, max_depth: 100.0, n_bins: 128, bin_width_hidden: 256, bin_logit_hidden: 64, refine_hidden: 32}
+    pbu: {channels: [16, 32, 64, 128, 256, 256], bin_range: fixed, min_depth: 0.1, max_depth: 100.0, n_bins: 128, bin_width_hidden: 256, bin_logit_hidden: 64, refine_hidden: 32}
     plain_channels: [16, 32, 64, 128, 256]
   flow: {method: rpknet, rpknet_weights: data/weights/rpknet-kitti.ckpt, device: cuda}
 flow_cache: {workers: 8}
@@ -43,16 +44,17 @@ training:
   student:
     height: 192
     width: 640
-    train: {epochs: 20, max_steps: null, batch_size: 12, lr: 0.0001, freeze_at: 0.75, checkpoint_every: 2000, log_every: 50, val_every: 5000, threads: 8, num_workers: 8, progress: true}
+    train: {epochs: 20, max_steps: null, batch_size: 12, lr: 0.0001, teacher_lr: null, freeze_at: 0.75, checkpoint_every: 2000, log_every: 50, val_every: 5000, threads: 8, num_workers: 8, progress: true}
     validation: {max_items: 1000, batch_size: 12}
   odometry:
     height: 192
     width: 640
-    train: {epochs: 20, max_steps: null, batch_size: 12, lr: 0.0001, freeze_at: 0.75, checkpoint_every: 2000, log_every: 50, threads: 8, num_workers: 8, progress: true}
+    train: {epochs: 20, max_steps: null, batch_size: 12, lr: 0.0001, teacher_lr: null, freeze_at: 0.75, checkpoint_every: 2000, log_every: 50, threads: 8, num_workers: 8, progress: true}
   cityscapes:
     height: 128
     width: 416
-    train: {epochs: 5, max_steps: null, batch_size: 12, lr: 0.0001, freeze_at: 0.75, checkpoint_every: 2000, log_every: 50, threads: 8, num_workers: 8, progress: true}
+    init_student_from_kitti: false  # the paper trains Cityscapes from the ImageNet weights
+    train: {epochs: 5, max_steps: null, batch_size: 12, lr: 0.0001, teacher_lr: null, freeze_at: 0.75, checkpoint_every: 2000, log_every: 50, threads: 8, num_workers: 8, progress: true}
 # Table IV rows at the paper's widths (the ResNet34 encoder with its ImageNet weights).
 ablations:
   no_flow: {model: {}, terms: [photometric, smoothness, consistency, uncertainty]}

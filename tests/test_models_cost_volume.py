@@ -212,3 +212,22 @@ def test_cost_volume_on_rendered_world_pair_beats_chance():
     print(f"rendered pair: {hit:.1%} of {ok.float().mean():.0%} textured confident px within a bin (chance {3 / 96:.1%})")
     assert ok.float().mean() > 0.3
     assert hit > 3 * (3 / 96)
+
+
+def test_adaptive_range_calibrate_is_the_ema_fixed_point():
+    d = _teacher_depth()
+    r = AdaptiveDepthRange()
+    r.calibrate(d)
+    # per-image minima 1, 3 -> 2 x 0.9; maxima 20, 40 -> 30 x 1.1: set at once, no EMA
+    assert r.min_depth.item() == pytest.approx(1.8) and r.max_depth.item() == pytest.approx(33.0)
+    ema = AdaptiveDepthRange(momentum=0.5)
+    for _ in range(60):
+        ema.update(d)
+    assert ema.min_depth.item() == pytest.approx(1.8) and ema.max_depth.item() == pytest.approx(33.0)
+    r.freeze()
+    r.calibrate(d * 2)  # calibrating sets the value the freeze keeps, even when frozen
+    assert r.min_depth.item() == pytest.approx(3.6) and r.is_frozen
+    with pytest.raises(ValueError, match="empty"):
+        AdaptiveDepthRange(floor=1.0).calibrate(torch.full((1, 1, 2, 2), 0.5))
+    with pytest.raises(ValueError, match=r"\(N, 1, H, W\)"):
+        r.calibrate(torch.ones(2, 4, 4))

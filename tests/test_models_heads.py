@@ -264,3 +264,59 @@ def test_plain_decoder_errors():
         DepthDecoder(*RESNET, scales=(5,))
     with pytest.raises(ValueError, match=r"features\[1\]"):
         DepthDecoder(*RESNET)([torch.zeros(1, 8, 32, 64), torch.zeros(1, 9, 16, 32), *_features(RESNET, b=1)[2:]])
+
+
+def test_pbu_bins_follow_the_given_range_with_bin_range_cost_volume():
+    torch.manual_seed(0)
+    dec = PBUHRNet(*RESNET, PBUHRNetConfig(n_bins=8, bin_range="cost_volume"))
+    assert dec.uses_depth_range
+    out = dec(_features(RESNET), depth_range=(0.2, 0.6))
+    c = out.bin_centres
+    assert (c > 0.2).all() and (c < 0.6).all() and (c[:, 1:] > c[:, :-1]).all()
+    for s in out.scales:
+        assert (out[s].depth > 0.2).all() and (out[s].depth < 0.6).all()
+    with pytest.raises(ValueError, match="depth_range"):
+        dec(_features(RESNET))
+    fixed = PBUHRNet(*RESNET, PBUHRNetConfig(n_bins=8))
+    assert not fixed.uses_depth_range
+    assert (fixed(_features(RESNET), depth_range=(0.2, 0.6)).bin_centres > 0.6).any()  # ignored when fixed
+
+
+@pytest.mark.parametrize("detach", [True, False])
+def test_uncertainty_head_trains_shared_features_only_when_not_detached(detach):
+    torch.manual_seed(0)
+    dec = PBUHRNet(*RESNET, PBUHRNetConfig(n_bins=8, uncertainty_detach=detach))
+    for heads in dec.heads.values():  # the zero-initialised output conv would hide the path at init
+        torch.nn.init.normal_(heads.uncertainty.out.conv.weight, std=0.5)
+    out = dec(_features(RESNET))
+    loss = sum(out[s].log_var.mean() for s in out.scales)
+    trunk = [p for n, p in dec.named_parameters() if n.startswith("proj.")]
+    head = [p for n, p in dec.named_parameters() if ".uncertainty." in n]
+    g_trunk = torch.autograd.grad(loss, trunk, retain_graph=True, allow_unused=True)
+    g_head = torch.autograd.grad(loss, head, allow_unused=True)
+    assert all(g is not None and g.abs().sum() > 0 for g in g_head)
+    reaches_trunk = any(g is not None and g.abs().sum() > 0 for g in g_trunk)
+    assert reaches_trunk is (not detach)
+
+
+def test_dilated_separable_conv_weight_grad_is_right_under_bf16_channels_last():
+    """torch 2.13 CPU computes a dilated depthwise conv's weight gradient wrongly for channels_last
+    inputs under bf16 autocast; SeparableConv runs it contiguous (the refiner's convs are dilated)."""
+    from umdepth.models.refine import SeparableConv
+
+    torch.manual_seed(0)
+    ref = SeparableConv(32, 8, dilation=2)
+    x, g = torch.randn(4, 32, 32, 96), torch.randn(4, 8, 32, 96)
+    grads = {}
+    for name, cl in (("fp32", False), ("bf16+cl", True)):
+        m = SeparableConv(32, 8, dilation=2)
+        m.load_state_dict(ref.state_dict())
+        xi = x.contiguous(memory_format=torch.channels_last) if cl else x
+        if cl:
+            m = m.to(memory_format=torch.channels_last)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cl):
+            y = m(xi)
+        (y.float() * g).sum().backward()
+        grads[name] = m.depthwise.weight.grad
+    err = (grads["bf16+cl"] - grads["fp32"]).abs().max() / grads["fp32"].abs().max()
+    assert torch.isfinite(grads["bf16+cl"]).all() and err < 0.05

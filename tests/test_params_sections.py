@@ -126,6 +126,9 @@ def test_overrides_nested_and_dotted_are_the_same():
         ({"training": {"teacher": {"train": {"freeze_at": 0.5}}}}, r"training\.teacher\.train\.freeze_at: .*expected null"),
         ({"training": {"student": {"height": 100}}}, r"training\.student\.height: expected a multiple of 32"),
         ({"evaluation": {"kitti": {"protocol": "nyu"}}}, r"evaluation\.kitti\.protocol: expected one of"),
+        ({"training": {"student": {"init_student_from_kitti": True}}}, r"training\.student\.init_student_from_kitti: .*expected false"),
+        ({"training": {"odometry": {"init_student_from_kitti": True}}}, r"training\.odometry\.init_student_from_kitti: not wired"),
+        ({"report": {"seeds": [1]}}, r"training\.cityscapes\.init_student_from_kitti: .*seed 0"),
     ],
 )
 def test_bad_pipeline_params_fail_with_the_dotted_key(change, match):

@@ -271,3 +271,67 @@ def test_cityscapes_wiring_lookup_is_frame_minus_two(tmp_path):
     assert predictor.network == "student" and predictor(frame, frame).depth.shape == frame.shape[:2]
     with pytest.raises(ConfigError, match="flow_cache"):
         run_student_training(train_set=ds, out_dir=tmp_path / "x", stage="s", train_cfg=run_cfg(), teacher_cfg=teacher, pose_cfg=pose, student_cfg=student)
+
+
+def test_depth_range_calibrates_to_the_teacher_before_a_step_zero_freeze(world):
+    """A student that starts from a trained teacher matches over the teacher's scale, not ManyDepth's
+    (0.1, 10) start, even when the teacher (and with it the range) is frozen from the first step."""
+    from umdepth.training.student_system import calibrate_depth_range
+
+    system = tiny_system()
+    items = train_items(world, is_train=True)
+    system.train()
+    rng = torch.get_rng_state()
+    lo, hi = calibrate_depth_range(system, items, max_items=6, batch_size=4)
+    assert torch.equal(torch.get_rng_state(), rng)  # training draws stay the same
+    assert all(m.training for m in system.teacher.modules())  # modes restored
+    n = len(items)
+    idx = sorted({round(i * (n - 1) / 5) for i in range(6)})
+    system.teacher.eval()
+    with torch.no_grad():
+        d = torch.cat([system.teacher(torch.stack([items[i][("color", 0, 0)] for i in idx]))[0].depth])
+    per_image = d.flatten(1)
+    assert lo == pytest.approx(max(0.1, 0.9 * per_image.min(1).values.mean().item()), rel=1e-5)
+    assert hi == pytest.approx(1.1 * per_image.max(1).values.mean().item(), rel=1e-5)
+    assert (lo, hi) != pytest.approx((0.1, 10.0))
+    system.freeze_teacher()  # what the loop does at a step-0 freeze: the calibrated range is kept
+    assert system.student.depth_range.max_depth.item() == pytest.approx(hi)
+    with pytest.raises(ValueError, match="empty"):
+        calibrate_depth_range(system, [])
+
+
+def test_student_bins_span_its_matching_range_with_bin_range_cost_volume():
+    t, p, s = tiny_configs()
+    s = with_overrides(s, {"pbu.bin_range": "cost_volume"})
+    seed_everything(0)
+    system = build_student_system(t, p, s)
+    system.student.depth_range.calibrate(torch.tensor([0.3, 0.9]).view(2, 1, 1, 1).expand(2, 1, 2, 2).contiguous())
+    lo, hi = system.student.depth_range.min_depth.item(), system.student.depth_range.max_depth.item()
+    x = torch.rand(2, 3, H, W)
+    K = torch.eye(4).repeat(2, 1, 1)
+    K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2] = W * 0.6, H * 1.9, W / 2, H / 2
+    out = system.student(x, x.flip(-1), torch.eye(4).repeat(2, 1, 1), K)
+    c = out.decoder.bin_centres
+    assert (c > lo).all() and (c < hi).all()
+
+
+def test_student_initialises_from_another_student_run_with_the_range_unfrozen(tmp_path):
+    from umdepth.training.student_system import init_student_from_run
+
+    src = tiny_system()
+    src.student.depth_range.calibrate(torch.full((1, 1, 2, 2), 0.5))
+    src.freeze_teacher()
+    for p in src.student.parameters():
+        p.data.add_(0.01)  # differ from a fresh init
+    save_weights(tmp_path / "model.pt", src.state_dict(), {"stage": "train_student@0"})
+    dst = tiny_system()
+    meta = init_student_from_run(dst, tmp_path / "model.pt")
+    assert meta["stage"] == "train_student@0"
+    assert all(torch.equal(a, b) for (k, a), b in zip(dst.student.state_dict().items(), src.student.state_dict().values()) if "frozen" not in k)
+    assert not dst.student.depth_range.is_frozen  # the new run calibrates it from its own teacher
+    with pytest.raises(FileNotFoundError, match="train_student"):
+        init_student_from_run(dst, tmp_path / "missing.pt")
+    plain = tiny_system("plain")
+    save_weights(tmp_path / "plain.pt", plain.state_dict(), {})
+    with pytest.raises(CheckpointError, match="student weights do not fit"):
+        init_student_from_run(dst, tmp_path / "plain.pt")

@@ -234,6 +234,23 @@ def test_adam_moves_params_with_zero_grad_but_not_after_freeze():
     assert torch.equal(p.detach(), before) and not torch.equal(q.detach(), q_before)
 
 
+def test_teacher_lr_is_the_base_lr_of_the_freeze_groups_and_the_schedule_scales_it():
+    p, q, r = (nn.Parameter(torch.ones(2)) for _ in range(3))
+    cfg = TrainConfig(lr=1e-3, teacher_lr=1e-4, lr_decay_at=0.5, freeze_at=0.75)
+    opt = build_optimizer({"teacher": [p], "pose": [q], "student": [r]}, cfg)
+    assert {g["name"]: g["lr"] for g in opt.param_groups} == {"teacher": 1e-4, "pose": 1e-4, "student": 1e-3}
+    sched = build_scheduler(opt, Schedule.from_config(cfg, 8), cfg.freeze_groups)
+    lrs = []
+    for _ in range(8):
+        opt.step()
+        sched.step()
+        lrs.append({g["name"]: g["lr"] for g in opt.param_groups})
+    assert lrs[2] == {"teacher": 1e-4, "pose": 1e-4, "student": 1e-3}
+    assert lrs[4]["teacher"] == pytest.approx(1e-5) and lrs[4]["student"] == pytest.approx(1e-4)
+    assert lrs[6]["teacher"] == 0.0 and lrs[6]["student"] == pytest.approx(1e-4)
+    assert {g["name"]: g["lr"] for g in build_optimizer({"teacher": [p], "student": [r]}, TrainConfig(lr=0.1)).param_groups} == {"teacher": 0.1, "student": 0.1}
+
+
 def test_frozen_params_do_not_change_after_freeze_in_the_loop(reference):
     model, snaps = reference["model"], reference["snaps"]
     assert_same_state(snaps["teacher"], model.teacher.state_dict())

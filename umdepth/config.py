@@ -165,6 +165,14 @@ class Params:
         rep = self.report
         if not rep.seeds:
             raise ConfigError("report.seeds: the pipeline runs every compared row once per seed, expected at least one seed (e.g. [0]), got []")
+        if self.training.student.init_student_from_kitti:
+            raise ConfigError("training.student.init_student_from_kitti: the KITTI runs are what the other runs start from; expected false")
+        if self.training.odometry.init_student_from_kitti:
+            raise ConfigError("training.odometry.init_student_from_kitti: not wired in dvc.yaml (only the Cityscapes runs depend on the "
+                              "KITTI runs' weights); expected false")
+        if self.training.cityscapes.init_student_from_kitti and 0 not in rep.seeds:
+            raise ConfigError(f"training.cityscapes.init_student_from_kitti: starts from the KITTI runs of seed 0 (dvc.yaml), "
+                              f"but report.seeds {list(rep.seeds)} does not run seed 0")
         if sorted(rep.seeded_models) != sorted(SEEDED_MODELS):
             raise ConfigError(f"report.seeded_models: dvc.yaml seeds exactly {list(SEEDED_MODELS)} (and the ablations), got {list(rep.seeded_models)}")
         if rep.ablation_reference != "student":
@@ -181,7 +189,7 @@ class Params:
             bad = [r.model for r in rows if r.model not in allowed]
             if bad:
                 raise ConfigError(f"report.{key}: the pipeline produces models {list(allowed)}, not {bad}")
-        for key in ("region_models", "uncertainty_models"):
+        for key in ("region_models", "uncertainty_models", "motion_models"):
             bad = [m for m in getattr(rep, key) if m not in produced_all]
             if bad:
                 raise ConfigError(f"report.{key}: no stage produces {bad}")

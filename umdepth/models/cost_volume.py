@@ -191,6 +191,13 @@ class AdaptiveDepthRange(nn.Module):
             raise ValueError(f"teacher_depth: expected (B, 1, H, W), got {tuple(teacher_depth.shape)}")
         if self.is_frozen:
             return
+        lo, hi = self._widened_statistics(teacher_depth)
+        a = self.momentum
+        self.min_depth.mul_(a).add_((1 - a) * lo.to(self.min_depth.dtype))
+        self.max_depth.mul_(a).add_((1 - a) * hi.to(self.max_depth.dtype))
+
+    def _widened_statistics(self, teacher_depth: Tensor) -> tuple[Tensor, Tensor]:
+        """The batch statistic of :meth:`update`: (min x min_scale floored, max x max_scale)."""
         d = teacher_depth.detach().float().flatten(1)
         if not torch.isfinite(d).all():
             raise ValueError("teacher_depth: contains NaN or inf; the depth range would be corrupted")
@@ -200,9 +207,27 @@ class AdaptiveDepthRange(nn.Module):
             lo, hi = d.min(), d.max()
         lo = torch.clamp(lo * self.min_scale, min=self.floor)
         hi = hi * self.max_scale
-        a = self.momentum
-        self.min_depth.mul_(a).add_((1 - a) * lo.to(self.min_depth.dtype))
-        self.max_depth.mul_(a).add_((1 - a) * hi.to(self.max_depth.dtype))
+        return lo, hi
+
+    @torch.no_grad()
+    def calibrate(self, teacher_depth: Tensor) -> None:
+        """Set the range to the statistic of :meth:`update` over ``teacher_depth`` at once (no EMA).
+
+        The EMA's fixed point for a teacher that no longer changes: used when a student starts from a
+        trained teacher (docs/decisions.md, "Adaptive depth range"), so that a teacher frozen from the
+        first step does not leave the range at its (0.1, 10) start. Works when frozen too (it is the
+        value the freeze then keeps).
+
+        Args:
+            teacher_depth: (N, 1, H, W) the teacher's depth on N training images.
+        """
+        if teacher_depth.dim() != 4 or teacher_depth.shape[1] != 1:
+            raise ValueError(f"teacher_depth: expected (N, 1, H, W), got {tuple(teacher_depth.shape)}")
+        lo, hi = self._widened_statistics(teacher_depth)
+        if not lo < hi:  # an EMA step may pass through such a batch; a range set at once may not
+            raise ValueError(f"teacher_depth: the widened range ({float(lo):.4g}, {float(hi):.4g}) is empty (constant depth below the floor?)")
+        self.min_depth.fill_(float(lo))
+        self.max_depth.fill_(float(hi))
 
     def freeze(self) -> None:
         """Stop tracking (the teacher froze); the buffers keep their last values."""

@@ -59,8 +59,11 @@ class PBUHRNetConfig:
         (8, 16, 24, 32, 48, 64), min=4, doc="decoder widths at strides 1, 2, 4, 8, 16, 32 (paper: 16, 32, 64, 128, 256, 256)"
     )
     scales: tuple[int, ...] = spec(DEFAULT_SCALES, min=0, max=3, doc="output scales (s -> H / 2**s)")
-    min_depth: float = spec(0.1, min=0.0, min_exclusive=True, doc="d_min of the bins (ManyDepth range 0.1)")
-    max_depth: float = spec(100.0, min=0.0, min_exclusive=True, doc="d_max of the bins (ManyDepth range 100)")
+    bin_range: Literal["fixed", "cost_volume"] = spec(
+        "fixed", doc="fixed: bins over [min_depth, max_depth]; cost_volume: over the student's adaptive matching range (the teacher's scale)"
+    )
+    min_depth: float = spec(0.1, min=0.0, min_exclusive=True, doc="d_min of the bins (ManyDepth range 0.1; bin_range fixed)")
+    max_depth: float = spec(100.0, min=0.0, min_exclusive=True, doc="d_max of the bins (ManyDepth range 100; bin_range fixed)")
     n_bins: int = spec(32, min=2, max=512, doc="number of adaptive bins (paper profile: 128, SQLdepth; AdaBins 256)")
     bin_width_hidden: int = spec(64, min=4, doc="hidden width of the bin-width MLP")
     bin_logit_hidden: int = spec(32, min=4, doc="hidden channels of the per-pixel bin-logit MLP (at least C_s)")
@@ -71,6 +74,9 @@ class PBUHRNetConfig:
     uncertainty: bool = spec(True, doc="predict log sigma^2 per scale (Table IV 'w/o Uncertainty')")
     uncertainty_init_var: float = spec(1e-2, min=0.0, min_exclusive=True, doc="sigma^2 at initialisation")
     uncertainty_floor: float = spec(1e-6, min=0.0, min_exclusive=True, doc="soft floor of sigma^2")
+    uncertainty_detach: bool = spec(
+        True, doc="the variance head reads the decoder feature without gradient: eq. (16) trains the head, not the shared depth features"
+    )
     refine: bool = spec(True, doc="uncertainty-masked refinement, eqs. (20)-(22) (Table IV 'no refine')")
     refine_mode: Literal["residual_logits", "neighbourhood"] = spec("residual_logits", doc="p_post module (options C / B)")
     refine_quantile: float = spec(0.8, min=0.0, max=1.0, doc="per-image variance quantile of M_u (paper: 0.8)")
@@ -240,11 +246,18 @@ class PBUHRNet(nn.Module):
             outputs[r] = x
         return outputs, bottleneck
 
-    def forward(self, features: Sequence[Tensor]) -> DecoderOutput:
+    @property
+    def uses_depth_range(self) -> bool:
+        """Whether :meth:`forward` needs the matching range (``bin_range: cost_volume``)."""
+        return self.config.bin_range == "cost_volume"
+
+    def forward(self, features: Sequence[Tensor], depth_range: tuple[float, float] | None = None) -> DecoderOutput:
         """Decode encoder levels into bin-based depth with uncertainty.
 
         Args:
             features: encoder levels, ``features[l]`` (B, encoder_channels[l], H/r_l, W/r_l).
+            depth_range: ``(d_min, d_max)`` of the bins when ``bin_range`` is ``cost_volume`` (the
+                student passes its adaptive matching range); ignored for ``fixed``.
 
         Returns:
             :class:`DecoderOutput`: per scale D (eq. (22)), D_pre (eq. (19)), D_post (eq. (21)),
@@ -252,7 +265,12 @@ class PBUHRNet(nn.Module):
         """
         cfg = self.config
         feats, bottleneck = self.decode_features(features)
-        centres = bin_centres(self.bin_widths(bottleneck), cfg.min_depth, cfg.max_depth)  # (B, n) fp32
+        lo, hi = cfg.min_depth, cfg.max_depth
+        if self.uses_depth_range:
+            if depth_range is None:
+                raise ValueError("PBUHRNet: bin_range 'cost_volume' needs depth_range=(d_min, d_max) (the Student passes its matching range)")
+            lo, hi = float(depth_range[0]), float(depth_range[1])
+        centres = bin_centres(self.bin_widths(bottleneck), lo, hi)  # (B, n) fp32
         out: dict[int, DepthPrediction] = {}
         for s in self.scales:
             h = feats[2**s]
@@ -260,7 +278,11 @@ class PBUHRNet(nn.Module):
             logits = heads.logits(h)
             probs = torch.softmax(logits.float(), dim=1)
             depth_pre = expected_depth(probs, centres)
-            log_var = heads.uncertainty(h) if heads.uncertainty is not None else None
+            log_var = None
+            if heads.uncertainty is not None:
+                # detached by default: with the residual of eq. (16) detached, its gradient through a shared
+                # feature would train the depth features to predict the photometric error (decisions.md)
+                log_var = heads.uncertainty(h.detach() if cfg.uncertainty_detach else h)
             depth, depth_post, mask = depth_pre, None, None
             if heads.refiner is not None:
                 assert log_var is not None  # validated: refine needs uncertainty

@@ -62,10 +62,16 @@ class SeparableConv(nn.Module):
 
     def __init__(self, in_channels: int, out_channels: int, dilation: int = 1) -> None:
         super().__init__()
+        self.dilation = int(dilation)
         self.depthwise = nn.Conv2d(in_channels, in_channels, 3, padding=dilation, dilation=dilation, groups=in_channels)
         self.pointwise = nn.Conv2d(in_channels, out_channels, 1)
 
     def forward(self, x: Tensor) -> Tensor:
+        if self.dilation > 1 and x.device.type == "cpu" and torch.is_autocast_enabled("cpu"):
+            # torch 2.13 CPU: the weight gradient of a *dilated* depthwise conv in bf16 is wrong (relative
+            # error ~1.5, NaN or 1e33 with channels_last; either layout). fp32 for this conv only (decisions.md).
+            with torch.autocast("cpu", enabled=False):
+                return self.pointwise(self.depthwise(x.float()))
         return self.pointwise(self.depthwise(x))
 
 

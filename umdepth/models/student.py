@@ -151,4 +151,9 @@ class Student(nn.Module):
             )
         fused = self.reduce(torch.cat([current, volume.cost.to(current.dtype)], dim=1))
         feats = self.encoder.forward_after([*feats[:level], fused], level)
-        return StudentOutput(decoder=self.decoder(feats), cost_volume=volume, augmented=static | skip)
+        if getattr(self.decoder, "uses_depth_range", False):
+            # bins over the matching range: the student's depth lives on the teacher's scale (decisions.md)
+            decoded = self.decoder(feats, depth_range=(float(self.depth_range.min_depth), float(self.depth_range.max_depth)))
+        else:
+            decoded = self.decoder(feats)
+        return StudentOutput(decoder=decoded, cost_volume=volume, augmented=static | skip)

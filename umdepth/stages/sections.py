@@ -135,14 +135,17 @@ def _embedded_teacher() -> TeacherConfig:
 
 
 def _embedded_pose() -> PoseConfig:
-    return PoseConfig(encoder=EncoderConfig(name="resnet18", width=0.5, num_input_images=2))
+    # output_scale 0.1 (monodepth2: 0.01): in a few hundred steps the x0.01 translations grow too slowly,
+    # the depth runs into disp_to_depth's minimum instead and the teacher learns a squashed scene
+    # (measured: val abs_rel 0.352 -> 0.270 in the same 306 steps; docs/decisions.md, pipeline section).
+    return PoseConfig(encoder=EncoderConfig(name="resnet18", width=0.5, num_input_images=2), output_scale=0.1)
 
 
 def _embedded_student() -> StudentConfig:
-    # Bins over [0.05, 2] network units: the range a trained embedded teacher's depth spans (median
-    # scaling ratio ~100 on the synthetic world); over the paper's [0.1, 100] all of it falls in the
-    # first bin and the student cannot learn structure in a short run (docs/decisions.md, pipeline section).
-    return StudentConfig(pbu=PBUHRNetConfig(min_depth=0.05, max_depth=2.0))
+    # Bins over the cost volume's adaptive range (the teacher's scale, which is arbitrary): a fixed range
+    # had to be re-tuned for every teacher and, mis-set, stops the student learning any structure
+    # (docs/decisions.md, "Bin widths, count and range" and the pipeline section).
+    return StudentConfig(pbu=PBUHRNetConfig(bin_range="cost_volume"))
 
 
 @dataclass(frozen=True)
@@ -161,14 +164,17 @@ def _teacher_train() -> TrainConfig:
 
 def _student_train() -> TrainConfig:
     # freeze_at 0: teacher and pose arrive trained from train_teacher; the run is too short for
-    # ManyDepth's joint phase (the paper profile keeps 0.75). lr 1e-3: measured to learn in 100 steps.
-    return TrainConfig(epochs=2, max_steps=80, batch_size=4, lr=1e-3, freeze_at=0.0, checkpoint_every=40, log_every=5, val_every=40, progress=False)
+    # ManyDepth's joint phase (the paper profile keeps 0.75). lr 1e-3 for the student (measured to learn
+    # in 100 steps), the teacher's own 1e-4 for teacher + pose where they train (teacher_lr): at 1e-3 a
+    # trained teacher collapses to a constant depth within 30 steps.
+    return TrainConfig(epochs=2, max_steps=80, batch_size=4, lr=1e-3, teacher_lr=1e-4, freeze_at=0.0, checkpoint_every=40, log_every=5,
+                       val_every=40, progress=False)
 
 
 def _short_student_train() -> TrainConfig:
     # freeze_at 0.75 (ManyDepth): these runs exist to adapt teacher + pose to their dataset (the odometry
     # row IS the pose net; the Cityscapes Monodepth2-like row is the run's teacher), so they must train.
-    return dataclasses.replace(_student_train(), max_steps=40, val_every=None, checkpoint_every=20, freeze_at=0.75)
+    return dataclasses.replace(_student_train(), max_steps=32, val_every=None, checkpoint_every=16, freeze_at=0.75)
 
 
 @dataclass(frozen=True)
@@ -208,6 +214,11 @@ class StudentRunConfig:
     augment: AugmentConfig = spec(default_factory=AugmentConfig, doc="flip + colour jitter of the training items")
     validation: ValidationConfig | None = spec(default_factory=ValidationConfig, doc="val-split scoring during training (null: none)")
     init_from_teacher: bool = spec(True, doc="initialise teacher + pose from the train_teacher stage's weights (else their own init, as ManyDepth)")
+    init_student_from_kitti: bool = spec(
+        False,
+        doc="Cityscapes runs: initialise the student from the KITTI run of seed 0 (train_student, or the baseline's "
+            "train_baseline) instead of its own init (embedded Cityscapes: a pretrained start in place of ImageNet weights)",
+    )
 
     def validate(self) -> None:
         _check_size(self.height, self.width)
@@ -226,7 +237,9 @@ class TrainingSection:
         doc="train_odometry: the student recipe on KITTI Odometry 00-08 (no depth GT: no validation)",
     )
     cityscapes: StudentRunConfig = spec(
-        default_factory=lambda: StudentRunConfig(validation=None, train=_short_student_train()),
+        # the student starts from the KITTI run: in 32 steps a PBU student from scratch learns nothing on
+        # Cityscapes (val abs_rel 0.613 against its teacher's 0.414; docs/decisions.md, pipeline section)
+        default_factory=lambda: StudentRunConfig(validation=None, train=_short_student_train(), init_student_from_kitti=True),
         doc="train_cityscapes (and its ManyDepth-like baseline): the student recipe on Cityscapes (paper: 416x128, 5 epochs)",
     )
 

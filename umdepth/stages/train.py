@@ -204,11 +204,21 @@ def run_train_teacher(params: Params, *, resolution: str | None = None) -> Any:
 
 # ------------------------------------------------------------------------------ student ----
 def _student_common(params: Params, run: RunRef, cfg: StudentRunConfig, dataset: str, flow_set: str, variant: VariantConfig | None,
-                    teacher_weights: Path | None, *, model_name: str) -> tuple[Any, Any, Any]:
-    """Build, initialise and train one student-type run; returns (TrainResult, system, train set)."""
+                    teacher_weights: Path | None, *, model_name: str, student_weights: Path | None = None) -> tuple[Any, Any, Any]:
+    """Build, initialise and train one student-type run; returns (TrainResult, system, train set).
+
+    ``student_weights``: a KITTI student-type run's ``model.pt`` to start the student from
+    (``init_student_from_kitti``); its digest enters the params hash like the teacher's.
+    """
     from umdepth.training.determinism import derive_seed, seed_everything
     from umdepth.training.student_step import StudentItems, make_student_step
-    from umdepth.training.student_system import build_student_system, init_from_teacher_run, model_description
+    from umdepth.training.student_system import (
+        build_student_system,
+        calibrate_depth_range,
+        init_from_teacher_run,
+        init_student_from_run,
+        model_description,
+    )
     from umdepth.training.validation import make_depth_validator
 
     models = params.models
@@ -220,7 +230,13 @@ def _student_common(params: Params, run: RunRef, cfg: StudentRunConfig, dataset:
     if teacher_weights is not None:
         init_from_teacher_run(system, teacher_weights)
         teacher_ref = {"path": str(teacher_weights), "sha256": file_digest(teacher_weights)}
+    student_ref = None
+    if student_weights is not None:
+        init_student_from_run(system, student_weights)
+        student_ref = {"path": str(student_weights), "sha256": file_digest(student_weights)}
     train_set = train_dataset(dataset, cfg, height=cfg.height, width=cfg.width, is_train=True, seed=cfg.train.seed)
+    if teacher_weights is not None or student_weights is not None:
+        calibrate_depth_range(system, train_set)  # the range starts at the (trained) teacher's scale
     cache = flow_dir(flow_set, cfg.width, cfg.height) if "triplet" in objective_cfg.terms else None
     items = StudentItems(train_set, cache, seed=cfg.train.seed, matching=cfg.matching)
     step = make_student_step(system, objective_cfg, step_cfg=cfg.step)
@@ -247,6 +263,7 @@ def _student_common(params: Params, run: RunRef, cfg: StudentRunConfig, dataset:
         "validation": to_dict(cfg.validation),
         "train": hashable_train(cfg.train),
         "teacher_weights": teacher_ref,
+        **({"student_weights": student_ref} if student_ref is not None else {}),
         "flow": None if cache is None else {"provider": to_dict(models.flow), "cache": to_dict(params.flow_cache)},
     }
     result = _fit(params, run, system, step, items, cfg.train, run_params, validate=validate, tags={"umdepth.model": model_name})
@@ -288,6 +305,18 @@ def run_train_student(params: Params, *, kind: str = "student", name: str = "stu
     return result
 
 
+#: The KITTI seed whose student-type run a Cityscapes / odometry run may start from (dvc.yaml names its model.pt).
+KITTI_INIT_SEED = 0
+
+
+def _kitti_student_weights(cfg: StudentRunConfig, baseline: str | None) -> Path | None:
+    """The KITTI run's ``model.pt`` a run starts its student from (``init_student_from_kitti``), else None."""
+    if not cfg.init_student_from_kitti:
+        return None
+    ref = student_run("student", "student", KITTI_INIT_SEED) if baseline is None else student_run("baseline", baseline, KITTI_INIT_SEED)
+    return ref.weights
+
+
 def run_train_odometry(params: Params) -> Any:
     """``train_odometry``: the student recipe on sequences 00-08; saves the pose net and the test trajectories."""
     from umdepth.training.odometry_inference import write_trajectories
@@ -318,6 +347,7 @@ def run_train_cityscapes(params: Params, *, baseline: str | None = None) -> Any:
     run = cityscapes_run(baseline)
     teacher = teacher_run().weights if cfg.init_from_teacher else None
     result, _, _ = _student_common(params, run, cfg, "cityscapes", "cityscapes", variant, teacher,
-                                   model_name="cityscapes_student" if baseline is None else f"cityscapes_{baseline}")
+                                   model_name="cityscapes_student" if baseline is None else f"cityscapes_{baseline}",
+                                   student_weights=_kitti_student_weights(cfg, baseline))
     return result
 

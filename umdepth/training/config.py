@@ -34,6 +34,10 @@ class TrainConfig:
     max_steps: int | None = spec(None, min=1, doc="cap on the total steps (smoke runs); the schedule fractions scale with the capped length")
     batch_size: int = spec(4, min=1, max=4096, doc="images per step PER PROCESS (paper: 12); under torchrun the global batch is batch_size x WORLD_SIZE")
     lr: float = spec(1e-4, min=0.0, min_exclusive=True, max=1.0, doc="Adam learning rate (paper: 1e-4)")
+    teacher_lr: float | None = spec(
+        None, min=0.0, min_exclusive=True, max=1.0,
+        doc="Adam lr of the freeze_groups (teacher + pose) while they train; null = lr (ManyDepth: one lr for all)",
+    )
     betas: tuple[float, float] = spec((0.9, 0.999), min=0.0, max=1.0, doc="Adam betas")
     weight_decay: float = spec(0.0, min=0.0, max=1.0, doc="Adam L2 weight decay (ManyDepth: 0)")
     lr_decay_factor: float = spec(0.1, min=0.0, min_exclusive=True, max=1.0, doc="lr multiplier for the final part of the run (paper: 0.1)")

@@ -141,8 +141,21 @@ def resolve_param_groups(
 
 
 def build_optimizer(groups: Mapping[str, Sequence[nn.Parameter]], cfg: TrainConfig) -> torch.optim.Adam:
-    """One Adam over all groups (each optimiser param group carries its ``name``)."""
-    param_groups = [{"params": list(ps), "name": name} for name, ps in groups.items() if len(ps) > 0]
+    """One Adam over all groups (each optimiser param group carries its ``name``).
+
+    ``cfg.teacher_lr`` (when set) is the base lr of the ``cfg.freeze_groups``: a short student run that
+    fine-tunes a trained teacher and pose net before the freeze can give the student a larger lr
+    without destroying them (docs/decisions.md, training section). The schedule's factors apply to
+    every group's own base lr.
+    """
+    frozen = set(cfg.freeze_groups)
+    param_groups = []
+    for name, ps in groups.items():
+        if len(ps) > 0:
+            group: dict[str, object] = {"params": list(ps), "name": name}
+            if cfg.teacher_lr is not None and name in frozen:
+                group["lr"] = cfg.teacher_lr
+            param_groups.append(group)
     if not param_groups:
         raise ValueError("param_groups: the model has no trainable parameters")
     return torch.optim.Adam(param_groups, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay)

@@ -397,7 +397,7 @@ def run_student_training(
     from umdepth.schema import to_dict
     from umdepth.training.determinism import seed_everything
     from umdepth.training.loop import train
-    from umdepth.training.student_system import build_student_system, init_from_teacher_run, model_description
+    from umdepth.training.student_system import build_student_system, calibrate_depth_range, init_from_teacher_run, model_description
     from umdepth.training.validation import make_depth_validator
 
     objective_cfg = objective_cfg or ObjectiveConfig()
@@ -408,6 +408,7 @@ def run_student_training(
     system = build_student_system(teacher_cfg, pose_cfg, student_cfg)
     if teacher_weights is not None:
         init_from_teacher_run(system, teacher_weights)
+        calibrate_depth_range(system, train_set)  # the range starts at the trained teacher's scale
     cache = None if "triplet" not in objective_cfg.terms else flow_cache
     items = StudentItems(train_set, cache, seed=train_cfg.seed, matching=matching)
     description = model_description(

@@ -42,6 +42,8 @@ __all__ = [
     "StudentSystem",
     "build_student_system",
     "init_from_teacher_run",
+    "calibrate_depth_range",
+    "init_student_from_run",
     "student_forward",
     "Network",
     "model_description",
@@ -136,6 +138,69 @@ def init_from_teacher_run(system: StudentSystem, path: str | os.PathLike[str]) -
         except RuntimeError as exc:
             raise CheckpointError(f"{p}: the {name} weights do not fit the configured {name} network: {exc}") from None
     return {k: v for k, v in data.items() if k != "model"}
+
+
+def init_student_from_run(system: StudentSystem, path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Initialise the student network from another student run's weights (``student.*`` keys).
+
+    The depth range comes along but is *unfrozen*: the run calibrates it again from its own teacher
+    (:func:`calibrate_depth_range`), since the new run's teacher and data set its scale.
+
+    Raises:
+        FileNotFoundError: ``path`` does not exist.
+        CheckpointError: no ``student.*`` keys, or they do not fit the configured student.
+    """
+    p = os.fspath(path)
+    if not os.path.isfile(p):
+        raise FileNotFoundError(f"student weights {p!r} do not exist (the KITTI train_student / train_baseline stage writes <out>/model.pt)")
+    data = load_weights(p)
+    sub = _sub_state(data["model"], "student.")
+    if not sub:
+        raise CheckpointError(f"{p}: expected student weights with 'student.*' keys, got keys like {sorted(data['model'])[:3]}")
+    try:
+        system.student.load_state_dict(sub, strict=True)
+    except RuntimeError as exc:
+        raise CheckpointError(f"{p}: the student weights do not fit the configured student network: {exc}") from None
+    system.student.depth_range.frozen.fill_(False)
+    return {k: v for k, v in data.items() if k != "model"}
+
+
+@torch.no_grad()
+def calibrate_depth_range(system: StudentSystem, dataset: Any, *, max_items: int = 32, batch_size: int = 8) -> tuple[float, float]:
+    """Start the cost volume's depth range from the (trained) teacher's depth on training frames.
+
+    ManyDepth starts the range at (0.1, 10) because its teacher starts untrained too; a student that
+    starts from a trained teacher (``init_from_teacher``) would otherwise match over a range that has
+    nothing to do with the teacher's self-supervised scale, and with ``freeze_at: 0`` the range would
+    be frozen at that start (docs/decisions.md, "Adaptive depth range"). The teacher runs in eval
+    mode (as after the freeze) on ``max_items`` items spread evenly over ``dataset`` (their
+    ``("color", 0, 0)``); the global RNG is not touched; the modes of every module are restored.
+
+    Returns:
+        The calibrated ``(min_depth, max_depth)``.
+    """
+    from umdepth.training.determinism import rng_fork
+
+    n = len(dataset)
+    if n == 0:
+        raise ValueError("calibrate_depth_range: the training set is empty")
+    count = min(max_items, n)
+    indices = sorted({round(i * (n - 1) / max(count - 1, 1)) for i in range(count)})
+    device = next(system.teacher.parameters()).device
+    modes = [(m, m.training) for m in system.teacher.modules()]
+    system.teacher.eval()
+    depths = []
+    try:
+        with rng_fork():
+            for start in range(0, len(indices), batch_size):
+                frames = torch.stack([dataset[i][("color", 0, 0)] for i in indices[start:start + batch_size]]).to(device)
+                depths.append(system.teacher(frames)[0].depth.float())
+    finally:
+        for m, mode in modes:
+            m.training = mode
+    system.student.depth_range.calibrate(torch.cat(depths))
+    r = system.student.depth_range
+    return float(r.min_depth), float(r.max_depth)
 
 
 def student_forward(
