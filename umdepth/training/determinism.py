@@ -88,6 +88,23 @@ def _current() -> DeterminismSettings:
     )
 
 
+def _set_deterministic(mode: bool, *, warn_only: bool) -> None:
+    """``torch.use_deterministic_algorithms`` for eager mode, without importing torch._inductor.
+
+    The public function first imports ``torch._inductor.config`` (which imports torch._dynamo: 1.4 s
+    per process, measured) only to set inductor's own flag; nothing here compiles, so the eager flag is
+    set directly where torch exposes it, and through the public function otherwise (and whenever the
+    inductor config is already imported, so the two never disagree).
+    """
+    import sys
+
+    setter = getattr(torch._C, "_set_deterministic_algorithms", None)
+    if setter is None or "torch._inductor.config" in sys.modules:
+        torch.use_deterministic_algorithms(mode, warn_only=warn_only)
+        return
+    setter(mode, warn_only=warn_only)
+
+
 def configure(*, threads: int, deterministic: bool, device: torch.device | str = "cpu") -> DeterminismSettings:
     """Set the thread count and determinism flags for a run on ``device``.
 
@@ -110,7 +127,7 @@ def configure(*, threads: int, deterministic: bool, device: torch.device | str =
         if dev.type == "cuda":
             # cuBLAS reads this when its handle is created; set it for a deterministic matmul.
             os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
-        torch.use_deterministic_algorithms(True, warn_only=dev.type != "cpu")
+        _set_deterministic(True, warn_only=dev.type != "cpu")
         torch.backends.cudnn.deterministic = True
         torch.backends.cudnn.benchmark = False
     advice = []
@@ -122,7 +139,7 @@ def configure(*, threads: int, deterministic: bool, device: torch.device | str =
 def restore_settings(settings: DeterminismSettings) -> None:
     """Put back settings returned by :func:`configure` (used by tests sharing one process)."""
     torch.set_num_threads(settings.threads)
-    torch.use_deterministic_algorithms(settings.deterministic, warn_only=settings.warn_only)
+    _set_deterministic(settings.deterministic, warn_only=settings.warn_only)
     torch.backends.cudnn.deterministic = settings.cudnn_deterministic
     torch.backends.cudnn.benchmark = settings.cudnn_benchmark
 
