@@ -121,3 +121,31 @@ def test_motion_mask_bad_input():
         motion_mask(torch.zeros(1, 2, 4, 4), torch.zeros(1, 2, 4, 4), min_threshold=-1.0)
     with pytest.raises(ValueError, match=r"motion_mask: valid: expected shape"):
         motion_mask(torch.zeros(1, 2, 4, 4), torch.zeros(1, 2, 4, 4), valid=torch.ones(1, 1, 4, 3, dtype=torch.bool))
+
+
+def test_rigid_motion_is_motion_mask_on_the_teachers_rigid_flow():
+    """rigid_motion (training step and evaluation) = rigid flow of eq. (11) + motion_mask of eq. (12),
+    with the pixels whose rigid flow leaves the image and the items without a source frame excluded."""
+    from umdepth.geometry.flow import rigid_flow
+    from umdepth.losses import rigid_motion
+
+    torch.manual_seed(0)
+    b, h, w = 2, 12, 16
+    K = torch.eye(4).repeat(b, 1, 1)
+    K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2] = 10.0, 10.0, w / 2, h / 2
+    depth = 2.0 + torch.rand(b, 1, h, w)
+    T = torch.eye(4).repeat(b, 1, 1)
+    T[:, 0, 3] = 0.3  # sideways: the rigid flow leaves the image on one side
+    rigid = rigid_flow(depth, K, torch.inverse(K), T)
+    flow = rigid.clone()
+    flow[:, :, 4:8, 6:10] += 5.0  # a moving block
+    m = rigid_motion(flow, depth, K, torch.inverse(K), T, item_valid=torch.tensor([True, False]))
+    assert not m.valid.all() and not m.valid[1].any()
+    torch.testing.assert_close(m.mask[:1], motion_mask(flow[:1], rigid[:1], valid=m.valid[:1]))
+    assert m.mask[0, 0, 4:8, 6:10][m.valid[0, 0, 4:8, 6:10]].all() and not m.mask[1].any()
+    torch.testing.assert_close(m.residual, flow_difference(flow, rigid))
+    assert m.tau.shape == (b,) and m.tau[1] == 0.0  # no valid pixel: the mean over nothing is 0
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert rigid_motion(flow, depth, K, torch.inverse(K), T).residual.dtype == torch.float32
+    with pytest.raises(ValueError, match="network's grid"):
+        rigid_motion(flow[..., :8], depth, K, torch.inverse(K), T)

@@ -165,7 +165,7 @@ def _one_batch(items: StudentItems, n: int = 2) -> dict:
 def test_ablation_without_triplet_never_computes_it_or_the_motion_mask(world, monkeypatch):
     system = tiny_system()
     calls = {"triplet": 0, "motion": 0}
-    real_triplet, real_motion = objective_module.multiscale_triplet_loss, student_step.motion_mask
+    real_triplet, real_motion = objective_module.multiscale_triplet_loss, student_step.rigid_motion
 
     def counting_triplet(*a, **k):
         calls["triplet"] += 1
@@ -176,7 +176,7 @@ def test_ablation_without_triplet_never_computes_it_or_the_motion_mask(world, mo
         return real_motion(*a, **k)
 
     monkeypatch.setattr(objective_module, "multiscale_triplet_loss", counting_triplet)
-    monkeypatch.setattr(student_step, "motion_mask", counting_motion)
+    monkeypatch.setattr(student_step, "rigid_motion", counting_motion)
     ctx = StepContext(0, 0, 10, False, torch.device("cpu"))
     base, _, lines = world
     no_flow = StudentItems(KittiRawDataset(base / "kitti", lines, H, W, load_truth=False), None, matching=NO_MATCHING)

@@ -10,7 +10,7 @@
 """
 
 from umdepth.losses.consistency import consistency_loss, consistency_mask
-from umdepth.losses.motion import flow_difference, motion_mask
+from umdepth.losses.motion import RigidMotion, flow_difference, motion_mask, rigid_motion
 from umdepth.losses.objective import (
     TERM_NAMES,
     LossWeights,
@@ -39,6 +39,8 @@ __all__ = [
     "consistency_mask",
     "flow_difference",
     "motion_mask",
+    "RigidMotion",
+    "rigid_motion",
     "TERM_NAMES",
     "LossWeights",
     "Objective",

@@ -204,7 +204,7 @@ def motion_maps(system: Any, batch: dict[Any, Any], flow: torch.Tensor, *, sourc
     The rigid flow F_hat_{t->s} (eq. (11)) comes from the student system's teacher depth and shared
     pose net on the un-augmented frames; pixels whose rigid flow leaves the image, and items whose
     frame ``source_id`` is missing (``("valid", source_id)`` False), are excluded from tau's mean
-    and never marked moving (:func:`umdepth.losses.motion_mask`).
+    and never marked moving (:func:`umdepth.losses.rigid_motion`, which the training step uses too).
 
     Args:
         system: a :class:`umdepth.training.student_system.StudentSystem` in eval mode.
@@ -217,32 +217,14 @@ def motion_maps(system: Any, batch: dict[Any, Any], flow: torch.Tensor, *, sourc
         ``mask`` (B, 1, H, W) bool (True = moving), ``valid`` (B, 1, H, W) bool, ``residual``
         (B, 1, H, W) ||F - F_hat|| in pixels, ``tau`` (B,) the threshold of eq. (12).
     """
-    from umdepth.geometry.camera import pixel_grid
-    from umdepth.geometry.flow import rigid_flow
-    from umdepth.geometry.warp import inside_image
-    from umdepth.losses.motion import flow_difference, motion_mask
+    from umdepth.losses.motion import rigid_motion
     from umdepth.models.pose import pose_source_from_target
 
     target, source = batch[("color", 0, 0)], batch[("color", source_id, 0)]
-    depth = system.teacher(target)[0].depth.float()
-    pose = pose_source_from_target(system.pose, target, source, source_id).float()
-    rigid = rigid_flow(depth, batch[("K", 0)].float(), batch[("inv_K", 0)].float(), pose)
-    b, _, h, w = rigid.shape
-    if flow.shape != rigid.shape:
-        raise ValueError(f"motion_maps: flow: expected shape {tuple(rigid.shape)} (the network's grid), got {tuple(flow.shape)}")
-    landing = (rigid + pixel_grid(h, w, device=rigid.device, dtype=rigid.dtype)).permute(0, 2, 3, 1)
-    valid = inside_image(landing, torch.ones_like(rigid[:, :1]), h, w)
-    ok = batch.get(("valid", source_id))
-    if ok is not None:
-        valid = valid & ok.to(device=valid.device, dtype=torch.bool).view(b, 1, 1, 1)
-    flow = flow.float()
-    mask = motion_mask(flow, rigid, min_threshold=min_threshold, valid=valid)
-    residual = flow_difference(flow, rigid)
-    v = valid.to(residual.dtype)
-    tau = (residual * v).sum(dim=(1, 2, 3)) / v.sum(dim=(1, 2, 3)).clamp(min=1.0)  # as motion_mask computes it
-    if min_threshold is not None:
-        tau = tau.clamp(min=min_threshold)
-    return {"mask": mask, "valid": valid, "residual": residual, "tau": tau}
+    depth = system.teacher(target)[0].depth
+    pose = pose_source_from_target(system.pose, target, source, source_id)
+    m = rigid_motion(flow, depth, batch[("K", 0)], batch[("inv_K", 0)], pose, item_valid=batch.get(("valid", source_id)), min_threshold=min_threshold)
+    return {"mask": m.mask, "valid": m.valid, "residual": m.residual, "tau": m.tau}
 
 
 def _run_flow_settings(meta: dict[str, Any], params: Params) -> tuple[Any, str, int, float | None] | None:

@@ -41,10 +41,7 @@ import torch
 from torch import Tensor
 from torch.utils.data import Dataset
 
-from umdepth.geometry.camera import pixel_grid
-from umdepth.geometry.flow import rigid_flow
-from umdepth.geometry.warp import inside_image
-from umdepth.losses import Objective, ObjectiveConfig, ObjectiveInputs, build_objective, motion_mask
+from umdepth.losses import Objective, ObjectiveConfig, ObjectiveInputs, build_objective, rigid_motion
 from umdepth.models.pbu_hrnet import PBUHRNet
 from umdepth.models.pose import pose_source_from_target
 from umdepth.schema import ConfigError, spec
@@ -305,16 +302,8 @@ def make_student_step(
         if "triplet" in terms:
             f = cfg.flow_source
             flow = _get(batch, ("flow", 0, f), "the triplet term needs the cached optical flow: wrap the dataset in StudentItems with a flow cache")
-            # fp32 even under bf16 autocast: pixel coordinates need more than bf16's 8 mantissa bits
-            with torch.no_grad(), torch.autocast(device.type, enabled=False):
-                rigid = rigid_flow(teacher_depth.detach().float(), K.float(), inv_K.float(), poses[f].detach().float())
-                h, w = rigid.shape[-2:]
-                landing = (rigid + pixel_grid(h, w, device=device, dtype=rigid.dtype)).permute(0, 2, 3, 1)
-                valid = inside_image(landing, torch.ones_like(rigid[:, :1]), h, w)
-                flow_ok = batch.get(("flow_valid", 0, f))
-                if flow_ok is not None:
-                    valid = valid & flow_ok.to(device=device, dtype=torch.bool).view(b, 1, 1, 1)
-                moving = motion_mask(flow.float(), rigid, min_threshold=cfg.motion_min_threshold, valid=valid)
+            moving = rigid_motion(flow, teacher_depth.detach(), K, inv_K, poses[f].detach(), item_valid=batch.get(("flow_valid", 0, f)),
+                                  min_threshold=cfg.motion_min_threshold).mask
 
         # 5. the objective(s)
         colour = {f: _get(batch, ("color", f, 0)) for f in (0, *cfg.source_ids)}
