@@ -132,12 +132,17 @@ def init_from_teacher_run(system: StudentSystem, path: str | os.PathLike[str]) -
     pose = _sub_state(state, "pose.")
     if not depth or not pose:
         raise CheckpointError(f"{p}: expected teacher weights with 'depth.*' (or 'teacher.*') and 'pose.*' keys, got keys like {sorted(state)[:3]}")
-    for name, module, sub in (("teacher", system.teacher, depth), ("pose", system.pose, pose)):
-        try:
-            module.load_state_dict(sub, strict=True)
-        except RuntimeError as exc:
-            raise CheckpointError(f"{p}: the {name} weights do not fit the configured {name} network: {exc}") from None
+    _load_part(system.teacher, depth, p, "teacher")
+    _load_part(system.pose, pose, p, "pose")
     return {k: v for k, v in data.items() if k != "model"}
+
+
+def _load_part(module: nn.Module, state: Mapping[str, Tensor], path: str, name: str) -> None:
+    """``module.load_state_dict(state, strict=True)``; a mismatch names the file and the network."""
+    try:
+        module.load_state_dict(state, strict=True)
+    except RuntimeError as exc:
+        raise CheckpointError(f"{path}: the {name} weights do not fit the configured {name} network: {exc}") from None
 
 
 def init_student_from_run(system: StudentSystem, path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -157,10 +162,7 @@ def init_student_from_run(system: StudentSystem, path: str | os.PathLike[str]) -
     sub = _sub_state(data["model"], "student.")
     if not sub:
         raise CheckpointError(f"{p}: expected student weights with 'student.*' keys, got keys like {sorted(data['model'])[:3]}")
-    try:
-        system.student.load_state_dict(sub, strict=True)
-    except RuntimeError as exc:
-        raise CheckpointError(f"{p}: the student weights do not fit the configured student network: {exc}") from None
+    _load_part(system.student, sub, p, "student")
     system.student.depth_range.frozen.fill_(False)
     return {k: v for k, v in data.items() if k != "model"}
 
