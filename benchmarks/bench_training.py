@@ -17,7 +17,9 @@ so the bench follows the profile), and (b) ``1 x 3 x 192 x 640`` with the paper 
 
 Variants are the loop's own switches, ``train.precision`` and ``train.channels_last`` (a copy of the
 run's :class:`~umdepth.training.TrainConfig` with them replaced): ``fp32`` (contiguous), ``bf16``
-(autocast), ``bf16+cl`` (autocast + channels_last). One timed call is one loop step, built from
+(autocast), ``bf16+cl`` (autocast + channels_last), and ``fp32 NaN-fill (before)``: fp32 with
+``torch.utils.deterministic.fill_uninitialized_memory`` back on, as every step ran before
+:func:`~umdepth.training.determinism.configure` turned it off (its ratio < 1 is that change's gain). One timed call is one loop step, built from
 :mod:`umdepth.training.loop`'s pieces in the loop's order (the loop has no per-step function to
 call): ``to_device(batch, channels_last=...)``, ``torch.autocast(..., enabled=precision == "bf16")``
 around the step function, the finite-loss check, ``zero_grad`` / ``backward`` / Adam
@@ -79,6 +81,9 @@ PARAMS_PATH = Path(__file__).resolve().parents[1] / "params.yaml"
 MODELS = ("teacher", "student", "manydepth", "resnet34")
 #: (name, train.precision, train.channels_last)
 PRECISION_VARIANTS = (("fp32", "fp32", False), ("bf16", "bf16", False), ("bf16+cl", "bf16", True))
+#: the fp32 step as it ran before session 3: torch's NaN fill of every ``torch.empty`` left on (it comes with
+#: ``use_deterministic_algorithms``; :func:`umdepth.training.determinism.configure` now turns it off)
+NAN_FILL_VARIANT = "fp32 NaN-fill (before)"
 #: the paper profile names ImageNet checkpoints that are not shipped: random init instead
 _NO_WEIGHTS = (
     "models.teacher.encoder.weights=null",
@@ -241,7 +246,8 @@ class LoopStep:
             :attr:`grads_sanitized` counts the steps where it changed something.
     """
 
-    def __init__(self, setup: TrainingSetup, *, precision: str, channels_last: bool, sanitize_grads: bool | None = None) -> None:
+    def __init__(self, setup: TrainingSetup, *, precision: str, channels_last: bool, sanitize_grads: bool | None = None,
+                 nan_fill: bool = False) -> None:
         self.cfg = dataclasses.replace(setup.train, precision=precision, channels_last=channels_last)  # type: ignore[arg-type]
         self.cfg.validate()
         self.setup = setup
@@ -260,6 +266,7 @@ class LoopStep:
         self.non_finite: str | None = None  # the loop's NonFiniteLossError message, the first time it occurred
         self.sanitize_grads = (precision == "bf16" and channels_last) if sanitize_grads is None else bool(sanitize_grads)
         self.grads_sanitized = 0
+        self.nan_fill = bool(nan_fill)
         self._params = [q for g in self.optimizer.param_groups for q in g["params"]]
 
     def __call__(self) -> float:
@@ -272,6 +279,8 @@ class LoopStep:
         """
         cfg, device = self.cfg, self.device
         before = configure(threads=cfg.threads, deterministic=cfg.deterministic, device=device)
+        if self.nan_fill:
+            torch._C._set_deterministic_fill_uninitialized_memory(True)  # restored by restore_settings
         try:
             ctx = StepContext(self.step, 0, _TOTAL_STEPS, False, device)
             batch = to_device(self.setup.batch, device, channels_last=cfg.channels_last, non_blocking=device.type == "cuda")
@@ -301,8 +310,8 @@ class LoopStep:
             restore_settings(before)
 
 
-def _variant(make: Callable[[], TrainingSetup], name: str, precision: str, channels_last: bool, images: int) -> Variant:
-    info: dict[str, Any] = {"precision": precision, "channels_last": channels_last, "images_per_step": images}
+def _variant(make: Callable[[], TrainingSetup], name: str, precision: str, channels_last: bool, images: int, nan_fill: bool = False) -> Variant:
+    info: dict[str, Any] = {"precision": precision, "channels_last": channels_last, "images_per_step": images, "nan_fill": nan_fill}
     times: list[float] = []
 
     def run(step: LoopStep) -> None:
@@ -316,7 +325,7 @@ def _variant(make: Callable[[], TrainingSetup], name: str, precision: str, chann
         if step.grads_sanitized:
             info["steps_with_non_finite_grads"] = step.grads_sanitized
 
-    return Variant(name=name, fn=run, setup=lambda: LoopStep(make(), precision=precision, channels_last=channels_last), info=info)
+    return Variant(name=name, fn=run, setup=lambda: LoopStep(make(), precision=precision, channels_last=channels_last, nan_fill=nan_fill), info=info)
 
 
 def _check_terms(setup: TrainingSetup) -> dict[str, float]:
@@ -331,7 +340,8 @@ def _check_terms(setup: TrainingSetup) -> dict[str, float]:
 
 def training_case(params: Params, model: str, label: str, *, height: int | None = None, width: int | None = None, batch_size: int | None = None,
                   tiny: bool = False, repeats: int = 3) -> Case:
-    """The three precision variants of one model's training step (``fp32`` first: the baseline)."""
+    """The three precision variants of one model's training step (``fp32`` first: the baseline), and the fp32
+    step with torch's NaN fill of uninitialised memory back on (how every step ran before session 3)."""
 
     def make() -> TrainingSetup:
         return build_setup(params, model, height=height, width=width, batch_size=batch_size, tiny=tiny)
@@ -343,6 +353,7 @@ def training_case(params: Params, model: str, label: str, *, height: int | None 
             "pass": "loop step: forward + objective + backward + Adam + lr schedule", "deterministic": probe.train.deterministic,
             "threads": probe.train.threads, "profile": params.profile}
     variants = [_variant(make, n, p, cl, int(b)) for n, p, cl in PRECISION_VARIANTS]
+    variants.append(_variant(make, NAN_FILL_VARIANT, "fp32", False, int(b), nan_fill=True))
     return Case(name=f"train {model} {label} {b}x{h}x{w}", variants=variants, repeats=repeats, warmup=1, info=info,
                 target="best >= 2.5x fp32 (issue 8, case 2); ratios only (shared machine)")
 

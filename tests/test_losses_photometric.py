@@ -149,3 +149,16 @@ def test_photometric_loss_weights_and_automask():
 def test_photometric_bad_input(call, match):
     with pytest.raises(ValueError, match=match):
         call()
+
+
+def test_box3_is_the_reflection_padded_3x3_mean_and_returns_a_contiguous_tensor():
+    """_box3 runs its conv channels_last on CPU (speed) but hands back an ordinary contiguous tensor."""
+    import torch.nn.functional as F
+
+    from umdepth.losses.photometric import _box3
+
+    t = torch.rand(2, 5, 7, 9, dtype=torch.float64)
+    ref = F.avg_pool2d(F.pad(t, (1, 1, 1, 1), mode="reflect"), 3, stride=1)
+    out = _box3(t)
+    assert out.is_contiguous() and out.shape == t.shape
+    torch.testing.assert_close(out, ref)

@@ -320,3 +320,27 @@ def test_dilated_separable_conv_weight_grad_is_right_under_bf16_channels_last():
         grads[name] = m.depthwise.weight.grad
     err = (grads["bf16+cl"] - grads["fp32"]).abs().max() / grads["fp32"].abs().max()
     assert torch.isfinite(grads["bf16+cl"]).all() and err < 0.05
+
+
+@pytest.mark.parametrize("dilation", [1, 2, 4])
+@pytest.mark.parametrize("size", [(8, 12), (7, 12)])  # (7, 12): not a multiple of 2/4, the dilated-conv fallback
+def test_dilated_depthwise_conv3x3_equals_the_dilated_conv(dilation, size):
+    """The sub-grid form of the dilated depthwise conv gives the dilated conv's values and gradients."""
+    import torch.nn.functional as F
+
+    from umdepth.models.refine import dilated_depthwise_conv3x3
+
+    torch.manual_seed(0)
+    x = torch.randn(2, 3, *size, dtype=torch.float64, requires_grad=True)
+    w = torch.randn(3, 1, 3, 3, dtype=torch.float64, requires_grad=True)
+    b = torch.randn(3, dtype=torch.float64, requires_grad=True)
+    g = torch.randn(2, 3, *size, dtype=torch.float64)
+    ours = dilated_depthwise_conv3x3(x, w, b, dilation)
+    ref = F.conv2d(x, w, b, padding=dilation, dilation=dilation, groups=3)
+    assert ours.shape == ref.shape == x.shape
+    grads_ours = torch.autograd.grad((ours * g).sum(), (x, w, b))
+    grads_ref = torch.autograd.grad((ref * g).sum(), (x, w, b))
+    torch.testing.assert_close(ours, ref)
+    for a, r in zip(grads_ours, grads_ref):
+        torch.testing.assert_close(a, r)
+    assert torch.autograd.gradcheck(lambda x, w, b: dilated_depthwise_conv3x3(x, w, b, dilation), (x, w, b))

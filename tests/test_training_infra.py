@@ -575,7 +575,9 @@ def test_configure_sets_torchs_determinism_flag_without_importing_inductor():
     code = ("import sys, torch\nfrom umdepth.training.determinism import configure, restore_settings\n"
             "before = configure(threads=1, deterministic=True)\n"
             "assert torch.are_deterministic_algorithms_enabled() and not torch.is_deterministic_algorithms_warn_only_enabled()\n"
+            "assert not torch.utils.deterministic.fill_uninitialized_memory\n"  # the NaN fill of every torch.empty: off
             "restore_settings(before)\nassert not torch.are_deterministic_algorithms_enabled()\n"
+            "assert torch.utils.deterministic.fill_uninitialized_memory\n"
             "print('torch._inductor.config' in sys.modules)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr

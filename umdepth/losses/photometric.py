@@ -59,10 +59,14 @@ class SSIMStats(NamedTuple):
 
 def _box3(t: Tensor) -> Tensor:
     # 3x3 mean with reflection padding as one depthwise conv: the avg_pool2d operator, 2.2x faster fwd+bwd on
-    # CPU (benchmarks/bench_losses.py, 8x15x96x320)
+    # CPU (benchmarks/bench_losses.py, 8x15x96x320). On CPU the conv runs channels_last (the copy included:
+    # bit-identical values, SSIM fwd+bwd 1.18x at 4x3x64x192, 1.3x at 1x3x192x640; docs/decisions.md).
     c = t.shape[1]
     kernel = torch.full((c, 1, 3, 3), 1.0 / 9.0, dtype=t.dtype, device=t.device)
-    return F.conv2d(F.pad(t, (1, 1, 1, 1), mode="reflect"), kernel, groups=c)
+    padded = F.pad(t, (1, 1, 1, 1), mode="reflect")
+    if t.device.type != "cpu":
+        return F.conv2d(padded, kernel, groups=c)
+    return F.conv2d(padded.contiguous(memory_format=torch.channels_last), kernel, groups=c).contiguous()
 
 
 def _stats_dtype(*ts: Tensor) -> torch.dtype:

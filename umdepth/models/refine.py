@@ -22,6 +22,7 @@ from torch import Tensor, nn
 __all__ = [
     "uncertainty_mask",
     "blend_refined",
+    "dilated_depthwise_conv3x3",
     "SeparableConv",
     "ResidualLogitRefiner",
     "NeighbourhoodRefiner",
@@ -57,22 +58,52 @@ def blend_refined(mask: Tensor, depth_post: Tensor, depth_pre: Tensor) -> Tensor
     return mask * depth_post + (1.0 - mask) * depth_pre
 
 
+def dilated_depthwise_conv3x3(x: Tensor, weight: Tensor, bias: Tensor | None, dilation: int) -> Tensor:
+    """A 3x3 depthwise conv with dilation ``d`` and zero padding ``d`` (output size = input size).
+
+    Computed, when ``H`` and ``W`` are multiples of ``d``, as an *undilated* depthwise conv over the
+    ``d x d`` interleaved sub-grids of ``x`` (``pixel_unshuffle``, weights repeated per sub-grid,
+    ``pixel_shuffle`` back): tap ``(i, j)`` of output pixel ``(d h' + r, d w' + s)`` reads input pixel
+    ``(d (h' + i - 1) + r, d (w' + j - 1) + s)``, i.e. pixel ``(h' + i - 1, w' + j - 1)`` of sub-grid
+    ``(r, s)``, and the zero padding of the image is the zero padding of every sub-grid. Same values
+    as ``F.conv2d(..., dilation=d)`` (output and input gradient bit-identical in fp32, the weight
+    gradient summed in another order), but torch 2.13's CPU kernels for the dilated depthwise case are
+    slow (2.7x slower fwd+bwd at 4x32x64x192, benchmarks/bench_models.py ``dilated_depthwise``) and,
+    in bf16, compute a wrong weight gradient (docs/decisions.md). Other sizes fall back to the dilated conv.
+    """
+    c, h, w = x.shape[1], x.shape[-2], x.shape[-1]
+    if dilation == 1 or h % dilation or w % dilation:
+        return F.conv2d(x, weight, bias, padding=dilation, dilation=dilation, groups=c)
+    n = dilation * dilation
+    y = F.conv2d(
+        F.pixel_unshuffle(x, dilation),
+        weight.repeat_interleave(n, dim=0),
+        None if bias is None else bias.repeat_interleave(n, dim=0),
+        padding=1,
+        groups=c * n,
+    )
+    return F.pixel_shuffle(y, dilation)
+
+
 class SeparableConv(nn.Module):
     """Depthwise 3x3 (dilated, zero padded) then pointwise 1x1."""
 
     def __init__(self, in_channels: int, out_channels: int, dilation: int = 1) -> None:
         super().__init__()
         self.dilation = int(dilation)
+        # an nn.Conv2d holds the depthwise weights (state-dict keys depthwise.weight / depthwise.bias)
         self.depthwise = nn.Conv2d(in_channels, in_channels, 3, padding=dilation, dilation=dilation, groups=in_channels)
         self.pointwise = nn.Conv2d(in_channels, out_channels, 1)
 
     def forward(self, x: Tensor) -> Tensor:
-        if self.dilation > 1 and x.device.type == "cpu" and torch.is_autocast_enabled("cpu"):
+        d = self.dilation
+        if d > 1 and (x.shape[-2] % d or x.shape[-1] % d) and x.device.type == "cpu" and torch.is_autocast_enabled("cpu"):
             # torch 2.13 CPU: the weight gradient of a *dilated* depthwise conv in bf16 is wrong (relative
-            # error ~1.5, NaN or 1e33 with channels_last; either layout). fp32 for this conv only (decisions.md).
+            # error ~1.5, NaN or 1e33 with channels_last; either layout). Sizes the sub-grid path cannot
+            # take run this conv in fp32 (decisions.md).
             with torch.autocast("cpu", enabled=False):
-                return self.pointwise(self.depthwise(x.float()))
-        return self.pointwise(self.depthwise(x))
+                return self.pointwise(dilated_depthwise_conv3x3(x.float(), self.depthwise.weight, self.depthwise.bias, d))
+        return self.pointwise(dilated_depthwise_conv3x3(x, self.depthwise.weight, self.depthwise.bias, d))
 
 
 class ResidualLogitRefiner(nn.Module):

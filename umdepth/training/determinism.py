@@ -8,14 +8,19 @@ the same weights after N steps, whether the run was interrupted and resumed or n
 - a fixed intra-op thread count (reduction order depends on it), :func:`configure`;
 - ``torch.use_deterministic_algorithms`` (on CPU nearly free: only a few scatter-type kernels have a
   slower deterministic variant); on CUDA it is warn-only, because some kernels this project uses
-  (e.g. ``grid_sample`` backward) have no deterministic CUDA implementation;
+  (e.g. ``grid_sample`` backward) have no deterministic CUDA implementation. Its companion
+  ``torch.utils.deterministic.fill_uninitialized_memory`` (default on: every ``torch.empty`` is filled
+  with NaN, a debugging aid that cannot change the result of a correct program) is switched off:
+  it was 8 % of an embedded teacher step (3,040 fills per step; docs/decisions.md);
 - data order and augmentation independent of the worker processes: see
   :mod:`umdepth.training.data_order`, which derives each item's randomness from
   ``(seed, epoch, index)`` with :func:`derive_seed`.
 
-``OMP_WAIT_POLICY=PASSIVE`` does not change results but stops idle OpenMP threads from spinning on
-shared machines; it is read when OpenMP starts (before ``import torch``), so it can only be advised
-here (:func:`configure` returns the advice), and the Makefile exports it.
+OpenMP's wait policy does not change results but decides the speed: ``OMP_WAIT_POLICY=PASSIVE`` alone
+puts idle threads to sleep at once, and every parallel op then waits for them to wake (an embedded
+teacher step 2.3x slower on 2 quiet cores); ``GOMP_SPINCOUNT=10000`` lets them spin briefly first. Both
+are read when OpenMP starts (before ``import torch``), so they can only be advised here
+(:func:`configure` returns the advice); the Makefile exports both.
 """
 
 from __future__ import annotations
@@ -75,6 +80,7 @@ class DeterminismSettings:
     warn_only: bool
     cudnn_deterministic: bool
     cudnn_benchmark: bool
+    fill_uninitialized_memory: bool = True
     advice: tuple[str, ...] = ()
 
 
@@ -85,7 +91,19 @@ def _current() -> DeterminismSettings:
         warn_only=torch.is_deterministic_algorithms_warn_only_enabled(),
         cudnn_deterministic=torch.backends.cudnn.deterministic,
         cudnn_benchmark=torch.backends.cudnn.benchmark,
+        fill_uninitialized_memory=_get_fill(),
     )
+
+
+def _get_fill() -> bool:
+    getter = getattr(torch._C, "_get_deterministic_fill_uninitialized_memory", None)
+    return bool(getter()) if getter is not None else True
+
+
+def _set_fill(mode: bool) -> None:
+    setter = getattr(torch._C, "_set_deterministic_fill_uninitialized_memory", None)
+    if setter is not None:
+        setter(bool(mode))
 
 
 def _set_deterministic(mode: bool, *, warn_only: bool) -> None:
@@ -128,11 +146,13 @@ def configure(*, threads: int, deterministic: bool, device: torch.device | str =
             # cuBLAS reads this when its handle is created; set it for a deterministic matmul.
             os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
         _set_deterministic(True, warn_only=dev.type != "cpu")
+        _set_fill(False)
         torch.backends.cudnn.deterministic = True
         torch.backends.cudnn.benchmark = False
     advice = []
-    if threads > 1 and os.environ.get("OMP_WAIT_POLICY", "").upper() != "PASSIVE":
-        advice.append("set OMP_WAIT_POLICY=PASSIVE before starting Python (idle OpenMP threads otherwise spin on shared cores)")
+    if threads > 1 and os.environ.get("OMP_WAIT_POLICY", "").upper() == "PASSIVE" and "GOMP_SPINCOUNT" not in os.environ:
+        advice.append("set GOMP_SPINCOUNT=10000 before starting Python (with OMP_WAIT_POLICY=PASSIVE and no spin, every "
+                      "parallel op waits for sleeping threads to wake: a 2.3x slower step measured on 2 cores; the Makefile sets it)")
     return DeterminismSettings(**{**before.__dict__, "advice": tuple(advice)})
 
 
@@ -140,6 +160,7 @@ def restore_settings(settings: DeterminismSettings) -> None:
     """Put back settings returned by :func:`configure` (used by tests sharing one process)."""
     torch.set_num_threads(settings.threads)
     _set_deterministic(settings.deterministic, warn_only=settings.warn_only)
+    _set_fill(settings.fill_uninitialized_memory)
     torch.backends.cudnn.deterministic = settings.cudnn_deterministic
     torch.backends.cudnn.benchmark = settings.cudnn_benchmark
 

@@ -1,0 +1,61 @@
+"""Single kernels the training step spends its time in, against the form they replaced.
+
+Cases:
+
+- ``dilated depthwise 3x3``: the refiner's dilated depthwise conv (PBU-HRNet, dilations 2 and 4),
+  forward + backward, as ``F.conv2d(..., dilation=d, groups=C)`` (the baseline, how it ran before
+  session 3) vs :func:`umdepth.models.refine.dilated_depthwise_conv3x3` (an undilated depthwise conv over
+  the ``d x d`` sub-grids). Sizes: the embedded student's refiner inputs (4 x 32 x 64 x 192 and
+  4 x 32 x 32 x 96) and the paper size 1 x 32 x 192 x 640.
+
+Run: ``OMP_WAIT_POLICY=PASSIVE .venv/bin/python -m benchmarks --only kernels`` (``--quick``: tiny sizes).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+
+from benchmarks.harness import Case, Variant
+from umdepth.models.refine import dilated_depthwise_conv3x3
+
+Conv = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, int], torch.Tensor]
+
+
+def _dilated_conv(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor, d: int) -> torch.Tensor:
+    return F.conv2d(x, w, b, padding=d, dilation=d, groups=x.shape[1])
+
+
+def _variant(name: str, conv: Conv, shape: tuple[int, int, int, int], dilation: int) -> Variant:
+    def setup() -> dict[str, Any]:
+        g = torch.Generator().manual_seed(0)
+        c = shape[1]
+        x = torch.randn(shape, generator=g).requires_grad_()
+        w = torch.randn(c, 1, 3, 3, generator=g).requires_grad_()
+        b = torch.randn(c, generator=g).requires_grad_()
+        return {"x": x, "w": w, "b": b, "g": torch.randn(shape, generator=g)}
+
+    def run(s: dict[str, Any]) -> None:
+        for t in (s["x"], s["w"], s["b"]):
+            t.grad = None
+        y = conv(s["x"], s["w"], s["b"], dilation)
+        y.backward(s["g"])
+
+    return Variant(name=name, fn=run, setup=setup, info={"dilation": dilation})
+
+
+def dilated_case(shape: tuple[int, int, int, int], dilation: int, repeats: int) -> Case:
+    variants = [_variant("conv2d dilated (before)", _dilated_conv, shape, dilation),
+                _variant("sub-grid", dilated_depthwise_conv3x3, shape, dilation)]
+    return Case(name=f"dilated depthwise 3x3 d={dilation} {'x'.join(map(str, shape))}", variants=variants, repeats=repeats, warmup=1,
+                info={"input": list(shape), "dtype": "float32", "pass": "forward + backward (input, weight, bias grads)"},
+                target="ratios only (shared machine)")
+
+
+def cases(quick: bool) -> list[Case]:
+    if quick:
+        return [dilated_case((1, 4, 8, 16), 2, repeats=1)]
+    return [dilated_case(shape, d, repeats=7) for shape in ((4, 32, 64, 192), (4, 32, 32, 96), (1, 32, 192, 640)) for d in (2, 4)]
