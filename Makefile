@@ -3,7 +3,12 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(abspath $(VENV))/bin
 STAMP  := $(VENV)/.setup-stamp
+# OpenMP (torch's CPU threads): idle threads sleep (PASSIVE) but first spin GOMP_SPINCOUNT iterations, so
+# the next op does not wait for them to wake: 2.3x faster embedded teacher step alone on 2 cores than
+# PASSIVE with no spin, while a box shared with other jobs loses little (docs/decisions.md, "OpenMP").
+# On a box crowded with other jobs: `make ... GOMP_SPINCOUNT=0`.
 export OMP_WAIT_POLICY ?= PASSIVE
+export GOMP_SPINCOUNT ?= 10000
 export PATH := $(BIN):$(PATH)
 
 .PHONY: setup test test-slow test-all reproduce bench bench-quick clean-venv

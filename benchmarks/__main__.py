@@ -9,7 +9,10 @@ import pkgutil
 import sys
 from pathlib import Path
 
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # spin-waiting threads wreck timings on shared boxes
+# before torch is imported (libgomp reads them once): threads sleep when idle (long spinning wrecks timings on
+# shared boxes) after a short spin (without it every op waits for threads to wake: docs/decisions.md, "OpenMP")
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+os.environ.setdefault("GOMP_SPINCOUNT", "10000")
 
 from benchmarks.harness import print_table, run_case, write_json  # noqa: E402
 

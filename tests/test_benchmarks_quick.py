@@ -21,7 +21,7 @@ MODULES = sorted(m.name[len("bench_"):] for m in pkgutil.iter_modules(benchmarks
 SLOW_MODULES = {"training", "loader", "encoders", "losses", "models"}
 #: the modules of the training / loader / inference cases and what each quick record must hold
 EXPECTED_VARIANTS = {
-    "training": ["fp32", "bf16", "bf16+cl"],
+    "training": ["fp32", "bf16", "bf16+cl", "fp32 NaN-fill (before)"],
     "loader": ["loader nw=0", "loader nw=2", "step fp32", "step bf16+cl"],
 }
 
@@ -50,6 +50,10 @@ def test_quick_mode_runs_every_case(name, tmp_path, capsys):
         assert sorted(c["case"].split()[1] for c in record["cases"]) == ["manydepth", "resnet34", "student", "teacher"]
         student = next(c for c in record["cases"] if c["case"].split()[1] == "student")
         assert set(student["info"]["terms"]) >= {"photometric", "smoothness", "consistency", "triplet", "uncertainty"}
+    if name == "step_settings":  # one worker process per variant; each reports the step it timed itself
+        rows = record["cases"][0]["variants"]
+        assert [r["variant"] for r in rows][0] == "session 2 (before)" and rows[0]["info"]["session2_kernels"] is True
+        assert all(len(r["info"]["worker_step_s"]) == 2 and min(r["info"]["worker_step_s"]) > 0 for r in rows)  # warm-up + 1
     if name == "predict":
         names = [[r["variant"] for r in c["variants"]] for c in record["cases"]]
         assert ["fp32", "bf16", "bf16+cl"] in names and ["student", "student+teacher+flow+rigid"] in names

@@ -1,0 +1,107 @@
+"""The fp32 training step before and after session 3's changes, each variant in its own worker process.
+
+torch's CPU threads come from GNU OpenMP (libgomp), which reads its settings once, when torch is
+imported, so every variant is a worker process (:mod:`benchmarks.step_worker`) holding one
+:class:`~benchmarks.bench_training.LoopStep`; a timed call sends it ``step`` and waits for ``done``
+(the pipe round trip is microseconds against a step of hundreds of ms). Variants:
+
+- ``session 2 (before)``: ``OMP_WAIT_POLICY=PASSIVE`` alone (what the Makefile exported: idle threads
+  sleep at once and every parallel op waits for them to wake) and the session-2 kernels (``--before``:
+  NaN fill of uninitialised memory, dilated depthwise conv, contiguous SSIM box filter);
+- ``kernels now, PASSIVE``: this code, the old environment;
+- ``now: PASSIVE + GOMP_SPINCOUNT=10000``: this code and the Makefile's environment (threads spin briefly,
+  then sleep) -- the shipped default;
+- ``now, libgomp default``: neither variable (spin 300,000 iterations, then sleep).
+
+All workers live during the whole case; an idle one is blocked on its pipe, its OpenMP threads asleep
+after their spin. The settings do not change results; a box crowded with other jobs favours no spin
+(docs/decisions.md, "OpenMP"). Cases: teacher, UM-Depth student and ManyDepth-like at the embedded size,
+the teacher at 1 x 192 x 640 (paper profile widths).
+
+Run: ``.venv/bin/python -m benchmarks --only step_settings`` (``--quick``: tiny teacher, one repeat).
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+from benchmarks.harness import Case, Variant
+
+REPO = Path(__file__).resolve().parents[1]
+_PASSIVE = {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": None}
+#: (variant name, environment overrides (None = unset), worker runs the session-2 kernels)
+SETTINGS: tuple[tuple[str, dict[str, str | None], bool], ...] = (
+    ("session 2 (before)", _PASSIVE, True),
+    ("kernels now, PASSIVE", _PASSIVE, False),
+    ("now: PASSIVE + GOMP_SPINCOUNT=10000", {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "10000"}, False),
+    ("now, libgomp default", {"OMP_WAIT_POLICY": None, "GOMP_SPINCOUNT": None}, False),
+)
+
+
+class Worker:
+    """One :mod:`benchmarks.step_worker` process; :meth:`step` runs one loop step in it."""
+
+    def __init__(self, model: str, size: str, env_overrides: dict[str, str | None], before: bool) -> None:
+        env = dict(os.environ)
+        for key, value in env_overrides.items():
+            if value is None:
+                env.pop(key, None)
+            else:
+                env[key] = value
+        env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+        cmd = [sys.executable, "-m", "benchmarks.step_worker", model, "--size", size, *(["--before"] if before else [])]
+        self.cmd = cmd
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env, cwd=str(REPO))
+        atexit.register(self.close)
+        line = self._read()
+        if line != "ready":
+            raise RuntimeError(f"bench_step_settings: worker {' '.join(cmd)} did not start (said {line!r}; its stderr is above)")
+
+    def _read(self) -> str:
+        assert self.proc.stdout is not None
+        return self.proc.stdout.readline().strip()
+
+    def step(self) -> float:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write("step\n")
+        self.proc.stdin.flush()
+        line = self._read()
+        if not line.startswith("done "):
+            raise RuntimeError(f"bench_step_settings: worker {' '.join(self.cmd)} failed a step (said {line!r}; its stderr is above)")
+        return float(line.split()[1])
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                assert self.proc.stdin is not None
+                self.proc.stdin.write("quit\n")
+                self.proc.stdin.close()
+                self.proc.wait(timeout=30)
+            except (OSError, subprocess.TimeoutExpired):
+                self.proc.kill()
+
+
+def _variant(name: str, model: str, size: str, overrides: dict[str, str | None], before: bool) -> Variant:
+    info: dict[str, Any] = {"environment": dict(overrides), "session2_kernels": before, "worker_step_s": []}
+
+    def run(worker: Worker) -> None:
+        info["worker_step_s"].append(round(worker.step(), 6))  # the step as timed inside the worker
+
+    return Variant(name=name, fn=run, setup=lambda: Worker(model, size, overrides, before), info=info)
+
+
+def settings_case(model: str, size: str, *, repeats: int) -> Case:
+    return Case(name=f"step settings {model} {size}", variants=[_variant(n, model, size, o, b) for n, o, b in SETTINGS],
+                repeats=repeats, warmup=1, info={"pass": "fp32 loop step, a worker process per variant", "model": model, "size": size},
+                target="now >= 2.5x session 2 (issue 8, case 2); process settings: a crowded box favours no spin")
+
+
+def cases(quick: bool) -> list[Case]:
+    if quick:
+        return [settings_case("teacher", "tiny", repeats=1)]
+    return [*(settings_case(m, "embedded", repeats=5) for m in ("teacher", "student", "manydepth")), settings_case("teacher", "paper", repeats=3)]

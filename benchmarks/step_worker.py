@@ -1,0 +1,79 @@
+"""A training step in its own process, for :mod:`benchmarks.bench_step_settings` (OpenMP reads its settings once per process).
+
+``python -m benchmarks.step_worker MODEL [--size embedded|paper|tiny] [--before]`` builds the fp32 loop step of
+``MODEL`` (:func:`benchmarks.bench_training.build_setup`: the embedded size of params.yaml, 1 x 192 x 640 with
+the paper profile, or tiny networks at 1 x 64 x 64), prints ``ready``, then answers each ``step`` line on
+stdin with ``done <seconds>`` after one loop step; it exits on ``quit`` or at the end of stdin (so it
+never outlives the bench).
+
+``--before`` puts back, in this process only, the three kernel-level forms the step had before
+session 3 (docs/decisions.md): torch's NaN fill of uninitialised memory, the refiner's dilated depthwise
+conv as ``F.conv2d(dilation=d)`` and SSIM's box filter on contiguous tensors. The OpenMP side is the
+environment the bench starts the worker with.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+
+def _restore_session2_kernels() -> None:
+    import torch
+    import torch.nn.functional as F
+
+    import benchmarks.bench_training as bt
+    import umdepth.losses.photometric as photometric
+    import umdepth.models.refine as refine
+
+    def dilated(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None, d: int) -> torch.Tensor:
+        return F.conv2d(x, w, b, padding=d, dilation=d, groups=x.shape[1])
+
+    def box3(t: torch.Tensor) -> torch.Tensor:
+        c = t.shape[1]
+        kernel = torch.full((c, 1, 3, 3), 1.0 / 9.0, dtype=t.dtype, device=t.device)
+        return F.conv2d(F.pad(t, (1, 1, 1, 1), mode="reflect"), kernel, groups=c)
+
+    refine.dilated_depthwise_conv3x3 = dilated  # SeparableConv looks the function up at call time
+    photometric._box3 = box3
+    configure = bt.configure
+
+    def configure_with_fill(**kwargs):  # type: ignore[no-untyped-def]
+        before = configure(**kwargs)
+        torch._C._set_deterministic_fill_uninitialized_memory(True)
+        return before
+
+    bt.configure = configure_with_fill
+
+
+def main(argv: list[str]) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.step_worker")
+    parser.add_argument("model")
+    parser.add_argument("--size", choices=("embedded", "paper", "tiny"), default="embedded")
+    parser.add_argument("--before", action="store_true")
+    args = parser.parse_args(argv)
+    from benchmarks.bench_training import LoopStep, build_setup, embedded_params, paper_params
+
+    if args.before:
+        _restore_session2_kernels()
+    if args.size == "paper":
+        setup = build_setup(paper_params(), args.model, height=192, width=640, batch_size=1)
+    elif args.size == "tiny":
+        setup = build_setup(embedded_params(), args.model, height=64, width=64, batch_size=1, tiny=True)
+    else:
+        setup = build_setup(embedded_params(), args.model)
+    step = LoopStep(setup, precision="fp32", channels_last=False)
+    print("ready", flush=True)
+    for line in sys.stdin:
+        if line.strip() != "step":
+            break
+        t0 = time.perf_counter()
+        step()
+        print(f"done {time.perf_counter() - t0:.6f}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
