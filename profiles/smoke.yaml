@@ -52,3 +52,5 @@ evaluation:
   batch_size: 2
   figure_images: 3
   sparsification: {n_intervals: 10}
+report:
+  seeds: [0]  # one run per compared row (as the embedded default; `-S report.seeds=[0,1]` for Table IV verdicts)

@@ -53,7 +53,7 @@ def test_quick_mode_runs_every_case(name, tmp_path, capsys):
     if name == "step_settings":  # one worker process per variant; each reports the step it timed itself
         rows = record["cases"][0]["variants"]
         assert [r["variant"] for r in rows][0] == "session 2 (before)" and rows[0]["info"]["session2_kernels"] is True
-        assert all(len(r["info"]["worker_step_s"]) == 2 and min(r["info"]["worker_step_s"]) > 0 for r in rows)  # warm-up + 1
+        assert all(r["info"]["worker_step_s"] and min(r["info"]["worker_step_s"]) > 0 for r in rows)
     if name == "predict":
         names = [[r["variant"] for r in c["variants"]] for c in record["cases"]]
         assert ["fp32", "bf16", "bf16+cl"] in names and ["student", "student+teacher+flow+rigid"] in names

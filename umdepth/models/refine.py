@@ -68,8 +68,8 @@ def dilated_depthwise_conv3x3(x: Tensor, weight: Tensor, bias: Tensor | None, di
     ``(r, s)``, and the zero padding of the image is the zero padding of every sub-grid. Same values
     as ``F.conv2d(..., dilation=d)`` (output and input gradient bit-identical in fp32, the weight
     gradient summed in another order), but torch 2.13's CPU kernels for the dilated depthwise case are
-    slow (2.7x slower fwd+bwd at 4x32x64x192, benchmarks/bench_models.py ``dilated_depthwise``) and,
-    in bf16, compute a wrong weight gradient (docs/decisions.md). Other sizes fall back to the dilated conv.
+    slower (fwd+bwd 1.1-1.5x slower, 2.7x without OpenMP spinning; ``python -m benchmarks --only kernels``)
+    and, in bf16, compute a wrong weight gradient (docs/decisions.md). Other sizes fall back to the dilated conv.
     """
     c, h, w = x.shape[1], x.shape[-2], x.shape[-1]
     if dilation == 1 or h % dilation or w % dilation:
