@@ -25,7 +25,8 @@ from umdepth.models.refine import dilated_depthwise_conv3x3
 Conv = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, int], torch.Tensor]
 
 
-def _dilated_conv(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor, d: int) -> torch.Tensor:
+def dilated_conv_before(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None, d: int) -> torch.Tensor:
+    """The refiner's dilated depthwise conv as it ran before session 3 (``F.conv2d`` with ``dilation=d``)."""
     return F.conv2d(x, w, b, padding=d, dilation=d, groups=x.shape[1])
 
 
@@ -48,7 +49,7 @@ def _variant(name: str, conv: Conv, shape: tuple[int, int, int, int], dilation: 
 
 
 def dilated_case(shape: tuple[int, int, int, int], dilation: int, repeats: int) -> Case:
-    variants = [_variant("conv2d dilated (before)", _dilated_conv, shape, dilation),
+    variants = [_variant("conv2d dilated (before)", dilated_conv_before, shape, dilation),
                 _variant("sub-grid", dilated_depthwise_conv3x3, shape, dilation)]
     return Case(name=f"dilated depthwise 3x3 d={dilation} {'x'.join(map(str, shape))}", variants=variants, repeats=repeats, warmup=1,
                 info={"input": list(shape), "dtype": "float32", "pass": "forward + backward (input, weight, bias grads)"},

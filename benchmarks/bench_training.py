@@ -280,7 +280,7 @@ class LoopStep:
         cfg, device = self.cfg, self.device
         before = configure(threads=cfg.threads, deterministic=cfg.deterministic, device=device)
         if self.nan_fill:
-            torch._C._set_deterministic_fill_uninitialized_memory(True)  # restored by restore_settings
+            torch.utils.deterministic.fill_uninitialized_memory = True  # restored by restore_settings
         try:
             ctx = StepContext(self.step, 0, _TOTAL_STEPS, False, device)
             batch = to_device(self.setup.batch, device, channels_last=cfg.channels_last, non_blocking=device.type == "cuda")

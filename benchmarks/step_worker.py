@@ -19,31 +19,21 @@ import time
 
 
 def _restore_session2_kernels() -> None:
+    """The refiner's dilated conv and SSIM's contiguous box filter as before (the NaN fill: ``LoopStep(nan_fill=True)``)."""
     import torch
     import torch.nn.functional as F
 
-    import benchmarks.bench_training as bt
     import umdepth.losses.photometric as photometric
     import umdepth.models.refine as refine
-
-    def dilated(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None, d: int) -> torch.Tensor:
-        return F.conv2d(x, w, b, padding=d, dilation=d, groups=x.shape[1])
+    from benchmarks.bench_kernels import dilated_conv_before
 
     def box3(t: torch.Tensor) -> torch.Tensor:
         c = t.shape[1]
         kernel = torch.full((c, 1, 3, 3), 1.0 / 9.0, dtype=t.dtype, device=t.device)
         return F.conv2d(F.pad(t, (1, 1, 1, 1), mode="reflect"), kernel, groups=c)
 
-    refine.dilated_depthwise_conv3x3 = dilated  # SeparableConv looks the function up at call time
+    refine.dilated_depthwise_conv3x3 = dilated_conv_before  # SeparableConv looks the function up at call time
     photometric._box3 = box3
-    configure = bt.configure
-
-    def configure_with_fill(**kwargs):  # type: ignore[no-untyped-def]
-        before = configure(**kwargs)
-        torch._C._set_deterministic_fill_uninitialized_memory(True)
-        return before
-
-    bt.configure = configure_with_fill
 
 
 def main(argv: list[str]) -> int:
@@ -64,7 +54,7 @@ def main(argv: list[str]) -> int:
         setup = build_setup(embedded_params(), args.model, height=64, width=64, batch_size=1, tiny=True)
     else:
         setup = build_setup(embedded_params(), args.model)
-    step = LoopStep(setup, precision="fp32", channels_last=False)
+    step = LoopStep(setup, precision="fp32", channels_last=False, nan_fill=args.before)
     print("ready", flush=True)
     for line in sys.stdin:
         if line.strip() != "step":

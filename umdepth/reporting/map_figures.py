@@ -55,6 +55,12 @@ def _arrays(store: ArtifactStore, model: str, keys: Sequence[str]) -> dict[str, 
         return {k: z[k] for k in keys if k in z.files}
 
 
+def _array_names(store: ArtifactStore, model: str) -> list[str]:
+    """The array names in ``evaluate/<model>/predictions.npz`` (read from the archive's index, no array loaded)."""
+    with np.load(store.path(model, "predictions.npz"), allow_pickle=False) as z:
+        return list(z.files)
+
+
 def _short(name: str, n: int = 30) -> str:
     """A row label that fits beside a panel: the tail of a long split line."""
     return name if len(name) <= n else "…" + name[-(n - 1):]
@@ -97,7 +103,7 @@ def _candidates(spec: QualitativeSpec, store: ArtifactStore, warnings: list[str]
         preds = _load_predictions(store, model, warnings, fig_name)
         if preds is None:
             continue
-        if required not in _arrays(store, model, (required,)):
+        if required not in _array_names(store, model):
             skipped.append(f"{label} ({why})")
             continue
         drawn.append((model, label, preds))

@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import torch.utils.deterministic  # noqa: F401  (the fill_uninitialized_memory switch)
 
 __all__ = [
     "derive_seed",
@@ -96,14 +97,11 @@ def _current() -> DeterminismSettings:
 
 
 def _get_fill() -> bool:
-    getter = getattr(torch._C, "_get_deterministic_fill_uninitialized_memory", None)
-    return bool(getter()) if getter is not None else True
+    return bool(torch.utils.deterministic.fill_uninitialized_memory)
 
 
 def _set_fill(mode: bool) -> None:
-    setter = getattr(torch._C, "_set_deterministic_fill_uninitialized_memory", None)
-    if setter is not None:
-        setter(bool(mode))
+    torch.utils.deterministic.fill_uninitialized_memory = bool(mode)
 
 
 def _set_deterministic(mode: bool, *, warn_only: bool) -> None:
