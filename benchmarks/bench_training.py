@@ -36,13 +36,17 @@ Each variant's info records ``images_per_step`` and ``images_per_s`` (median ove
 after the first). Run: ``OMP_WAIT_POLICY=PASSIVE .venv/bin/python -m benchmarks --only training``
 (``--quick``: tiny networks at 1 x 64 x 64).
 
-Known problem (torch 2.13 CPU): under bf16 autocast + channels_last the weight gradient of a
-*dilated* depthwise conv is wrong (NaN / garbage; some shapes segfault), which hits the PBU-HRNet
-refiner (dilations 1, 2, 4): the students' ``bf16+cl`` loss turns NaN after the first Adam step.
-The ``bf16+cl`` variants therefore zero non-finite gradient entries before Adam (counted in
-``info.steps_with_non_finite_grads``; a NaN loss, where the loop would stop, in ``info.non_finite``)
-so that the weights stay finite and the timing means something; the loop itself has no such guard.
-The tiny ``--quick`` refiner uses 16 hidden channels: 4 and 8 are shapes seen to segfault.
+Threads: every case runs at the harness's thread count (:data:`HOST_THREADS`), not the profile's
+``train.threads``: the paper profile's 8 threads on a 2-core box oversubscribe the cores (until session 4
+the 192 x 640 cases ran so, and bf16 looked 3x slower than fp32 there: docs/decisions.md).
+
+Known problem (torch 2.13 CPU), avoided: under bf16 autocast the weight gradient of a *dilated*
+depthwise conv is wrong (NaN / garbage; some shapes segfault). The PBU-HRNet refiner (dilations 1, 2, 4)
+now runs those convs as undilated convs over sub-grids (:func:`umdepth.models.refine.dilated_depthwise_conv3x3`),
+whose bf16 gradients are right, so the ``bf16+cl`` students train with finite gradients, as the loop
+runs them. ``LoopStep(sanitize_grads=True)`` still zeroes non-finite gradient entries before Adam
+(counted in ``info.steps_with_non_finite_grads``) for experiments with other kernels; a NaN loss, where
+the loop would stop, is recorded in ``info.non_finite`` either way.
 """
 
 from __future__ import annotations
@@ -94,6 +98,10 @@ _NO_WEIGHTS = (
 )
 #: the run's schedule length: long enough that no lr decay or freeze happens while timing
 _TOTAL_STEPS = 1_000_000
+#: the harness's thread count (``--threads``, else torch's default: one per available core), read at import.
+#: Every case runs at it: the paper profile's ``train.threads: 8`` on a 2-core box oversubscribes the cores
+#: and made bf16 weight gradients 25x slower (docs/decisions.md, "Session 4: threads")
+HOST_THREADS = torch.get_num_threads()
 
 
 def paper_params() -> Params:
@@ -212,7 +220,7 @@ def build_setup(params: Params, model: str, *, height: int | None = None, width:
         flow = run.step.flow_source if "triplet" in objective_cfg.terms else None
         batch = synthetic_batch(b, h, w, ids, flow_source=flow, seed=seed)
         terms = tuple(objective_cfg.terms) + (("teacher/photometric", "teacher/smoothness") if run.step.teacher_loss else ())
-    return TrainingSetup(model, system, step, batch, run.train, terms)
+    return TrainingSetup(model, system, step, batch, dataclasses.replace(run.train, threads=HOST_THREADS), terms)
 
 
 def _tiny_models(params: Params) -> Any:
@@ -239,14 +247,13 @@ class LoopStep:
         setup: the system, step function, batch and the run's TrainConfig.
         precision, channels_last: the loop switches (``train.precision``, ``train.channels_last``).
         sanitize_grads: replace non-finite gradient entries by 0 before Adam (NOT what the loop does;
-            default: only for bf16 + channels_last, whose dilated depthwise weight gradients are broken
-            in torch 2.13 CPU, see the module docstring). Without it the weights turn NaN after one
-            step and NaN-derived indices later crash the process; Adam's update is bounded by the lr,
-            so finite garbage gradients keep the weights finite and the kernels' cost unchanged.
+            default off: the refiner's dilated convs no longer use the torch 2.13 CPU kernel whose bf16
+            weight gradient is broken, see the module docstring). Adam's update is bounded by the lr,
+            so finite garbage gradients would keep the weights finite and the kernels' cost unchanged.
             :attr:`grads_sanitized` counts the steps where it changed something.
     """
 
-    def __init__(self, setup: TrainingSetup, *, precision: str, channels_last: bool, sanitize_grads: bool | None = None,
+    def __init__(self, setup: TrainingSetup, *, precision: str, channels_last: bool, sanitize_grads: bool = False,
                  nan_fill: bool = False) -> None:
         self.cfg = dataclasses.replace(setup.train, precision=precision, channels_last=channels_last)  # type: ignore[arg-type]
         self.cfg.validate()
@@ -264,7 +271,7 @@ class LoopStep:
         self.step = 0
         self.terms: dict[str, float] = {}
         self.non_finite: str | None = None  # the loop's NonFiniteLossError message, the first time it occurred
-        self.sanitize_grads = (precision == "bf16" and channels_last) if sanitize_grads is None else bool(sanitize_grads)
+        self.sanitize_grads = bool(sanitize_grads)
         self.grads_sanitized = 0
         self.nan_fill = bool(nan_fill)
         self._params = [q for g in self.optimizer.param_groups for q in g["params"]]

@@ -31,6 +31,7 @@ from umdepth.training.data_order import SeededItems, TrainSampler, epoch_order, 
 from umdepth.training.determinism import (
     capture_rng,
     configure,
+    cores_per_process,
     derive_seed,
     restore_rng,
     restore_settings,
@@ -582,3 +583,19 @@ def test_configure_sets_torchs_determinism_flag_without_importing_inductor():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"  # 1.4 s per stage saved: nothing here compiles
+
+
+def test_configure_advises_fewer_threads_than_cores_per_process(monkeypatch):
+    monkeypatch.delenv("LOCAL_WORLD_SIZE", raising=False)
+    cores = cores_per_process()
+    before = configure(threads=cores + 1, deterministic=False)
+    try:
+        assert any(f"train.threads is {cores + 1}" in line and f"set train.threads: {cores}" in line for line in before.advice)
+        assert not any("train.threads" in line for line in configure(threads=cores, deterministic=False).advice)
+        monkeypatch.setenv("LOCAL_WORLD_SIZE", str(cores + 1))  # torchrun: more processes than cores, each gets 1
+        assert cores_per_process() == 1
+        assert any("set train.threads: 1" in line for line in configure(threads=2, deterministic=False).advice)
+        monkeypatch.setenv("LOCAL_WORLD_SIZE", "not-a-number")  # a garbled launcher variable reads as one process
+        assert cores_per_process() == cores
+    finally:
+        restore_settings(before)

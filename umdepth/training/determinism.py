@@ -42,6 +42,8 @@ __all__ = [
     "derive_seed",
     "seed_everything",
     "DeterminismSettings",
+    "available_cores",
+    "cores_per_process",
     "configure",
     "restore_settings",
     "capture_rng",
@@ -121,6 +123,23 @@ def _set_deterministic(mode: bool, *, warn_only: bool) -> None:
     setter(mode, warn_only=warn_only)
 
 
+def available_cores() -> int:
+    """The CPUs this process may run on (its affinity mask where the OS has one, else ``os.cpu_count()``)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not on Linux
+        return os.cpu_count() or 1
+
+
+def cores_per_process() -> int:
+    """:func:`available_cores` divided among the processes torchrun starts on this machine (``LOCAL_WORLD_SIZE``)."""
+    try:
+        processes = max(1, int(os.environ.get("LOCAL_WORLD_SIZE", "1")))
+    except ValueError:
+        processes = 1
+    return max(1, available_cores() // processes)
+
+
 def configure(*, threads: int, deterministic: bool, device: torch.device | str = "cpu") -> DeterminismSettings:
     """Set the thread count and determinism flags for a run on ``device``.
 
@@ -148,6 +167,11 @@ def configure(*, threads: int, deterministic: bool, device: torch.device | str =
         torch.backends.cudnn.deterministic = True
         torch.backends.cudnn.benchmark = False
     advice = []
+    share = cores_per_process()
+    if threads > share:
+        advice.append(f"train.threads is {threads} but this process has {share} core(s) to itself: the threads share cores and wait "
+                      f"for each other (bf16 weight gradients of the paper-size teacher 25x slower with 8 threads on 2 cores, measured); "
+                      f"set train.threads: {share} (results depend on the thread count, so a resumed run keeps its value)")
     if threads > 1 and os.environ.get("OMP_WAIT_POLICY", "").upper() == "PASSIVE" and "GOMP_SPINCOUNT" not in os.environ:
         advice.append("set GOMP_SPINCOUNT=10000 before starting Python (with OMP_WAIT_POLICY=PASSIVE and no spin, every "
                       "parallel op waits for sleeping threads to wake: a 2.3x slower step measured on 2 cores; the Makefile sets it)")

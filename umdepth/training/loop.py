@@ -331,7 +331,7 @@ def train(
     ckpt_dir = out / CHECKPOINT_DIR
     settings = configure(threads=cfg.threads, deterministic=cfg.deterministic, device=device)
     for line in settings.advice:
-        log.info("determinism: %s", line)
+        log.warning("determinism: %s", line)
     if world.is_main:
         ckpt.remove_stale_temporaries(ckpt_dir)
 
