@@ -35,26 +35,28 @@ models:
 flow_cache: {workers: 8}
 # Adam 1e-4, batch 12, 20 epochs (5 on Cityscapes), lr x0.1 for the last quarter, teacher + pose frozen
 # from epoch 15 of 20 (ManyDepth), 640x192 KITTI / KITTI Odometry, 416x128 Cityscapes.
+# bf16 autocast + channels_last (weights, gradients and Adam in fp32): the fastest training step measured
+# at 192x640 (docs/decisions.md, "Session 4"); the profile paper-fp32 is this one in exact fp32.
 training:
   teacher:
     height: 192
     width: 640
-    train: {epochs: 20, batch_size: 12, lr: 0.0001, freeze_at: null, checkpoint_every: 2000, log_every: 50, val_every: 5000, threads: 8, num_workers: 8, progress: true}
+    train: {epochs: 20, batch_size: 12, lr: 0.0001, freeze_at: null, checkpoint_every: 2000, log_every: 50, val_every: 5000, threads: 8, num_workers: 8, progress: true, precision: bf16, channels_last: true}
     validation: {max_items: 1000, batch_size: 12}
   student:
     height: 192
     width: 640
-    train: {epochs: 20, max_steps: null, batch_size: 12, lr: 0.0001, teacher_lr: null, freeze_at: 0.75, checkpoint_every: 2000, log_every: 50, val_every: 5000, threads: 8, num_workers: 8, progress: true}
+    train: {epochs: 20, max_steps: null, batch_size: 12, lr: 0.0001, teacher_lr: null, freeze_at: 0.75, checkpoint_every: 2000, log_every: 50, val_every: 5000, threads: 8, num_workers: 8, progress: true, precision: bf16, channels_last: true}
     validation: {max_items: 1000, batch_size: 12}
   odometry:
     height: 192
     width: 640
-    train: {epochs: 20, max_steps: null, batch_size: 12, lr: 0.0001, teacher_lr: null, freeze_at: 0.75, checkpoint_every: 2000, log_every: 50, threads: 8, num_workers: 8, progress: true}
+    train: {epochs: 20, max_steps: null, batch_size: 12, lr: 0.0001, teacher_lr: null, freeze_at: 0.75, checkpoint_every: 2000, log_every: 50, threads: 8, num_workers: 8, progress: true, precision: bf16, channels_last: true}
   cityscapes:
     height: 128
     width: 416
     init_student_from_kitti: false  # the paper trains Cityscapes from the ImageNet weights
-    train: {epochs: 5, max_steps: null, batch_size: 12, lr: 0.0001, teacher_lr: null, freeze_at: 0.75, checkpoint_every: 2000, log_every: 50, threads: 8, num_workers: 8, progress: true}
+    train: {epochs: 5, max_steps: null, batch_size: 12, lr: 0.0001, teacher_lr: null, freeze_at: 0.75, checkpoint_every: 2000, log_every: 50, threads: 8, num_workers: 8, progress: true, precision: bf16, channels_last: true}
 # Table IV rows at the paper's widths (the ResNet34 encoder with its ImageNet weights).
 ablations:
   no_flow: {model: {}, terms: [photometric, smoothness, consistency, uncertainty]}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -25,7 +26,7 @@ def test_repo_params_yaml_parses():
     assert params.profile in available_profiles(REPO / "params.yaml")
 
 
-@pytest.mark.parametrize("name", ["embedded", "smoke", "paper"])
+@pytest.mark.parametrize("name", ["embedded", "smoke", "paper", "paper-fp32"])
 def test_every_profile_instantiates_and_round_trips(name, tmp_path):
     params = profile_params(name, REPO / "params.yaml")
     assert params.profile == name
@@ -42,6 +43,40 @@ def test_paper_profile_uses_real_data():
     assert params.data.kitti_raw.source == "real"
     assert params.data.odometry.train_sequences == tuple(range(9))
     assert params.data.odometry.test_sequences == (9, 10)
+
+
+def test_paper_fp32_is_paper_with_every_run_in_exact_fp32():
+    paper, exact = profile_params("paper", REPO / "params.yaml"), profile_params("paper-fp32", REPO / "params.yaml")
+    runs = ("teacher", "student", "odometry", "cityscapes")
+    assert all(getattr(paper.training, r).train.precision == "bf16" and getattr(paper.training, r).train.channels_last for r in runs)
+    assert all(getattr(exact.training, r).train.precision == "fp32" and not getattr(exact.training, r).train.channels_last for r in runs)
+    as_fp32 = {r: dataclasses.replace(getattr(paper.training, r), train=getattr(exact.training, r).train) for r in runs}
+    assert dataclasses.replace(paper, profile="paper-fp32", training=dataclasses.replace(paper.training, **as_fp32)) == exact
+
+
+def test_profile_extends_merges_mappings_and_replaces_lists(tmp_path):
+    (tmp_path / "profiles").mkdir()
+    (tmp_path / "profiles" / "base.yaml").write_text("data: {synthetic: {seed: 3, kitti_raw: {dates: [\"2011_09_26\", \"2011_09_28\"]}}}\n")
+    (tmp_path / "profiles" / "child.yaml").write_text("extends: base\ndata: {synthetic: {kitti_raw: {dates: [\"2011_09_29\"]}}}\n")
+    (tmp_path / "profiles" / "grandchild.yaml").write_text("extends: child\ntracking: {enabled: false}\n")
+    params = profile_params("grandchild", tmp_path / "params.yaml")
+    assert params.profile == "grandchild" and params.tracking.enabled is False
+    assert params.data.synthetic.seed == 3  # from base, two levels down
+    assert params.data.synthetic.kitti_raw.dates == ("2011_09_29",)  # the child's list replaces the base's
+
+
+def test_profile_extends_errors_name_the_file(tmp_path):
+    (tmp_path / "profiles").mkdir()
+    (tmp_path / "profiles" / "a.yaml").write_text("extends: b\n")
+    (tmp_path / "profiles" / "b.yaml").write_text("extends: a\n")
+    (tmp_path / "profiles" / "lost.yaml").write_text("extends: nowhere\n")
+    (tmp_path / "profiles" / "odd.yaml").write_text("extends: [a, b]\n")
+    with pytest.raises(ConfigError, match=r"a.yaml: extends: profiles extend each other in a circle \(a -> b -> a\)"):
+        profile_params("a", tmp_path / "params.yaml")
+    with pytest.raises(ConfigError, match=r"extends of profile 'lost': no overlay .*nowhere.yaml .*got \"nowhere\""):
+        profile_params("lost", tmp_path / "params.yaml")
+    with pytest.raises(ConfigError, match=r"odd.yaml: extends: expected the name of another profile, got \['a', 'b'\]"):
+        profile_params("odd", tmp_path / "params.yaml")
 
 
 def _write(tmp_path, data) -> Path:

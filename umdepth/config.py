@@ -305,15 +305,46 @@ def available_profiles(params_path: str | os.PathLike[str] = "params.yaml") -> l
     return sorted({DEFAULT_PROFILE, *(p.stem for p in profile_dir(params_path).glob("*.yaml"))})
 
 
-def profile_params(name: str, params_path: str | os.PathLike[str] = "params.yaml", overrides: Sequence[str] = ()) -> Params:
-    """The params of profile ``name``: the embedded defaults with ``profiles/<name>.yaml`` on top."""
+#: the key of a profile overlay that names the overlay it builds on
+EXTENDS_KEY = "extends"
+
+
+def _merge_overlays(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    """``top`` over ``base``: mappings merge key by key, anything else (lists included) is replaced."""
+    out = dict(base)
+    for key, value in top.items():
+        out[key] = _merge_overlays(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+def _profile_overlay(name: str, params_path: str | os.PathLike[str], chain: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The overlay of profile ``name`` with the overlays it ``extends`` (transitively) merged under it."""
     overlay_path = profile_dir(params_path) / f"{name}.yaml"
+    if name in chain:
+        raise ConfigError(f"{overlay_path}: {EXTENDS_KEY}: profiles extend each other in a circle ({' -> '.join((*chain, name))})")
     if overlay_path.is_file():
         data = _read_yaml(overlay_path)
     elif name == DEFAULT_PROFILE:
-        data = {}
+        return {}
     else:
-        raise ConfigError(f"profile: no overlay {overlay_path} (available: {', '.join(available_profiles(params_path))}), got \"{name}\"")
+        where = f"{EXTENDS_KEY} of profile {chain[-1]!r}" if chain else "profile"
+        raise ConfigError(f"{where}: no overlay {overlay_path} (available: {', '.join(available_profiles(params_path))}), got \"{name}\"")
+    base_name = data.pop(EXTENDS_KEY, None)
+    if base_name is None:
+        return data
+    if not isinstance(base_name, str):
+        raise ConfigError(f"{overlay_path}: {EXTENDS_KEY}: expected the name of another profile, got {base_name!r}")
+    return _merge_overlays(_profile_overlay(base_name, params_path, (*chain, name)), data)
+
+
+def profile_params(name: str, params_path: str | os.PathLike[str] = "params.yaml", overrides: Sequence[str] = ()) -> Params:
+    """The params of profile ``name``: the embedded defaults with ``profiles/<name>.yaml`` on top.
+
+    An overlay may start with ``extends: <profile>``: it is then applied on top of that profile's
+    overlay (e.g. ``paper-fp32`` is ``paper`` with every run in exact fp32).
+    """
+    overlay_path = profile_dir(params_path) / f"{name}.yaml"
+    data = _profile_overlay(name, params_path)
     data["profile"] = name
     for text in overrides:
         key, value = parse_override(text)
