@@ -1,4 +1,4 @@
-"""The fp32 training step before and after session 3's changes, each variant in its own worker process.
+"""The training step before and after sessions 3-4, each variant in its own worker process.
 
 torch's CPU threads come from GNU OpenMP (libgomp), which reads its settings once, when torch is
 imported, so every variant is a worker process (:mod:`benchmarks.step_worker`) holding one
@@ -11,12 +11,17 @@ imported, so every variant is a worker process (:mod:`benchmarks.step_worker`) h
 - ``kernels now, PASSIVE``: this code, the old environment;
 - ``now: PASSIVE + GOMP_SPINCOUNT=10000``: this code and the Makefile's environment (threads spin briefly,
   then sleep) -- the shipped default;
-- ``now, libgomp default``: neither variable (spin 300,000 iterations, then sleep).
+- ``now, libgomp default``: neither variable (spin 300,000 iterations, then sleep);
+- ``now, bf16+cl``: the shipped environment and the loop's fastest switches, ``train.precision: bf16`` +
+  ``train.channels_last: true`` (session 4: bf16 had looked slower only because the 192 x 640 cases ran
+  the paper profile's 8 threads on 2 cores). Its ratio to ``session 2 (before)`` is issue 8's "best
+  settings vs plain fp32 contiguous".
 
 All workers live during the whole case; an idle one is blocked on its pipe, its OpenMP threads asleep
 after their spin. The settings do not change results; a box crowded with other jobs favours no spin
 (docs/decisions.md, "OpenMP"). Cases: teacher, UM-Depth student and ManyDepth-like at the embedded size,
-the teacher at 1 x 192 x 640 (paper profile widths).
+the teacher and the UM-Depth student at 1 x 192 x 640 (paper profile widths). Every worker runs the
+harness's thread count (``bench_training.HOST_THREADS``).
 
 Run: ``.venv/bin/python -m benchmarks --only step_settings`` (``--quick``: tiny teacher, one repeat).
 """
@@ -34,19 +39,20 @@ from benchmarks.harness import Case, Variant
 
 REPO = Path(__file__).resolve().parents[1]
 _PASSIVE = {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": None}
-#: (variant name, environment overrides (None = unset), worker runs the session-2 kernels)
-SETTINGS: tuple[tuple[str, dict[str, str | None], bool], ...] = (
-    ("session 2 (before)", _PASSIVE, True),
-    ("kernels now, PASSIVE", _PASSIVE, False),
-    ("now: PASSIVE + GOMP_SPINCOUNT=10000", {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "10000"}, False),
-    ("now, libgomp default", {"OMP_WAIT_POLICY": None, "GOMP_SPINCOUNT": None}, False),
+_SPIN = {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "10000"}
+#: (variant name, environment overrides (None = unset), worker runs the session-2 kernels, bf16 + channels_last)
+SETTINGS: tuple[tuple[str, dict[str, str | None], bool, bool], ...] = (
+    ("session 2 (before)", _PASSIVE, True, False),
+    ("kernels now, PASSIVE", _PASSIVE, False, False),
+    ("now: PASSIVE + GOMP_SPINCOUNT=10000", _SPIN, False, False),
+    ("now, libgomp default", {"OMP_WAIT_POLICY": None, "GOMP_SPINCOUNT": None}, False, False),
+    ("now, bf16+cl", _SPIN, False, True),
 )
-
 
 class Worker:
     """One :mod:`benchmarks.step_worker` process; :meth:`step` runs one loop step in it."""
 
-    def __init__(self, model: str, size: str, env_overrides: dict[str, str | None], before: bool) -> None:
+    def __init__(self, model: str, size: str, env_overrides: dict[str, str | None], before: bool, bf16_cl: bool = False) -> None:
         env = dict(os.environ)
         for key, value in env_overrides.items():
             if value is None:
@@ -54,7 +60,7 @@ class Worker:
             else:
                 env[key] = value
         env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-        cmd = [sys.executable, "-m", "benchmarks.step_worker", model, "--size", size, *(["--before"] if before else [])]
+        cmd = [sys.executable, "-m", "benchmarks.step_worker", model, "--size", size, *(["--before"] if before else []), *(["--bf16-cl"] if bf16_cl else [])]
         self.cmd = cmd
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env, cwd=str(REPO))
         atexit.register(self.close)
@@ -86,22 +92,23 @@ class Worker:
                 self.proc.kill()
 
 
-def _variant(name: str, model: str, size: str, overrides: dict[str, str | None], before: bool) -> Variant:
-    info: dict[str, Any] = {"environment": dict(overrides), "session2_kernels": before, "worker_step_s": []}
+def _variant(name: str, model: str, size: str, overrides: dict[str, str | None], before: bool, bf16_cl: bool) -> Variant:
+    info: dict[str, Any] = {"environment": dict(overrides), "session2_kernels": before, "precision": "bf16" if bf16_cl else "fp32",
+                            "channels_last": bf16_cl, "worker_step_s": []}
 
     def run(worker: Worker) -> None:
         info["worker_step_s"].append(round(worker.step(), 6))  # the step as timed inside the worker
 
-    return Variant(name=name, fn=run, setup=lambda: Worker(model, size, overrides, before), info=info)
+    return Variant(name=name, fn=run, setup=lambda: Worker(model, size, overrides, before, bf16_cl), info=info)
 
 
 def settings_case(model: str, size: str, *, repeats: int) -> Case:
-    return Case(name=f"step settings {model} {size}", variants=[_variant(n, model, size, o, b) for n, o, b in SETTINGS],
-                repeats=repeats, warmup=1, info={"pass": "fp32 loop step, a worker process per variant", "model": model, "size": size},
-                target="now >= 2.5x session 2 (issue 8, case 2); process settings: a crowded box favours no spin")
+    return Case(name=f"step settings {model} {size}", variants=[_variant(n, model, size, o, b, bf) for n, o, b, bf in SETTINGS],
+                repeats=repeats, warmup=1, info={"pass": "loop step, a worker process per variant", "model": model, "size": size},
+                target="best >= 2.5x session 2's plain fp32 (issue 8, case 2); a crowded box favours no spin")
 
 
 def cases(quick: bool) -> list[Case]:
     if quick:
         return [settings_case("teacher", "tiny", repeats=1)]
-    return [*(settings_case(m, "embedded", repeats=5) for m in ("teacher", "student", "manydepth")), settings_case("teacher", "paper", repeats=3)]
+    return [*(settings_case(m, "embedded", repeats=5) for m in ("teacher", "student", "manydepth")), *(settings_case(m, "paper", repeats=3) for m in ("teacher", "student"))]

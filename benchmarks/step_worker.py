@@ -1,8 +1,9 @@
 """A training step in its own process, for :mod:`benchmarks.bench_step_settings` (OpenMP reads its settings once per process).
 
-``python -m benchmarks.step_worker MODEL [--size embedded|paper|tiny] [--before]`` builds the fp32 loop step of
+``python -m benchmarks.step_worker MODEL [--size embedded|paper|tiny] [--before] [--bf16-cl]`` builds the loop step of
 ``MODEL`` (:func:`benchmarks.bench_training.build_setup`: the embedded size of params.yaml, 1 x 192 x 640 with
-the paper profile, or tiny networks at 1 x 64 x 64), prints ``ready``, then answers each ``step`` line on
+the paper profile, or tiny networks at 1 x 64 x 64; fp32 contiguous, or with ``--bf16-cl`` the loop's
+``precision: bf16`` + ``channels_last: true``), prints ``ready``, then answers each ``step`` line on
 stdin with ``done <seconds>`` after one loop step; it exits on ``quit`` or at the end of stdin (so it
 never outlives the bench).
 
@@ -43,6 +44,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("model")
     parser.add_argument("--size", choices=("embedded", "paper", "tiny"), default="embedded")
     parser.add_argument("--before", action="store_true")
+    parser.add_argument("--bf16-cl", action="store_true", help="train.precision bf16 + train.channels_last")
     args = parser.parse_args(argv)
     from benchmarks.bench_training import LoopStep, build_setup, embedded_params, paper_params
 
@@ -54,7 +56,7 @@ def main(argv: list[str]) -> int:
         setup = build_setup(embedded_params(), args.model, height=64, width=64, batch_size=1, tiny=True)
     else:
         setup = build_setup(embedded_params(), args.model)
-    step = LoopStep(setup, precision="fp32", channels_last=False, nan_fill=args.before)
+    step = LoopStep(setup, precision="bf16" if args.bf16_cl else "fp32", channels_last=args.bf16_cl, nan_fill=args.before)
     print("ready", flush=True)
     for line in sys.stdin:
         if line.strip() != "step":

@@ -142,6 +142,32 @@ def test_student_resnet_small_both_decoders_batch2(decoder):
     _check_student_output(out, cfg, 2, *EMBEDDED)
 
 
+@pytest.mark.parametrize("decoder", ["pbu_hrnet", "plain"])
+def test_student_and_teacher_compute_only_the_asked_scales(decoder):
+    """Inference asks for scale 0 alone: the same tensors as the full call's scale 0, nothing else."""
+    torch.manual_seed(0)
+    cfg = from_dict(StudentConfig, {**RESNET_SMALL, "decoder": decoder})
+    student = build_student(cfg).eval()
+    image, lookup, T, K = _pair(1, *EMBEDDED)
+    with torch.no_grad():
+        full = student(image, lookup, T, K)
+        only0 = student(image, lookup, T, K, scales=(0,))
+        some = student(image, lookup, T, K, scales=[2, 0, 2])
+    assert sorted(only0.scales) == [0] and sorted(some.scales) == [0, 2]
+    for field in ("depth", "disp", "depth_pre", "depth_post", "log_var", "uncertainty_mask"):
+        a, b = getattr(full.scales[0], field, None), getattr(only0.scales[0], field, None)
+        assert (a is None) == (b is None) and (a is None or torch.equal(a, b)), field
+    assert torch.equal(some.scales[2].depth, full.scales[2].depth)
+    with pytest.raises(ValueError, match=r"scales: expected a non-empty subset of the configured scales \[0, 1, 2, 3\], got \[4\]"):
+        student(image, lookup, T, K, scales=(4,))
+    with pytest.raises(ValueError, match="non-empty subset"):
+        student(image, lookup, T, K, scales=())
+    teacher = build_teacher(from_dict(TeacherConfig, {"encoder": {"name": "resnet18", "width": 0.25}})).eval()
+    with torch.no_grad():
+        t_full, t0 = teacher(image), teacher(image, scales=(0,))
+    assert sorted(t0.scales) == [0] and torch.equal(t0.scales[0].depth, t_full.scales[0].depth)
+
+
 EMBEDDED_ENCODERS = {
     "groupmamba": {"name": "groupmamba"},
     "resnet18": {"name": "resnet18", "width": 0.25},

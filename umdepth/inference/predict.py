@@ -188,11 +188,12 @@ class DepthPredictor:
             first = previous is None
             lookup = target if first else self._tensor(previous, "previous")
             no_pose = torch.tensor([first], device=self.device)
-            out = student_forward(self.system, target, lookup, self.K, lookup_offset=self.lookup_offset, no_pose=no_pose)
+            # scale 0 only: the heads of scales 1-3 (a third of scale 0's work) feed only the training losses
+            out = student_forward(self.system, target, lookup, self.K, lookup_offset=self.lookup_offset, no_pose=no_pose, scales=(0,))
             depth, log_var = out[0].depth, out[0].log_var
         else:
             net = self.system.teacher if isinstance(self.system, StudentSystem) else self.system.depth  # type: ignore[union-attr]
-            depth = net(target)[0].depth
+            depth = net(target, scales=(0,))[0].depth
         return depth, log_var
 
 

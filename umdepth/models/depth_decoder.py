@@ -34,6 +34,7 @@ __all__ = [
     "DepthDecoder",
     "upsample2x",
     "stage_reductions",
+    "select_scales",
     "DEFAULT_SCALES",
 ]
 
@@ -129,6 +130,16 @@ def stage_reductions(reductions: Sequence[int]) -> list[int]:
     return [2**i for i in range(n - 1, -1, -1)]
 
 
+def select_scales(configured: Sequence[int], asked: Sequence[int] | None, owner: str) -> tuple[int, ...]:
+    """The scales a decoder call computes: ``asked`` (None: all ``configured``), checked against them."""
+    if asked is None:
+        return tuple(configured)
+    unknown = sorted(set(asked) - set(configured))
+    if unknown or not asked:
+        raise ValueError(f"{owner} scales: expected a non-empty subset of the configured scales {sorted(configured)}, got {list(asked)}")
+    return tuple(sorted(set(asked)))
+
+
 def _check_features(features: Sequence[Tensor], channels: Sequence[int], owner: str) -> None:
     if len(features) != len(channels):
         raise ValueError(f"{owner} features: expected {len(channels)} levels, got {len(features)}")
@@ -190,17 +201,20 @@ class DepthDecoder(nn.Module):
         self._skip_index = {r: i for i, r in enumerate(self.encoder_reductions)}
         self.heads = nn.ModuleDict({str(s): Conv3x3(int(channels[s]), 1) for s in self.scales})
 
-    def forward(self, features: Sequence[Tensor]) -> DecoderOutput:
+    def forward(self, features: Sequence[Tensor], scales: Sequence[int] | None = None) -> DecoderOutput:
         """Decode encoder levels into sigmoid disparities.
 
         Args:
             features: encoder levels, ``features[l]`` of shape (B, encoder_channels[l], H/r_l, W/r_l).
+            scales: the output scales to compute (a subset of the configured ones; inference needs only
+                scale 0); None: all of them.
 
         Returns:
             :class:`DecoderOutput` with ``disp`` in (0, 1) and ``depth`` in [min_depth, max_depth]
             at each scale; ``feature`` is the stage output that feeds that scale's head.
         """
         _check_features(features, self.encoder_channels, "DepthDecoder")
+        wanted = select_scales(self.scales, scales, "DepthDecoder")
         x = features[-1]
         out: dict[int, DepthPrediction] = {}
         for stride, pre, post in zip(self.strides, self.pre, self.post):
@@ -209,7 +223,7 @@ class DepthDecoder(nn.Module):
                 x = torch.cat([x, features[self._skip_index[stride]]], dim=1)
             x = post(x)
             s = int(math.log2(stride))
-            if s in self.scales:
+            if s in wanted:
                 disp = torch.sigmoid(self.heads[str(s)](x))
                 _, depth = disp_to_depth(disp, self.min_depth, self.max_depth)
                 out[s] = DepthPrediction(depth=depth, disp=disp, feature=x)

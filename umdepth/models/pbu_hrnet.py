@@ -36,6 +36,7 @@ from umdepth.models.depth_decoder import (
     DecoderOutput,
     DepthPrediction,
     _check_features,
+    select_scales,
     stage_reductions,
     upsample2x,
 )
@@ -251,13 +252,16 @@ class PBUHRNet(nn.Module):
         """Whether :meth:`forward` needs the matching range (``bin_range: cost_volume``)."""
         return self.config.bin_range == "cost_volume"
 
-    def forward(self, features: Sequence[Tensor], depth_range: tuple[float, float] | None = None) -> DecoderOutput:
+    def forward(self, features: Sequence[Tensor], depth_range: tuple[float, float] | None = None,
+                scales: Sequence[int] | None = None) -> DecoderOutput:
         """Decode encoder levels into bin-based depth with uncertainty.
 
         Args:
             features: encoder levels, ``features[l]`` (B, encoder_channels[l], H/r_l, W/r_l).
             depth_range: ``(d_min, d_max)`` of the bins when ``bin_range`` is ``cost_volume`` (the
                 student passes its adaptive matching range); ignored for ``fixed``.
+            scales: the output scales whose heads run (a subset of ``config.scales``; inference needs
+                only scale 0: the heads of scales 1-3 are a third of scale 0's work); None: all.
 
         Returns:
             :class:`DecoderOutput`: per scale D (eq. (22)), D_pre (eq. (19)), D_post (eq. (21)),
@@ -272,7 +276,7 @@ class PBUHRNet(nn.Module):
             lo, hi = float(depth_range[0]), float(depth_range[1])
         centres = bin_centres(self.bin_widths(bottleneck), lo, hi)  # (B, n) fp32
         out: dict[int, DepthPrediction] = {}
-        for s in self.scales:
+        for s in select_scales(self.scales, scales, "PBUHRNet"):
             h = feats[2**s]
             heads: ScaleHeads = self.heads[str(s)]  # type: ignore[assignment]
             logits = heads.logits(h)

@@ -16,6 +16,7 @@ caller under ``no_grad`` as ManyDepth does for matching).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -110,6 +111,7 @@ class Student(nn.Module):
         *,
         static_camera: Tensor | None = None,
         no_pose: Tensor | None = None,
+        scales: Sequence[int] | None = None,
     ) -> StudentOutput:
         """Predict the current frame's depth from (I_t, I_{t-1}).
 
@@ -122,6 +124,7 @@ class Student(nn.Module):
             static_camera: optional (B,) bool: match against I_t itself (ManyDepth's static-camera
                 augmentation: the cost volume carries no depth information).
             no_pose: optional (B,) bool: zero cost volume (ManyDepth's "missing pose" augmentation).
+            scales: the decoder's output scales to compute (None: all; inference: ``(0,)``).
 
         Returns:
             :class:`StudentOutput`.
@@ -153,7 +156,7 @@ class Student(nn.Module):
         feats = self.encoder.forward_after([*feats[:level], fused], level)
         if getattr(self.decoder, "uses_depth_range", False):
             # bins over the matching range: the student's depth lives on the teacher's scale (decisions.md)
-            decoded = self.decoder(feats, depth_range=(float(self.depth_range.min_depth), float(self.depth_range.max_depth)))
+            decoded = self.decoder(feats, depth_range=(float(self.depth_range.min_depth), float(self.depth_range.max_depth)), scales=scales)
         else:
-            decoded = self.decoder(feats)
+            decoded = self.decoder(feats, scales=scales)
         return StudentOutput(decoder=decoded, cost_volume=volume, augmented=static | skip)

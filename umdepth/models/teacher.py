@@ -8,6 +8,8 @@ adaptive depth range of the student's cost volume.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from torch import Tensor, nn
 
 from umdepth.models.depth_decoder import DecoderOutput, DepthDecoder
@@ -33,6 +35,6 @@ class Teacher(nn.Module):
         self.encoder = encoder
         self.decoder = decoder
 
-    def forward(self, image: Tensor) -> DecoderOutput:
-        """(B, 3, H, W) image in [0, 1] -> sigmoid disparity and depth at scales 0..3."""
-        return self.decoder(self.encoder(image))
+    def forward(self, image: Tensor, scales: Sequence[int] | None = None) -> DecoderOutput:
+        """(B, 3, H, W) image in [0, 1] -> sigmoid disparity and depth at ``scales`` (None: all, 0..3)."""
+        return self.decoder(self.encoder(image), scales=scales)

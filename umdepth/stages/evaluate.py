@@ -135,7 +135,7 @@ def predict_split(system: Any, dataset: Any, network: str, *, batch_size: int, d
         target, lookup = batch[("color", 0, 0)], batch[("color", lookup_id, 0)]
         valid = batch.get(("valid", lookup_id))
         no_pose = None if valid is None else ~valid.to(dtype=torch.bool).reshape(-1)
-        out = student_forward(system, target, lookup, batch[("K", 0)], lookup_offset=lookup_id, no_pose=no_pose)
+        out = student_forward(system, target, lookup, batch[("K", 0)], lookup_offset=lookup_id, no_pose=no_pose, scales=(0,))
         disps.append((1.0 / out[0].depth).float().cpu().numpy()[:, 0])
         if out[0].log_var is not None:
             variances.append(torch.exp(out[0].log_var).float().cpu().numpy()[:, 0])

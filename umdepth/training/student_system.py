@@ -16,7 +16,7 @@ odometry stage (:func:`save_pose_net`, :func:`load_pose_net`).
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any, Literal
 
 import torch
@@ -196,7 +196,7 @@ def calibrate_depth_range(system: StudentSystem, dataset: Any, *, max_items: int
         with rng_fork():
             for start in range(0, len(indices), batch_size):
                 frames = torch.stack([dataset[i][("color", 0, 0)] for i in indices[start:start + batch_size]]).to(device)
-                depths.append(system.teacher(frames)[0].depth.float())
+                depths.append(system.teacher(frames, scales=(0,))[0].depth.float())
     finally:
         for m, mode in modes:
             m.training = mode
@@ -215,6 +215,7 @@ def student_forward(
     static_camera: Tensor | None = None,
     no_pose: Tensor | None = None,
     T_lookup_from_current: Tensor | None = None,
+    scales: Sequence[int] | None = None,
 ) -> StudentOutput:
     """The student's depth of ``target`` from (target, lookup), the matching pose from the shared pose net.
 
@@ -227,11 +228,12 @@ def student_forward(
         static_camera, no_pose: (B,) bool matching-augmentation flags (:meth:`Student.forward`).
         T_lookup_from_current: the matching pose if already computed; else the pose net gives it
             (``pose_source_from_target``) without gradient, as ManyDepth computes matching poses.
+        scales: the decoder's output scales (None: all; inference needs ``(0,)``).
     """
     if T_lookup_from_current is None:
         with torch.no_grad():
             T_lookup_from_current = pose_source_from_target(system.pose, target, lookup, lookup_offset)
-    return system.student(target, lookup, T_lookup_from_current.detach(), K, static_camera=static_camera, no_pose=no_pose)
+    return system.student(target, lookup, T_lookup_from_current.detach(), K, static_camera=static_camera, no_pose=no_pose, scales=scales)
 
 
 # ---------------------------------------------------------------------------- descriptions ----

@@ -70,7 +70,7 @@ def student_disparity(system: StudentSystem, batch: Mapping[Any, Any], *, lookup
     target, lookup = _first(batch, ("color", 0, 0)), _first(batch, ("color", lookup_id, 0))
     valid = batch.get(("valid", lookup_id))
     no_pose = None if valid is None else ~valid.to(device=target.device, dtype=torch.bool).reshape(-1)
-    out = student_forward(system, target, lookup, _first(batch, ("K", 0)), lookup_offset=lookup_id, no_pose=no_pose)
+    out = student_forward(system, target, lookup, _first(batch, ("K", 0)), lookup_offset=lookup_id, no_pose=no_pose, scales=(0,))
     return 1.0 / out[0].depth
 
 
@@ -80,7 +80,7 @@ def teacher_disparity(system: nn.Module, batch: Mapping[Any, Any]) -> Tensor:
     net = getattr(system, "depth", None) if net is None else net
     if net is None:
         raise TypeError(f"teacher_disparity: {type(system).__name__} has no .teacher or .depth network")
-    return 1.0 / net(_first(batch, ("color", 0, 0)))[0].depth
+    return 1.0 / net(_first(batch, ("color", 0, 0)), scales=(0,))[0].depth
 
 
 def validation_subset(dataset: Dataset, max_items: int | None) -> Dataset:
