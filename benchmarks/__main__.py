@@ -7,6 +7,7 @@ import importlib
 import os
 import pkgutil
 import sys
+import traceback
 from pathlib import Path
 
 # before torch is imported (libgomp reads them once): threads sleep when idle (long spinning wrecks timings on
@@ -35,17 +36,26 @@ def main(argv: list[str] | None = None) -> int:
         if unknown:
             parser.error(f"unknown benchmark(s) {unknown}; available: {names}")
         names = [n for n in names if n in args.only]
-    records = []
+    records: list[dict] = []
+    failed: list[str] = []
     for name in names:
         module = importlib.import_module(f"benchmarks.bench_{name}")
         for case in module.cases(quick=args.quick):
             if args.quick:
                 case.repeats, case.warmup = 1, 0
             print(f"[bench] {case.name} ...", file=sys.stderr, flush=True)
-            records.append(run_case(case))
+            try:
+                records.append(run_case(case))
+            except Exception as exc:  # one failed case (a worker killed for memory, ...) must not lose the others
+                traceback.print_exc()
+                failed.append(case.name)
+                records.append({"case": case.name, "error": f"{type(exc).__name__}: {exc}", "target": case.target, "info": case.info, "variants": []})
+            write_json(args.json, records)  # after every case: a crash later keeps what was measured
     print_table(records)
-    write_json(args.json, records)
     print(f"[bench] wrote {args.json}", file=sys.stderr)
+    if failed:
+        print(f"[bench] FAILED: {', '.join(failed)}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -20,8 +20,9 @@ imported, so every variant is a worker process (:mod:`benchmarks.step_worker`) h
 All workers live during the whole case; an idle one is blocked on its pipe, its OpenMP threads asleep
 after their spin. The settings do not change results; a box crowded with other jobs favours no spin
 (docs/decisions.md, "OpenMP"). Cases: teacher, UM-Depth student and ManyDepth-like at the embedded size,
-the teacher and the UM-Depth student at 1 x 192 x 640 (paper profile widths). Every worker runs the
-harness's thread count (``bench_training.HOST_THREADS``).
+the teacher and the UM-Depth student at 1 x 192 x 640 (paper profile widths; :data:`PAPER_SETTINGS` only:
+memory). Every worker runs the harness's thread count (``bench_training.HOST_THREADS``); a case's workers
+are closed when it ends.
 
 Run: ``.venv/bin/python -m benchmarks --only step_settings`` (``--quick``: tiny teacher, one repeat).
 """
@@ -102,8 +103,14 @@ def _variant(name: str, model: str, size: str, overrides: dict[str, str | None],
     return Variant(name=name, fn=run, setup=lambda: Worker(model, size, overrides, before, bf16_cl), info=info)
 
 
-def settings_case(model: str, size: str, *, repeats: int) -> Case:
-    return Case(name=f"step settings {model} {size}", variants=[_variant(n, model, size, o, b, bf) for n, o, b, bf in SETTINGS],
+#: the variants of the 192 x 640 cases: a worker holding the paper-size student needs several GB, five of them
+#: did not fit the 24 GB box (one was killed for memory)
+PAPER_SETTINGS = ("session 2 (before)", "now: PASSIVE + GOMP_SPINCOUNT=10000", "now, bf16+cl")
+
+
+def settings_case(model: str, size: str, *, repeats: int, only: tuple[str, ...] | None = None) -> Case:
+    chosen = [s for s in SETTINGS if only is None or s[0] in only]
+    return Case(name=f"step settings {model} {size}", variants=[_variant(n, model, size, o, b, bf) for n, o, b, bf in chosen],
                 repeats=repeats, warmup=1, info={"pass": "loop step, a worker process per variant", "model": model, "size": size},
                 target="best >= 2.5x session 2's plain fp32 (issue 8, case 2); a crowded box favours no spin")
 
@@ -111,4 +118,4 @@ def settings_case(model: str, size: str, *, repeats: int) -> Case:
 def cases(quick: bool) -> list[Case]:
     if quick:
         return [settings_case("teacher", "tiny", repeats=1)]
-    return [*(settings_case(m, "embedded", repeats=5) for m in ("teacher", "student", "manydepth")), *(settings_case(m, "paper", repeats=3) for m in ("teacher", "student"))]
+    return [*(settings_case(m, "embedded", repeats=5) for m in ("teacher", "student", "manydepth")), *(settings_case(m, "paper", repeats=3, only=PAPER_SETTINGS) for m in ("teacher", "student"))]

@@ -65,9 +65,29 @@ def _sync() -> None:
         torch.cuda.synchronize()
 
 
+def _close(states: list[Any]) -> None:
+    for s in states:
+        close = getattr(s, "close", None)
+        if callable(close):
+            close()
+
+
 def run_case(case: Case) -> dict[str, Any]:
-    """Run ``case``; return a JSON-ready record with per-variant medians and ratios."""
-    states = [v.setup() for v in case.variants]
+    """Run ``case``; return a JSON-ready record with per-variant medians and ratios.
+
+    A variant state with a ``close()`` method (e.g. a worker process) is closed when the case ends, so
+    one case's processes and memory never overlap the next case's.
+    """
+    states: list[Any] = []
+    try:
+        for v in case.variants:
+            states.append(v.setup())
+        return _timed(case, states)
+    finally:
+        _close(states)
+
+
+def _timed(case: Case, states: list[Any]) -> dict[str, Any]:
     for v, s in zip(case.variants, states):
         for _ in range(case.warmup):
             v.fn(s)
@@ -101,6 +121,9 @@ def print_table(records: list[dict[str, Any]]) -> str:
     lines = [f"{'case':<44} {'variant':<28} {'median ms':>10} {'x baseline':>10}"]
     lines.append("-" * len(lines[0]))
     for rec in records:
+        if rec.get("error"):
+            lines.append(f"{rec['case']:<44} FAILED: {rec['error']}")
+            continue
         for row in rec["variants"]:
             lines.append(f"{rec['case']:<44} {row['variant']:<28} {row['median_s'] * 1e3:>10.2f} {row['speedup_vs_baseline']:>10.2f}")
         if rec.get("target"):
