@@ -136,6 +136,17 @@ def test_photometric_loss_weights_and_automask():
     torch.testing.assert_close(weighted.loss, weighted.residual[..., :16].mean(), rtol=1e-5, atol=0)
 
 
+def test_precomputed_identity_errors_give_the_same_loss_and_noise():
+    tgt, a, b = smooth_texture(seed=10), smooth_texture(seed=11), smooth_texture(seed=12)
+    warped = [0.7 * a + 0.3 * tgt, 0.6 * b + 0.4 * tgt]
+    ident = [photometric_error(a, tgt), photometric_error(b, tgt)]
+    here = photometric_loss(warped, tgt, identity_sources=[a, b], generator=torch.Generator().manual_seed(5))
+    given = photometric_loss(warped, tgt, identity_sources=[a, b], identity_errors=ident, generator=torch.Generator().manual_seed(5))
+    assert torch.equal(here.loss, given.loss) and torch.equal(here.weight, given.weight) and torch.equal(here.residual, given.residual)
+    with pytest.raises(ValueError, match=r"identity_errors: expected one per identity source \(2\), got 1"):
+        photometric_loss(warped, tgt, identity_sources=[a, b], identity_errors=ident[:1])
+
+
 @pytest.mark.parametrize(
     "call, match",
     [

@@ -132,6 +132,20 @@ def test_fixed_batch_loss_goes_down_and_every_term_is_logged(world, tmp_path):
     assert ends[-1].terms["teacher/photometric"] < ends[0].terms["teacher/photometric"]
 
 
+def test_bf16_channels_last_training_stays_finite_and_learns(world, tmp_path):
+    """The paper profile's switches (bf16 autocast + channels_last) through the real loop: every term finite,
+    the weights finite and the loss down (the refiner's dilated convs had a broken bf16 weight gradient
+    in torch 2.13's dilated kernel: NaN from step 2; they now run as sub-grid convs)."""
+    system = tiny_system()
+    items = train_items(world, is_train=False, matching=NO_MATCHING, lines=world[2][:2])
+    ends: list[StepEnd] = []
+    cfg = run_cfg(steps_per_epoch=8, freeze_at=None, precision="bf16", channels_last=True)
+    train(system, make_student_step(system), items, cfg, tmp_path, stage="train_student", callbacks=[ends.append])
+    assert len(ends) == 8 and all(np.isfinite(v) for e in ends for v in e.terms.values())
+    assert all(torch.isfinite(q).all() for q in system.parameters())
+    assert ends[-1].loss < ends[0].loss
+
+
 def test_freeze_stops_teacher_pose_and_range_and_flow_is_read_from_the_cache(world, tmp_path):
     system = tiny_system()
     items = train_items(world, is_train=True)

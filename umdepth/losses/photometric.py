@@ -274,6 +274,7 @@ def photometric_loss(
     noise_std: float = 1e-5,
     generator: torch.Generator | None = None,
     target_stats: SSIMStats | None = None,
+    identity_errors: Sequence[Tensor] | None = None,
 ) -> PhotometricResult:
     """``L_ph`` (eqs. (4)-(5)) reduced to a scalar, with optional automasking and pixel weights.
 
@@ -288,6 +289,8 @@ def photometric_loss(
         noise_std: automasking tie-break noise.
         generator: random generator for the noise.
         target_stats: :func:`ssim_stats` of ``target``; computed here (once for all sources) when omitted.
+        identity_errors: ``pe(I_s, I_t)`` of each identity source, if already computed (they depend on no
+            network output, so a multi-scale objective computes them once for all scales); else computed here.
 
     Returns:
         :class:`PhotometricResult`; ``loss = sum(w * residual) / (sum(w) + 1e-7)`` with ``w`` the product of
@@ -302,8 +305,12 @@ def photometric_loss(
     reprojection = [photometric_error(w, target, **kw) for w in warped]  # type: ignore[arg-type]
     if identity_sources is not None:
         # the identity error does not depend on any network output: no graph needed
-        with torch.no_grad():
-            identity = [photometric_error(s, target, **kw) for s in identity_sources]  # type: ignore[arg-type]
+        if identity_errors is None:
+            with torch.no_grad():
+                identity_errors = [photometric_error(s, target, **kw) for s in identity_sources]  # type: ignore[arg-type]
+        elif len(identity_errors) != len(identity_sources):
+            raise ValueError(f"photometric_loss: identity_errors: expected one per identity source ({len(identity_sources)}), got {len(identity_errors)}")
+        identity = list(identity_errors)
         residual, keep = automask(reprojection, identity, noise_std=noise_std, generator=generator)
         w = keep.to(residual.dtype)
     else:
