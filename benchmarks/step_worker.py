@@ -7,14 +7,16 @@ the paper profile, or tiny networks at 1 x 64 x 64; fp32 contiguous, or with ``-
 stdin with ``done <seconds>`` after one loop step; it exits on ``quit`` or at the end of stdin (so it
 never outlives the bench).
 
-``--before`` puts back, in this process only, the three kernel-level forms the step had before
+``--before`` puts back, in this process only, the kernel-level forms the step had before
 session 3 (docs/decisions.md): torch's NaN fill of uninitialised memory, the refiner's dilated depthwise
-conv as ``F.conv2d(dilation=d)`` and SSIM's box filter on contiguous tensors. The OpenMP side is the
+conv as ``F.conv2d(dilation=d)``, SSIM's box filter on contiguous tensors and Adam's per-tensor loop
+(``train.adam_impl: for_loop``; the identity errors once per step, session 4, are not undone). The OpenMP side is the
 environment the bench starts the worker with.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 
@@ -56,6 +58,8 @@ def main(argv: list[str]) -> int:
         setup = build_setup(embedded_params(), args.model, height=64, width=64, batch_size=1, tiny=True)
     else:
         setup = build_setup(embedded_params(), args.model)
+    if args.before:  # session 2's Adam: torch's per-tensor loop
+        setup = dataclasses.replace(setup, train=dataclasses.replace(setup.train, adam_impl="for_loop"))
     step = LoopStep(setup, precision="bf16" if args.bf16_cl else "fp32", channels_last=args.bf16_cl, nan_fill=args.before)
     print("ready", flush=True)
     for line in sys.stdin:

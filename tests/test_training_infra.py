@@ -259,6 +259,27 @@ def test_frozen_params_do_not_change_after_freeze_in_the_loop(reference):
     assert model.freeze_calls == 1 and not model.teacher.training  # eval mode survived validation
 
 
+def test_fused_and_for_loop_adam_take_the_same_steps_and_skip_a_grad_of_none():
+    torch.manual_seed(0)
+    start = [torch.randn(7, 5), torch.randn(3)]
+    grads = [[torch.randn_like(t) for t in start] for _ in range(6)]
+    finals = {}
+    for impl in ("fused", "for_loop"):
+        ps = [nn.Parameter(t.clone()) for t in start]
+        frozen = nn.Parameter(torch.ones(2))
+        opt = build_optimizer({"student": ps, "teacher": [frozen]}, TrainConfig(lr=1e-2, adam_impl=impl, weight_decay=1e-3))
+        assert opt.defaults["fused"] is (True if impl == "fused" else None)
+        for g in grads:
+            for p, gi in zip(ps, g):
+                p.grad = gi.clone()
+            frozen.grad = None  # a frozen group: Adam must leave it alone
+            opt.step()
+        assert torch.equal(frozen, torch.ones(2))
+        finals[impl] = [p.detach() for p in ps]
+    for a, b in zip(finals["fused"], finals["for_loop"]):
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-7)  # the same update, rounded in another order
+
+
 def test_scheduler_refuses_unknown_freeze_group():
     p = nn.Parameter(torch.ones(1))
     opt = build_optimizer({"all": [p]}, TrainConfig())

@@ -158,7 +158,11 @@ def build_optimizer(groups: Mapping[str, Sequence[nn.Parameter]], cfg: TrainConf
             param_groups.append(group)
     if not param_groups:
         raise ValueError("param_groups: the model has no trainable parameters")
-    return torch.optim.Adam(param_groups, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay)
+    # fused: the update as one kernel per parameter instead of ~10 tensor ops each (the student's 672 tensors:
+    # 39.5 -> 11.7 ms per step on 2 cores; docs/decisions.md). A resumed run keeps the implementation its
+    # checkpoint was written with (Adam's state dict carries it).
+    impl: dict[str, bool] = {"fused": True} if cfg.adam_impl == "fused" else {"foreach": False}
+    return torch.optim.Adam(param_groups, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay, **impl)
 
 
 def _check_freeze_groups(optimizer: torch.optim.Optimizer, schedule: Schedule, frozen: Sequence[str]) -> None:
