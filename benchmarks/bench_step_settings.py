@@ -7,7 +7,7 @@ imported, so every variant is a worker process (:mod:`benchmarks.step_worker`) h
 
 - ``session 2 (before)``: ``OMP_WAIT_POLICY=PASSIVE`` alone (what the Makefile exported: idle threads
   sleep at once and every parallel op waits for them to wake) and the session-2 kernels (``--before``:
-  NaN fill of uninitialised memory, dilated depthwise conv, contiguous SSIM box filter);
+  NaN fill of uninitialised memory, dilated depthwise conv, contiguous SSIM box filter, per-tensor Adam);
 - ``kernels now, PASSIVE``: this code, the old environment;
 - ``now: PASSIVE + GOMP_SPINCOUNT=10000``: this code and the Makefile's environment (threads spin briefly,
   then sleep) -- the shipped default;
