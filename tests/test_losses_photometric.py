@@ -7,6 +7,7 @@ import torch
 import torch.nn.functional as F
 
 from umdepth.losses import automask, masked_mean, min_over_sources, photometric_error, photometric_loss, ssim, ssim_stats
+from umdepth.losses.photometric import identity_errors
 
 
 def smooth_texture(b: int = 1, c: int = 3, h: int = 24, w: int = 32, seed: int = 0, dtype=torch.float32) -> torch.Tensor:
@@ -139,12 +140,13 @@ def test_photometric_loss_weights_and_automask():
 def test_precomputed_identity_errors_give_the_same_loss_and_noise():
     tgt, a, b = smooth_texture(seed=10), smooth_texture(seed=11), smooth_texture(seed=12)
     warped = [0.7 * a + 0.3 * tgt, 0.6 * b + 0.4 * tgt]
-    ident = [photometric_error(a, tgt), photometric_error(b, tgt)]
+    ident = identity_errors([a, b], tgt)
+    assert all(torch.equal(e, photometric_error(s, tgt)) and not e.requires_grad for e, s in zip(ident, (a, b)))
     here = photometric_loss(warped, tgt, identity_sources=[a, b], generator=torch.Generator().manual_seed(5))
-    given = photometric_loss(warped, tgt, identity_sources=[a, b], identity_errors=ident, generator=torch.Generator().manual_seed(5))
+    given = photometric_loss(warped, tgt, identity_sources=[a, b], identity=ident, generator=torch.Generator().manual_seed(5))
     assert torch.equal(here.loss, given.loss) and torch.equal(here.weight, given.weight) and torch.equal(here.residual, given.residual)
-    with pytest.raises(ValueError, match=r"identity_errors: expected one per identity source \(2\), got 1"):
-        photometric_loss(warped, tgt, identity_sources=[a, b], identity_errors=ident[:1])
+    with pytest.raises(ValueError, match=r"identity: expected one error per identity source \(2\), got 1"):
+        photometric_loss(warped, tgt, identity_sources=[a, b], identity=ident[:1])
 
 
 @pytest.mark.parametrize(

@@ -36,7 +36,7 @@ from torch import Tensor
 
 from umdepth.geometry.warp import warp_image
 from umdepth.losses.consistency import consistency_loss, consistency_mask
-from umdepth.losses.photometric import PhotometricResult, SSIMStats, SSIMWindow, photometric_error, photometric_loss, ssim_stats
+from umdepth.losses.photometric import PhotometricResult, SSIMStats, SSIMWindow, identity_errors, photometric_loss, ssim_stats
 from umdepth.losses.smoothness import smoothness_loss
 from umdepth.losses.triplet import TripletConfig, multiscale_triplet_loss
 from umdepth.losses.uncertainty import uncertainty_loss
@@ -209,17 +209,14 @@ class _Context:
                 weight = 1.0 - self.mask(term)
             identity_sources = [sources[f] for f in ids] if cfg.photometric_mask == "automask" else None
             if identity_sources is not None and term not in self._identity_errors:
-                # pe(I_s, I_t) of the unwarped sources is the same at every scale: once per step, not per scale
-                with torch.no_grad():
-                    self._identity_errors[term] = [
-                        photometric_error(src, x.target, alpha=cfg.alpha, ssim_window=cfg.ssim_window, target_stats=self._target_stats)
-                        for src in identity_sources
-                    ]
+                # the same at every scale: once per step, not per scale
+                self._identity_errors[term] = identity_errors(identity_sources, x.target, alpha=cfg.alpha, ssim_window=cfg.ssim_window,
+                                                              target_stats=self._target_stats)
             self._photometric[s] = photometric_loss(
                 warped,
                 x.target,
                 identity_sources=identity_sources,
-                identity_errors=self._identity_errors.get(term),
+                identity=self._identity_errors.get(term),
                 weight=weight,
                 alpha=cfg.alpha,
                 ssim_window=cfg.ssim_window,

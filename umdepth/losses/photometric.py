@@ -31,6 +31,7 @@ __all__ = [
     "ssim_stats",
     "ssim",
     "photometric_error",
+    "identity_errors",
     "min_over_sources",
     "automask",
     "masked_mean",
@@ -188,6 +189,23 @@ def _stack_errors(fn: str, errors: Sequence[Tensor] | Tensor) -> Tensor:
     return torch.cat(list(errors), dim=1)
 
 
+def identity_errors(
+    sources: Sequence[Tensor],
+    target: Tensor,
+    *,
+    alpha: float = 0.85,
+    ssim_window: SSIMWindow = "box3",
+    target_stats: SSIMStats | None = None,
+) -> list[Tensor]:
+    """``pe(I_s, I_t)`` of each unwarped source (the identity errors of the automask), without a graph.
+
+    They depend on no network output, so no gradient flows through them and a multi-scale objective
+    can compute them once for all its scales. Arguments as :func:`photometric_error`.
+    """
+    with torch.no_grad():
+        return [photometric_error(s, target, alpha=alpha, ssim_window=ssim_window, target_stats=target_stats) for s in sources]
+
+
 def min_over_sources(errors: Sequence[Tensor] | Tensor) -> Tensor:
     """Per-pixel minimum over source views, ``L_ph`` of eq. (5) before reduction.
 
@@ -274,7 +292,7 @@ def photometric_loss(
     noise_std: float = 1e-5,
     generator: torch.Generator | None = None,
     target_stats: SSIMStats | None = None,
-    identity_errors: Sequence[Tensor] | None = None,
+    identity: Sequence[Tensor] | None = None,
 ) -> PhotometricResult:
     """``L_ph`` (eqs. (4)-(5)) reduced to a scalar, with optional automasking and pixel weights.
 
@@ -289,8 +307,8 @@ def photometric_loss(
         noise_std: automasking tie-break noise.
         generator: random generator for the noise.
         target_stats: :func:`ssim_stats` of ``target``; computed here (once for all sources) when omitted.
-        identity_errors: ``pe(I_s, I_t)`` of each identity source, if already computed (they depend on no
-            network output, so a multi-scale objective computes them once for all scales); else computed here.
+        identity: :func:`identity_errors` of ``identity_sources``, if already computed (a multi-scale
+            objective computes them once for all scales); else computed here.
 
     Returns:
         :class:`PhotometricResult`; ``loss = sum(w * residual) / (sum(w) + 1e-7)`` with ``w`` the product of
@@ -304,13 +322,10 @@ def photometric_loss(
     kw = {"alpha": alpha, "ssim_window": ssim_window, "target_stats": target_stats}
     reprojection = [photometric_error(w, target, **kw) for w in warped]  # type: ignore[arg-type]
     if identity_sources is not None:
-        # the identity error does not depend on any network output: no graph needed
-        if identity_errors is None:
-            with torch.no_grad():
-                identity_errors = [photometric_error(s, target, **kw) for s in identity_sources]  # type: ignore[arg-type]
-        elif len(identity_errors) != len(identity_sources):
-            raise ValueError(f"photometric_loss: identity_errors: expected one per identity source ({len(identity_sources)}), got {len(identity_errors)}")
-        identity = list(identity_errors)
+        if identity is None:
+            identity = identity_errors(identity_sources, target, **kw)  # type: ignore[arg-type]
+        elif len(identity) != len(identity_sources):
+            raise ValueError(f"photometric_loss: identity: expected one error per identity source ({len(identity_sources)}), got {len(identity)}")
         residual, keep = automask(reprojection, identity, noise_std=noise_std, generator=generator)
         w = keep.to(residual.dtype)
     else:
