@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from umdepth.models.bins import BinWidthHead, bin_centres, expected_depth, normalise_widths
+from umdepth.models.bins import BinWidthHead, bin_centres, bin_probabilities, expected_depth, normalise_widths
 from umdepth.models.depth_decoder import DepthDecoder, stage_reductions
 from umdepth.models.pbu_hrnet import PBUHRNet, PBUHRNetConfig
 from umdepth.models.prompt import PromptedFusion, PromptGenerator
@@ -70,6 +70,41 @@ def test_bins_gradcheck():
     centres = torch.rand(2, 5, dtype=torch.float64, generator=g).requires_grad_()
     assert expected_depth(probs, centres).dtype == torch.float64
     assert torch.autograd.gradcheck(expected_depth, (probs, centres))
+
+
+def test_bin_probabilities_are_the_softmax_over_bins_in_either_layout():
+    """eq. (19)'s softmax: the channels_last path (softmax over the NHWC view's last dim, no NCHW copy)
+    gives the NCHW softmax, keeps the layout, and casts bf16 logits to fp32 before the temperature."""
+    g = torch.Generator().manual_seed(3)
+    logits = torch.randn(2, 6, 4, 5, dtype=torch.float64, generator=g)
+    expected = torch.softmax(logits / 1.7, dim=1)
+    nchw = bin_probabilities(logits, 1.7)
+    cl = bin_probabilities(logits.contiguous(memory_format=torch.channels_last), 1.7)
+    assert nchw.dtype == cl.dtype == torch.float64
+    assert nchw.is_contiguous() and cl.is_contiguous(memory_format=torch.channels_last) and not cl.is_contiguous()
+    torch.testing.assert_close(nchw, expected, rtol=0, atol=1e-15)
+    torch.testing.assert_close(cl, expected, rtol=0, atol=1e-15)
+    bf16 = logits.to(torch.bfloat16).contiguous(memory_format=torch.channels_last)
+    p = bin_probabilities(bf16, torch.tensor(2.0))
+    assert p.dtype == torch.float32
+    torch.testing.assert_close(p, torch.softmax(bf16.float() / 2.0, dim=1), rtol=0, atol=1e-7)
+    # fp32 NCHW input takes torch.softmax(dim=1) itself: bit-identical to the code before the layout path
+    x = logits.float()
+    assert torch.equal(bin_probabilities(x), torch.softmax(x, dim=1))
+    with pytest.raises(ValueError, match="logits"):
+        bin_probabilities(torch.ones(6, 4, 5))
+
+
+def test_expected_depth_on_channels_last_probabilities_matches_and_gradchecks():
+    g = torch.Generator().manual_seed(4)
+    probs = torch.softmax(torch.randn(2, 5, 3, 4, dtype=torch.float64, generator=g), 1)
+    centres = torch.rand(2, 5, dtype=torch.float64, generator=g) * 50
+    cl = probs.contiguous(memory_format=torch.channels_last)
+    torch.testing.assert_close(expected_depth(cl, centres), expected_depth(probs, centres), rtol=1e-14, atol=0)
+    logits = torch.randn(2, 5, 3, 4, dtype=torch.float64, generator=g).contiguous(memory_format=torch.channels_last).requires_grad_()
+    t = torch.tensor(1.3, dtype=torch.float64, requires_grad=True)
+    c = centres.clone().requires_grad_()
+    assert torch.autograd.gradcheck(lambda x, tt, cc: expected_depth(bin_probabilities(x, tt), cc), (logits, t, c))
 
 
 def test_bins_errors():
@@ -197,6 +232,21 @@ def test_pbu_hrnet_shapes_and_fields(layout, overrides):
         assert (p.depth_post is not None) == (p.uncertainty_mask is not None) == cfg.refine
         if not cfg.refine:
             assert torch.equal(p.depth, p.depth_pre)
+
+
+def test_pbu_hrnet_channels_last_gives_the_nchw_depths():
+    """channels_last is a layout switch: every depth map of the decoder equals the NCHW one to fp32 rounding."""
+    torch.manual_seed(0)
+    dec = PBUHRNet(*GROUPMAMBA, PBUHRNetConfig(n_bins=8))
+    for heads in dec.heads.values():  # make the refiner's residual and temperature matter
+        torch.nn.init.normal_(heads.refiner.residual[-1].pointwise.weight, std=0.5)
+        heads.refiner.log_temperature.data.fill_(0.3)
+    feats = _features(GROUPMAMBA)
+    ref = dec(feats)
+    out = dec.to(memory_format=torch.channels_last)([f.contiguous(memory_format=torch.channels_last) for f in feats])
+    for s in ref.scales:
+        for name in ("depth_pre", "depth_post"):
+            torch.testing.assert_close(getattr(out[s], name), getattr(ref[s], name), rtol=1e-5, atol=1e-5)
 
 
 def test_pbu_depth_equals_pre_where_mask_is_zero():

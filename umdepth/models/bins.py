@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-__all__ = ["BinWidthHead", "BinLogitsHead", "bin_centres", "expected_depth", "normalise_widths"]
+__all__ = ["BinWidthHead", "BinLogitsHead", "bin_centres", "bin_probabilities", "expected_depth", "normalise_widths"]
 
 
 def normalise_widths(raw: Tensor, eps: float = 0.1) -> Tensor:
@@ -50,11 +50,48 @@ def bin_centres(widths: Tensor, min_depth: float, max_depth: float) -> Tensor:
     return min_depth + (max_depth - min_depth) * (before + 0.5 * widths)
 
 
+def _bins_last(x: Tensor) -> bool:
+    """Whether the bins (dim 1) of a (B, n, h, w) map are its innermost memory dim (channels_last)."""
+    return x.shape[1] > 1 and x.stride(1) == 1 and x.is_contiguous(memory_format=torch.channels_last)
+
+
+def bin_probabilities(logits: Tensor, temperature: Tensor | float | None = None) -> Tensor:
+    """Per-pixel bin probabilities ``softmax(logits / T)`` over the bins (dim 1), in at least fp32.
+
+    The softmax of eq. (19) (and of ``p_post``, eq. (21), with a temperature). Under channels_last the
+    bins are the innermost memory dim: the softmax then runs over the last dim of the NHWC view and
+    the result keeps that layout. ``torch.softmax(dim=1)`` would first copy the map to NCHW (about
+    50 ms per copy of a 128-bin 192 x 640 map on 2 cores, forward and backward). Contiguous NCHW
+    input takes ``torch.softmax(dim=1)`` unchanged (bit-identical to before).
+
+    Args:
+        logits: (B, n, h, w) bin logits, any float dtype and either memory format.
+        temperature: divides the logits after the cast to fp32 (None: no division).
+
+    Returns:
+        (B, n, h, w) probabilities summing to 1 over dim 1; fp32 (float64 stays float64); channels_last
+        strides when ``logits`` had them.
+    """
+    if logits.dim() != 4:
+        raise ValueError(f"logits: expected (B, n_bins, h, w), got {tuple(logits.shape)}")
+    dtype = torch.promote_types(logits.dtype, torch.float32)
+    if _bins_last(logits):
+        x = logits.permute(0, 2, 3, 1).to(dtype)  # (B, h, w, n), contiguous
+        if temperature is not None:
+            x = x / temperature
+        return torch.softmax(x, dim=-1).permute(0, 3, 1, 2)
+    x = logits.to(dtype)
+    if temperature is not None:
+        x = x / temperature
+    return torch.softmax(x, dim=1)
+
+
 def expected_depth(probs: Tensor, centres: Tensor) -> Tensor:
     """Probability-weighted bin centres, eqs. (19) / (21): ``D = sum_i p_i c_i``.
 
     Computed in at least fp32 (under autocast the products of ~100 m centres with bf16
-    probabilities lose about 0.4 % of depth); float64 inputs stay float64.
+    probabilities lose about 0.4 % of depth); float64 inputs stay float64. Channels_last
+    probabilities are reduced as ``(B, h*w, n) @ (B, n, 1)`` on their own layout (no NCHW copy).
 
     Args:
         probs: (B, n, h, w) per-pixel bin probabilities (sum 1 over n).
@@ -66,6 +103,10 @@ def expected_depth(probs: Tensor, centres: Tensor) -> Tensor:
     if probs.dim() != 4 or centres.dim() != 2 or probs.shape[:2] != centres.shape:
         raise ValueError(f"probs/centres: expected (B, n, h, w) and (B, n), got {tuple(probs.shape)} and {tuple(centres.shape)}")
     dtype = torch.promote_types(torch.promote_types(probs.dtype, centres.dtype), torch.float32)
+    if _bins_last(probs):
+        b, n, h, w = probs.shape
+        nhwc = probs.to(dtype).permute(0, 2, 3, 1).reshape(b, h * w, n)  # a view: the layout is already NHWC
+        return torch.bmm(nhwc, centres.to(dtype).unsqueeze(-1)).view(b, 1, h, w)
     return torch.einsum("bnhw,bn->bhw", probs.to(dtype), centres.to(dtype)).unsqueeze(1)
 
 

@@ -29,7 +29,7 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 
-from umdepth.models.bins import BinLogitsHead, BinWidthHead, bin_centres, expected_depth
+from umdepth.models.bins import BinLogitsHead, BinWidthHead, bin_centres, bin_probabilities, expected_depth
 from umdepth.models.depth_decoder import (
     DEFAULT_SCALES,
     ConvELU,
@@ -280,7 +280,7 @@ class PBUHRNet(nn.Module):
             h = feats[2**s]
             heads: ScaleHeads = self.heads[str(s)]  # type: ignore[assignment]
             logits = heads.logits(h)
-            probs = torch.softmax(logits.float(), dim=1)
+            probs = bin_probabilities(logits)
             depth_pre = expected_depth(probs, centres)
             log_var = None
             if heads.uncertainty is not None:

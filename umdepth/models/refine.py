@@ -19,6 +19,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from umdepth.models.bins import bin_probabilities
+
 __all__ = [
     "uncertainty_mask",
     "blend_refined",
@@ -135,7 +137,7 @@ class ResidualLogitRefiner(nn.Module):
     def forward(self, logits: Tensor, feature: Tensor, log_var: Tensor, probs: Tensor) -> Tensor:
         """(B, n, h, w) logits + (B, C, h, w) feature -> p_post (B, n, h, w)."""
         refined = logits + self.residual(torch.cat([logits, feature], dim=1))
-        return torch.softmax(refined.float() / self.log_temperature.exp(), dim=1)
+        return bin_probabilities(refined, self.log_temperature.exp())
 
 
 class NeighbourhoodRefiner(nn.Module):
