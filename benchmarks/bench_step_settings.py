@@ -15,7 +15,11 @@ imported, so every variant is a worker process (:mod:`benchmarks.step_worker`) h
 - ``now, bf16+cl``: the shipped environment and the loop's fastest switches, ``train.precision: bf16`` +
   ``train.channels_last: true`` (session 4: bf16 had looked slower only because the 192 x 640 cases ran
   the paper profile's 8 threads on 2 cores). Its ratio to ``session 2 (before)`` is issue 8's "best
-  settings vs plain fp32 contiguous".
+  settings vs plain fp32 contiguous";
+- ``now, bf16+cl, glibc's default malloc`` (192 x 640 cases only): the same with
+  ``train.retain_freed_memory: false``, glibc mapping and unmapping every tensor over 32 MiB
+  (:mod:`umdepth.allocator`; no tensor of the embedded size is that large). Every other "now" variant keeps
+  freed memory, as shipped; ``session 2 (before)`` does not.
 
 All workers live during the whole case; an idle one is blocked on its pipe, its OpenMP threads asleep
 after their spin. The settings do not change results; a box crowded with other jobs favours no spin
@@ -41,19 +45,22 @@ from benchmarks.harness import Case, Variant
 REPO = Path(__file__).resolve().parents[1]
 _PASSIVE = {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": None}
 _SPIN = {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "10000"}
-#: (variant name, environment overrides (None = unset), worker runs the session-2 kernels, bf16 + channels_last)
-SETTINGS: tuple[tuple[str, dict[str, str | None], bool, bool], ...] = (
-    ("session 2 (before)", _PASSIVE, True, False),
-    ("kernels now, PASSIVE", _PASSIVE, False, False),
-    ("now: PASSIVE + GOMP_SPINCOUNT=10000", _SPIN, False, False),
-    ("now, libgomp default", {"OMP_WAIT_POLICY": None, "GOMP_SPINCOUNT": None}, False, False),
-    ("now, bf16+cl", _SPIN, False, True),
+#: (variant name, environment overrides (None = unset), worker runs the session-2 kernels, bf16 + channels_last,
+#: glibc's default malloc instead of train.retain_freed_memory)
+SETTINGS: tuple[tuple[str, dict[str, str | None], bool, bool, bool], ...] = (
+    ("session 2 (before)", _PASSIVE, True, False, True),
+    ("kernels now, PASSIVE", _PASSIVE, False, False, False),
+    ("now: PASSIVE + GOMP_SPINCOUNT=10000", _SPIN, False, False, False),
+    ("now, libgomp default", {"OMP_WAIT_POLICY": None, "GOMP_SPINCOUNT": None}, False, False, False),
+    ("now, bf16+cl", _SPIN, False, True, False),
+    ("now, bf16+cl, glibc's default malloc", _SPIN, False, True, True),
 )
 
 class Worker:
     """One :mod:`benchmarks.step_worker` process; :meth:`step` runs one loop step in it."""
 
-    def __init__(self, model: str, size: str, env_overrides: dict[str, str | None], before: bool, bf16_cl: bool = False) -> None:
+    def __init__(self, model: str, size: str, env_overrides: dict[str, str | None], before: bool, bf16_cl: bool = False,
+                 default_malloc: bool = False) -> None:
         env = dict(os.environ)
         for key, value in env_overrides.items():
             if value is None:
@@ -61,7 +68,8 @@ class Worker:
             else:
                 env[key] = value
         env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-        cmd = [sys.executable, "-m", "benchmarks.step_worker", model, "--size", size, *(["--before"] if before else []), *(["--bf16-cl"] if bf16_cl else [])]
+        cmd = [sys.executable, "-m", "benchmarks.step_worker", model, "--size", size, *(["--before"] if before else []), *(["--bf16-cl"] if bf16_cl else []),
+               *(["--default-malloc"] if default_malloc else [])]
         self.cmd = cmd
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env, cwd=str(REPO))
         atexit.register(self.close)
@@ -93,24 +101,26 @@ class Worker:
                 self.proc.kill()
 
 
-def _variant(name: str, model: str, size: str, overrides: dict[str, str | None], before: bool, bf16_cl: bool) -> Variant:
+def _variant(name: str, model: str, size: str, overrides: dict[str, str | None], before: bool, bf16_cl: bool, default_malloc: bool) -> Variant:
     info: dict[str, Any] = {"environment": dict(overrides), "session2_kernels": before, "precision": "bf16" if bf16_cl else "fp32",
-                            "channels_last": bf16_cl, "worker_step_s": []}
+                            "channels_last": bf16_cl, "retain_freed_memory": not default_malloc, "worker_step_s": []}
 
     def run(worker: Worker) -> None:
         info["worker_step_s"].append(round(worker.step(), 6))  # the step as timed inside the worker
 
-    return Variant(name=name, fn=run, setup=lambda: Worker(model, size, overrides, before, bf16_cl), info=info)
+    return Variant(name=name, fn=run, setup=lambda: Worker(model, size, overrides, before, bf16_cl, default_malloc), info=info)
 
 
-#: the variants of the 192 x 640 cases: a worker holding the paper-size student needs several GB, five of them
+#: the variants of the 192 x 640 cases: a worker holding the paper-size student needs ~4 GB, five of them
 #: did not fit the 24 GB box (one was killed for memory)
-PAPER_SETTINGS = ("session 2 (before)", "now: PASSIVE + GOMP_SPINCOUNT=10000", "now, bf16+cl")
+PAPER_SETTINGS = ("session 2 (before)", "now: PASSIVE + GOMP_SPINCOUNT=10000", "now, bf16+cl", "now, bf16+cl, glibc's default malloc")
+#: the embedded cases: no tensor there is over glibc's 32 MiB mmap ceiling, so the malloc variant is left out
+EMBEDDED_SETTINGS = tuple(s[0] for s in SETTINGS if s[0] != "now, bf16+cl, glibc's default malloc")
 
 
 def settings_case(model: str, size: str, *, repeats: int, only: tuple[str, ...] | None = None) -> Case:
     chosen = [s for s in SETTINGS if only is None or s[0] in only]
-    return Case(name=f"step settings {model} {size}", variants=[_variant(n, model, size, o, b, bf) for n, o, b, bf in chosen],
+    return Case(name=f"step settings {model} {size}", variants=[_variant(n, model, size, o, b, bf, dm) for n, o, b, bf, dm in chosen],
                 repeats=repeats, warmup=1, info={"pass": "loop step, a worker process per variant", "model": model, "size": size},
                 target="best >= 2.5x session 2's plain fp32 (issue 8, case 2); a crowded box favours no spin")
 
@@ -118,4 +128,4 @@ def settings_case(model: str, size: str, *, repeats: int, only: tuple[str, ...] 
 def cases(quick: bool) -> list[Case]:
     if quick:
         return [settings_case("teacher", "tiny", repeats=1)]
-    return [*(settings_case(m, "embedded", repeats=5) for m in ("teacher", "student", "manydepth")), *(settings_case(m, "paper", repeats=3, only=PAPER_SETTINGS) for m in ("teacher", "student"))]
+    return [*(settings_case(m, "embedded", repeats=5, only=EMBEDDED_SETTINGS) for m in ("teacher", "student", "manydepth")), *(settings_case(m, "paper", repeats=3, only=PAPER_SETTINGS) for m in ("teacher", "student"))]

@@ -285,7 +285,7 @@ class LoopStep:
         have stopped.
         """
         cfg, device = self.cfg, self.device
-        before = configure(threads=cfg.threads, deterministic=cfg.deterministic, device=device)
+        before = configure(threads=cfg.threads, deterministic=cfg.deterministic, device=device, retain_freed_memory=cfg.retain_freed_memory)
         if self.nan_fill:
             torch.utils.deterministic.fill_uninitialized_memory = True  # restored by restore_settings
         try:

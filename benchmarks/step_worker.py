@@ -1,16 +1,17 @@
 """A training step in its own process, for :mod:`benchmarks.bench_step_settings` (OpenMP reads its settings once per process).
 
-``python -m benchmarks.step_worker MODEL [--size embedded|paper|tiny] [--before] [--bf16-cl]`` builds the loop step of
+``python -m benchmarks.step_worker MODEL [--size embedded|paper|tiny] [--before] [--bf16-cl] [--default-malloc]`` builds the loop step of
 ``MODEL`` (:func:`benchmarks.bench_training.build_setup`: the embedded size of params.yaml, 1 x 192 x 640 with
 the paper profile, or tiny networks at 1 x 64 x 64; fp32 contiguous, or with ``--bf16-cl`` the loop's
 ``precision: bf16`` + ``channels_last: true``), prints ``ready``, then answers each ``step`` line on
 stdin with ``done <seconds>`` after one loop step; it exits on ``quit`` or at the end of stdin (so it
-never outlives the bench).
+never outlives the bench). ``--default-malloc``: ``train.retain_freed_memory: false`` (:mod:`umdepth.allocator`).
 
 ``--before`` puts back, in this process only, the kernel-level forms the step had before
 session 3 (docs/decisions.md): torch's NaN fill of uninitialised memory, the refiner's dilated depthwise
 conv as ``F.conv2d(dilation=d)``, SSIM's box filter on contiguous tensors and Adam's per-tensor loop
-(``train.adam_impl: for_loop``; the identity errors once per step, session 4, are not undone). The OpenMP side is the
+(``train.adam_impl: for_loop``; the identity errors once per step, session 4, are not undone). Its allocator is
+glibc's default (``--before`` implies ``--default-malloc``). The OpenMP side is the
 environment the bench starts the worker with.
 """
 
@@ -47,6 +48,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--size", choices=("embedded", "paper", "tiny"), default="embedded")
     parser.add_argument("--before", action="store_true")
     parser.add_argument("--bf16-cl", action="store_true", help="train.precision bf16 + train.channels_last")
+    parser.add_argument("--default-malloc", action="store_true", help="train.retain_freed_memory: false")
     args = parser.parse_args(argv)
     from benchmarks.bench_training import LoopStep, build_setup, embedded_params, paper_params
 
@@ -60,6 +62,8 @@ def main(argv: list[str]) -> int:
         setup = build_setup(embedded_params(), args.model)
     if args.before:  # session 2's Adam: torch's per-tensor loop
         setup = dataclasses.replace(setup, train=dataclasses.replace(setup.train, adam_impl="for_loop"))
+    if args.before or args.default_malloc:
+        setup = dataclasses.replace(setup, train=dataclasses.replace(setup.train, retain_freed_memory=False))
     step = LoopStep(setup, precision="bf16" if args.bf16_cl else "fp32", channels_last=args.bf16_cl, nan_fill=args.before)
     print("ready", flush=True)
     for line in sys.stdin:

@@ -620,3 +620,50 @@ def test_configure_advises_fewer_threads_than_cores_per_process(monkeypatch):
         assert cores_per_process() == cores
     finally:
         restore_settings(before)
+
+
+_MMAPPED_BLOCKS = """
+import ctypes, sys, torch
+from umdepth.training.determinism import configure
+
+class MallInfo2(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")]
+
+libc = ctypes.CDLL("libc.so.6")
+if not hasattr(libc, "mallinfo2"):
+    print("skip")
+    sys.exit(0)
+libc.mallinfo2.restype = MallInfo2
+configure(threads=1, deterministic=False, retain_freed_memory=sys.argv[1] == "retain")
+before = libc.mallinfo2().hblks
+x = torch.empty(16 * 2**20)  # 64 MiB: above glibc's largest mmap threshold (32 MiB)
+print(libc.mallinfo2().hblks - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_retain_freed_memory_serves_large_tensors_from_the_heap():
+    """train.retain_freed_memory: a 64 MiB tensor is one more mmapped block with glibc's default allocator and
+    none once freed memory is retained (so it reuses freed heap instead of page-faulting new pages in)."""
+    import subprocess
+
+    counts = {}
+    for mode in ("default", "retain"):
+        out = subprocess.run([sys.executable, "-c", _MMAPPED_BLOCKS, mode], capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stderr
+        if out.stdout.strip() == "skip":
+            pytest.skip("C library without mallinfo2 (not glibc >= 2.33)")
+        counts[mode] = int(out.stdout.strip())
+    assert counts == {"default": 1, "retain": 0}
+
+
+def test_configure_retains_freed_memory_only_when_asked(monkeypatch):
+    import umdepth.allocator as allocator
+
+    calls = []
+    monkeypatch.setattr(allocator, "retain_freed_memory", lambda: calls.append(1) or True)
+    restore_settings(configure(threads=1, deterministic=False))
+    assert calls == []
+    restore_settings(configure(threads=1, deterministic=False, retain_freed_memory=True))
+    assert calls == [1]
+    assert TrainConfig().retain_freed_memory  # the default of every profile

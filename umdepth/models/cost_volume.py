@@ -114,7 +114,8 @@ def matching_cost_volume(
         pix, z = project(points, K3, T)  # (B, k*h, w, 2), (B, 1, k*h, w)
         warped = sample_at_pixels(look, pix, padding_mode="zeros")  # (B, C, k*h, w)
         valid = inside_image(pix, z, h, w, margin=m).view(b, k, h, w) & inner
-        diff = (warped.view(b, -1, k, h, w) - cur.unsqueeze(2)).abs().mean(dim=1)  # (B, k, h, w)
+        # in place on grid_sample's fresh output (no_grad): two (B, C, k*h, w) buffers fewer per chunk
+        diff = warped.view(b, -1, k, h, w).sub_(cur.unsqueeze(2)).abs_().mean(dim=1)  # (B, k, h, w)
         costs.append(diff * valid)
         valids.append(valid)
     cost = torch.cat(costs, dim=1)

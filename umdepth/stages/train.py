@@ -118,7 +118,7 @@ def _fit(params: Params, run: RunRef, system: nn.Module, step_fn: Any, items: An
     phash = params_hash(run_params)
     resume, resume_step = _resume_mode(run, phash)
     device = resolve_device(train_cfg.device)
-    configure(threads=train_cfg.threads, deterministic=train_cfg.deterministic, device=device)
+    configure(threads=train_cfg.threads, deterministic=train_cfg.deterministic, device=device, retain_freed_memory=train_cfg.retain_freed_memory)
     tlog = TrainLog(run.directory, log_every=train_cfg.log_every, resume_step=resume_step)
     t0 = time.perf_counter()
     all_tags = {"umdepth.profile": params.profile, **({"umdepth.seed": run.seed} if run.seed is not None else {}), **tags}

@@ -38,6 +38,8 @@ import numpy as np
 import torch
 import torch.utils.deterministic  # noqa: F401  (the fill_uninitialized_memory switch)
 
+from umdepth import allocator
+
 __all__ = [
     "derive_seed",
     "seed_everything",
@@ -140,7 +142,7 @@ def cores_per_process() -> int:
     return max(1, available_cores() // processes)
 
 
-def configure(*, threads: int, deterministic: bool, device: torch.device | str = "cpu") -> DeterminismSettings:
+def configure(*, threads: int, deterministic: bool, device: torch.device | str = "cpu", retain_freed_memory: bool = False) -> DeterminismSettings:
     """Set the thread count and determinism flags for a run on ``device``.
 
     Args:
@@ -148,6 +150,8 @@ def configure(*, threads: int, deterministic: bool, device: torch.device | str =
         deterministic: enable deterministic algorithms (strict on CPU, warn-only on CUDA) and
             cuDNN determinism (``benchmark`` off: its autotuner may pick different kernels per run).
         device: where the run computes.
+        retain_freed_memory: :func:`umdepth.allocator.retain_freed_memory` (process-wide until exit, not
+            undone by :func:`restore_settings`; it changes speed only, never a result).
 
     Returns:
         The settings that were in force BEFORE the call (pass them to :func:`restore_settings`),
@@ -158,6 +162,8 @@ def configure(*, threads: int, deterministic: bool, device: torch.device | str =
     before = _current()
     dev = torch.device(device)
     torch.set_num_threads(threads)
+    if retain_freed_memory:
+        allocator.retain_freed_memory()
     if deterministic:
         if dev.type == "cuda":
             # cuBLAS reads this when its handle is created; set it for a deterministic matmul.

@@ -329,7 +329,7 @@ def train(
     tracker = tracker if tracker is not None and world.is_main else _NullTracker()
     out = Path(out_dir)
     ckpt_dir = out / CHECKPOINT_DIR
-    settings = configure(threads=cfg.threads, deterministic=cfg.deterministic, device=device)
+    settings = configure(threads=cfg.threads, deterministic=cfg.deterministic, device=device, retain_freed_memory=cfg.retain_freed_memory)
     for line in settings.advice:
         log.warning("determinism: %s", line)
     if world.is_main:
