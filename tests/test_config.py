@@ -26,7 +26,7 @@ def test_repo_params_yaml_parses():
     assert params.profile in available_profiles(REPO / "params.yaml")
 
 
-@pytest.mark.parametrize("name", ["embedded", "smoke", "paper", "paper-fp32"])
+@pytest.mark.parametrize("name", ["embedded", "embedded-bf16", "smoke", "paper", "paper-fp32"])
 def test_every_profile_instantiates_and_round_trips(name, tmp_path):
     params = profile_params(name, REPO / "params.yaml")
     assert params.profile == name
@@ -52,6 +52,14 @@ def test_paper_fp32_is_paper_with_every_run_in_exact_fp32():
     assert all(getattr(exact.training, r).train.precision == "fp32" and not getattr(exact.training, r).train.channels_last for r in runs)
     as_fp32 = {r: dataclasses.replace(getattr(paper.training, r), train=getattr(exact.training, r).train) for r in runs}
     assert dataclasses.replace(paper, profile="paper-fp32", training=dataclasses.replace(paper.training, **as_fp32)) == exact
+
+
+def test_embedded_bf16_is_embedded_with_every_run_in_bf16_channels_last():
+    base, fast = profile_params("embedded", REPO / "params.yaml"), profile_params("embedded-bf16", REPO / "params.yaml")
+    runs = ("teacher", "student", "odometry", "cityscapes")
+    assert all(getattr(fast.training, r).train.precision == "bf16" and getattr(fast.training, r).train.channels_last for r in runs)
+    as_bf16 = {r: dataclasses.replace(getattr(base.training, r), train=getattr(fast.training, r).train) for r in runs}
+    assert dataclasses.replace(base, profile="embedded-bf16", training=dataclasses.replace(base.training, **as_bf16)) == fast
 
 
 def test_profile_extends_merges_mappings_and_replaces_lists(tmp_path):
