@@ -24,11 +24,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", action="append", default=[], help="module name without bench_ (repeatable)")
     parser.add_argument("--json", default="reports/benchmarks.json", help="where to write the JSON record")
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads before running")
+    parser.add_argument("--default-malloc", action="store_true",
+                        help="keep glibc's default allocator (default: freed memory kept for reuse, as training and predict run)")
     args = parser.parse_args(argv)
     import torch
 
+    from umdepth.allocator import retain_freed_memory
+
     if args.threads:
         torch.set_num_threads(args.threads)
+    if not args.default_malloc:  # as umdepth's training loop and `umdepth predict` run (train.retain_freed_memory)
+        retain_freed_memory()
     pkg_dir = Path(__file__).parent
     names = sorted(m.name[len("bench_"):] for m in pkgutil.iter_modules([str(pkg_dir)]) if m.name.startswith("bench_"))
     if args.only:

@@ -36,6 +36,14 @@ Each variant's info records ``images_per_step`` and ``images_per_s`` (median ove
 after the first). Run: ``OMP_WAIT_POLICY=PASSIVE .venv/bin/python -m benchmarks --only training``
 (``--quick``: tiny networks at 1 x 64 x 64).
 
+In-process interference (measured, session 5): variants that share a process slow each other, and unevenly.
+The embedded UM-Depth student, 2 threads: each variant alone in its process fp32 ~830 ms, bf16+cl ~620 ms
+(1.33x); the two interleaved in one process fp32 1222, bf16+cl 1296 ms (0.94x); with
+``ONEDNN_PRIMITIVE_CACHE_CAPACITY=16384`` 952 / 857 ms (1.11x); even two fp32 copies of the step interleaved
+run 10-25 % slower than one alone. So this module's ratios understate bf16+cl at the embedded size; the
+precision decisions rest on :mod:`benchmarks.bench_step_settings`, which holds each variant in its own worker
+process (docs/decisions.md, "Session 5: in-process bench interference").
+
 Threads: every case runs at the harness's thread count (:data:`HOST_THREADS`), not the profile's
 ``train.threads``: the paper profile's 8 threads on a 2-core box oversubscribe the cores (until session 4
 the 192 x 640 cases ran so, and bf16 looked 3x slower than fp32 there: docs/decisions.md).

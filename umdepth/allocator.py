@@ -23,7 +23,7 @@ import ctypes.util
 import logging
 import sys
 
-__all__ = ["retain_freed_memory"]
+__all__ = ["retain_freed_memory", "retains_freed_memory"]
 
 _log = logging.getLogger(__name__)
 
@@ -34,6 +34,11 @@ _M_MMAP_MAX = -4
 _TRIM_THRESHOLD = 2**31 - 1
 
 _applied = False
+
+
+def retains_freed_memory() -> bool:
+    """Whether :func:`retain_freed_memory` is in force in this process."""
+    return _applied
 
 
 def retain_freed_memory() -> bool:

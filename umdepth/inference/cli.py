@@ -14,10 +14,12 @@ __all__ = ["register", "main"]
 
 
 def _run(args: argparse.Namespace) -> int:
+    from umdepth.allocator import retain_freed_memory
     from umdepth.inference.predict import OUTPUT_FORMATS, PredictError, run_predict
     from umdepth.schema import ConfigError
     from umdepth.training.checkpoint import CheckpointError
 
+    retain_freed_memory()  # large maps reuse freed memory instead of page-faulting anew (umdepth.allocator)
     formats = OUTPUT_FORMATS if args.format is None else tuple(args.format)
     try:
         summary = run_predict(
