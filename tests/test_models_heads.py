@@ -234,8 +234,14 @@ def test_pbu_hrnet_shapes_and_fields(layout, overrides):
             assert torch.equal(p.depth, p.depth_pre)
 
 
-def test_pbu_hrnet_channels_last_gives_the_nchw_depths():
-    """channels_last is a layout switch: every depth map of the decoder equals the NCHW one to fp32 rounding."""
+def test_pbu_hrnet_channels_last_gives_the_nchw_depths(monkeypatch):
+    """channels_last is a layout switch: every depth map of the decoder equals the NCHW one to fp32 rounding
+    (and the channels_last decoder does take the NHWC softmax / reduction path)."""
+    import umdepth.models.bins as bins
+
+    taken = []
+    layout_test = bins._bins_last
+    monkeypatch.setattr(bins, "_bins_last", lambda x: taken.append(layout_test(x)) or taken[-1])
     torch.manual_seed(0)
     dec = PBUHRNet(*GROUPMAMBA, PBUHRNetConfig(n_bins=8))
     for heads in dec.heads.values():  # make the refiner's residual and temperature matter
@@ -243,7 +249,10 @@ def test_pbu_hrnet_channels_last_gives_the_nchw_depths():
         heads.refiner.log_temperature.data.fill_(0.3)
     feats = _features(GROUPMAMBA)
     ref = dec(feats)
+    assert taken and not any(taken)
+    taken.clear()
     out = dec.to(memory_format=torch.channels_last)([f.contiguous(memory_format=torch.channels_last) for f in feats])
+    assert taken and all(taken)
     for s in ref.scales:
         for name in ("depth_pre", "depth_post"):
             torch.testing.assert_close(getattr(out[s], name), getattr(ref[s], name), rtol=1e-5, atol=1e-5)

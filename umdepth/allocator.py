@@ -5,15 +5,17 @@ glibc serves every allocation above its mmap threshold with a fresh ``mmap`` and
 each larger tensor (a 1 x 128 x 192 x 640 fp32 bin-logit map is 63 MB; the paper profile's student
 makes dozens per step) is page-faulted in and zeroed by the kernel on every allocation. Measured on 2
 cores: ``x.neg()`` of such a map 26.7 ms with the default allocator, 11.5 ms with freed memory kept;
-the paper-size student's bf16 + channels_last training step 1.1-1.2x faster (docs/decisions.md,
-"Allocator"). At the embedded size no tensor is that large and nothing changes.
+the paper-size student's bf16 + channels_last training step 1.07-1.36x faster in two benchmark runs
+(docs/decisions.md, "Session 5: freed CPU memory is kept for reuse"). At the embedded size no tensor is
+that large and nothing changes.
 
 :func:`retain_freed_memory` switches ``mmap`` off for the heap (``M_MMAP_MAX = 0``) and stops trimming
 its top (``M_TRIM_THRESHOLD``), so freed blocks are reused in-process, which is what jemalloc or
 tcmalloc give (the PyTorch CPU tuning guide's advice, here without an ``LD_PRELOAD``). Peak memory is
 unchanged when a process's largest working set is reached again every step, as in training: the peak
-RSS of the paper-size student step was 3.84-3.91 GB with it, 3.81-3.88 GB without (two runs each). The setting is process-wide
-and stays until exit; on a C library without ``mallopt`` (macOS, musl) it does nothing.
+RSS of the paper-size student step was 3.84-3.91 GB with it, 3.81-3.88 GB without (two runs each). The
+setting is process-wide and stays until exit; on a C library without ``mallopt`` (macOS, musl) it does
+nothing.
 """
 
 from __future__ import annotations
