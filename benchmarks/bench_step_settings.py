@@ -25,7 +25,8 @@ All workers live during the whole case; an idle one is blocked on its pipe, its 
 after their spin. The settings do not change results; a box crowded with other jobs favours no spin
 (docs/decisions.md, "OpenMP"). Cases: teacher, UM-Depth student and ManyDepth-like at the embedded size,
 the teacher and the UM-Depth student at 1 x 192 x 640 (paper profile widths; :data:`PAPER_SETTINGS` only:
-memory). Every worker runs the harness's thread count (``bench_training.HOST_THREADS``); a case's workers
+memory; two warm-up steps: in session 5's runs the first step after a single warm-up was still 20-40 %
+slower than the next ones). Every worker runs the harness's thread count (``bench_training.HOST_THREADS``); a case's workers
 are closed when it ends.
 
 Run: ``.venv/bin/python -m benchmarks --only step_settings`` (``--quick``: tiny teacher, one repeat).
@@ -118,14 +119,14 @@ PAPER_SETTINGS = ("session 2 (before)", "now: PASSIVE + GOMP_SPINCOUNT=10000", "
 EMBEDDED_SETTINGS = tuple(s[0] for s in SETTINGS if s[0] != "now, bf16+cl, glibc's default malloc")
 
 
-def settings_case(model: str, size: str, *, repeats: int, only: tuple[str, ...] | None = None) -> Case:
+def settings_case(model: str, size: str, *, repeats: int, warmup: int = 1, only: tuple[str, ...] | None = None) -> Case:
     chosen = [s for s in SETTINGS if only is None or s[0] in only]
     return Case(name=f"step settings {model} {size}", variants=[_variant(n, model, size, o, b, bf, dm) for n, o, b, bf, dm in chosen],
-                repeats=repeats, warmup=1, info={"pass": "loop step, a worker process per variant", "model": model, "size": size},
+                repeats=repeats, warmup=warmup, info={"pass": "loop step, a worker process per variant", "model": model, "size": size},
                 target="best >= 2.5x session 2's plain fp32 (issue 8, case 2); a crowded box favours no spin")
 
 
 def cases(quick: bool) -> list[Case]:
     if quick:
         return [settings_case("teacher", "tiny", repeats=1)]
-    return [*(settings_case(m, "embedded", repeats=5, only=EMBEDDED_SETTINGS) for m in ("teacher", "student", "manydepth")), *(settings_case(m, "paper", repeats=3, only=PAPER_SETTINGS) for m in ("teacher", "student"))]
+    return [*(settings_case(m, "embedded", repeats=5, only=EMBEDDED_SETTINGS) for m in ("teacher", "student", "manydepth")), *(settings_case(m, "paper", repeats=3, warmup=2, only=PAPER_SETTINGS) for m in ("teacher", "student"))]
