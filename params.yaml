@@ -247,7 +247,7 @@ training:
       device: auto  # auto = cuda when available
       precision: fp32  # bf16 = autocast of the forward pass and loss (weights and optimiser stay fp32)
       channels_last: false  # channels-last memory format for the model and the 4-D inputs
-      retain_freed_memory: true  # keep freed CPU memory for reuse (glibc: no mmap per large tensor; 1.1-1.2x at 192x640 on CPU, no change at the embedded size; results unchanged)
+      retain_freed_memory: true  # keep freed CPU memory for reuse (glibc: no mmap per large tensor; the 192x640 student step 1.07-1.36x faster on CPU, no change at the embedded size; results unchanged)
       num_workers: 0  # DataLoader worker processes (results do not depend on it)
       grad_clip: null  # max global gradient norm; null = no clipping
       log_every: 5  # steps between metric logs (loss/<term>, lr, images_per_s)
@@ -330,7 +330,7 @@ training:
       device: auto  # auto = cuda when available
       precision: fp32  # bf16 = autocast of the forward pass and loss (weights and optimiser stay fp32)
       channels_last: false  # channels-last memory format for the model and the 4-D inputs
-      retain_freed_memory: true  # keep freed CPU memory for reuse (glibc: no mmap per large tensor; 1.1-1.2x at 192x640 on CPU, no change at the embedded size; results unchanged)
+      retain_freed_memory: true  # keep freed CPU memory for reuse (glibc: no mmap per large tensor; the 192x640 student step 1.07-1.36x faster on CPU, no change at the embedded size; results unchanged)
       num_workers: 0  # DataLoader worker processes (results do not depend on it)
       grad_clip: null  # max global gradient norm; null = no clipping
       log_every: 5  # steps between metric logs (loss/<term>, lr, images_per_s)
@@ -426,7 +426,7 @@ training:
       device: auto  # auto = cuda when available
       precision: fp32  # bf16 = autocast of the forward pass and loss (weights and optimiser stay fp32)
       channels_last: false  # channels-last memory format for the model and the 4-D inputs
-      retain_freed_memory: true  # keep freed CPU memory for reuse (glibc: no mmap per large tensor; 1.1-1.2x at 192x640 on CPU, no change at the embedded size; results unchanged)
+      retain_freed_memory: true  # keep freed CPU memory for reuse (glibc: no mmap per large tensor; the 192x640 student step 1.07-1.36x faster on CPU, no change at the embedded size; results unchanged)
       num_workers: 0  # DataLoader worker processes (results do not depend on it)
       grad_clip: null  # max global gradient norm; null = no clipping
       log_every: 5  # steps between metric logs (loss/<term>, lr, images_per_s)
@@ -514,7 +514,7 @@ training:
       device: auto  # auto = cuda when available
       precision: fp32  # bf16 = autocast of the forward pass and loss (weights and optimiser stay fp32)
       channels_last: false  # channels-last memory format for the model and the 4-D inputs
-      retain_freed_memory: true  # keep freed CPU memory for reuse (glibc: no mmap per large tensor; 1.1-1.2x at 192x640 on CPU, no change at the embedded size; results unchanged)
+      retain_freed_memory: true  # keep freed CPU memory for reuse (glibc: no mmap per large tensor; the 192x640 student step 1.07-1.36x faster on CPU, no change at the embedded size; results unchanged)
       num_workers: 0  # DataLoader worker processes (results do not depend on it)
       grad_clip: null  # max global gradient norm; null = no clipping
       log_every: 5  # steps between metric logs (loss/<term>, lr, images_per_s)

@@ -46,6 +46,7 @@ from benchmarks.harness import Case, Variant
 REPO = Path(__file__).resolve().parents[1]
 _PASSIVE = {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": None}
 _SPIN = {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "10000"}
+_DEFAULT_MALLOC = "now, bf16+cl, glibc's default malloc"
 #: (variant name, environment overrides (None = unset), worker runs the session-2 kernels, bf16 + channels_last,
 #: glibc's default malloc instead of train.retain_freed_memory)
 SETTINGS: tuple[tuple[str, dict[str, str | None], bool, bool, bool], ...] = (
@@ -54,7 +55,7 @@ SETTINGS: tuple[tuple[str, dict[str, str | None], bool, bool, bool], ...] = (
     ("now: PASSIVE + GOMP_SPINCOUNT=10000", _SPIN, False, False, False),
     ("now, libgomp default", {"OMP_WAIT_POLICY": None, "GOMP_SPINCOUNT": None}, False, False, False),
     ("now, bf16+cl", _SPIN, False, True, False),
-    ("now, bf16+cl, glibc's default malloc", _SPIN, False, True, True),
+    (_DEFAULT_MALLOC, _SPIN, False, True, True),
 )
 
 class Worker:
@@ -114,9 +115,9 @@ def _variant(name: str, model: str, size: str, overrides: dict[str, str | None],
 
 #: the variants of the 192 x 640 cases: a worker holding the paper-size student needs ~4 GB, five of them
 #: did not fit the 24 GB box (one was killed for memory)
-PAPER_SETTINGS = ("session 2 (before)", "now: PASSIVE + GOMP_SPINCOUNT=10000", "now, bf16+cl", "now, bf16+cl, glibc's default malloc")
+PAPER_SETTINGS = ("session 2 (before)", "now: PASSIVE + GOMP_SPINCOUNT=10000", "now, bf16+cl", _DEFAULT_MALLOC)
 #: the embedded cases: no tensor there is over glibc's 32 MiB mmap ceiling, so the malloc variant is left out
-EMBEDDED_SETTINGS = tuple(s[0] for s in SETTINGS if s[0] != "now, bf16+cl, glibc's default malloc")
+EMBEDDED_SETTINGS = tuple(s[0] for s in SETTINGS if s[0] != _DEFAULT_MALLOC)
 
 
 def settings_case(model: str, size: str, *, repeats: int, warmup: int = 1, only: tuple[str, ...] | None = None) -> Case:

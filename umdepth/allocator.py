@@ -5,7 +5,7 @@ glibc serves every allocation above its mmap threshold with a fresh ``mmap`` and
 each larger tensor (a 1 x 128 x 192 x 640 fp32 bin-logit map is 63 MB; the paper profile's student
 makes dozens per step) is page-faulted in and zeroed by the kernel on every allocation. Measured on 2
 cores: ``x.neg()`` of such a map 26.7 ms with the default allocator, 11.5 ms with freed memory kept;
-the paper-size student's bf16 + channels_last training step 1.07-1.36x faster in two benchmark runs
+the paper-size student's bf16 + channels_last training step 1.07-1.36x faster in three benchmark runs
 (docs/decisions.md, "Session 5: freed CPU memory is kept for reuse"). At the embedded size no tensor is
 that large and nothing changes.
 

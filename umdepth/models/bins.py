@@ -75,15 +75,12 @@ def bin_probabilities(logits: Tensor, temperature: Tensor | float | None = None)
     if logits.dim() != 4:
         raise ValueError(f"logits: expected (B, n_bins, h, w), got {tuple(logits.shape)}")
     dtype = torch.promote_types(logits.dtype, torch.float32)
-    if _bins_last(logits):
-        x = logits.permute(0, 2, 3, 1).to(dtype)  # (B, h, w, n), contiguous
-        if temperature is not None:
-            x = x / temperature
-        return torch.softmax(x, dim=-1).permute(0, 3, 1, 2)
-    x = logits.to(dtype)
+    bins_last = _bins_last(logits)
+    x = (logits.permute(0, 2, 3, 1) if bins_last else logits).to(dtype)  # NHWC view: (B, h, w, n), contiguous
     if temperature is not None:
         x = x / temperature
-    return torch.softmax(x, dim=1)
+    probs = torch.softmax(x, dim=-1 if bins_last else 1)
+    return probs.permute(0, 3, 1, 2) if bins_last else probs
 
 
 def expected_depth(probs: Tensor, centres: Tensor) -> Tensor:

@@ -55,7 +55,7 @@ class TrainConfig:
     device: Literal["auto", "cpu", "cuda"] = spec("auto", doc="auto = cuda when available")
     precision: Literal["fp32", "bf16"] = spec("fp32", doc="bf16 = autocast of the forward pass and loss (weights and optimiser stay fp32)")
     channels_last: bool = spec(False, doc="channels-last memory format for the model and the 4-D inputs")
-    retain_freed_memory: bool = spec(True, doc="keep freed CPU memory for reuse (glibc: no mmap per large tensor; 1.1-1.2x at 192x640 on CPU, no change at the embedded size; results unchanged)")
+    retain_freed_memory: bool = spec(True, doc="keep freed CPU memory for reuse (glibc: no mmap per large tensor; the 192x640 student step 1.07-1.36x faster on CPU, no change at the embedded size; results unchanged)")
     num_workers: int = spec(0, min=0, max=128, doc="DataLoader worker processes (results do not depend on it)")
     grad_clip: float | None = spec(None, min=0.0, min_exclusive=True, doc="max global gradient norm; null = no clipping")
     log_every: int = spec(10, min=1, doc="steps between metric logs (loss/<term>, lr, images_per_s)")
