@@ -3,6 +3,7 @@ missing neighbours, GT sources, and every bad-input error."""
 
 from __future__ import annotations
 
+import re
 import shutil
 
 import numpy as np
@@ -110,13 +111,48 @@ def test_augmentation_is_one_per_item_and_reproducible(world, test_lines):
 def test_missing_neighbour_policies(world):
     folder = splits.read_split(world / "splits" / "test_files.txt")[0].folder
     first = [splits.SplitLine(folder, 0, "l")]
-    blank = KittiRawDataset(world / "kitti", first, 32, 64)[0]
-    assert not bool(blank[("valid", -1)]) and float(blank[("color", -1, 0)].abs().sum()) == 0.0 and bool(blank[("valid", 1)])
-    current = KittiRawDataset(world / "kitti", first, 32, 64, missing_neighbour="current")[0]
-    assert not bool(current[("valid", -1)])
-    torch.testing.assert_close(current[("color", -1, 0)], current[("color", 0, 0)])
-    with pytest.raises(FileNotFoundError, match="image of frame -1 of item 0 not found"):
+    blank = KittiRawDataset(world / "kitti", first, 32, 64, missing_neighbour="blank")
+    gone = re.escape(str(image_path(world / "kitti", folder, -1, "l")))
+    with pytest.warns(UserWarning, match=rf"{gone}: image of frame -1 of item 0 \({folder} 0000000000 l\) not found; using a blank"):
+        item = blank[0]
+    assert not bool(item[("valid", -1)]) and float(item[("color", -1, 0)].abs().sum()) == 0.0 and bool(item[("valid", 1)])
+    current = KittiRawDataset(world / "kitti", first, 32, 64, missing_neighbour="current")
+    with pytest.warns(UserWarning, match="using a copy of frame 0"):
+        item = current[0]
+    assert not bool(item[("valid", -1)])
+    torch.testing.assert_close(item[("color", -1, 0)], item[("color", 0, 0)])
+    with pytest.raises(FileNotFoundError, match=r"image of frame -1 of item 0 \(.* 0000000000 l\) not found"):
         KittiRawDataset(world / "kitti", first, 32, 64, missing_neighbour="error")[0]
+
+
+def test_a_missing_neighbour_is_an_error_by_default_naming_path_item_and_the_opt_in(world):
+    folder = splits.read_split(world / "splits" / "test_files.txt")[0].folder
+    missing = image_path(world / "kitti", folder, -1, "l")
+    with pytest.raises(FileNotFoundError) as info:
+        KittiRawDataset(world / "kitti", [splits.SplitLine(folder, 0, "l")], 32, 64)[0]
+    message = str(info.value)
+    assert str(missing) in message and f"{folder} 0000000000 l" in message and "frame -1" in message
+    assert "missing_neighbour='blank'" in message
+    odom = kitti_odometry.KittiOdometryDataset(world / "odom", [9], 32, 64, num_scales=1, edge_frames="keep")
+    with pytest.raises(FileNotFoundError, match=r"09 000000"):
+        odom[0]
+    # the pipeline's own lists (split files without drive edges, edge_frames="skip") never miss one
+    train = splits.read_split(world / "splits" / "train_files.txt")
+    assert all(bool(KittiRawDataset(world / "kitti", train, 32, 64, num_scales=1)[i][("valid", -1)]) for i in range(len(train)))
+    assert bool(kitti_odometry.KittiOdometryDataset(world / "odom", [9], 32, 64, num_scales=1)[0][("valid", -1)])
+
+
+def test_a_blank_neighbour_warns_once_per_missing_file(world, recwarn):
+    folder = splits.read_split(world / "splits" / "test_files.txt")[0].folder
+    last = RAW.frames_per_drive - 1
+    lines = [splits.SplitLine(folder, 0, "l"), splits.SplitLine(folder, last, "l")]
+    ds = KittiRawDataset(world / "kitti", lines, 32, 64, num_scales=1, missing_neighbour="blank")
+    for _ in range(3):
+        for i in range(len(ds)):
+            ds[i]
+    messages = [str(w.message) for w in recwarn if "using a blank" in str(w.message)]
+    assert len(messages) == 2  # frame -1 of the first item, frame +1 of the last: once each, not once per access
+    assert f"{-1:010d}.png" in messages[0] and f"{last + 1:010d}.png" in messages[1]
 
 
 def test_kitti_raw_bad_inputs_name_the_file(world, tmp_path, test_lines):

@@ -138,7 +138,7 @@ def test_other_settings_are_refused_and_native_resolution_resizes(world, tmp_pat
 def test_missing_neighbour_has_no_file_and_student_items_mirror_the_flow(world, tmp_path):
     folder = read_split(world / "splits" / "train_files.txt")[0].folder
     lines = [SplitLine(folder, 0, "l"), SplitLine(folder, 1, "l")]  # frame 0 has no frame -1
-    ds = _dataset(world, lines)
+    ds = _dataset(world, lines, missing_neighbour="blank")
     summary = compute_flow_cache(ds, Recording(), tmp_path, progress=False)
     assert summary.pairs == 1 and summary.invalid == 1 and len(list(tmp_path.glob("*.npy"))) == 1
     cache = FlowCache(tmp_path)
@@ -148,7 +148,8 @@ def test_missing_neighbour_has_no_file_and_student_items_mirror_the_flow(world, 
     assert bool(plain[1][("flow_valid", 0, -1)]) and plain[1][("flow", 0, -1)].shape == (2, 32, 64)
     from umdepth.data.augment import AugmentConfig
 
-    flipped = StudentItems(_dataset(world, lines, is_train=True, seed=0, augment=AugmentConfig(flip_prob=1.0, colour_prob=0.0)), cache, seed=0)
+    flipped = StudentItems(_dataset(world, lines, is_train=True, seed=0, augment=AugmentConfig(flip_prob=1.0, colour_prob=0.0), missing_neighbour="blank"),
+                           cache, seed=0)
     item = flipped[1]
     assert bool(item["do_flip"])
     assert torch.allclose(item[("flow", 0, -1)][0], torch.full((32, 64), -1.5)) and torch.allclose(item[("flow", 0, -1)][1], torch.full((32, 64), -0.5))

@@ -210,7 +210,7 @@ class CityscapesDataset(MonoSequenceDataset):
         load_truth: bool = True,
         augment: AugmentConfig = AugmentConfig(),
         seed: int | None = None,
-        missing_neighbour: MissingNeighbour = "blank",
+        missing_neighbour: MissingNeighbour = "error",
     ) -> None:
         super().__init__(height, width, frame_ids, num_scales, is_train, augment=augment, seed=seed, missing_neighbour=missing_neighbour)
         if "s" in self.frame_ids:
@@ -272,6 +272,9 @@ class CityscapesDataset(MonoSequenceDataset):
         # image_size is the cropped frame: K normalised by the raw width and the cropped height.
         h, w = image_size
         return normalise_intrinsics(self.camera(self._line(index)).K, w, h)
+
+    def item_name(self, index: int) -> str:
+        return self._line(index).name
 
     def extras(self, index: int, augmentation: ItemAugmentation) -> dict[Any, Any]:
         ln = self._line(index)

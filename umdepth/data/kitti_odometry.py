@@ -131,7 +131,7 @@ class KittiOdometryDataset(MonoSequenceDataset):
         edge_frames: Literal["skip", "keep"] = "skip",
         augment: AugmentConfig = AugmentConfig(),
         seed: int | None = None,
-        missing_neighbour: MissingNeighbour = "blank",
+        missing_neighbour: MissingNeighbour = "error",
     ) -> None:
         super().__init__(height, width, frame_ids, num_scales, is_train, augment=augment, seed=seed, missing_neighbour=missing_neighbour)
         if "s" in self.frame_ids:
@@ -207,9 +207,13 @@ class KittiOdometryDataset(MonoSequenceDataset):
         h, w = image_size
         return normalise_intrinsics(self.calib(self.items[index][0]).K(2 if self.side == "l" else 3), w, h)
 
+    def item_name(self, index: int) -> str:
+        seq, frame = self.items[index]
+        return f"{seq:02d} {frame:06d}"
+
     def extras(self, index: int, augmentation: ItemAugmentation) -> dict[Any, Any]:
         seq, frame = self.items[index]
-        out: dict[Any, Any] = {"name": f"{seq:02d} {frame:06d}"}
+        out: dict[Any, Any] = {"name": self.item_name(index)}
         poses = self._poses_of(seq)
         if poses is None:
             return out

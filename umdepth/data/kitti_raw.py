@@ -12,12 +12,14 @@ Layout (``<root>`` is the raw root holding the date folders)::
 
 :class:`MonoSequenceDataset` is the shared item machinery (also used by the odometry and Cityscapes
 loaders): item keys follow the package docstring; ``("valid", f)`` says whether frame ``f`` was
-found (ManyDepth fills a missing neighbour with a blank image; see ``missing_neighbour``).
+found. A missing neighbour is an error unless ``missing_neighbour`` asks for a blank image
+(ManyDepth's fill) or a copy of frame 0; either substitute warns once per missing file.
 """
 
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 from typing import Any, Hashable, Literal, Sequence
 
@@ -90,8 +92,11 @@ class MonoSequenceDataset(Dataset):
         augment: augmentation probabilities and ranges.
         seed: with a seed, item ``i`` of epoch ``e`` always gets the same augmentation
             (:meth:`set_epoch`); without, torch's global generator is used (seeded per DataLoader worker).
-        missing_neighbour: a non-zero frame id whose image is missing becomes a blank (zeros) image
-            (``"blank"``, ManyDepth), a copy of frame 0 (``"current"``, a static camera), or an error.
+        missing_neighbour: what a non-zero frame id whose image is missing becomes: an error naming the
+            path and the item (``"error"``, default: a deleted or mis-copied frame would otherwise change
+            the training signal unseen), a blank (zeros) image (``"blank"``, ManyDepth's fill, e.g. for
+            evaluation lists that name the first frame of a drive) or a copy of frame 0 (``"current"``, a
+            static camera). The substitutes warn once per missing file (not once per access).
     """
 
     def __init__(
@@ -104,7 +109,7 @@ class MonoSequenceDataset(Dataset):
         *,
         augment: AugmentConfig = AugmentConfig(),
         seed: int | None = None,
-        missing_neighbour: MissingNeighbour = "blank",
+        missing_neighbour: MissingNeighbour = "error",
     ) -> None:
         if height % (2 ** (num_scales - 1)) or width % (2 ** (num_scales - 1)):
             raise ValueError(f"height {height} and width {width} must be divisible by 2**(num_scales-1) = {2 ** (num_scales - 1)}")
@@ -120,6 +125,7 @@ class MonoSequenceDataset(Dataset):
         self.seed = seed
         self.epoch = 0
         self.missing_neighbour = missing_neighbour
+        self._warned_missing: set[Path] = set()
 
     # ------------------------------------------------------------------ subclass hooks
     def frame_path(self, index: int, fid: Hashable) -> Path:
@@ -134,6 +140,10 @@ class MonoSequenceDataset(Dataset):
 
     def extras(self, index: int, augmentation: ItemAugmentation) -> dict[Any, Any]:
         return {}
+
+    def item_name(self, index: int) -> str:
+        """The item's ``"name"`` (its split line or frame id), without reading any file."""
+        return str(index)
 
     # ------------------------------------------------------------------ machinery
     def set_epoch(self, epoch: int) -> None:
@@ -155,8 +165,16 @@ class MonoSequenceDataset(Dataset):
             try:
                 frames[fid], found[fid] = self.read_frame(path), True
             except FileNotFoundError:
-                if fid == 0 or self.missing_neighbour == "error":
-                    raise FileNotFoundError(f"{path}: image of frame {fid!r} of item {index} not found") from None
+                what = f"{path}: image of frame {fid!r} of item {index} ({self.item_name(index)}) not found"
+                if fid == 0:
+                    raise FileNotFoundError(what) from None
+                if self.missing_neighbour == "error":
+                    raise FileNotFoundError(f"{what}; pass missing_neighbour='blank' (ManyDepth's zeros image) or 'current' "
+                                            f"(a copy of frame 0) to accept missing neighbours") from None
+                if path not in self._warned_missing:
+                    self._warned_missing.add(path)
+                    fill = "a blank (zeros) image" if self.missing_neighbour == "blank" else "a copy of frame 0"
+                    warnings.warn(f"{what}; using {fill} (missing_neighbour={self.missing_neighbour!r})", UserWarning, stacklevel=2)
                 frames[fid], found[fid] = (None if self.missing_neighbour == "blank" else frames[0]), False
         return frames, found
 
@@ -223,7 +241,7 @@ class KittiRawDataset(MonoSequenceDataset):
         check_files: bool = True,
         augment: AugmentConfig = AugmentConfig(),
         seed: int | None = None,
-        missing_neighbour: MissingNeighbour = "blank",
+        missing_neighbour: MissingNeighbour = "error",
     ) -> None:
         super().__init__(height, width, frame_ids, num_scales, is_train, augment=augment, seed=seed, missing_neighbour=missing_neighbour)
         self.root = Path(root)
@@ -275,9 +293,12 @@ class KittiRawDataset(MonoSequenceDataset):
         h, w = calib.image_size(cam)
         return normalise_intrinsics(calib.K(cam), w, h)
 
+    def item_name(self, index: int) -> str:
+        return format_split_line(self.lines[index], 10)
+
     def extras(self, index: int, augmentation: ItemAugmentation) -> dict[Any, Any]:
         ln = self.lines[index]
-        out: dict[Any, Any] = {"name": format_split_line(ln, 10)}
+        out: dict[Any, Any] = {"name": self.item_name(index)}
         flip = augmentation.flip
         if "s" in self.frame_ids:
             T = torch.eye(4)

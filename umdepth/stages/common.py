@@ -82,7 +82,13 @@ def train_dataset(dataset: str, run: StudentRunConfig | TeacherRunConfig, *, hei
 
 
 def kitti_split_dataset(split: str, *, height: int, width: int, frame_ids: Sequence[int], with_gt: bool = True) -> Any:
-    """Un-augmented KITTI raw items of the ``val`` or ``test`` split, with the GT artifact as ``depth_gt``."""
+    """Un-augmented KITTI raw items of the ``val`` or ``test`` split, with the GT artifact as ``depth_gt``.
+
+    Eigen's test list names the first frame of several drives (e.g. ``2011_09_26_drive_0002_sync
+    0000000000``), whose lookup frame does not exist: the test split takes ManyDepth's blank image
+    there (warned once per file); the val split, like the training split, has no drive edge and
+    treats a missing neighbour as an error.
+    """
     from umdepth.data.kitti_raw import KittiRawDataset
 
     m = manifest_of("kitti_raw")
@@ -90,7 +96,8 @@ def kitti_split_dataset(split: str, *, height: int, width: int, frame_ids: Seque
     if with_gt:
         gt = prepare_dir("kitti_raw") / m["gt"][split]
     return KittiRawDataset(m["dataset_root"], prepare_dir("kitti_raw") / m["splits"][split], height, width, frame_ids=tuple(frame_ids),
-                           img_ext=m.get("img_ext", "png"), depth_gt=gt, load_truth=False)
+                           img_ext=m.get("img_ext", "png"), depth_gt=gt, load_truth=False,
+                           missing_neighbour="blank" if split == "test" else "error")
 
 
 def cityscapes_test_dataset(*, height: int, width: int, frame_ids: Sequence[int]) -> Any:
