@@ -105,6 +105,20 @@ def test_project_behind_camera_lands_outside_and_is_invalid():
     assert not inside_image(pix, z, 6, 8).any()
 
 
+@pytest.mark.parametrize("axis", [0, 1], ids=["x", "y"])
+def test_inside_image_box_symmetric_by_default_and_far_margin_widens_the_far_side(axis):
+    """Default: ``margin <= x <= W - 1 - margin`` (what warp_image and the motion losses use);
+    ``far_margin=1`` with ``margin=2`` is ManyDepth's cost-volume box ``2 <= x <= W - 2`` (same for y)."""
+    h, w = 6, 8
+    far = (w, h)[axis] - 2  # ManyDepth's last kept coordinate
+    coord = torch.tensor([1.99, 2.0, far - 1.0, far - 0.99, far, far + 0.01], dtype=torch.float64)
+    pix = torch.full((1, 1, coord.numel(), 2), 2.5, dtype=torch.float64)
+    pix[..., axis] = coord
+    z = torch.ones(1, 1, 1, coord.numel(), dtype=torch.float64)
+    assert inside_image(pix, z, h, w, margin=2).flatten().tolist() == [False, True, True, False, False, False]
+    assert inside_image(pix, z, h, w, margin=2, far_margin=1).flatten().tolist() == [False, True, True, True, True, False]
+
+
 def test_grid_sample_convention_reads_pixel_centres_exactly():
     img = torch.arange(12, dtype=torch.float64).reshape(1, 1, 3, 4)
     pix = pixel_grid(3, 4, dtype=torch.float64).permute(0, 2, 3, 1)

@@ -231,3 +231,43 @@ def test_adaptive_range_calibrate_is_the_ema_fixed_point():
         AdaptiveDepthRange(floor=1.0).calibrate(torch.full((1, 1, 2, 2), 0.5))
     with pytest.raises(ValueError, match=r"\(N, 1, H, W\)"):
         r.calibrate(torch.ones(2, 4, 4))
+
+
+# ---- ManyDepth's border rule -------------------------------------------------------------------------
+
+
+def _shifted_confidence(tx: float, ty: float, h: int = 8, w: int = 24) -> torch.Tensor:
+    """Confidence of an (h, w) cost volume whose lookup projection is the current pixel + (tx, ty)
+    exactly: K = I (unit focal, principal point 0), one hypothesis d = 1 (twice), pure translation."""
+    K = torch.eye(4)[None]
+    T = torch.eye(4)[None].clone()
+    T[0, 0, 3], T[0, 1, 3] = tx, ty
+    feats = torch.rand(1, 3, h, w, generator=torch.Generator().manual_seed(0))
+    cv = matching_cost_volume(feats, feats, T, K, torch.tensor([1.0, 1.0]), edge_margin=2)
+    return cv.confidence[0, 0].bool()
+
+
+@pytest.mark.parametrize("axis", ["x", "y"])
+def test_lookup_border_is_manydepths_inclusive_box(axis):
+    """ManyDepth keeps a lookup sample when 2 <= x <= W - 2 and 2 <= y <= H - 2 (inclusive, pixel
+    coordinates at feature resolution), and current pixels in rows / columns 2 .. size - 3. Hand-computed
+    with the projection equal to the pixel shifted by exactly 1 (+- 0.01) along one axis."""
+    h, w = 8, 24
+    size = w if axis == "x" else h
+    inner = slice(2, (h if axis == "x" else w) - 2)  # the other axis: the current frame's 2-pixel border
+
+    def line(shift: float) -> torch.Tensor:
+        conf = _shifted_confidence(shift, 0.0) if axis == "x" else _shifted_confidence(0.0, shift)
+        lines = conf[inner] if axis == "x" else conf[:, inner].T
+        assert (lines == lines[0]).all()  # the shift is the same for every line
+        return lines[0]
+
+    eps = 0.01
+    # +1: current size - 3 (the last inner one) lands on size - 2 exactly: kept
+    assert line(1.0).nonzero().flatten().tolist() == list(range(2, size - 2))
+    # +1 + eps: size - 3 lands past size - 2: dropped; size - 4 lands at size - 3 + eps: kept
+    assert line(1.0 + eps).nonzero().flatten().tolist() == list(range(2, size - 3))
+    # -1: current 2 lands on 1 (< 2): dropped; current 3 lands on 2 exactly: kept
+    assert line(-1.0).nonzero().flatten().tolist() == list(range(3, size - 2))
+    # -1 - eps: current 3 lands on 2 - eps: dropped
+    assert line(-1.0 - eps).nonzero().flatten().tolist() == list(range(4, size - 2))

@@ -44,21 +44,31 @@ def sample_at_pixels(image: Tensor, pix: Tensor, padding_mode: str = "border", m
 
 
 def inside_image(
-    pix: Tensor, z: Tensor, height: int, width: int, *, margin: float = 0.0, eps: float = 1e-7, tol: float = 1e-3
+    pix: Tensor,
+    z: Tensor,
+    height: int,
+    width: int,
+    *,
+    margin: float = 0.0,
+    far_margin: float | None = None,
+    eps: float = 1e-7,
+    tol: float = 1e-3,
 ) -> Tensor:
     """Mask of projections in front of the camera whose centre lies within the pixel-centre box.
 
-    A sample is *valid* when ``z > eps`` and ``margin - tol <= x <= W - 1 - margin + tol`` (same for ``y``):
-    with ``margin = 0`` bilinear interpolation needs no padded value. ``tol`` absorbs the round-off of
-    ``K (K^{-1} p)`` so that the identity warp is valid everywhere. ManyDepth's cost volume excludes a
-    2-pixel border of the lookup image (``margin=2``).
+    A sample is *valid* when ``z > eps`` and ``margin - tol <= x <= W - 1 - far_margin + tol`` (same for
+    ``y``; ``far_margin`` defaults to ``margin``): with both 0 bilinear interpolation needs no padded value.
+    ``tol`` absorbs the round-off of ``K (K^{-1} p)`` so that the identity warp is valid everywhere.
+    ManyDepth's cost volume keeps ``2 <= x <= W - 2``, an asymmetric box: ``margin=2, far_margin=1``.
 
     Args:
         pix: ``(B, h, w, 2)`` pixel coordinates.
         z: ``(B, 1, h, w)`` depth in the sampled camera.
         height: ``H`` of the sampled image.
         width: ``W`` of the sampled image.
-        margin: pixels of the image border counted as outside.
+        margin: pixels of the image border counted as outside (of the near border only when
+            ``far_margin`` is given).
+        far_margin: pixels of the far (right, bottom) border counted as outside; ``None``: ``margin``.
         eps: minimum depth counted as in front of the camera.
         tol: round-off tolerance in pixels.
 
@@ -67,7 +77,8 @@ def inside_image(
     """
     x, y = pix[..., 0], pix[..., 1]
     lo = margin - tol
-    ok = (x >= lo) & (x <= width - 1 - lo) & (y >= lo) & (y <= height - 1 - lo)
+    far = (margin if far_margin is None else far_margin) - tol
+    ok = (x >= lo) & (x <= width - 1 - far) & (y >= lo) & (y <= height - 1 - far)
     return ok.unsqueeze(1) & (z > eps)
 
 

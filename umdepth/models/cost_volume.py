@@ -4,10 +4,12 @@ For every pixel p of the current frame and every depth hypothesis d_k (linear be
 min and max), the lookup frame's feature is sampled where the point ``d_k K^-1 p`` projects in the
 lookup camera (``T_lookup_from_current``), and the cost is the mean absolute difference over feature
 channels. A (pixel, hypothesis) pair is *observed* when the projection lands in front of the lookup
-camera and at least ``edge_margin`` pixels inside its image and the current pixel is at least
-``edge_margin`` inside the current image (ManyDepth excludes 2 border pixels of both, where the
-encoder's zero padding corrupts features). Unobserved costs are 0; the confidence mask marks pixels
-observed under every hypothesis, and the cost volume is multiplied by it (as ManyDepth does).
+camera within ``m <= x <= w - m``, ``m <= y <= h - m`` (``m = edge_margin``, inclusive, pixel centres at
+integers: ManyDepth's box, whose far side is one pixel wider than the near one) and the current pixel
+lies in rows / columns ``m .. size - 1 - m`` (ManyDepth, ``m = 2``, drops these borders of both
+frames, where the encoder's zero padding corrupts features). Unobserved costs are 0; the confidence
+mask marks pixels observed under every hypothesis, and the cost volume is multiplied by it (as
+ManyDepth does).
 ``D_cv`` (eq. (7)) is the hypothesis of lowest cost among the observed ones.
 
 Everything here runs without gradient, as in ManyDepth (the whole matching sits in ``no_grad``): the
@@ -77,7 +79,8 @@ def matching_cost_volume(
         T_lookup_from_current: (B, 4, 4) pose mapping current-camera points into the lookup camera.
         K: (B, 3|4, 3|4) intrinsics *at the feature resolution* h x w.
         depth_bins: (n,) depth hypotheses.
-        edge_margin: border pixels (of both frames) counted as unobserved.
+        edge_margin: border pixels (of both frames) counted as unobserved; the lookup frame keeps
+            ``edge_margin <= x <= w - edge_margin`` (ManyDepth's inclusive box).
         chunk: hypotheses warped per ``grid_sample`` call (memory ~ B * C * chunk * h * w).
         skip: optional (B,) bool: items whose cost volume is all zero (the "no pose" augmentation,
             ManyDepth's zero relative pose): cost 0, confidence 0.
@@ -113,7 +116,7 @@ def matching_cost_volume(
         points = (rays.unsqueeze(2) * d.view(1, 1, k, 1, 1)).reshape(b, 3, k * h, w)
         pix, z = project(points, K3, T)  # (B, k*h, w, 2), (B, 1, k*h, w)
         warped = sample_at_pixels(look, pix, padding_mode="zeros")  # (B, C, k*h, w)
-        valid = inside_image(pix, z, h, w, margin=m).view(b, k, h, w) & inner
+        valid = inside_image(pix, z, h, w, margin=m, far_margin=m - 1).view(b, k, h, w) & inner
         # in place on grid_sample's fresh output (no_grad): two (B, C, k*h, w) buffers fewer per chunk
         diff = warped.view(b, -1, k, h, w).sub_(cur.unsqueeze(2)).abs_().mean(dim=1)  # (B, k, h, w)
         costs.append(diff * valid)
