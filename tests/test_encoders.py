@@ -396,3 +396,78 @@ def test_drop_path_is_per_sample_and_training_only():
     assert dp.eval()(x) is x
     with pytest.raises(ValueError, match="drop_path"):
         DropPath(1.0)
+
+
+def _official_style_checkpoint(path, cfg: EncoderConfig) -> dict[str, torch.Tensor]:
+    """A small GroupMamba checkpoint in the official key names, with stage norms far from identity."""
+    torch.manual_seed(3)
+    donor = build_encoder(cfg)
+    with torch.no_grad():
+        for p in donor.parameters():
+            p.add_(0.2 * torch.randn_like(p))
+        for i in range(1, 5):  # per-channel affine of the stage norms: what patch_embed{i+1} was trained to see
+            getattr(donor, f"norm{i}").weight.uniform_(0.5, 2.0)
+            getattr(donor, f"norm{i}").bias.uniform_(-1.0, 1.0)
+    sd = dict(donor.state_dict())
+    assert {"norm1.weight", "norm1.bias", "patch_embed2.proj.weight", "patch_embed2.norm.weight"} <= set(sd)
+    torch.save({"model": sd}, path)
+    return sd
+
+
+def _official_stage_input(tokens: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """The official placement, written out: (B, C, h, w) stage output -> LayerNorm over C (eps 1e-6) -> patch embed."""
+    mean = tokens.mean(dim=1, keepdim=True)
+    var = tokens.var(dim=1, unbiased=False, keepdim=True)
+    return (tokens - mean) / torch.sqrt(var + 1e-6) * weight.view(1, -1, 1, 1) + bias.view(1, -1, 1, 1)
+
+
+class _FeaturesOut(torch.nn.Module):
+    def forward(self, feats, scales=None):
+        return feats
+
+
+def test_student_feeds_groupmamba_stage2_a_stage_norm_output_like_the_official_forward(tmp_path):
+    from umdepth.models.student import Student
+
+    sd = _official_style_checkpoint(tmp_path / "gm.pth", EncoderConfig(**SMALL_GM))
+    enc = build_encoder(EncoderConfig(**SMALL_GM, weights=str(tmp_path / "gm.pth"))).eval()
+    torch.testing.assert_close(enc.norm1.bias, sd["norm1.bias"], rtol=0, atol=0)
+    student = Student(enc, _FeaturesOut(), num_depth_bins=8).eval()
+    seen: dict[str, torch.Tensor] = {}
+    enc.patch_embed2.register_forward_pre_hook(lambda m, args: seen.__setitem__("stage2_in", args[0].detach().clone()))
+    student.reduce.register_forward_hook(lambda m, args, out: seen.__setitem__("reduced", out.detach().clone()))
+    g = torch.Generator().manual_seed(0)
+    image = torch.rand(2, 3, 64, 96, generator=g)
+    lookup = torch.roll(image, shifts=2, dims=3)
+    T = torch.eye(4).repeat(2, 1, 1)
+    T[:, 2, 3] = 0.3
+    K = torch.eye(4).repeat(2, 1, 1)
+    K[:, 0, 0], K[:, 0, 2], K[:, 1, 1], K[:, 1, 2] = 0.58 * 96, 48, 1.92 * 64, 32
+    with torch.no_grad():
+        feats = student(image, lookup, T, K).decoder
+    x2 = seen["stage2_in"]
+    # The official model's patch_embed2 sees norm1's output; the fused stride-4 feature takes its place.
+    expected = _official_stage_input(seen["reduced"], sd["norm1.weight"], sd["norm1.bias"])
+    torch.testing.assert_close(x2, expected, rtol=1e-4, atol=1e-4)
+    # the same property without the reference: undoing norm1's affine leaves per-token mean 0, std 1
+    z = (x2 - sd["norm1.bias"].view(1, -1, 1, 1)) / sd["norm1.weight"].view(1, -1, 1, 1)
+    live = seen["reduced"].std(dim=1) > 1e-2  # a token the ReLU zeroed entirely normalises to 0
+    assert live.float().mean() > 0.9
+    assert z.mean(dim=1)[live].abs().max() < 1e-4
+    torch.testing.assert_close(z.std(dim=1, unbiased=False)[live], torch.ones_like(z[:, 0][live]), rtol=0, atol=1e-3)
+    # what the decoder gets at stride 4 is the tensor that went into stage 2
+    torch.testing.assert_close(feats[0], x2, rtol=0, atol=0)
+
+
+def test_replacement_is_unchanged_for_resnet_and_stage_normalised_for_groupmamba():
+    res = build_encoder(EncoderConfig(name="resnet18", width=0.25))
+    f = torch.relu(torch.randn(1, res.channels[1], 8, 8))
+    assert res.normalize_replacement(1, f) is f  # ResNet stages end in a ReLU, like the reduce conv
+    gm = build_encoder(EncoderConfig(**SMALL_GM))
+    with torch.no_grad():
+        gm.norm1.weight.uniform_(0.5, 2.0)
+        gm.norm1.bias.uniform_(-1.0, 1.0)
+    f = torch.relu(torch.randn(1, gm.channels[0], 8, 8))
+    torch.testing.assert_close(gm.normalize_replacement(0, f), _official_stage_input(f, gm.norm1.weight, gm.norm1.bias), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="feature"):
+        gm.normalize_replacement(0, torch.rand(1, 7, 8, 8))

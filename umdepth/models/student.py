@@ -5,8 +5,9 @@
    flagged ``static_camera``), and :func:`matching_cost_volume` compares the two stride-4 features
    under ``n`` depth hypotheses from the :class:`AdaptiveDepthRange` (items flagged ``no_pose`` get a
    zero cost volume).
-3. ``reduce``: a 3x3 conv + ReLU of cat(feature, cost volume) replaces the stride-4 feature and the
-   encoder continues from there (``forward_after``).
+3. ``reduce``: a 3x3 conv + ReLU of cat(feature, cost volume), brought to the form of the encoder's own
+   stride-4 output (``normalize_replacement``: unchanged for ResNet, the stage LayerNorm for GroupMamba),
+   replaces the stride-4 feature and the encoder continues from there (``forward_after``).
 4. The decoder (PBU-HRNet, or the plain monodepth2 decoder for the ManyDepth-like baseline) maps the
    encoder levels to depth at 4 scales.
 
@@ -153,6 +154,8 @@ class Student(nn.Module):
                 skip=skip,
             )
         fused = self.reduce(torch.cat([current, volume.cost.to(current.dtype)], dim=1))
+        # the next encoder stage was pretrained on this level's own output form (GroupMamba: its stage norm)
+        fused = self.encoder.normalize_replacement(level, fused)
         feats = self.encoder.forward_after([*feats[:level], fused], level)
         if getattr(self.decoder, "uses_depth_range", False):
             # bins over the matching range: the student's depth lives on the teacher's scale (decisions.md)

@@ -208,6 +208,16 @@ class Encoder(nn.Module, ABC):
             feats.append(h)
         return feats
 
+    def normalize_replacement(self, level: int, feature: Tensor) -> Tensor:
+        """Bring a caller-made replacement of level ``level``'s output (ManyDepth's fused cost-volume
+        feature) to the form of the encoder's own output there, which level ``level + 1`` was trained on.
+
+        Default: unchanged (ResNet levels end in a ReLU, as the fusing conv does). Encoders whose level
+        outputs end in a normalisation (GroupMamba's stage LayerNorms) override this.
+        """
+        self._check_level(level)
+        return feature
+
     def forward_after(self, feats: Sequence[Tensor], level: int) -> list[Tensor]:
         """Continue from ``feats[level]`` (possibly replaced by the caller, same shape); all levels.
 

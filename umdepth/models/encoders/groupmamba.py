@@ -14,6 +14,9 @@ Structure (Tiny: stem 32, dims 64/128/348/448, depths 3/4/9/3, MLP ratios 8/8/4/
 - then the stage norm ``norm{i}`` (LayerNorm, eps 1e-6), reshaped to (B, C, H, W). The official model
   applies ``norm4`` after its class-token block; as an encoder we apply it to the stage-4 tokens, like
   ``norm1``–``norm3``.
+- stage ``i + 1``'s patch embedding sees only ``norm{i}``'s output, as in the official forward; a level
+  output replaced by a caller (the student's fused cost-volume feature) goes through the same ``norm{i}``
+  first (:meth:`GroupMambaEncoder.normalize_replacement`).
 
 :class:`GroupMambaLayer` (the "Modulated Group Mamba" layer): ``y = LN(x)``; channel-affinity weights
 ``ca = σ(fc2(relu(fc1(mean_tokens(y)))))``; ``y`` split into 4 channel groups, group k scanned by its own
@@ -325,9 +328,25 @@ class GroupMambaEncoder(Encoder):
         # parameters, plain Parameters, keep their Mamba initialisation).
         self.apply(_init_official)
 
+    def _stage_norm(self, level: int, tokens: Tensor) -> Tensor:
+        """``norm{level+1}`` on (B, h, w, C) tokens -> the (B, C, h, w) level output."""
+        return getattr(self, f"norm{level + 1}")(tokens).permute(0, 3, 1, 2).contiguous()
+
     def run_level(self, level: int, x: Tensor) -> Tensor:
         tokens = getattr(self, f"patch_embed{level + 1}")(x)  # (B, h, w, C)
         for blk in getattr(self, f"block{level + 1}"):
             tokens = blk(tokens)
-        tokens = getattr(self, f"norm{level + 1}")(tokens)
-        return tokens.permute(0, 3, 1, 2).contiguous()  # (B, C, h, w)
+        return self._stage_norm(level, tokens)
+
+    def normalize_replacement(self, level: int, feature: Tensor) -> Tensor:
+        """The stage norm ``norm{level+1}`` over the channels of a replaced level output (B, C, h, w).
+
+        The official forward feeds ``patch_embed{level+2}`` only ``norm{level+1}``'s output (per-token
+        standardised, then that norm's pretrained affine); a fused feature (ReLU conv output) goes through
+        the same LayerNorm so the ImageNet weights of the next stages see the statistics they were trained
+        on. The norm is shared with the unfused path: no new parameters, official key names unchanged.
+        """
+        self._check_level(level)
+        if feature.dim() != 4 or feature.shape[1] != self.channels[level]:
+            raise ValueError(f"feature: expected (B, {self.channels[level]}, h, w) for level {level}, got {tuple(feature.shape)}")
+        return self._stage_norm(level, feature.permute(0, 2, 3, 1))
