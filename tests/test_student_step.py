@@ -23,10 +23,12 @@ from umdepth.data.synthetic.write_cityscapes import write_cityscapes
 from umdepth.data.synthetic.write_kitti_raw import write_kitti_raw
 from umdepth.evaluation import depth_eval_config, evaluate_depth
 from umdepth.inference.predict import DepthPredictor
+from umdepth.losses import ObjectiveConfig, ObjectiveInputs, build_objective
 from umdepth.models.build import TABLE_IV_STUDENT_OVERRIDES, CostVolumeConfig, PoseConfig, StudentConfig, TeacherConfig, build_pose, build_teacher, with_overrides
 from umdepth.models.encoders import EncoderConfig
 from umdepth.models.flow import FlowProvider
 from umdepth.models.pbu_hrnet import PBUHRNetConfig
+from umdepth.models.pose import pose_source_from_target
 from umdepth.schema import ConfigError
 from umdepth.training import TrainConfig, seed_everything, train
 from umdepth.training.checkpoint import CheckpointError, save_weights
@@ -174,6 +176,41 @@ def test_freeze_stops_teacher_pose_and_range_and_flow_is_read_from_the_cache(wor
 
 def _one_batch(items: StudentItems, n: int = 2) -> dict:
     return default_collate([items[i] for i in range(n)])
+
+
+def _grads(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {n: p.grad.clone() for n, p in module.named_parameters() if p.grad is not None}
+
+
+def test_student_loss_never_trains_the_pose_net(world):
+    """ManyDepth detaches the poses of the multi-frame loss: before the freeze, the pose net (and the
+    teacher) get exactly the gradient of the teacher's own objective, nothing from the student's."""
+    system = tiny_system()
+    batch = _one_batch(train_items(world, is_train=False, matching=NO_MATCHING))
+    teacher_cfg = ObjectiveConfig.teacher(automask_noise=0.0)  # no RNG draw: the reference is bit-comparable
+    total, terms = make_student_step(system, teacher_objective_cfg=teacher_cfg)(batch, StepContext(0, 0, 10, False, torch.device("cpu")))
+    assert "teacher/photometric" in terms
+    total.backward()
+    got_pose, got_teacher = _grads(system.pose), _grads(system.teacher)
+    assert got_pose and any(g.abs().sum() > 0 for g in got_pose.values())
+    system.zero_grad(set_to_none=True)
+
+    # reference: the teacher objective alone, on the same forward passes
+    aug = {f: batch[("color_aug", f, 0)] for f in (0, -1, 1)}
+    teacher_out = system.teacher(aug[0])
+    poses = {f: pose_source_from_target(system.pose, aug[0], aug[f], f) for f in (-1, 1)}
+    ref, _ = build_objective(teacher_cfg)(ObjectiveInputs(
+        target=batch[("color", 0, 0)], sources={f: batch[("color", f, 0)] for f in (-1, 1)}, poses=poses,
+        K=batch[("K", 0)], inv_K=batch[("inv_K", 0)],
+        depth={s: teacher_out[s].depth for s in teacher_cfg.scales}, disp={s: teacher_out[s].disp for s in teacher_cfg.scales},
+    ))  # fmt: skip
+    ref.backward()
+    want_pose, want_teacher = _grads(system.pose), _grads(system.teacher)
+    assert got_pose.keys() == want_pose.keys() and got_teacher.keys() == want_teacher.keys()
+    for name in want_pose:
+        torch.testing.assert_close(got_pose[name], want_pose[name], rtol=1e-5, atol=1e-8, msg=f"pose {name}")
+    for name in want_teacher:
+        torch.testing.assert_close(got_teacher[name], want_teacher[name], rtol=1e-5, atol=1e-8, msg=f"teacher {name}")
 
 
 def test_ablation_without_triplet_never_computes_it_or_the_motion_mask(world, monkeypatch):

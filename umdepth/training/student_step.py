@@ -3,7 +3,9 @@ r"""The training step of the full UM-Depth student (``train_student``, ablations
 One step, ManyDepth's recipe with UM-Depth's additions (paper numbering, see paper-notes.md):
 
 1. **Teacher** ``D_hat = theta_single(I_t)`` and the **shared pose net** ``T_{t->s}`` (eq. (2)) for
-   every source frame, with gradient until the freeze, under ``no_grad`` after it.
+   every source frame, with gradient until the freeze, under ``no_grad`` after it. Only the teacher's
+   own objective trains them: the student's objective sees the poses detached (ManyDepth: "don't
+   update posenet based on multi frame prediction"), and ``D_hat`` is detached in eq. (8).
 2. **Student** ``D_t = theta_multi(I_t, I_{t-1})`` (eq. (1)): the cost volume uses the matching pose
    ``T_{t -> lookup}`` = the loss pose *detached* (the same pose-net forward, so the same numbers as
    ManyDepth's separate ``no_grad`` call) and the items' matching-augmentation flags
@@ -85,7 +87,7 @@ class StudentStepConfig:
     flow_source: int = spec(-1, doc="frame id of the cached flow and rigid flow of eqs. (10)-(12) (paper: t -> t-1)")
     motion_min_threshold: float | None = spec(None, min=0.0, doc="absolute floor (pixels) on tau of eq. (12); null = the paper's per-image mean")
     triplet_scales: tuple[int, ...] = spec((1, 2, 3), min=0, max=3, doc="decoder scales whose features enter eq. (15) (TriDepth: H/2, H/4, H/8)")
-    teacher_loss: bool = spec(True, doc="train teacher + pose on their own objective until the freeze (ManyDepth: yes)")
+    teacher_loss: bool = spec(True, doc="train teacher + pose on their own objective until the freeze (ManyDepth: yes; off: they get no gradient, the student's loss never trains them)")
 
     def validate(self) -> None:
         if not self.source_ids or 0 in self.source_ids or len(set(self.source_ids)) != len(self.source_ids):
@@ -279,10 +281,10 @@ def make_student_step(
         K, inv_K = _get(batch, ("K", 0)), _get(batch, ("inv_K", 0))
 
         # 1. teacher depth and the shared poses; no graph where nothing trains (after the freeze).
-        # Before the freeze the poses carry gradient from the student's loss too (ManyDepth).
+        # The graph serves the teacher's objective only: the student's sees them detached (step 5).
         with torch.set_grad_enabled(train_teacher):
             teacher_out = system.teacher(target_aug)
-        with torch.set_grad_enabled(not ctx.teacher_frozen):
+        with torch.set_grad_enabled(train_teacher):
             poses = {f: pose_source_from_target(system.pose, target_aug, aug[f], f) for f in frame_ids}
         teacher_depth = teacher_out[0].depth
 
@@ -307,9 +309,11 @@ def make_student_step(
 
         # 5. the objective(s)
         colour = {f: _get(batch, ("color", f, 0)) for f in (0, *cfg.source_ids)}
-        common = dict(target=colour[0], sources={f: colour[f] for f in cfg.source_ids}, poses={f: poses[f] for f in cfg.source_ids}, K=K, inv_K=inv_K)
+        common = dict(target=colour[0], sources={f: colour[f] for f in cfg.source_ids}, K=K, inv_K=inv_K)
+        # the student's warps use the poses as constants: the pose net learns from the teacher's loss alone
         student_inputs = ObjectiveInputs(
             **common,
+            poses={f: poses[f].detach() for f in cfg.source_ids},
             depth={s: out[s].depth for s in scales},
             disp={s: out[s].disp for s in scales},
             teacher_depth=teacher_depth.detach(),
@@ -324,7 +328,8 @@ def make_student_step(
         if train_teacher:
             t_scales = teacher_objective.config.scales
             t_total, t_values = teacher_objective(
-                ObjectiveInputs(**common, depth={s: teacher_out[s].depth for s in t_scales}, disp={s: teacher_out[s].disp for s in t_scales})
+                ObjectiveInputs(**common, poses={f: poses[f] for f in cfg.source_ids},
+                                depth={s: teacher_out[s].depth for s in t_scales}, disp={s: teacher_out[s].disp for s in t_scales})
             )
             total = total + t_total
             logged.update({f"teacher/{k}": v for k, v in t_values.items()})
