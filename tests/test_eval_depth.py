@@ -322,3 +322,47 @@ def test_cli_depth_count_and_name_mismatch_fail_clearly(tmp_path, capsys):
     args = _parser().parse_args(["evaluate", "depth", "--gt", str(tmp_path / "gt.npz"), "--pred", str(tmp_path / "bad.npz")])
     assert args.func(args) == 2
     assert "'disp'" in capsys.readouterr().err
+
+
+# --- predictions of another shape than the truth ---
+def test_other_aspect_ratio_is_refused_unless_a_resize_is_asked_for():
+    rng = np.random.default_rng(11)
+    maps = _sparse_maps(rng, 2, 375, 1242)
+    evaluate_depth(maps, rng.uniform(0.02, 0.3, (2, 192, 640)).astype(np.float32), allow_resize=False)  # 0.6 % off: KITTI's own spread
+    evaluate_depth(_sparse_maps(rng, 2, 376, 1241), rng.uniform(0.02, 0.3, (2, 192, 640)).astype(np.float32), allow_resize=False)  # 2011_10_03: 0.99 %
+    wide = rng.uniform(0.02, 0.3, (2, 192, 512)).astype(np.float32)
+    with pytest.raises(EvaluationInputError, match=r"preds\.npz: prediction 0 has \(h, w\) = \(192, 512\) \(array \(2, 192, 512\)\) but its ground truth has \(H, W\) = \(375, 1242\); .*aspect ratios .* differ by 19\.5 % .*allow_resize"):
+        evaluate_depth(maps, wide, allow_resize=False, name="preds.npz")
+    assert math.isfinite(evaluate_depth(maps, wide, allow_resize=True).metrics["abs_rel"])
+    # Cityscapes: the truth is the evaluated top 3/4 of the GT (1024x2048 -> 768x2048, as the network's 2.67:1 input)
+    city = _sparse_maps(rng, 1, 256, 512)
+    evaluate_depth(city, rng.uniform(0.02, 0.3, (1, 48, 128)).astype(np.float32), depth_eval_config("cityscapes"), allow_resize=False)
+
+
+def test_a_transposed_prediction_is_refused_even_with_resize():
+    rng = np.random.default_rng(12)
+    maps = _sparse_maps(rng, 2, 375, 1242)
+    transposed = rng.uniform(0.02, 0.3, (2, 640, 192)).astype(np.float32)  # (N, W, H)
+    for allow in (False, True):
+        with pytest.raises(EvaluationInputError, match=r"prediction 0 has \(h, w\) = \(640, 192\) .* ground truth has \(H, W\) = \(375, 1242\); .*transposed"):
+            evaluate_depth(maps, transposed, allow_resize=allow)
+
+
+def test_cli_depth_refuses_other_aspect_and_transposed_predictions(tmp_path, capsys):
+    rng = np.random.default_rng(13)
+    maps = _sparse_maps(rng, 2, 375, 1242)
+    save_depth_gt(tmp_path / "gt.npz", maps, ["a l", "b l"])
+    base = ["evaluate", "depth", "--gt", str(tmp_path / "gt.npz"), "--json"]
+    np.save(tmp_path / "transposed.npy", rng.uniform(0.02, 0.3, (2, 160, 48)).astype(np.float32))
+    args = _parser().parse_args([*base, "--pred", str(tmp_path / "transposed.npy")])
+    assert args.func(args) == 2
+    err = capsys.readouterr().err
+    assert "transposed.npy" in err and "(2, 160, 48)" in err and "(375, 1242)" in err
+    np.save(tmp_path / "square.npy", rng.uniform(0.02, 0.3, (2, 64, 64)).astype(np.float32))
+    args = _parser().parse_args([*base, "--pred", str(tmp_path / "square.npy")])
+    assert args.func(args) == 2
+    err = capsys.readouterr().err
+    assert "square.npy: prediction 0 has (h, w) = (64, 64) (array (2, 64, 64))" in err and "(H, W) = (375, 1242)" in err and "--allow-resize" in err
+    args = _parser().parse_args([*base, "--pred", str(tmp_path / "square.npy"), "--allow-resize"])
+    assert args.func(args) == 0
+    assert json.loads(capsys.readouterr().out)["n_images"] == 2

@@ -84,12 +84,20 @@ def test_pose_file_accepts_any_whitespace(tmp_path):
         ("1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 x 0 1 0 0 0 0 1 0\n", r"bad\.txt:2: .*non-numeric"),
         ("1 0 0 nan 0 1 0 0 0 0 1 0\n", r"bad\.txt:1: .*non-finite"),
         ("\n\n", r"bad\.txt: pose file holds no poses"),
+        ("1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1 0\n2 0 0 0 0 1 0 0 0 0 1 0\n", r"bad\.txt:3: .*rotation block is not orthonormal \(max \|R\^T R - I\| = 3 > 0\.001\)"),
+        ("0 1 0 0 1 0 0 0 0 0 1 0\n", r"bad\.txt:1: .*rotation block is a reflection \(det -1\.0+\)"),
     ],
 )
 def test_bad_pose_lines_name_file_and_line(tmp_path, content, match):
     (tmp_path / "bad.txt").write_text(content)
     with pytest.raises(PoseFileError, match=match):
         read_kitti_poses(tmp_path / "bad.txt")
+
+
+def test_pose_rotation_rounded_as_the_devkit_prints_is_accepted(tmp_path):
+    poses = _drive(20)
+    (tmp_path / "rounded.txt").write_text("".join(" ".join(f"{v:e}" for v in p[:3].reshape(-1)) + "\n" for p in poses))  # 7 digits, as poses/XX.txt
+    np.testing.assert_allclose(read_kitti_poses(tmp_path / "rounded.txt"), poses, atol=1e-5)
 
 
 def test_missing_pose_file_and_bad_write_shape(tmp_path):
@@ -228,6 +236,10 @@ def test_short_sequence_gives_nan_and_warning_not_a_crash():
 
 def test_unequal_lengths_and_bad_shapes_fail_clearly():
     gt = _straight(20)
+    scaled = gt.copy()
+    scaled[4, :3, :3] *= 1.01
+    with pytest.raises(EvaluationInputError, match=r"pred\[4\]: rotation block is not a rotation \(max \|R\^T R - I\| = 0\.0201"):
+        evaluate_odometry(gt, scaled)
     with pytest.raises(EvaluationInputError, match="gt has 20 poses but pred has 19"):
         evaluate_odometry(gt, gt[:19])
     with pytest.raises(EvaluationInputError, match=r"pred: expected poses of shape"):
@@ -349,6 +361,13 @@ def test_cli_odometry_unequal_lengths_and_bad_line_name_the_files(tmp_path, caps
     args = _parser().parse_args(["evaluate", "odometry", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "broken.txt")])
     assert args.func(args) == 2
     assert "broken.txt:2:" in capsys.readouterr().err
+    sheared = gt.copy()
+    sheared[7, 0, 1] += 0.01  # a rotation block that is no rotation
+    write_kitti_poses(tmp_path / "sheared.txt", sheared)
+    args = _parser().parse_args(["evaluate", "odometry", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "sheared.txt")])
+    assert args.func(args) == 2
+    err = capsys.readouterr().err
+    assert "sheared.txt:8:" in err and "not orthonormal" in err
     args = _parser().parse_args(["evaluate", "odometry", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "gt.txt"), "--lengths", "-5"])
     assert args.func(args) == 2
     assert "odometry.segment_lengths" in capsys.readouterr().err

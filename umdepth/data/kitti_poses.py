@@ -3,6 +3,8 @@
 Each pose is camera-to-world, ``T_world_from_cam_i`` (the devkit's ``poses/XX.txt`` convention: the
 pose of frame i expressed in the frame of camera 0). Numbers may be separated by any whitespace
 (spaces, tabs, repeated blanks); blank lines are ignored. The bottom row ``[0, 0, 0, 1]`` is implied.
+The rotation block of every pose must be a rotation (orthonormal within :data:`ROTATION_TOLERANCE`,
+determinant +1): a scaled, sheared or transposed-by-mistake file would otherwise be scored.
 """
 
 from __future__ import annotations
@@ -14,11 +16,16 @@ import numpy as np
 
 from umdepth.atomic import atomic_open
 
-__all__ = ["PoseFileError", "read_kitti_poses", "write_kitti_poses"]
+__all__ = ["PoseFileError", "ROTATION_TOLERANCE", "read_kitti_poses", "write_kitti_poses"]
+
+#: Largest ``max |R^T R - I|`` (entrywise) a pose's rotation block may have. The devkit's
+#: ``poses/XX.txt`` print 7 significant digits, which leaves about 1e-6; 1e-3 still refuses a
+#: block scaled by 1.0005 or sheared by 1e-3.
+ROTATION_TOLERANCE = 1e-3
 
 
 class PoseFileError(ValueError):
-    """A pose file is missing or a line of it is not 12 numbers."""
+    """A pose file is missing, a line of it is not 12 numbers, or its rotation block is no rotation."""
 
 
 def read_kitti_poses(path: str | os.PathLike[str]) -> np.ndarray:
@@ -31,8 +38,9 @@ def read_kitti_poses(path: str | os.PathLike[str]) -> np.ndarray:
         (N, 4, 4) float64 camera-to-world poses.
 
     Raises:
-        PoseFileError: the file is missing, empty, or a line does not hold exactly 12 finite numbers
-            (the message names the file and the 1-based line number).
+        PoseFileError: the file is missing, empty, a line does not hold exactly 12 finite numbers, or
+            its rotation block is not orthonormal (``max |R^T R - I| > ROTATION_TOLERANCE``) or is a
+            reflection (the message names the file and the 1-based line number).
     """
     path = Path(path)
     if not path.is_file():
@@ -51,6 +59,13 @@ def read_kitti_poses(path: str | os.PathLike[str]) -> np.ndarray:
                 raise PoseFileError(f"{path}:{lineno}: expected 12 numbers, got non-numeric text: {line.strip()[:80]!r}") from None
             if not all(np.isfinite(values)):
                 raise PoseFileError(f"{path}:{lineno}: pose holds a non-finite value (nan/inf): {line.strip()[:80]!r}")
+            R = np.asarray(values, dtype=np.float64).reshape(3, 4)[:, :3]
+            off = float(np.abs(R.T @ R - np.eye(3)).max())
+            if off > ROTATION_TOLERANCE:
+                raise PoseFileError(f"{path}:{lineno}: the pose's rotation block is not orthonormal (max |R^T R - I| = {off:.3g} > {ROTATION_TOLERANCE:g}): "
+                                    f"expected 12 numbers r11 r12 r13 tx r21 r22 r23 ty r31 r32 r33 tz of a rigid camera-to-world pose")
+            if np.linalg.det(R) < 0:
+                raise PoseFileError(f"{path}:{lineno}: the pose's rotation block is a reflection (det {np.linalg.det(R):.3f}), not a rotation")
             rows.append(values)
     if not rows:
         raise PoseFileError(f"{path}: pose file holds no poses")

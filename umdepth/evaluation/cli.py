@@ -7,6 +7,8 @@ File formats:
   ``names`` (N,) str (the GT's split lines, checked in order when both carry them) and optional
   ``uncert`` (N, h', w') predicted variance (adds AUSE/AURG). A plain ``.npy`` (N, h, w) holds
   disparities (``--pred-kind depth`` says otherwise). Write it with :func:`save_predictions`.
+  A prediction whose aspect ratio is more than 1 % off its GT's is refused (a transposed or foreign
+  array would otherwise be resized and scored); ``--allow-resize`` resizes it as monodepth2 does.
 - **Depth GT** (``--gt``): the sparse artifact of :mod:`umdepth.data.depth_gt` (``.npz``) or a dense
   ``.npy`` (N, H, W) (0 = no GT).
 - **Poses** (``--gt``/``--pred`` for odometry): KITTI pose files (:mod:`umdepth.data.kitti_poses`).
@@ -30,7 +32,7 @@ from umdepth.atomic import save_npz, write_json, write_text
 from umdepth.data.depth_gt import DepthGT, DepthGTError, load_depth_gt
 from umdepth.data.kitti_poses import PoseFileError, read_kitti_poses
 from umdepth.evaluation.depth_metrics import METRIC_NAMES
-from umdepth.evaluation.depth_protocol import PROTOCOLS, EvaluationInputError, depth_eval_config, evaluate_depth
+from umdepth.evaluation.depth_protocol import PROTOCOLS, EvaluationInputError, as_prediction_stack, check_prediction_shapes, depth_eval_config, evaluate_depth
 from umdepth.evaluation.odometry import DEVKIT_SEGMENT_LENGTHS, OdometryEvalConfig, evaluate_odometry
 from umdepth.schema import ConfigError, from_dict
 
@@ -164,10 +166,13 @@ def run_depth(args: argparse.Namespace) -> int:
     if args.scale_factor is not None:
         overrides["pred_depth_scale_factor"] = args.scale_factor
     cfg = depth_eval_config(args.protocol, **overrides)
-    result = evaluate_depth(gt, preds["pred"], cfg)
+    allow_resize = bool(getattr(args, "allow_resize", False))
+    result = evaluate_depth(gt, preds["pred"], cfg, allow_resize=allow_resize, name=str(args.pred))
     metrics = result.to_dict()
     if preds["uncert"] is not None:
         from umdepth.evaluation.uncertainty import evaluate_uncertainty
+
+        check_prediction_shapes(gt, as_prediction_stack(preds["uncert"], f"{args.pred} uncert"), cfg, allow_resize=allow_resize, name=f"{args.pred} uncert")
 
         unc = evaluate_uncertainty(gt, preds["pred"], preds["uncert"], cfg)
         metrics.update({k: v for k, v in unc.items() if k.startswith(("ause_", "aurg_"))})
@@ -215,6 +220,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     dp.add_argument("--median-scaling", action=argparse.BooleanOptionalAction, default=None, help="per-image median scaling (default: on, the preset's)")
     dp.add_argument("--scale-factor", type=float, default=None, help="fixed depth factor applied first (5.4 for stereo models)")
     dp.add_argument("--pred-kind", choices=("disparity", "depth"), default=None, help="what a .npy prediction holds (default disparity)")
+    dp.add_argument("--allow-resize", action="store_true",
+                    help="resize predictions whose aspect ratio is more than 1%% off the GT's (e.g. 1024x320, or 416x128 for Cityscapes) instead of refusing them")
     dp.add_argument("--per-image", metavar="CSV", help="also write per-image errors as CSV")
     dp.add_argument("--json", action="store_true", help="print the metrics as one JSON line")
     dp.add_argument("--out", help="write the metrics JSON here (atomic)")

@@ -18,6 +18,14 @@ against a literal dense transcription of the reference loop: equal to float64 ro
 rmse_log to 1e-7 relative (the reference takes the log of its float32 prediction in float32).
 
 Training-time validation calls :func:`evaluate_depth` on in-memory arrays: there is one implementation.
+
+Step 2 resizes whatever it gets, so a prediction of another aspect ratio (a transposed (N, W, H)
+array, a map of another dataset) would be scored as if it were right. :func:`check_prediction_shapes`
+refuses a transposed prediction always, and, with ``allow_resize=False`` (``umdepth evaluate depth``'s
+default: the file may come from anywhere), one whose width/height ratio differs from its truth's by
+more than :data:`ASPECT_TOLERANCE`. The pipeline's own predictions are made at the network size
+on purpose (e.g. ManyDepth's 416x128 Cityscapes input for a 2048x768 truth) and pass
+``allow_resize=True``, the functions' default.
 """
 
 from __future__ import annotations
@@ -53,6 +61,9 @@ __all__ = [
     "protocol_pixels",
     "as_prediction_stack",
     "kept_height",
+    "ASPECT_TOLERANCE",
+    "gt_sizes",
+    "check_prediction_shapes",
 ]
 
 #: Garg et al. (ECCV 2016) crop as fractions of the GT size (row0, row1, col0, col1); int-truncated,
@@ -68,6 +79,11 @@ CITYSCAPES_CROP: tuple[int, int, int, int, int] = (1024, 2048, 256, 192, 1856)
 STEREO_SCALE_FACTOR = 5.4
 
 PROTOCOLS: tuple[str, ...] = ("eigen", "eigen_benchmark", "cityscapes", "dense")
+
+#: Largest relative difference ``|(w/h) / (W/H) - 1|`` of a prediction's aspect ratio from its
+#: truth's that is scored without ``allow_resize``: the KITTI dates' image sizes (1224x370 to
+#: 1242x375 and 1241x376) are within 0.99 % of the 640x192 network input; 1024x320 is 3.4 % off.
+ASPECT_TOLERANCE = 0.01
 
 
 class EvaluationInputError(ValueError):
@@ -206,6 +222,64 @@ def _gt_count(gt: DepthGT | np.ndarray | Sequence[np.ndarray]) -> int:
     return len(gt)
 
 
+def gt_sizes(gt: DepthGT | np.ndarray | Sequence[np.ndarray]) -> list[tuple[int, int]]:
+    """(H, W) of each GT map, without expanding a sparse artifact."""
+    if isinstance(gt, DepthGT):
+        return [(int(h), int(w)) for h, w in gt.shapes]
+    if isinstance(gt, np.ndarray) and gt.ndim == 3:
+        return [(int(gt.shape[1]), int(gt.shape[2]))] * int(gt.shape[0])
+    return [tuple(int(v) for v in np.shape(m)[:2]) for m in gt]  # type: ignore[misc]
+
+
+def check_prediction_shapes(
+    gt: DepthGT | np.ndarray | Sequence[np.ndarray],
+    pred: np.ndarray,
+    config: DepthEvalConfig | None = None,
+    *,
+    allow_resize: bool = True,
+    name: str = "pred",
+) -> None:
+    """Refuse predictions the protocol's resize would score although they do not fit their truth.
+
+    The truth of prediction ``i`` is GT map ``i`` as evaluated (the top :func:`kept_height` rows).
+    A prediction in portrait orientation for a landscape truth (or the reverse) is a transposed array
+    and is always refused; with ``allow_resize=False`` so is any aspect ratio more than
+    :data:`ASPECT_TOLERANCE` away from the truth's.
+
+    Args:
+        gt: the GT maps (see :func:`evaluate_depth`).
+        pred: (N, h, w) predictions (or companion maps) in GT order.
+        config: the protocol (for the kept height).
+        allow_resize: resize any landscape prediction to its truth's size, as monodepth2 does.
+        name: what the error messages call the predictions (e.g. the file).
+
+    Raises:
+        EvaluationInputError: naming ``name``, the prediction's and the truth's shapes.
+    """
+    cfg = config or DepthEvalConfig()
+    ph, pw = int(pred.shape[-2]), int(pred.shape[-1])
+    for i, size in enumerate(gt_sizes(gt)[: pred.shape[0]]):
+        if len(size) != 2:
+            continue  # not a map: iter_gt_sparse names it
+        h, w = size
+        th = kept_height(h, cfg)
+        if (ph, pw) == (th, w) or min(ph, pw, th, w) <= 0:
+            continue
+        what = f"{name}: prediction {i} has (h, w) = ({ph}, {pw}) (array {tuple(pred.shape)}) but its ground truth has (H, W) = ({th}, {w})"
+        if th != h:
+            what += f" (the evaluated top {th} of {h} rows)"
+        if ph != pw and th != w and (ph > pw) != (th > w):
+            raise EvaluationInputError(f"{what}; one is portrait and the other landscape: a transposed (N, W, H) array? Expected (N, h, w)")
+        off = abs((pw / ph) / (w / th) - 1.0)
+        if not allow_resize and off > ASPECT_TOLERANCE:
+            raise EvaluationInputError(
+                f"{what}; their aspect ratios (width/height {pw / ph:.3f} vs {w / th:.3f}) differ by {100 * off:.1f} % "
+                f"(more than {100 * ASPECT_TOLERANCE:.0f} %): predictions of another dataset or layout? "
+                f"To resize them to the truth's size anyway (as monodepth2 does for e.g. 1024x320 inputs) pass "
+                f"--allow-resize (allow_resize=True)"
+            )
+
+
 def resize_disparity(pred: np.ndarray, height: int, width: int, cfg: DepthEvalConfig) -> np.ndarray:
     """One prediction as a float32 disparity map of size (height, width).
 
@@ -316,6 +390,9 @@ def protocol_pixels(
     pred: np.ndarray | Sequence[np.ndarray],
     config: DepthEvalConfig | None = None,
     aux: np.ndarray | Sequence[np.ndarray] | None = None,
+    *,
+    allow_resize: bool = True,
+    name: str = "pred",
 ) -> Iterator[ImagePixels]:
     """Steps 1-5 of the protocol, image by image: the (gt, pred) pixel pairs the errors are taken on.
 
@@ -325,10 +402,11 @@ def protocol_pixels(
         config: protocol constants.
         aux: optional (N, h', w') map per image (e.g. predicted variance) resized bilinearly to the
             GT size and gathered at the same pixels (mono-uncertainty resizes uncertainty this way).
+        allow_resize, name: see :func:`check_prediction_shapes` (applied to ``pred`` and ``aux``).
 
     Raises:
-        EvaluationInputError: N differs, bad shapes, or a non-positive/non-finite predicted depth at
-            a valid GT pixel.
+        EvaluationInputError: N differs, bad shapes (a transposed prediction; another aspect ratio
+            without ``allow_resize``), or a non-positive/non-finite predicted depth at a valid GT pixel.
     """
     cfg = config or DepthEvalConfig()
     preds = as_prediction_stack(pred)
@@ -338,6 +416,9 @@ def protocol_pixels(
     auxs = None if aux is None else as_prediction_stack(aux, "aux")
     if auxs is not None and auxs.shape[0] != n:
         raise EvaluationInputError(f"aux: {auxs.shape[0]} maps but {n} ground-truth maps")
+    check_prediction_shapes(gt, preds, cfg, allow_resize=allow_resize, name=name)
+    if auxs is not None:
+        check_prediction_shapes(gt, auxs, cfg, allow_resize=allow_resize, name=f"{name} (uncertainty)")
     for i, (idx, depth, (h, w)) in enumerate(iter_gt_sparse(gt)):
         hk = kept_height(h, cfg)
         r0, r1, c0, c1 = crop_box(h, w, cfg)
@@ -374,6 +455,9 @@ def evaluate_depth(
     gt: DepthGT | np.ndarray | Sequence[np.ndarray],
     pred: np.ndarray | Sequence[np.ndarray],
     config: DepthEvalConfig | None = None,
+    *,
+    allow_resize: bool = True,
+    name: str = "pred",
 ) -> DepthEvalResult:
     """Run a depth protocol over a split (or a validation batch).
 
@@ -384,13 +468,17 @@ def evaluate_depth(
             e.g. the network's 0.01 + 9.99·sigmoid) or depths, any resolution; a torch CPU tensor or
             a list of (h, w) arrays also works.
         config: protocol constants; default KITTI Eigen (:func:`depth_eval_config`).
+        allow_resize: resize a prediction of another aspect ratio to its GT's size (False: refuse one
+            more than :data:`ASPECT_TOLERANCE` off, see :func:`check_prediction_shapes`).
+        name: what error messages call the predictions (e.g. their file).
 
     Returns:
         :class:`DepthEvalResult` (means, per-image errors, scaling-ratio median and std/median).
 
     Raises:
-        EvaluationInputError: N differs between gt and pred, or a prediction has the wrong shape or
-            holds a non-positive/non-finite value at a valid GT pixel.
+        EvaluationInputError: N differs between gt and pred, or a prediction has the wrong shape
+            (transposed, or another aspect ratio without ``allow_resize``) or holds a
+            non-positive/non-finite value at a valid GT pixel.
     """
     cfg = config or DepthEvalConfig()
     rows: list[np.ndarray] = []
@@ -398,7 +486,7 @@ def evaluate_depth(
     n_valid: list[int] = []
     # Errors per image inside the loop: its arrays are cache-sized, which beats one pass over the
     # concatenated ~12M pixels of a KITTI split (measured in benchmarks/bench_evaluation.py).
-    for px in protocol_pixels(gt, pred, cfg):
+    for px in protocol_pixels(gt, pred, cfg, allow_resize=allow_resize, name=name):
         rows.append(error_row(px.gt, px.pred))
         ratios.append(px.ratio)
         n_valid.append(px.gt.size)

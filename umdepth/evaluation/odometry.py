@@ -28,6 +28,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from umdepth.data.kitti_poses import ROTATION_TOLERANCE
 from umdepth.evaluation.depth_protocol import EvaluationInputError
 from umdepth.schema import ConfigError, spec
 
@@ -35,6 +36,7 @@ __all__ = [
     "DEVKIT_SEGMENT_LENGTHS",
     "OdometryEvalConfig",
     "as_pose_array",
+    "check_rotations",
     "rebase_to_first",
     "umeyama_alignment",
     "align_trajectory",
@@ -80,6 +82,22 @@ def as_pose_array(poses: Any, name: str = "poses") -> np.ndarray:
         full[:, 3, 3] = 1.0
         arr = full
     return arr
+
+
+def check_rotations(poses: np.ndarray, name: str = "poses") -> None:
+    """Refuse a pose whose rotation block is not a rotation (see :data:`ROTATION_TOLERANCE`).
+
+    The errors below take the alignment's and the segments' rotations as rigid; a scaled or sheared
+    block would be scored without complaint.
+    """
+    R = poses[:, :3, :3]
+    off = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2))
+    bad = np.flatnonzero((off > ROTATION_TOLERANCE) | (np.linalg.det(R) < 0))
+    if bad.size:
+        i = int(bad[0])
+        raise EvaluationInputError(f"{name}[{i}]: rotation block is not a rotation (max |R^T R - I| = {off[i]:.3g}, "
+                                   f"det {np.linalg.det(R[i]):.3f}; expected orthonormal within {ROTATION_TOLERANCE:g}, det +1); "
+                                   f"{bad.size} of {len(poses)} poses")
 
 
 def rebase_to_first(poses: np.ndarray) -> np.ndarray:
@@ -327,11 +345,14 @@ def evaluate_odometry(gt_poses: Any, pred_poses: Any, config: OdometryEvalConfig
         When no segment fits (a short sequence), ``t_err``/``r_err`` are NaN and ``warnings`` says why.
 
     Raises:
-        EvaluationInputError: shapes differ, fewer than 2 poses, or non-finite values.
+        EvaluationInputError: shapes differ, fewer than 2 poses, non-finite values, or a rotation
+            block that is not a rotation (:func:`check_rotations`).
     """
     cfg = config or OdometryEvalConfig()
     gt = as_pose_array(gt_poses, "gt")
     pred = as_pose_array(pred_poses, "pred")
+    check_rotations(gt, "gt")
+    check_rotations(pred, "pred")
     if gt.shape[0] != pred.shape[0]:
         raise EvaluationInputError(f"gt has {gt.shape[0]} poses but pred has {pred.shape[0]}: trajectories must have equal length")
     if gt.shape[0] < 2:
