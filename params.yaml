@@ -375,7 +375,7 @@ training:
       flow_source: -1  # frame id of the cached flow and rigid flow of eqs. (10)-(12) (paper: t -> t-1)
       motion_min_threshold: null  # absolute floor (pixels) on tau of eq. (12); null = the paper's per-image mean
       triplet_scales: [1, 2, 3]  # decoder scales whose features enter eq. (15) (TriDepth: H/2, H/4, H/8)
-      teacher_loss: true  # train teacher + pose on their own objective until the freeze (ManyDepth: yes)
+      teacher_loss: true  # train teacher + pose on their own objective until the freeze (ManyDepth: yes; off: they get no gradient, the student's loss never trains them)
     # ManyDepth's matching augmentation
     matching:
       static_camera_prob: 0.25  # P(lookup := current frame) per item (ManyDepth: 0.25)
@@ -471,7 +471,7 @@ training:
       flow_source: -1  # frame id of the cached flow and rigid flow of eqs. (10)-(12) (paper: t -> t-1)
       motion_min_threshold: null  # absolute floor (pixels) on tau of eq. (12); null = the paper's per-image mean
       triplet_scales: [1, 2, 3]  # decoder scales whose features enter eq. (15) (TriDepth: H/2, H/4, H/8)
-      teacher_loss: true  # train teacher + pose on their own objective until the freeze (ManyDepth: yes)
+      teacher_loss: true  # train teacher + pose on their own objective until the freeze (ManyDepth: yes; off: they get no gradient, the student's loss never trains them)
     # ManyDepth's matching augmentation
     matching:
       static_camera_prob: 0.25  # P(lookup := current frame) per item (ManyDepth: 0.25)
@@ -559,7 +559,7 @@ training:
       flow_source: -1  # frame id of the cached flow and rigid flow of eqs. (10)-(12) (paper: t -> t-1)
       motion_min_threshold: null  # absolute floor (pixels) on tau of eq. (12); null = the paper's per-image mean
       triplet_scales: [1, 2, 3]  # decoder scales whose features enter eq. (15) (TriDepth: H/2, H/4, H/8)
-      teacher_loss: true  # train teacher + pose on their own objective until the freeze (ManyDepth: yes)
+      teacher_loss: true  # train teacher + pose on their own objective until the freeze (ManyDepth: yes; off: they get no gradient, the student's loss never trains them)
     # ManyDepth's matching augmentation
     matching:
       static_camera_prob: 0.25  # P(lookup := current frame) per item (ManyDepth: 0.25)
