@@ -376,6 +376,22 @@ def test_find_latest_skips_truncated_damaged_and_empty_files(tmp_path):
     assert [s for s, _ in ckpt.list_checkpoints(tmp_path)] == [6, 7, 8, 9]
 
 
+def test_a_damaged_checkpoint_is_warned_about_once_per_file(tmp_path):
+    good = ckpt.save_checkpoint(tmp_path, _payload(5), keep_last=5)
+    damaged = ckpt.checkpoint_path(tmp_path, 9)
+    damaged.write_bytes(good.read_bytes()[:100])
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")  # the default filter's per-line dedup would hide a second caller's copy
+        for _ in range(3):  # a stage run asks for the resume point from more than one place
+            assert ckpt.find_latest(tmp_path).step == 5
+    assert [str(w.message).count("step_000009.pt") for w in rec] == [1]
+    damaged.write_bytes(good.read_bytes()[:200])  # damaged anew: a new warning
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        assert ckpt.find_latest(tmp_path).step == 5
+    assert len(rec) == 1 and "step_000009.pt: unreadable" in str(rec[0].message)
+
+
 def test_params_mismatch_names_both_hashes_and_file(tmp_path):
     path = ckpt.save_checkpoint(tmp_path, _payload(2), keep_last=1)
     loaded = ckpt.find_latest(tmp_path)

@@ -188,14 +188,32 @@ def find_latest(directory: str | Path, *, map_location: str | torch.device = "cp
     """The newest checkpoint of ``directory`` that loads and verifies, or None.
 
     Damaged or incomplete files are skipped with a :class:`UserWarning` naming them; they are not
-    deleted (a user may want to inspect them).
+    deleted (a user may want to inspect them). A stage asks for the resume point more than once, so
+    each damaged file is warned about once per process (again if the file changes).
     """
     for _step, path in reversed(list_checkpoints(directory)):
         try:
             return LoadedCheckpoint(path, load_checkpoint(path, map_location=map_location))
         except CheckpointError as exc:
-            warnings.warn(f"skipping checkpoint: {exc}", UserWarning, stacklevel=2)
+            if _first_report(path):
+                warnings.warn(f"skipping checkpoint: {exc}", UserWarning, stacklevel=2)
     return None
+
+
+_REPORTED_DAMAGED: set[tuple[str, int, int]] = set()
+
+
+def _first_report(path: Path) -> bool:
+    """True the first time this version (size, mtime) of a damaged file is seen in this process."""
+    try:
+        st = path.stat()
+        key = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+    except OSError:
+        return True
+    if key in _REPORTED_DAMAGED:
+        return False
+    _REPORTED_DAMAGED.add(key)
+    return True
 
 
 def prune(directory: str | Path, keep_last: int, *, newest: int | None = None) -> list[Path]:
