@@ -277,8 +277,8 @@ training:
       # isolated triplet loss switches
       triplet:
         kernel_size: 5  # k: window side (odd); the paper leaves it open, TriDepth uses 5
-        margin: 0.65  # m0 of eq. (15)
-        distance: squared  # squared: ||f_i - f_j||^2 (paper); plain: its square root (TriDepth)
+        margin: 0.65  # m0 of eq. (15), in the units of distance (TriDepth tuned 0.65 on the Euclidean one)
+        distance: squared  # squared: ||f_i - f_j||^2 of eqs. (13)-(14) (paper); euclidean: ||f_i - f_j|| = sqrt(2 - 2 cos) (TriDepth)
         negative: mean  # mean negative distance (paper) or hardest negative (TriDepth)
         count_rule: greater_than_k  # |P+| > k and |P-| > k (paper) or >= k - 1 (TriDepth)
         anchor_in_positives: false  # count the anchor itself as a positive (TriDepth)
@@ -360,8 +360,8 @@ training:
       # isolated triplet loss switches
       triplet:
         kernel_size: 5  # k: window side (odd); the paper leaves it open, TriDepth uses 5
-        margin: 0.65  # m0 of eq. (15)
-        distance: squared  # squared: ||f_i - f_j||^2 (paper); plain: its square root (TriDepth)
+        margin: 0.65  # m0 of eq. (15), in the units of distance (TriDepth tuned 0.65 on the Euclidean one)
+        distance: squared  # squared: ||f_i - f_j||^2 of eqs. (13)-(14) (paper); euclidean: ||f_i - f_j|| = sqrt(2 - 2 cos) (TriDepth)
         negative: mean  # mean negative distance (paper) or hardest negative (TriDepth)
         count_rule: greater_than_k  # |P+| > k and |P-| > k (paper) or >= k - 1 (TriDepth)
         anchor_in_positives: false  # count the anchor itself as a positive (TriDepth)
@@ -456,8 +456,8 @@ training:
       # isolated triplet loss switches
       triplet:
         kernel_size: 5  # k: window side (odd); the paper leaves it open, TriDepth uses 5
-        margin: 0.65  # m0 of eq. (15)
-        distance: squared  # squared: ||f_i - f_j||^2 (paper); plain: its square root (TriDepth)
+        margin: 0.65  # m0 of eq. (15), in the units of distance (TriDepth tuned 0.65 on the Euclidean one)
+        distance: squared  # squared: ||f_i - f_j||^2 of eqs. (13)-(14) (paper); euclidean: ||f_i - f_j|| = sqrt(2 - 2 cos) (TriDepth)
         negative: mean  # mean negative distance (paper) or hardest negative (TriDepth)
         count_rule: greater_than_k  # |P+| > k and |P-| > k (paper) or >= k - 1 (TriDepth)
         anchor_in_positives: false  # count the anchor itself as a positive (TriDepth)
@@ -544,8 +544,8 @@ training:
       # isolated triplet loss switches
       triplet:
         kernel_size: 5  # k: window side (odd); the paper leaves it open, TriDepth uses 5
-        margin: 0.65  # m0 of eq. (15)
-        distance: squared  # squared: ||f_i - f_j||^2 (paper); plain: its square root (TriDepth)
+        margin: 0.65  # m0 of eq. (15), in the units of distance (TriDepth tuned 0.65 on the Euclidean one)
+        distance: squared  # squared: ||f_i - f_j||^2 of eqs. (13)-(14) (paper); euclidean: ||f_i - f_j|| = sqrt(2 - 2 cos) (TriDepth)
         negative: mean  # mean negative distance (paper) or hardest negative (TriDepth)
         count_rule: greater_than_k  # |P+| > k and |P-| > k (paper) or >= k - 1 (TriDepth)
         anchor_in_positives: false  # count the anchor itself as a positive (TriDepth)

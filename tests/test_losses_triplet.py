@@ -46,7 +46,7 @@ def reference_triplet(
     n_pos, n_neg = pos.sum(1), neg.sum(1)
     gamma = (n_pos > k) & (n_neg > k) if count_rule == "greater_than_k" else (n_pos >= k - 1) & (n_neg >= k - 1)
     d = ((fu - centre_f) ** 2).sum(1)
-    if distance == "plain":
+    if distance == "euclidean":
         d = d.clamp(min=0).sqrt()
     d_pos = (d * pos).sum(1) / n_pos.clamp(min=1)
     if negative == "mean":
@@ -68,7 +68,7 @@ def test_boundary_anchors_of_the_hand_made_example():
 
 def test_triplet_is_zero_when_positives_coincide_and_negatives_are_far():
     feats, mask = two_sided_example(static_feature=(0.0, 1.0))  # orthogonal: squared distance 2 >= 0.65
-    for distance in ("squared", "plain"):
+    for distance in ("squared", "euclidean"):
         for negative in ("mean", "hardest"):
             loss = isolated_triplet_loss(feats, mask, distance=distance, negative=negative)
             assert loss.item() == 0.0
@@ -79,8 +79,8 @@ def test_triplet_hand_value_when_negatives_are_close():
     d2 = 2 - 2 / math.sqrt(1.04)  # squared distance between e1 and normalise(1, 0.2)
     loss = isolated_triplet_loss(feats, mask)
     assert loss.item() == pytest.approx(0.65 - d2, rel=1e-9)  # D+ = 0 at every anchor, D- = d2
-    plain = isolated_triplet_loss(feats, mask, distance="plain", negative="hardest")
-    assert plain.item() == pytest.approx(0.65 - math.sqrt(d2), rel=1e-9)
+    euclidean = isolated_triplet_loss(feats, mask, distance="euclidean", negative="hardest")
+    assert euclidean.item() == pytest.approx(0.65 - math.sqrt(d2), rel=1e-9)
 
 
 def test_positive_spread_adds_to_the_loss():
@@ -101,7 +101,7 @@ def test_empty_anchor_set_gives_zero_and_finite_gradients(fill):
 VARIANTS = [
     dict(zip(("distance", "negative", "count_rule", "anchor_in_positives", "out_of_image"), combo))
     for combo in itertools.product(
-        ("squared", "plain"), ("mean", "hardest"), ("greater_than_k", "at_least_k_minus_1"), (False, True), ("exclude", "negative")
+        ("squared", "euclidean"), ("mean", "hardest"), ("greater_than_k", "at_least_k_minus_1"), (False, True), ("exclude", "negative")
     )
 ]
 
@@ -128,7 +128,7 @@ def test_triplet_matches_the_unfold_reference(variant):
 
 @pytest.mark.parametrize(
     "variant",
-    [dict(), dict(distance="plain", negative="hardest", count_rule="at_least_k_minus_1", anchor_in_positives=True, out_of_image="negative")],
+    [dict(), dict(distance="euclidean", negative="hardest", count_rule="at_least_k_minus_1", anchor_in_positives=True, out_of_image="negative")],
     ids=["paper", "tridepth"],
 )
 def test_triplet_gradcheck(variant):
@@ -189,7 +189,7 @@ def test_mask_is_resized_to_the_feature_level_and_levels_combine():
 def test_triplet_config_presets_and_validation():
     t = TripletConfig.tridepth()
     assert (t.distance, t.negative, t.count_rule, t.anchor_in_positives, t.out_of_image, t.scale_weighting) == (
-        "plain", "hardest", "at_least_k_minus_1", True, "negative", "pow2"
+        "euclidean", "hardest", "at_least_k_minus_1", True, "negative", "pow2"
     )
     assert TripletConfig().margin == 0.65 and TripletConfig().kernel_size == 5
     with pytest.raises(ConfigError, match=r"loss\.triplet\.kernel_size: expected an odd int"):
@@ -209,3 +209,68 @@ def test_triplet_bad_input():
         isolated_triplet_loss(torch.ones(1, 3, 4, 4), torch.ones(1, 2, 4, 4))
     with pytest.raises(ValueError, match=r"scale_weighting"):
         multiscale_triplet_loss({1: torch.ones(1, 3, 4, 4)}, torch.ones(1, 1, 4, 4), scale_weighting="sum")
+
+
+# ---- distance: the paper's squared distance vs TriDepth's Euclidean one, both with m0 = 0.65 ----------
+
+
+def _static_at_distance(d: float) -> tuple[float, float]:
+    """A unit static feature at Euclidean distance ``d`` from the moving side's e1: 2 - 2 cos = d^2."""
+    cos = 1.0 - d * d / 2.0
+    return (cos, math.sqrt(1.0 - cos * cos))
+
+
+@pytest.mark.parametrize(
+    "d, active_squared, active_euclidean",
+    [
+        (0.5, True, True),  # d^2 = 0.25 < 0.65 and d = 0.5 < 0.65
+        (0.75, True, False),  # d^2 = 0.5625 < 0.65 <= d: only the paper's squared hinge is active
+        (0.9, False, False),  # d^2 = 0.81 and d = 0.9 are both past the margin
+    ],
+)
+def test_squared_and_euclidean_distance_give_the_hand_loss_and_hinge_activity(d, active_squared, active_euclidean):
+    from umdepth.losses.triplet import triplet_hinge_stats
+
+    feats, mask = two_sided_example(static_feature=_static_at_distance(d))
+    # every anchor: all positives coincide (D+ = 0), every negative at distance d -> L = [m0 - D-]_+
+    hand = {"squared": max(0.65 - d * d, 0.0), "euclidean": max(0.65 - d, 0.0)}
+    active = {"squared": active_squared, "euclidean": active_euclidean}
+    for distance in ("squared", "euclidean"):
+        cfg = TripletConfig(distance=distance)
+        loss = isolated_triplet_loss(feats, mask, **cfg.loss_kwargs())
+        assert loss.item() == pytest.approx(hand[distance], abs=1e-12)
+        stats = triplet_hinge_stats(feats, mask, **cfg.loss_kwargs())
+        assert stats.anchors == 14  # columns 2 and 3 (test_boundary_anchors_of_the_hand_made_example)
+        assert stats.active_fraction == (1.0 if active[distance] else 0.0)
+        assert stats.loss.item() == pytest.approx(loss.item(), abs=1e-12)
+
+
+def test_hinge_active_fraction_on_mixed_anchors_is_larger_with_the_squared_distance():
+    from umdepth.losses.triplet import triplet_hinge_stats
+
+    # two images side by side in the batch: negatives at 0.75 (active only when squared) and at 0.5 (both)
+    a, mask = two_sided_example(static_feature=_static_at_distance(0.75))
+    b, _ = two_sided_example(static_feature=_static_at_distance(0.5))
+    feats, masks = torch.cat([a, b]), torch.cat([mask, mask])
+    sq = triplet_hinge_stats(feats, masks, distance="squared")
+    eu = triplet_hinge_stats(feats, masks, distance="euclidean")
+    assert (sq.anchors, eu.anchors) == (28, 28)
+    assert (sq.active, eu.active) == (28, 14)
+    assert sq.active_fraction == 1.0 and eu.active_fraction == 0.5
+    hand_sq = ((0.65 - 0.75**2) + (0.65 - 0.5**2)) / 2
+    hand_eu = (0.0 + (0.65 - 0.5)) / 2
+    assert sq.loss.item() == pytest.approx(hand_sq, abs=1e-12) and eu.loss.item() == pytest.approx(hand_eu, abs=1e-12)
+
+
+def test_hinge_stats_of_an_empty_anchor_set():
+    from umdepth.losses.triplet import triplet_hinge_stats
+
+    stats = triplet_hinge_stats(torch.randn(1, 3, 6, 6), torch.zeros(1, 1, 6, 6))
+    assert (stats.anchors, stats.active, stats.active_fraction, stats.loss.item()) == (0, 0, 0.0, 0.0)
+
+
+def test_distance_default_is_the_papers_squared_and_tridepth_preset_is_euclidean():
+    assert TripletConfig().distance == "squared" and TripletConfig().margin == 0.65
+    assert TripletConfig.tridepth().distance == "euclidean" and TripletConfig.tridepth().margin == 0.65
+    with pytest.raises(ConfigError, match=r"loss\.triplet\.distance"):
+        from_dict(TripletConfig, {"distance": "plain"}, "loss.triplet")

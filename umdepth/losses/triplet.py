@@ -15,13 +15,18 @@ The paper's text and TriDepth's code (chen2023self) differ; every difference is 
 ============================  ==============================  =====================================
 switch                        paper text (default)            TriDepth code
 ============================  ==============================  =====================================
-``distance``                  ``"squared"`` ``||.||^2``       ``"plain"`` ``sqrt(2 - 2 cos)``
+``distance``                  ``"squared"`` ``||.||^2``       ``"euclidean"`` ``sqrt(2 - 2 cos)``
 ``negative``                  ``"mean"`` over ``P-``          ``"hardest"`` (minimum) negative
 ``count_rule``                ``"greater_than_k"``            ``"at_least_k_minus_1"``
 ``anchor_in_positives``       False (neighbours only)         True (adds a zero distance)
 ``out_of_image``              ``"exclude"``                   ``"negative"`` (zero feature, counts in P-)
 ``scale_weighting``           ``"mean"`` over scales          ``"pow2"``: sum of ``L_s / 2^s``
 ============================  ==============================  =====================================
+
+The margin ``m0 = 0.65`` is TriDepth's, tuned on its Euclidean distance; the paper keeps it and squares the
+distance (eqs. (13)-(14)), so for unit features the hinge is active while ``D- < 0.65`` in squared units, i.e.
+up to a Euclidean distance of 0.806 instead of 0.65: active at many more anchors
+(:func:`triplet_hinge_stats` counts them). The default is the paper's squared distance.
 
 Memory: the boundary set is found with box sums of the label map (no features involved); distances are
 computed only at the ``N`` anchors, one window row (``k`` offsets) at a time, each row under activation
@@ -42,9 +47,9 @@ from torch.utils.checkpoint import checkpoint
 
 from umdepth.schema import ConfigError, spec
 
-__all__ = ["TripletConfig", "boundary_anchors", "isolated_triplet_loss", "multiscale_triplet_loss"]
+__all__ = ["TripletConfig", "TripletHingeStats", "boundary_anchors", "isolated_triplet_loss", "multiscale_triplet_loss", "triplet_hinge_stats"]
 
-Distance = Literal["squared", "plain"]
+Distance = Literal["squared", "euclidean"]
 Negative = Literal["mean", "hardest"]
 CountRule = Literal["greater_than_k", "at_least_k_minus_1"]
 OutOfImage = Literal["exclude", "negative"]
@@ -56,8 +61,10 @@ class TripletConfig:
     """Knobs of the isolated triplet loss (eqs. (13)-(15)); defaults follow the paper's text."""
 
     kernel_size: int = spec(5, min=3, doc="k: window side (odd); the paper leaves it open, TriDepth uses 5")
-    margin: float = spec(0.65, min=0.0, doc="m0 of eq. (15)")
-    distance: Distance = spec("squared", doc="squared: ||f_i - f_j||^2 (paper); plain: its square root (TriDepth)")
+    margin: float = spec(0.65, min=0.0, doc="m0 of eq. (15), in the units of distance (TriDepth tuned 0.65 on the Euclidean one)")
+    distance: Distance = spec(
+        "squared", doc="squared: ||f_i - f_j||^2 of eqs. (13)-(14) (paper); euclidean: ||f_i - f_j|| = sqrt(2 - 2 cos) (TriDepth)"
+    )
     negative: Negative = spec("mean", doc="mean negative distance (paper) or hardest negative (TriDepth)")
     count_rule: CountRule = spec("greater_than_k", doc="|P+| > k and |P-| > k (paper) or >= k - 1 (TriDepth)")
     anchor_in_positives: bool = spec(False, doc="count the anchor itself as a positive (TriDepth)")
@@ -73,7 +80,7 @@ class TripletConfig:
     def tridepth(cls, **overrides: object) -> TripletConfig:
         """The TriDepth-code variant of every switch."""
         values: dict[str, object] = dict(
-            distance="plain",
+            distance="euclidean",
             negative="hardest",
             count_rule="at_least_k_minus_1",
             anchor_in_positives=True,
@@ -162,45 +169,28 @@ def _safe_sqrt(x: Tensor) -> Tensor:
     return torch.where(pos, x.clamp(min=1e-12).sqrt(), torch.zeros_like(x))
 
 
-def isolated_triplet_loss(
+def _anchor_distances(
     features: Tensor,
     motion_mask: Tensor,
     *,
-    kernel_size: int = 5,
-    margin: float = 0.65,
-    distance: Distance = "squared",
-    negative: Negative = "mean",
-    count_rule: CountRule = "greater_than_k",
-    anchor_in_positives: bool = False,
-    out_of_image: OutOfImage = "exclude",
-    recompute: bool = True,
-) -> Tensor:
-    """Isolated triplet loss of eq. (15) at one feature level.
-
-    Args:
-        features: ``(B, C, h, w)`` depth-decoder features (normalised here along ``C``).
-        motion_mask: ``(B, 1, H, W)`` bool/float ``M_flow`` (1 = moving); resized (nearest) to ``(h, w)``.
-        kernel_size: ``k`` (odd).
-        margin: ``m0``.
-        distance: ``"squared"`` (eqs. (13)-(14)) or ``"plain"`` (TriDepth).
-        negative: ``"mean"`` (eq. (14)) or ``"hardest"`` (TriDepth).
-        count_rule: see :func:`boundary_anchors`.
-        anchor_in_positives: count the anchor (distance 0) in ``P+``.
-        out_of_image: ``"exclude"`` or ``"negative"`` (zero feature, so squared distance 1 to a unit anchor).
-        recompute: checkpoint each window row's gather (saves memory, costs one more gather in backward).
-
-    Returns:
-        Scalar; exactly 0 when no pixel is a boundary anchor.
-    """
+    kernel_size: int,
+    distance: Distance,
+    negative: Negative,
+    count_rule: CountRule,
+    anchor_in_positives: bool,
+    out_of_image: OutOfImage,
+    recompute: bool,
+) -> tuple[Tensor, Tensor] | None:
+    """``(D+, D-)`` of eqs. (13)-(14) at each boundary anchor, ``(N,)`` each; None when ``Gamma`` is empty."""
     if not isinstance(features, Tensor) or features.ndim != 4:
         shape = tuple(features.shape) if isinstance(features, Tensor) else type(features).__name__
         raise ValueError(f"isolated_triplet_loss: features: expected shape (B, C, h, w), got {shape}")
     if kernel_size < 3 or kernel_size % 2 != 1:
         raise ValueError(f"isolated_triplet_loss: kernel_size: expected an odd int >= 3, got {kernel_size}")
-    if distance not in ("squared", "plain") or negative not in ("mean", "hardest") or out_of_image not in ("exclude", "negative"):
+    if distance not in ("squared", "euclidean") or negative not in ("mean", "hardest") or out_of_image not in ("exclude", "negative"):
         raise ValueError(
             f"isolated_triplet_loss: distance/negative/out_of_image: got {distance!r}/{negative!r}/{out_of_image!r}; "
-            "expected squared|plain, mean|hardest, exclude|negative"
+            "expected squared|euclidean, mean|hardest, exclude|negative"
         )
     b, c, h, w = features.shape
     if not isinstance(motion_mask, Tensor):
@@ -213,7 +203,7 @@ def isolated_triplet_loss(
     )
     where = gamma[:, 0].nonzero(as_tuple=False)  # (N, 3): batch, row, col
     if where.shape[0] == 0:
-        return features.reshape(-1)[:0].sum()  # exactly 0, connected to the graph
+        return None
 
     r = kernel_size // 2
     hp, wp = h + 2 * r, w + 2 * r
@@ -256,7 +246,88 @@ def isolated_triplet_loss(
         d_neg = (d * neg_m).sum(1) / neg_m.sum(1)
     else:
         d_neg = torch.where(neg_b, d, torch.full_like(d, float("inf"))).min(dim=1).values
+    return d_pos, d_neg
+
+
+def isolated_triplet_loss(
+    features: Tensor,
+    motion_mask: Tensor,
+    *,
+    kernel_size: int = 5,
+    margin: float = 0.65,
+    distance: Distance = "squared",
+    negative: Negative = "mean",
+    count_rule: CountRule = "greater_than_k",
+    anchor_in_positives: bool = False,
+    out_of_image: OutOfImage = "exclude",
+    recompute: bool = True,
+) -> Tensor:
+    """Isolated triplet loss of eq. (15) at one feature level.
+
+    Args:
+        features: ``(B, C, h, w)`` depth-decoder features (normalised here along ``C``).
+        motion_mask: ``(B, 1, H, W)`` bool/float ``M_flow`` (1 = moving); resized (nearest) to ``(h, w)``.
+        kernel_size: ``k`` (odd).
+        margin: ``m0``.
+        distance: ``"squared"`` (eqs. (13)-(14)) or ``"euclidean"`` (TriDepth; its square root).
+        negative: ``"mean"`` (eq. (14)) or ``"hardest"`` (TriDepth).
+        count_rule: see :func:`boundary_anchors`.
+        anchor_in_positives: count the anchor (distance 0) in ``P+``.
+        out_of_image: ``"exclude"`` or ``"negative"`` (zero feature, so squared distance 1 to a unit anchor).
+        recompute: checkpoint each window row's gather (saves memory, costs one more gather in backward).
+
+    Returns:
+        Scalar; exactly 0 when no pixel is a boundary anchor.
+    """
+    terms = _anchor_distances(
+        features,
+        motion_mask,
+        kernel_size=kernel_size,
+        distance=distance,
+        negative=negative,
+        count_rule=count_rule,
+        anchor_in_positives=anchor_in_positives,
+        out_of_image=out_of_image,
+        recompute=recompute,
+    )
+    if terms is None:
+        return features.reshape(-1)[:0].sum()  # exactly 0, connected to the graph
+    d_pos, d_neg = terms
     return (d_pos + F.relu(margin - d_neg)).mean()
+
+
+@dataclasses.dataclass(frozen=True)
+class TripletHingeStats:
+    """How often the hinge ``[m0 - D-]_+`` of eq. (15) is active at one feature level.
+
+    Attributes:
+        anchors: ``|Gamma|``.
+        active: anchors with ``D- < m0`` (the hinge pushes their negatives apart).
+        active_fraction: ``active / anchors`` (0 when there is no anchor).
+        loss: the loss value, as :func:`isolated_triplet_loss` (no graph).
+    """
+
+    anchors: int
+    active: int
+    active_fraction: float
+    loss: Tensor
+
+
+@torch.no_grad()
+def triplet_hinge_stats(features: Tensor, motion_mask: Tensor, *, margin: float = 0.65, **kwargs: object) -> TripletHingeStats:
+    """:class:`TripletHingeStats` of :func:`isolated_triplet_loss` called with the same arguments."""
+    opts: dict[str, object] = dict(
+        kernel_size=5, distance="squared", negative="mean", count_rule="greater_than_k", anchor_in_positives=False, out_of_image="exclude"
+    )
+    opts.update(kwargs)
+    opts["recompute"] = False  # no graph here
+    terms = _anchor_distances(features, motion_mask, **opts)  # type: ignore[arg-type]
+    if terms is None:
+        return TripletHingeStats(anchors=0, active=0, active_fraction=0.0, loss=features.new_zeros(()))
+    d_pos, d_neg = terms
+    active = int((d_neg < margin).sum())
+    loss = (d_pos + F.relu(margin - d_neg)).mean()
+    return TripletHingeStats(anchors=int(d_neg.numel()), active=active, active_fraction=active / d_neg.numel(), loss=loss)
 
 
 def multiscale_triplet_loss(
