@@ -29,7 +29,11 @@ models:
     output_scale: 0.01
   student:
     encoder: {name: groupmamba_tiny, weights: data/weights/groupmamba_tiny_imagenet.pth}
-    pbu: {channels: [16, 32, 64, 128, 256, 256], bin_range: fixed, min_depth: 0.1, max_depth: 100.0, n_bins: 128, bin_width_hidden: 256, bin_logit_hidden: 64, refine_hidden: 32}
+    # The paper's bins are fixed over [0.1, 100], but a self-supervised depth has the scale of the pose
+    # net's translations, not metres: the bins span the cost volume's adaptive range, which tracks the
+    # teacher's depth (over [0.1, 100] a teacher spanning 0.11-0.61 fell wholly in bin 0 and the student
+    # collapsed to one depth; docs/decisions.md, "Bin widths, count and range").
+    pbu: {channels: [16, 32, 64, 128, 256, 256], bin_range: cost_volume, n_bins: 128, bin_width_hidden: 256, bin_logit_hidden: 64, refine_hidden: 32}
     plain_channels: [16, 32, 64, 128, 256]
   flow: {method: rpknet, rpknet_weights: data/weights/rpknet-kitti.ckpt, device: cuda}
 flow_cache: {workers: 8}

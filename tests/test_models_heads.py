@@ -403,3 +403,78 @@ def test_dilated_depthwise_conv3x3_equals_the_dilated_conv(dilation, size):
     for a, r in zip(grads_ours, grads_ref):
         torch.testing.assert_close(a, r)
     assert torch.autograd.gradcheck(lambda x, w, b: dilated_depthwise_conv3x3(x, w, b, dilation), (x, w, b))
+
+
+# ---- the paper profile's bins on a self-supervised depth scale -----------------------------------------
+
+
+def _paper_profile_student(seed: int = 0):
+    """The paper profile's student (its pbu section as is) on a tiny ResNet encoder."""
+    from pathlib import Path
+
+    from umdepth.config import profile_params
+    from umdepth.models.build import build_student, with_overrides
+
+    paper = profile_params("paper", Path(__file__).resolve().parents[1] / "params.yaml").models.student
+    tiny = {"name": "resnet18", "width": 0.0625, "weights": None, "stem_channels": None, "dims": None, "depths": None, "mlp_ratios": None}
+    cfg = with_overrides(paper, {"encoder": tiny})
+    assert cfg.pbu == paper.pbu and cfg.pbu.n_bins == 128
+    torch.manual_seed(seed)
+    return build_student(cfg)
+
+
+def _self_supervised_scene(h: int, w: int):
+    """A teacher depth spanning [0.1, 0.6] (the embedded teacher spans 0.11-0.61: the pose net's scale,
+    not metres), an image pair and KITTI-like intrinsics."""
+    teacher = torch.linspace(0.6, 0.1, h).view(1, 1, h, 1).expand(1, 1, h, w).contiguous()
+    g = torch.Generator().manual_seed(0)
+    image = torch.rand(1, 3, h, w, generator=g)
+    K = torch.eye(4)[None].clone()
+    K[0, 0, 0], K[0, 0, 2], K[0, 1, 1], K[0, 1, 2] = 0.58 * w, 0.5 * w, 1.92 * h, 0.5 * h
+    T = torch.eye(4)[None].clone()
+    T[0, 2, 3] = 0.05
+    return teacher, image, image.flip(-1), T, K
+
+
+def _largest_bin_share(depth: torch.Tensor, centres: torch.Tensor) -> float:
+    """Largest fraction of the pixels of one image whose depth falls in one bin (nearest centre)."""
+    idx = (depth.flatten(1).unsqueeze(-1) - centres.unsqueeze(1)).abs().argmin(-1)
+    return max(torch.bincount(row, minlength=centres.shape[1]).max().item() / row.numel() for row in idx)
+
+
+def test_paper_profile_bins_cover_a_self_supervised_teachers_depths():
+    """The bins of the paper profile's student, its range calibrated on the teacher as training does
+    (calibrate_depth_range), spread the teacher's depths over many bins: the bins a student must use
+    to reproduce the teacher. Measured: 1.6 % of the pixels in the fullest bin; over fixed [0.1, 100]
+    bins every depth of [0.1, 0.6] lay in bin 0 (100 %)."""
+    student = _paper_profile_student()
+    teacher, image, lookup, T, K = _self_supervised_scene(64, 128)
+    student.depth_range.calibrate(teacher)
+    with torch.no_grad():
+        out = student(image, lookup, T, K, scales=(0,))
+    share = _largest_bin_share(teacher, out.decoder.bin_centres)
+    print(f"paper profile bins {out.decoder.bin_centres[0, 0]:.3f}..{out.decoder.bin_centres[0, -1]:.3f}: "
+          f"{share:.1%} of the teacher's pixels in the fullest bin")
+    assert share <= 0.5
+
+
+@pytest.mark.slow
+def test_paper_profile_student_distilled_from_a_self_supervised_teacher_does_not_collapse():
+    """Thirty Adam steps of |log D - log D_teacher| on the teacher of the test above: the student's
+    depth spreads over the bins. Measured (64x128): 17.6 % in the fullest bin over the matching range,
+    log-L1 0.08; over fixed [0.1, 100] bins every pixel had one constant depth (100 %), log-L1 0.41."""
+    student = _paper_profile_student()
+    teacher, image, lookup, T, K = _self_supervised_scene(64, 128)
+    student.depth_range.calibrate(teacher)
+    opt = torch.optim.Adam(student.parameters(), lr=1e-3)
+    for _ in range(30):
+        depth = student(image, lookup, T, K, scales=(0,)).decoder[0].depth
+        loss = (depth.log() - teacher.log()).abs().mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        out = student(image, lookup, T, K, scales=(0,))
+    share = _largest_bin_share(out.decoder[0].depth, out.decoder.bin_centres)
+    print(f"distilled: {share:.1%} of the student's pixels in the fullest bin, log-L1 {loss.item():.3f}")
+    assert share <= 0.5

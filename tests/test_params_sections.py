@@ -12,7 +12,13 @@ import yaml
 
 from umdepth.config import Params, apply_profile, available_profiles, load_params, merge_onto_defaults, profile_params, render_params_yaml
 from umdepth.losses import ObjectiveConfig
-from umdepth.models.build import TABLE_IV_STUDENT_OVERRIDES, paper_pose_config, paper_student_config, paper_teacher_config
+from umdepth.models.build import (
+    TABLE_IV_STUDENT_OVERRIDES,
+    paper_pose_config,
+    paper_student_config,
+    paper_teacher_config,
+    with_overrides,
+)
 from umdepth.schema import ConfigError, from_dict, to_dict
 from umdepth.stages.sections import ABLATION_ROWS, VariantConfig, flatten_overrides, nest_overrides, parse_resolution
 from umdepth.training.student_step import ABLATION_TERMS
@@ -69,7 +75,10 @@ def test_ablation_rows_are_the_library_table_iv_rows(profiles):
 
 def test_paper_profile_holds_the_papers_values(profiles):
     p = profiles["paper"]
-    assert p.models.student == paper_student_config("data/weights/groupmamba_tiny_imagenet.pth")
+    # the one departure: bins over the adaptive matching range, the paper's fixed [0.1, 100] has no
+    # meaning on a self-supervised depth scale (docs/decisions.md, "Bin widths, count and range")
+    student = with_overrides(paper_student_config("data/weights/groupmamba_tiny_imagenet.pth"), {"pbu.bin_range": "cost_volume"})
+    assert p.models.student == student
     assert p.models.teacher == paper_teacher_config("data/weights/resnet18_imagenet.pth")
     assert p.models.pose == paper_pose_config("data/weights/resnet18_imagenet.pth")
     assert p.models.flow.method == "rpknet" and p.models.flow.rpknet_weights
