@@ -59,6 +59,23 @@ def test_consistency_mask_counts_augmented_items_and_upsamples_nearest():
     assert m[1].all()  # augmented item: cost volume meaningless everywhere
 
 
+def test_consistency_mask_distils_pixels_the_cost_volume_did_not_fully_observe():
+    """ManyDepth: M = 1 - confidence * matching * (1 - augmentation). A pixel not observed under every
+    hypothesis is distilled (M = 1) even where its D_cv happens to agree with the teacher."""
+    teacher = torch.full((2, 1, 4, 4), 5.0)
+    d_cv = torch.full((2, 1, 2, 2), 5.0)  # consistent everywhere
+    confidence = torch.ones(2, 1, 2, 2)
+    confidence[0, 0, 1, 0] = 0.0  # one coarse cell unobserved -> its 2x2 block at full resolution
+    m = consistency_mask(d_cv, teacher, confidence=confidence)
+    assert m[0].sum() == 4 and m[0, 0, 2:, :2].all() and m[1].sum() == 0
+    # bool confidence, and a pixel both unconfident and inconsistent is counted once
+    d_cv[0, 0, 1, 0] = 50.0
+    torch.testing.assert_close(consistency_mask(d_cv, teacher, confidence=confidence > 0.5), m)
+    torch.testing.assert_close(consistency_mask(d_cv, teacher, confidence=torch.zeros(2, 1, 2, 2)), torch.ones(2, 1, 4, 4))
+    with pytest.raises(ValueError, match=r"consistency_mask: confidence: expected shape \(2, 1, h, w\)"):
+        consistency_mask(d_cv, teacher, confidence=torch.ones(1, 1, 2, 2))
+
+
 def test_consistency_loss_value_and_teacher_gets_no_gradient():
     depth = torch.tensor([[[[1.0, 2.0], [3.0, 4.0]]]], dtype=torch.float64, requires_grad=True)
     teacher = torch.tensor([[[[2.0, 2.0], [2.0, 2.0]]]], dtype=torch.float64, requires_grad=True)

@@ -92,6 +92,25 @@ def test_all_augmented_items_leave_only_the_consistency_signal():
     torch.testing.assert_close(terms["consistency"], expected)
 
 
+def test_unconfident_cost_volume_pixels_are_distilled_not_photometric():
+    """ObjectiveInputs.cost_volume_confidence reaches M: pixels the cost volume did not fully observe
+    leave the photometric term and enter the consistency term."""
+    x = make_inputs()
+    x = dataclasses.replace(x, teacher_depth=torch.full((2, 1, 16, 24), 3.0), cost_volume_depth=torch.full((2, 1, 4, 6), 3.0),
+                            augmented=torch.tensor([False, False]))  # D_cv agrees with the teacher: M = 0 from eq. (7)
+    objective = build_objective(ObjectiveConfig(terms=("photometric", "consistency")))
+    _, trusted = objective(x)
+    assert trusted["consistency"] == 0 and trusted["photometric"] > 0
+    _, unconfident = objective(dataclasses.replace(x, cost_volume_confidence=torch.zeros(2, 1, 4, 6)))
+    assert unconfident["photometric"] == 0 and unconfident["consistency"] > 0
+    half = torch.ones(2, 1, 4, 6)
+    half[:, :, :, :3] = 0.0  # the left half unobserved
+    _, mixed = objective(dataclasses.replace(x, cost_volume_confidence=half))
+    full = {s: 1.0 / torch.nn.functional.interpolate(1.0 / d, size=(16, 24), mode="bilinear") for s, d in x.depth.items()}
+    expected = torch.stack([((full[s] - 3.0).abs() * (torch.arange(24) < 12)).mean() for s in range(4)]).mean()
+    torch.testing.assert_close(mixed["consistency"], expected)
+
+
 def test_static_scene_has_zero_photometric_error():
     x = make_inputs()
     eye = torch.eye(4).expand(2, 4, 4)

@@ -213,6 +213,27 @@ def test_student_loss_never_trains_the_pose_net(world):
         torch.testing.assert_close(got_teacher[name], want_teacher[name], rtol=1e-5, atol=1e-8, msg=f"teacher {name}")
 
 
+def test_step_distils_the_pixels_the_cost_volume_did_not_observe(world, monkeypatch):
+    """M of eq. (7) gets the cost volume's confidence (ManyDepth): the border the matching cannot see
+    is distilled from the teacher, not trusted with the arg-min over no observed hypothesis."""
+    system = tiny_system()
+    seen = {}
+    real_mask = objective_module.consistency_mask
+
+    def recording_mask(*a, **k):
+        seen["confidence"] = k.get("confidence")
+        seen["mask"] = real_mask(*a, **k)
+        return seen["mask"]
+
+    monkeypatch.setattr(objective_module, "consistency_mask", recording_mask)
+    batch = _one_batch(train_items(world, is_train=False, matching=NO_MATCHING))
+    make_student_step(system, student_objective_config("wo_optical_flow"))(batch, StepContext(0, 0, 10, True, torch.device("cpu")))
+    conf = seen["confidence"]
+    assert conf is not None and conf.shape == (2, 1, H // 4, W // 4)
+    assert not conf[..., :2, :].any() and not conf[..., :, :2].any()  # the 2-px border at H/4 is never observed
+    assert seen["mask"][..., : 2 * 4, :].all() and seen["mask"][..., :, : 2 * 4].all()  # ... so M = 1 there
+
+
 def test_ablation_without_triplet_never_computes_it_or_the_motion_mask(world, monkeypatch):
     system = tiny_system()
     calls = {"triplet": 0, "motion": 0}

@@ -9,7 +9,11 @@ r"""Teacher-student consistency (eqs. (7)-(9)), ManyDepth semantics.
 ``M = 1`` marks pixels where the student's cost volume is *not* trusted: the cost-volume depth ``D_cv`` (the
 arg-min depth hypothesis) and the single-frame teacher's depth ``D_hat`` differ by more than a factor of 2
 (``max(D_cv / D_hat, D_hat / D_cv) > 2`` is the same rule). Items whose cost volume was made meaningless by
-ManyDepth's augmentation (static camera: lookup frame := target; zeroed pose) count as ``M = 1`` everywhere.
+ManyDepth's augmentation (static camera: lookup frame := target; zeroed pose) count as ``M = 1`` everywhere,
+and so do pixels the cost volume did not observe under every hypothesis (its *confidence* is 0: the matching
+border, projections leaving the lookup image), whose ``D_cv`` is an arg-min over few or no costs. This is
+ManyDepth's mask, ``M = 1 - confidence * [eq. (7) consistent] * (1 - augmented)``; the paper's eq. (7) names
+only the depth test.
 
 Threshold: eq. (7) uses ``> 1``; ManyDepth keeps pixels with both ratios ``< 1``, i.e. masks ``>= 1``. They
 differ only on exact equality; we follow the paper. Eq. (8) writes a sum; ManyDepth (and we) average over
@@ -37,15 +41,18 @@ def consistency_mask(
     teacher_depth: Tensor,
     augmented: Tensor | None = None,
     *,
+    confidence: Tensor | None = None,
     threshold: float = 1.0,
 ) -> Tensor:
-    """Inconsistency mask ``M`` of eq. (7) (no gradient).
+    """Inconsistency mask ``M`` of eq. (7) (no gradient), with ManyDepth's confidence and augmentation.
 
     Args:
         cost_volume_depth: ``(B, 1, h, w)`` ``D_cv``; a lower resolution (ManyDepth: H/4) is upsampled with
             nearest neighbour to the teacher's size.
         teacher_depth: ``(B, 1, H, W)`` teacher depth ``D_hat``.
         augmented: ``(B,)`` bool, True for items with a static-camera or zero-pose augmentation (``M = 1``).
+        confidence: ``(B, 1, h', w')`` the cost volume's confidence (float 0/1 or bool; confident where
+            ``> 0.5``), upsampled like ``D_cv``; unconfident pixels get ``M = 1``. None: every pixel confident.
         threshold: ``M = 1`` where the larger relative difference exceeds it (paper: 1).
 
     Returns:
@@ -63,6 +70,14 @@ def consistency_mask(
     d_hat = teacher_depth
     rel = torch.maximum((d_cv - d_hat) / d_hat, (d_hat - d_cv) / d_cv)
     mask = rel > threshold
+    if confidence is not None:
+        if not isinstance(confidence, Tensor) or confidence.ndim != 4 or confidence.shape[:2] != (mask.shape[0], 1):
+            shape = tuple(confidence.shape) if isinstance(confidence, Tensor) else type(confidence).__name__
+            raise ValueError(f"consistency_mask: confidence: expected shape ({mask.shape[0]}, 1, h, w), got {shape}")
+        confident = confidence if confidence.dtype == torch.bool else confidence > 0.5
+        if confident.shape[-2:] != mask.shape[-2:]:
+            confident = F.interpolate(confident.to(torch.uint8), size=mask.shape[-2:], mode="nearest").to(torch.bool)
+        mask = mask | ~confident
     if augmented is not None:
         if augmented.ndim != 1 or augmented.shape[0] != mask.shape[0]:
             raise ValueError(f"consistency_mask: augmented: expected shape ({mask.shape[0]},), got {tuple(augmented.shape)}")

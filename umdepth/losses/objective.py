@@ -14,7 +14,8 @@ Terms and their scale aggregation (docs/decisions.md, losses section):
 - ``smoothness`` (eq. (6)): at each scale's own resolution, weighted ``1 / 2^s`` (ManyDepth), mean over scales;
   ``lambda_sm = 1e-3`` is the term weight.
 - ``consistency`` (eq. (8)): ``mean(M |D_s - D_hat|)`` per scale at full resolution, mean over scales; ``M`` is
-  computed once from the scale-0 teacher depth (ManyDepth).
+  computed once from the scale-0 teacher depth, the cost volume's confidence and the augmentation flags
+  (ManyDepth).
 - ``triplet`` (eq. (15)): over the decoder levels given in ``ObjectiveInputs.triplet_features``, aggregated
   by ``TripletConfig.scale_weighting`` (paper: mean over levels).
 - ``uncertainty`` (eq. (16)): per scale with a log-variance map, upsampled (bilinear) to full resolution, the
@@ -109,7 +110,9 @@ class ObjectiveInputs:
         teacher_depth: ``(B, 1, H, W)`` teacher depth ``D_hat`` (or scale -> depth; scale 0 gives ``M``).
         cost_volume_depth: ``(B, 1, h, w)`` arg-min depth of the cost volume ``D_cv``.
         augmented: ``(B,)`` bool, items with static-camera / zero-pose augmentation (``M = 1``).
-        consistency_mask: a precomputed ``M`` ``(B, 1, H, W)`` (overrides the two inputs above).
+        cost_volume_confidence: ``(B, 1, h, w)`` the cost volume's confidence (1 = every hypothesis
+            observed); 0 gives ``M = 1`` (ManyDepth). None: every pixel confident.
+        consistency_mask: a precomputed ``M`` ``(B, 1, H, W)`` (overrides the three inputs above).
         motion_mask: ``(B, 1, H, W)`` ``M_flow`` (1 = moving).
         triplet_features: scale -> ``(B, C, H/2^s, W/2^s)`` decoder features for the triplet loss.
         log_variance: scale -> ``(B, 1, h, w)`` predicted ``s = log sigma^2``.
@@ -126,6 +129,7 @@ class ObjectiveInputs:
     teacher_depth: Tensor | Mapping[int, Tensor] | None = None
     cost_volume_depth: Tensor | None = None
     augmented: Tensor | None = None
+    cost_volume_confidence: Tensor | None = None
     consistency_mask: Tensor | None = None
     motion_mask: Tensor | None = None
     triplet_features: Mapping[int, Tensor] | None = None
@@ -183,7 +187,8 @@ class _Context:
                 d_cv = self.need(term, "cost_volume_depth")
                 assert isinstance(d_cv, Tensor)
                 self._mask = consistency_mask(
-                    d_cv, self.teacher_depth(term, 0), self.x.augmented, threshold=self.cfg.consistency_threshold
+                    d_cv, self.teacher_depth(term, 0), self.x.augmented, confidence=self.x.cost_volume_confidence,
+                    threshold=self.cfg.consistency_threshold,
                 )
         return self._mask
 

@@ -38,7 +38,8 @@ class CostVolume:
     Attributes:
         cost: (B, n, h, w) mean |f_current - f_lookup(warped)| per hypothesis, 0 where unobserved and
             at pixels without full observation (multiplied by ``confidence``).
-        confidence: (B, 1, h, w) float 1 where every hypothesis was observed (0 for skipped items).
+        confidence: (B, 1, h, w) float 1 where every hypothesis was observed (0 for skipped items); the
+            loss distils the pixels where it is 0 (M = 1 in :func:`umdepth.losses.consistency_mask`).
         lowest_cost_depth: (B, 1, h, w) D_cv, the observed hypothesis of minimal cost (eq. (7)).
         depth_bins: (n,) the hypotheses.
     """

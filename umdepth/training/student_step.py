@@ -19,7 +19,8 @@ One step, ManyDepth's recipe with UM-Depth's additions (paper numbering, see pap
    teacher's depth and pose ``F_hat_{t->t-1}`` (eq. (11)); pixels whose rigid flow leaves the image,
    and items whose source frame was missing, are never "moving".
 5. **Objective** (eq. (17)) of :class:`umdepth.losses.Objective`: photometric with ``(1 - M)`` and
-   consistency (eqs. (4)-(9), ``M`` of eq. (7) from ``D_cv`` and ``D_hat``, augmented items ``M = 1``),
+   consistency (eqs. (4)-(9), ``M`` of eq. (7) from ``D_cv`` and ``D_hat``; augmented items and pixels
+   the cost volume did not observe under every hypothesis ``M = 1``, as ManyDepth),
    smoothness (eq. (6)), isolated triplet on the student's decoder features (eqs. (13)-(15)),
    uncertainty (eq. (16)) on the student's log-variance; the refinement (eqs. (20)-(22)) lives in
    the decoder. Until the freeze, the teacher's own objective (automasked photometric + smoothness,
@@ -319,6 +320,7 @@ def make_student_step(
             teacher_depth=teacher_depth.detach(),
             cost_volume_depth=out.cost_volume.lowest_cost_depth,
             augmented=out.augmented,
+            cost_volume_confidence=out.cost_volume.confidence,
             motion_mask=moving,
             triplet_features={s: out[s].feature for s in cfg.triplet_scales} if "triplet" in terms else None,
             log_variance={s: out[s].log_var for s in scales if out[s].log_var is not None} if "uncertainty" in terms else None,
