@@ -1,9 +1,12 @@
 # The paper as one `dvc repro`. Each stage is a thin entry in pipelines/ (run with `python -m`, so the
 # workspace's own umdepth/ is imported: in a queued experiment's temporary copy too); its `deps` list
 # the library folders it imports (DVC cannot see Python imports) and its `params` the keys it reads.
-# Rendered/prepared datasets, flow caches, checkpoint folders and training logs are `persist: true`:
-# DVC must not delete them before a re-run, so a killed stage resumes (the writers are idempotent,
-# the training loop resumes on a matching params hash and starts over otherwise).
+# Every output is cached (so `dvc checkout`, `dvc exp run --queue/--temp` and a fresh clone with the
+# cache bring trained weights back without retraining) and `persist: true` (DVC does not delete it
+# before the stage runs: a stage that fails, on a params typo or an MLflow outage, leaves the previous
+# outputs in place; each is replaced atomically once the stage succeeds). A training run's
+# `checkpoints/` folder is resume state, not an output: a killed stage resumes from it when its
+# params, code and data are unchanged (umdepth.stages.identity) and starts over otherwise.
 #
 # Seeds: the compared runs (student, ManyDepth-like baseline, every Table IV row) are matrix stages
 # over `report.seeds`; changing one ablation row (`ablations.<row>`) re-runs only
@@ -131,17 +134,20 @@ stages:
       - models.pose
       - training.teacher
     outs:
-      - artifacts/train_teacher/checkpoints:
-          persist: true
-          cache: false  # resume state, not a result: kept in place, never copied into the DVC cache
       - artifacts/train_teacher/train_log.jsonl:
           persist: true
-      - artifacts/train_teacher/model.pt
+      - artifacts/train_teacher/model.pt:
+          persist: true
+      - artifacts/train_teacher/model.json:  # provenance of model.pt (commit, params hash, steps): model.pt holds the weights alone
+          persist: true
     metrics:
-      - artifacts/train_teacher/metrics.json
+      - artifacts/train_teacher/metrics.json:
+          persist: true
     plots:
-      - artifacts/train_teacher/train_log.csv
-      - artifacts/train_teacher/val_log.csv
+      - artifacts/train_teacher/train_log.csv:
+          persist: true
+      - artifacts/train_teacher/val_log.csv:
+          persist: true
 
   train_student:
     matrix:
@@ -176,17 +182,20 @@ stages:
       - flow_cache
       - training.student
     outs:
-      - artifacts/train_student/seed${item.seed}/checkpoints:
-          persist: true
-          cache: false  # resume state, not a result: kept in place, never copied into the DVC cache
       - artifacts/train_student/seed${item.seed}/train_log.jsonl:
           persist: true
-      - artifacts/train_student/seed${item.seed}/model.pt
+      - artifacts/train_student/seed${item.seed}/model.pt:
+          persist: true
+      - artifacts/train_student/seed${item.seed}/model.json:  # provenance of model.pt (commit, params hash, steps): model.pt holds the weights alone
+          persist: true
     metrics:
-      - artifacts/train_student/seed${item.seed}/metrics.json
+      - artifacts/train_student/seed${item.seed}/metrics.json:
+          persist: true
     plots:
-      - artifacts/train_student/seed${item.seed}/train_log.csv
-      - artifacts/train_student/seed${item.seed}/val_log.csv
+      - artifacts/train_student/seed${item.seed}/train_log.csv:
+          persist: true
+      - artifacts/train_student/seed${item.seed}/val_log.csv:
+          persist: true
 
   train_baseline:
     matrix:
@@ -223,17 +232,20 @@ stages:
       - training.student
       - baselines.${item.name}
     outs:
-      - artifacts/train_baseline/${item.name}/seed${item.seed}/checkpoints:
-          persist: true
-          cache: false  # resume state, not a result: kept in place, never copied into the DVC cache
       - artifacts/train_baseline/${item.name}/seed${item.seed}/train_log.jsonl:
           persist: true
-      - artifacts/train_baseline/${item.name}/seed${item.seed}/model.pt
+      - artifacts/train_baseline/${item.name}/seed${item.seed}/model.pt:
+          persist: true
+      - artifacts/train_baseline/${item.name}/seed${item.seed}/model.json:  # provenance of model.pt (commit, params hash, steps): model.pt holds the weights alone
+          persist: true
     metrics:
-      - artifacts/train_baseline/${item.name}/seed${item.seed}/metrics.json
+      - artifacts/train_baseline/${item.name}/seed${item.seed}/metrics.json:
+          persist: true
     plots:
-      - artifacts/train_baseline/${item.name}/seed${item.seed}/train_log.csv
-      - artifacts/train_baseline/${item.name}/seed${item.seed}/val_log.csv
+      - artifacts/train_baseline/${item.name}/seed${item.seed}/train_log.csv:
+          persist: true
+      - artifacts/train_baseline/${item.name}/seed${item.seed}/val_log.csv:
+          persist: true
 
   train_ablation:
     matrix:
@@ -270,17 +282,20 @@ stages:
       - training.student
       - ablations.${item.row}
     outs:
-      - artifacts/train_ablation/${item.row}/seed${item.seed}/checkpoints:
-          persist: true
-          cache: false  # resume state, not a result: kept in place, never copied into the DVC cache
       - artifacts/train_ablation/${item.row}/seed${item.seed}/train_log.jsonl:
           persist: true
-      - artifacts/train_ablation/${item.row}/seed${item.seed}/model.pt
+      - artifacts/train_ablation/${item.row}/seed${item.seed}/model.pt:
+          persist: true
+      - artifacts/train_ablation/${item.row}/seed${item.seed}/model.json:  # provenance of model.pt (commit, params hash, steps): model.pt holds the weights alone
+          persist: true
     metrics:
-      - artifacts/train_ablation/${item.row}/seed${item.seed}/metrics.json
+      - artifacts/train_ablation/${item.row}/seed${item.seed}/metrics.json:
+          persist: true
     plots:
-      - artifacts/train_ablation/${item.row}/seed${item.seed}/train_log.csv
-      - artifacts/train_ablation/${item.row}/seed${item.seed}/val_log.csv
+      - artifacts/train_ablation/${item.row}/seed${item.seed}/train_log.csv:
+          persist: true
+      - artifacts/train_ablation/${item.row}/seed${item.seed}/val_log.csv:
+          persist: true
 
   train_odometry:
     cmd: python -m pipelines.train_odometry
@@ -315,18 +330,22 @@ stages:
       - flow_cache
       - training.odometry
     outs:
-      - artifacts/train_odometry/checkpoints:
-          persist: true
-          cache: false  # resume state, not a result: kept in place, never copied into the DVC cache
       - artifacts/train_odometry/train_log.jsonl:
           persist: true
-      - artifacts/train_odometry/model.pt
-      - artifacts/train_odometry/pose_net.pt
-      - artifacts/train_odometry/trajectories
+      - artifacts/train_odometry/model.pt:
+          persist: true
+      - artifacts/train_odometry/model.json:  # provenance of model.pt (commit, params hash, steps): model.pt holds the weights alone
+          persist: true
+      - artifacts/train_odometry/pose_net.pt:
+          persist: true
+      - artifacts/train_odometry/trajectories:
+          persist: true
     metrics:
-      - artifacts/train_odometry/metrics.json
+      - artifacts/train_odometry/metrics.json:
+          persist: true
     plots:
-      - artifacts/train_odometry/train_log.csv
+      - artifacts/train_odometry/train_log.csv:
+          persist: true
 
   train_cityscapes:
     cmd: python -m pipelines.train_cityscapes
@@ -362,16 +381,18 @@ stages:
       - flow_cache
       - training.cityscapes
     outs:
-      - artifacts/train_cityscapes/checkpoints:
-          persist: true
-          cache: false  # resume state, not a result: kept in place, never copied into the DVC cache
       - artifacts/train_cityscapes/train_log.jsonl:
           persist: true
-      - artifacts/train_cityscapes/model.pt
+      - artifacts/train_cityscapes/model.pt:
+          persist: true
+      - artifacts/train_cityscapes/model.json:  # provenance of model.pt (commit, params hash, steps): model.pt holds the weights alone
+          persist: true
     metrics:
-      - artifacts/train_cityscapes/metrics.json
+      - artifacts/train_cityscapes/metrics.json:
+          persist: true
     plots:
-      - artifacts/train_cityscapes/train_log.csv
+      - artifacts/train_cityscapes/train_log.csv:
+          persist: true
 
   train_cityscapes_baseline:
     foreach: ${baseline_names}
@@ -408,16 +429,18 @@ stages:
         - training.cityscapes
         - baselines.${item}
       outs:
-        - artifacts/train_cityscapes_baseline/${item}/checkpoints:
-            persist: true
-            cache: false  # resume state, not a result: kept in place, never copied into the DVC cache
         - artifacts/train_cityscapes_baseline/${item}/train_log.jsonl:
             persist: true
-        - artifacts/train_cityscapes_baseline/${item}/model.pt
+        - artifacts/train_cityscapes_baseline/${item}/model.pt:
+            persist: true
+        - artifacts/train_cityscapes_baseline/${item}/model.json:  # provenance of model.pt (commit, params hash, steps): model.pt holds the weights alone
+            persist: true
       metrics:
-        - artifacts/train_cityscapes_baseline/${item}/metrics.json
+        - artifacts/train_cityscapes_baseline/${item}/metrics.json:
+            persist: true
       plots:
-        - artifacts/train_cityscapes_baseline/${item}/train_log.csv
+        - artifacts/train_cityscapes_baseline/${item}/train_log.csv:
+            persist: true
 
   # ---- extra KITTI resolutions of Table I (report.extra_resolutions; none in the embedded profile) --
   train_teacher_hires:
@@ -449,14 +472,15 @@ stages:
         - models.pose
         - training.teacher
       outs:
-        - artifacts/train_teacher_${item}/checkpoints:
-            persist: true
-            cache: false  # resume state, not a result: kept in place, never copied into the DVC cache
         - artifacts/train_teacher_${item}/train_log.jsonl:
             persist: true
-        - artifacts/train_teacher_${item}/model.pt
+        - artifacts/train_teacher_${item}/model.pt:
+            persist: true
+        - artifacts/train_teacher_${item}/model.json:  # provenance of model.pt (commit, params hash, steps): model.pt holds the weights alone
+            persist: true
       metrics:
-        - artifacts/train_teacher_${item}/metrics.json
+        - artifacts/train_teacher_${item}/metrics.json:
+            persist: true
 
   train_student_hires:
     matrix:
@@ -490,14 +514,15 @@ stages:
       - flow_cache
       - training.student
     outs:
-      - artifacts/train_hires/student_${item.res}/seed${item.seed}/checkpoints:
-          persist: true
-          cache: false  # resume state, not a result: kept in place, never copied into the DVC cache
       - artifacts/train_hires/student_${item.res}/seed${item.seed}/train_log.jsonl:
           persist: true
-      - artifacts/train_hires/student_${item.res}/seed${item.seed}/model.pt
+      - artifacts/train_hires/student_${item.res}/seed${item.seed}/model.pt:
+          persist: true
+      - artifacts/train_hires/student_${item.res}/seed${item.seed}/model.json:  # provenance of model.pt (commit, params hash, steps): model.pt holds the weights alone
+          persist: true
     metrics:
-      - artifacts/train_hires/student_${item.res}/seed${item.seed}/metrics.json
+      - artifacts/train_hires/student_${item.res}/seed${item.seed}/metrics.json:
+          persist: true
 
   train_baseline_hires:
     matrix:
@@ -531,14 +556,15 @@ stages:
       - training.student
       - baselines.${item.name}
     outs:
-      - artifacts/train_hires/${item.name}_${item.res}/seed${item.seed}/checkpoints:
-          persist: true
-          cache: false  # resume state, not a result: kept in place, never copied into the DVC cache
       - artifacts/train_hires/${item.name}_${item.res}/seed${item.seed}/train_log.jsonl:
           persist: true
-      - artifacts/train_hires/${item.name}_${item.res}/seed${item.seed}/model.pt
+      - artifacts/train_hires/${item.name}_${item.res}/seed${item.seed}/model.pt:
+          persist: true
+      - artifacts/train_hires/${item.name}_${item.res}/seed${item.seed}/model.json:  # provenance of model.pt (commit, params hash, steps): model.pt holds the weights alone
+          persist: true
     metrics:
-      - artifacts/train_hires/${item.name}_${item.res}/seed${item.seed}/metrics.json
+      - artifacts/train_hires/${item.name}_${item.res}/seed${item.seed}/metrics.json:
+          persist: true
 
   # ---- evaluation: one stage per model (and seed); metrics JSON = DVC metrics -------------------
   evaluate:
@@ -565,9 +591,11 @@ stages:
       params:
         - evaluation
       outs:
-        - artifacts/evaluate/${key}/${item.out}
+        - artifacts/evaluate/${key}/${item.out}:
+            persist: true
       metrics:
-        - artifacts/evaluate/${key}/${item.metrics}
+        - artifacts/evaluate/${key}/${item.metrics}:
+            persist: true
 
   evaluate_student:
     matrix:
@@ -593,9 +621,11 @@ stages:
     params:
       - evaluation
     outs:
-      - artifacts/evaluate/student@seed${item.seed}/predictions.npz
+      - artifacts/evaluate/student@seed${item.seed}/predictions.npz:
+          persist: true
     metrics:
-      - artifacts/evaluate/student@seed${item.seed}/metrics.json
+      - artifacts/evaluate/student@seed${item.seed}/metrics.json:
+          persist: true
 
   evaluate_baseline:
     matrix:
@@ -622,9 +652,11 @@ stages:
     params:
       - evaluation
     outs:
-      - artifacts/evaluate/${item.name}@seed${item.seed}/predictions.npz
+      - artifacts/evaluate/${item.name}@seed${item.seed}/predictions.npz:
+          persist: true
     metrics:
-      - artifacts/evaluate/${item.name}@seed${item.seed}/metrics.json
+      - artifacts/evaluate/${item.name}@seed${item.seed}/metrics.json:
+          persist: true
 
   evaluate_ablation:
     matrix:
@@ -651,9 +683,11 @@ stages:
     params:
       - evaluation
     outs:
-      - artifacts/evaluate/ablation_${item.row}@seed${item.seed}/predictions.npz
+      - artifacts/evaluate/ablation_${item.row}@seed${item.seed}/predictions.npz:
+          persist: true
     metrics:
-      - artifacts/evaluate/ablation_${item.row}@seed${item.seed}/metrics.json
+      - artifacts/evaluate/ablation_${item.row}@seed${item.seed}/metrics.json:
+          persist: true
 
   evaluate_teacher_hires:
     foreach: ${report.extra_resolutions}
@@ -673,9 +707,11 @@ stages:
       params:
         - evaluation
       outs:
-        - artifacts/evaluate/teacher_${item}/predictions.npz
+        - artifacts/evaluate/teacher_${item}/predictions.npz:
+            persist: true
       metrics:
-        - artifacts/evaluate/teacher_${item}/metrics.json
+        - artifacts/evaluate/teacher_${item}/metrics.json:
+            persist: true
 
   evaluate_hires:
     matrix:
@@ -697,9 +733,11 @@ stages:
     params:
       - evaluation
     outs:
-      - artifacts/evaluate/${item.model}_${item.res}@seed${item.seed}/predictions.npz
+      - artifacts/evaluate/${item.model}_${item.res}@seed${item.seed}/predictions.npz:
+          persist: true
     metrics:
-      - artifacts/evaluate/${item.model}_${item.res}@seed${item.seed}/metrics.json
+      - artifacts/evaluate/${item.model}_${item.res}@seed${item.seed}/metrics.json:
+          persist: true
 
   # ---- the report: Tables I-IV, figures, README (explicit outs: reports/benchmarks*.json lives there too)
   report:
@@ -716,19 +754,20 @@ stages:
       - report
     outs:
       - reports/tables.md:
-          cache: false
+          persist: true
       - reports/tables.tex:
-          cache: false
+          persist: true
       - reports/tables.csv:
-          cache: false
+          persist: true
       - reports/README.md:
-          cache: false
+          persist: true
       - reports/mapping.yaml:
-          cache: false
-      - reports/figures
+          persist: true
+      - reports/figures:
+          persist: true
     plots:
       - reports/plots/rows.json:
-          cache: false
+          persist: true
           template: bar_horizontal
           x: abs_rel
           y: row

@@ -83,12 +83,17 @@ def test_train_log_writes_steps_and_validations_and_drops_lines_past_the_resume_
     assert [int(r["step"]) for r in loss_rows] == [2, 4] and float(loss_rows[1]["loss/total"]) == 4.0
     val_rows = list(csv.DictReader(io.StringIO((tmp_path / TrainLog.VAL_CSV).read_text())))
     assert [(int(r["step"]), float(r["val/abs_rel"])) for r in val_rows] == [(0, 0.5), (4, 0.3)]
-    with (tmp_path / TrainLog.FILE).open("a") as fh:
+    with log.live.open("a") as fh:
         fh.write('{"step": 5, "loss/tot')  # a line cut by a kill
     resumed = TrainLog(tmp_path, log_every=2, resume_step=2)
     resumed.close()
     assert [json.loads(line)["step"] for line in (tmp_path / TrainLog.FILE).read_text().splitlines()] == [0, 2]
-    TrainLog(tmp_path, log_every=2, resume_step=None).close()  # a fresh run truncates
+    published = (tmp_path / TrainLog.FILE).read_text()
+    failing = TrainLog(tmp_path, log_every=2, resume_step=None)  # a fresh run that then fails
+    failing(_end(2))
+    failing.close(publish=False)
+    assert (tmp_path / TrainLog.FILE).read_text() == published  # the previous run's log is left in place
+    TrainLog(tmp_path, log_every=2, resume_step=None).close()  # a fresh run that finishes starts the log over
     assert (tmp_path / TrainLog.FILE).read_text() == ""
 
 

@@ -222,3 +222,57 @@ def test_a_tracked_process_never_imports_mlflow(tmp_path):
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('mlflow', 'sqlalchemy', 'alembic', 'torch')))\n")
     out = subprocess.run([sys.executable, "-c", code], cwd=repo_root(), capture_output=True, text=True, timeout=120, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_git_commit_ignores_the_files_dvc_rewrites_during_a_repro(tmp_path):
+    import subprocess
+
+    from umdepth.tracking import git_commit
+
+    def git(*args):
+        subprocess.run(["git", "-c", "user.email=t@t", "-c", "user.name=t", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    (tmp_path / "code.py").write_text("a = 1\n")
+    (tmp_path / "dvc.lock").write_text("schema: '2.0'\n")
+    (tmp_path / "reports").mkdir()
+    (tmp_path / "reports" / ".gitignore").write_text("/tables.md\n")
+    git("init", "-q")
+    git("add", ".")
+    git("commit", "-qm", "init")
+    clean = git_commit(tmp_path)
+    assert len(clean) == 40 and not clean.endswith("-dirty")
+    (tmp_path / "dvc.lock").write_text("schema: '2.0'\nstages: {}\n")  # DVC after a stage
+    (tmp_path / "reports" / ".gitignore").write_text("/tables.md\n/figures\n")
+    assert git_commit(tmp_path) == clean
+    (tmp_path / "code.py").write_text("a = 2\n")  # the user's change
+    assert git_commit(tmp_path) == clean + "-dirty"
+
+
+def test_a_run_left_running_by_a_killed_stage_is_marked_killed_at_the_next_start(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    code = ("import sys, time\nfrom umdepth.tracking import TrackingConfig, start_run\n"
+            f"with start_run(TrackingConfig(uri='{uri}'), stage='train_teacher') as run:\n"
+            "    print(run.run_id, flush=True)\n    time.sleep(300)\n")
+    env = {**os.environ, "UMDEPTH_TRACKING_DAEMON": "0"}
+    proc = subprocess.Popen([sys.executable, "-c", code], cwd=repo_root(), stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        killed_id = proc.stdout.readline().strip()
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=uri)
+    assert client.get_run(killed_id).info.status == "RUNNING"
+    with start_run(TrackingConfig(uri=uri), stage="train_other") as other:
+        pass
+    assert client.get_run(killed_id).info.status == "RUNNING"  # another stage's start leaves it alone
+    with start_run(TrackingConfig(uri=uri), stage="train_teacher") as again:
+        assert again.run_id != killed_id
+    assert client.get_run(killed_id).info.status == "KILLED"
+    assert client.get_run(other.run_id).info.status == "FINISHED"

@@ -120,12 +120,22 @@ def params_hash(params: Mapping[str, Any]) -> str:
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
+#: Files DVC itself rewrites during `dvc repro` (the lock after each stage, the .gitignore entries of
+#: new outputs): a change to them alone does not make the tree "dirty", or every stage after the first
+#: would record the commit of a clean checkout as modified.
+_DVC_WRITTEN = (":(exclude)dvc.lock", ":(exclude,glob)**/.gitignore", ":(exclude).gitignore")
+
+
 def git_commit(root: Path | None = None) -> str:
-    """HEAD commit of the repository (``unknown`` outside git), with ``-dirty`` when modified."""
+    """HEAD commit of the repository (``unknown`` outside git), with ``-dirty`` when a tracked file is modified.
+
+    Changes DVC makes while it reproduces the graph (``dvc.lock``, ``.gitignore`` files) do not count.
+    """
     cwd = str(root or repo_root())
     try:
         sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd, capture_output=True, text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", *_DVC_WRITTEN], cwd=cwd,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
         return sha + ("-dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -376,6 +386,8 @@ class _Backend:
             client.log_artifact(req["run_id"], req["path"], req["artifact_path"])
         elif op == "set_terminated":
             client.set_terminated(req["run_id"], status=req["status"])
+        elif op == "close_killed":
+            return _close_killed(client, req["experiment_id"], req["stage"])
         else:
             raise ValueError(f"unknown tracking request {op!r}")
         return None
@@ -402,6 +414,35 @@ class _Backend:
         fid = self._file_id(uri)
         if fid is not None:
             self._stores[uri] = fid
+
+
+def _process_alive(host: str | None, pid: str | None) -> bool:
+    """Whether the process that opened a run may still be running (unknown hosts count as alive)."""
+    import socket
+
+    if host != socket.gethostname() or not pid or not pid.isdigit():
+        return host != socket.gethostname() and bool(host)
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _close_killed(client: Any, experiment_id: str, stage: str) -> list[str]:
+    """Mark KILLED the RUNNING runs of ``stage`` whose process is gone (a stage killed with -9 never ended its run)."""
+    stage_tag = stage.replace("'", "")
+    runs = client.search_runs([experiment_id], filter_string=f"tags.`umdepth.stage` = '{stage_tag}' and attributes.status = 'RUNNING'",
+                              max_results=100)
+    killed = []
+    for r in runs:
+        tags = r.data.tags
+        if not _process_alive(tags.get("umdepth.host"), tags.get("umdepth.pid")):
+            client.set_terminated(r.info.run_id, status="KILLED")
+            killed.append(r.info.run_id)
+    return killed
 
 
 class _Stale(TrackingError):
@@ -559,7 +600,14 @@ def start_run(
         assert _channel is not None
         exp_id = _channel.request("open", **opening)
     channel = _channel
+    import socket
+
+    killed = channel.request("close_killed", experiment_id=exp_id, stage=stage)
+    if killed:
+        print(f"{stage}: MLflow run(s) {', '.join(killed)} of this stage were left RUNNING by a killed process: marked KILLED", flush=True)
     all_tags = {
+        "umdepth.host": socket.gethostname(),
+        "umdepth.pid": str(os.getpid()),
         "umdepth.stage": stage,
         "umdepth.git_commit": git_commit(),
         "umdepth.params_hash": params_hash(dict(params or {})),

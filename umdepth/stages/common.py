@@ -121,16 +121,19 @@ def finite_or_none(value: Any) -> Any:
 
 
 class TrainLog:
-    """Writes ``train_log.jsonl`` (the report's curves) during training; CSV copies for ``dvc plots``.
+    """Writes the run's training log (the report's curves); CSV copies for ``dvc plots``.
 
     One JSON object per logged step (``step``, ``loss/<term>``, ``loss/total``, ``lr``) and one per
-    validation (``step``, ``val/<metric>``; step 0 is the untrained network). On resume the lines past
-    the resume step are dropped first (the resumed run logs them again, with the same values).
+    validation (``step``, ``val/<metric>``; step 0 is the untrained network). During the run the
+    lines go to ``checkpoints/train_log.jsonl`` (resume state, next to the checkpoints); only a run
+    that finished publishes ``train_log.jsonl`` and the CSVs in the run folder, so a failing run
+    leaves the previous run's log in place. On resume the lines past the resume step are dropped
+    first (the resumed run logs them again, with the same values).
 
     Args:
         directory: the run folder.
         log_every: steps between loss lines (the loop's ``log_every``).
-        resume_step: the step the run resumes from (None: a fresh run, the file is truncated).
+        resume_step: the step the run resumes from (None: a fresh run, the log starts empty).
     """
 
     FILE = "train_log.jsonl"
@@ -139,19 +142,20 @@ class TrainLog:
 
     def __init__(self, directory: Path, *, log_every: int, resume_step: int | None) -> None:
         self.path = Path(directory) / self.FILE
+        self.live = Path(directory) / "checkpoints" / self.FILE
         self.log_every = int(log_every)
         kept: list[str] = []
-        if resume_step is not None and self.path.is_file():
-            for line in self.path.read_text(encoding="utf-8").splitlines():
+        if resume_step is not None and self.live.is_file():
+            for line in self.live.read_text(encoding="utf-8").splitlines():
                 try:
                     rec = json.loads(line)
                 except json.JSONDecodeError:
                     continue  # a line cut by a kill
                 if isinstance(rec, dict) and isinstance(rec.get("step"), int) and rec["step"] <= resume_step:
                     kept.append(json.dumps(rec, sort_keys=True))
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        write_text(self.path, "".join(line + "\n" for line in kept))
-        self._fh = open(self.path, "a", encoding="utf-8")  # appended line by line: a kill loses at most one line
+        self.live.parent.mkdir(parents=True, exist_ok=True)
+        write_text(self.live, "".join(line + "\n" for line in kept))
+        self._fh = open(self.live, "a", encoding="utf-8")  # appended line by line: a kill loses at most one line
 
     def write(self, record: Mapping[str, Any]) -> None:
         self._fh.write(json.dumps({k: finite_or_none(v) for k, v in record.items()}, sort_keys=True) + "\n")
@@ -170,13 +174,17 @@ class TrainLog:
         rec["lr"] = float(lrs[0]) if lrs else 0.0
         self.write(rec)
 
-    def close(self) -> None:
-        self._fh.close()
-        self.write_csvs()
+    def close(self, *, publish: bool = True) -> None:
+        """Stop writing; with ``publish`` (the run finished) write ``train_log.jsonl`` and the CSVs."""
+        if not self._fh.closed:
+            self._fh.close()
+        if publish:
+            write_text(self.path, self.live.read_text(encoding="utf-8"))
+            self.write_csvs()
 
     def records(self) -> list[dict[str, Any]]:
         out = []
-        for line in self.path.read_text(encoding="utf-8").splitlines():
+        for line in self.live.read_text(encoding="utf-8").splitlines():
             try:
                 rec = json.loads(line)
             except json.JSONDecodeError:

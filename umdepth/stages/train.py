@@ -5,14 +5,18 @@ Every stage builds its networks and step from the params sections, calls the one
 (:func:`umdepth.training.train`) and leaves the run folder of :mod:`umdepth.stages.runs`. On top of
 the loop, a stage:
 
-- **resumes or starts over**: a folder whose newest checkpoint has the run's params hash resumes
-  from it (a killed stage re-run by DVC continues; ``checkpoints/`` is ``persist: true``); a
-  checkpoint of other params (the params changed, so DVC re-runs the stage) is deleted and the run
-  starts over, rather than failing on the mismatch;
+- **resumes or starts over**: an interrupted run (killed, or failed) whose newest checkpoint has the
+  run's whole identity (params hash, the code it imported, the data it reads:
+  :mod:`umdepth.stages.identity`) resumes from it; anything else starts over and prints why ("code
+  changed since the checkpoint: umdepth/losses (photometric.py); starting from step 0"). A finished
+  run is never resumed: DVC re-runs it only when an input changed or under ``dvc repro -f``.
+  ``checkpoints/`` is resume state, not a DVC output: DVC neither deletes nor caches it;
 - **measures the untrained network**: the validator runs once on the initialised model (step 0, under
   the loop's own ``rng_fork`` rule, so training draws nothing differently); ``metrics.json`` gets
   ``val_untrained`` next to the loop's final ``val``;
-- **writes** ``train_log.jsonl`` (+ CSV copies for ``dvc plots``) from a ``StepEnd`` callback;
+- **writes** ``train_log.jsonl`` (+ CSV copies for ``dvc plots``) from a ``StepEnd`` callback, published
+  only when the run finished (the outputs are ``persist: true``: a failing run leaves the previous
+  run's files in place, and each is replaced atomically on success);
 - **stores the model description** (``params["model"]``) so ``umdepth predict`` and ``evaluate``
   can rebuild the network from ``model.pt``;
 - **logs** one MLflow run (params, per-step terms via the loop, final metrics, tags stage / profile /
@@ -30,7 +34,6 @@ import hashlib
 import json
 import os
 import time
-import warnings
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -42,7 +45,7 @@ from umdepth.atomic import write_json
 from umdepth.config import Params
 from umdepth.schema import to_dict
 from umdepth.stages.common import TrainLog, hashable_train, kitti_split_dataset, train_dataset
-from umdepth.stages.runs import RunRef, cityscapes_run, flow_dir, odometry_run, student_run, teacher_run
+from umdepth.stages.runs import RunRef, cityscapes_run, flow_dir, odometry_run, prepare_dir, student_run, teacher_run
 from umdepth.stages.sections import StudentRunConfig, TeacherRunConfig, VariantConfig, parse_resolution
 from umdepth.tracking import params_hash, start_run
 
@@ -93,30 +96,70 @@ def untrained_metrics(validate: Callable[[nn.Module, int], Mapping[str, float]],
             m.training = mode
 
 
-def _resume_mode(run: RunRef, phash: str) -> tuple[bool | str, int | None]:
-    """``("auto", step)`` when the newest checkpoint is this run's; ``(False, None)`` to start over."""
+#: Written into ``checkpoints/`` once a run has left ``model.pt`` and ``metrics.json``: a finished run.
+FINISHED_MARKER = "finished.json"
+
+
+def _say(message: str) -> None:
+    print(message, flush=True)
+
+
+def _resume_mode(run: RunRef, phash: str, identity: Mapping[str, Any]) -> tuple[bool | str, int | None]:
+    """``("auto", step)`` to resume the newest checkpoint; ``(False, None)`` to start over (and why, printed).
+
+    A checkpoint is resumed only when it belongs to an interrupted run of the same identity: the same
+    stage and params hash, the same code (every source file of ours the run imported) and the same
+    data (:mod:`umdepth.stages.identity`). A run that finished is never resumed: DVC re-runs a
+    finished stage only when one of its inputs changed or under ``dvc repro -f``, and both mean "train
+    again", not "hand back the old weights".
+    """
+    from umdepth.stages.identity import identity_changes
     from umdepth.training import checkpoint as ckpt
 
-    latest = ckpt.find_latest(run.directory / "checkpoints")
+    ckpt_dir = run.directory / "checkpoints"
+    marker = ckpt_dir / FINISHED_MARKER
+    latest = ckpt.find_latest(ckpt_dir)
     if latest is None:
+        marker.unlink(missing_ok=True)
         return "auto", None
-    if latest.payload.get("params_hash") == phash and latest.payload.get("stage") == run.stage:
-        return "auto", int(latest.step)
-    warnings.warn(f"{run.directory}: the checkpoints belong to other params (hash {latest.payload.get('params_hash')}, "
-                  f"now {phash}): starting the run over", UserWarning, stacklevel=3)
-    return False, None
+    if marker.is_file():
+        reasons = [f"the run in {run.directory} finished (step {latest.step}) and DVC runs the stage again "
+                   "(an input changed, or dvc repro -f)"]
+    else:
+        reasons = []
+        if latest.payload.get("stage") != run.stage:
+            reasons.append(f"the checkpoint belongs to stage {latest.payload.get('stage')!r}")
+        if latest.payload.get("params_hash") != phash:
+            reasons.append(f"params changed since the checkpoint (hash {latest.payload.get('params_hash')}, now {phash})")
+        reasons += identity_changes(latest.payload.get("identity"), identity)
+    if reasons:
+        _say(f"{run.stage}: " + "; ".join(reasons) + "; starting from step 0")
+        marker.unlink(missing_ok=True)
+        return False, None
+    _say(f"{run.stage}: resuming the interrupted run from step {latest.step} ({latest.path})")
+    return "auto", int(latest.step)
 
 
 def _fit(params: Params, run: RunRef, system: nn.Module, step_fn: Any, items: Any, train_cfg: Any, run_params: dict[str, Any], *,
-         validate: Callable[[nn.Module, int], Mapping[str, float]] | None, tags: Mapping[str, Any]) -> Any:
-    """Train with resume / restart, the untrained validation, the train log and one MLflow run."""
+         validate: Callable[[nn.Module, int], Mapping[str, float]] | None, tags: Mapping[str, Any], data: Mapping[str, Path]) -> Any:
+    """Train with resume / restart, the untrained validation, the train log and one MLflow run.
+
+    ``data``: the folders the run reads (name -> path); their content digests are part of the run's
+    identity, with the code it imported.
+    """
+    from umdepth.stages.identity import code_digests, tree_digest
     from umdepth.training import train
     from umdepth.training.determinism import configure
     from umdepth.training.loop import resolve_device
 
     run.directory.mkdir(parents=True, exist_ok=True)
     phash = params_hash(run_params)
-    resume, resume_step = _resume_mode(run, phash)
+    data_digests = {name: tree_digest(path) for name, path in sorted(data.items())}
+
+    def identity() -> dict[str, Any]:
+        return {"code": code_digests(), "data": data_digests}
+
+    resume, resume_step = _resume_mode(run, phash, identity())
     device = resolve_device(train_cfg.device)
     configure(threads=train_cfg.threads, deterministic=train_cfg.deterministic, device=device, retain_freed_memory=train_cfg.retain_freed_memory)
     tlog = TrainLog(run.directory, log_every=train_cfg.log_every, resume_step=resume_step)
@@ -137,19 +180,24 @@ def _fit(params: Params, run: RunRef, system: nn.Module, step_fn: Any, items: An
                 tlog.validation(step, metrics)
                 return metrics
 
+        ok = False
         try:
             result = train(system, step_fn, items, train_cfg, run.directory, stage=run.stage, params=run_params, tracker=tracker,
-                           validate=logged_validate, resume=resume, callbacks=[tlog])  # type: ignore[arg-type]
+                           validate=logged_validate, resume=resume, callbacks=[tlog], identity=identity)  # type: ignore[arg-type]
+            ok = True
         finally:
-            tlog.close()
+            tlog.close(publish=ok)
         seconds = time.perf_counter() - t0
         metrics = json.loads(result.metrics.read_text(encoding="utf-8"))
+        trained = result.steps - (result.resumed_from or 0)
         metrics.update(val_untrained=untrained, seconds=round(seconds, 2), resumed_from=result.resumed_from, params_hash=phash,
-                       seed=run.seed, profile=params.profile)
+                       seed=run.seed, profile=params.profile, steps_trained=trained)
         write_json(result.metrics, metrics)
+        write_json(run.directory / "checkpoints" / FINISHED_MARKER, {"step": result.steps, "params_hash": phash})
         tracker.log_metrics({"stage_seconds": seconds})
         tracker.log_artifact(tlog.path)
-    print(f"{run.stage}: {result.steps} steps in {seconds:.1f} s -> {run.directory}"
+    resumed = f" (resumed at step {result.resumed_from})" if result.resumed_from else ""
+    print(f"{run.stage}: trained {trained} of {result.steps} steps{resumed} in {seconds:.1f} s -> {run.directory}"
           + (f"; val abs_rel untrained {untrained['abs_rel']:.4f}, trained {result.val_metrics.get('abs_rel', float('nan')):.4f}" if untrained else ""))
     return result
 
@@ -199,7 +247,8 @@ def run_train_teacher(params: Params, *, resolution: str | None = None) -> Any:
         "validation": to_dict(cfg.validation),
         "train": hashable_train(cfg.train),
     }
-    return _fit(params, run, system, step, items, cfg.train, run_params, validate=validate, tags={"umdepth.model": "teacher"})
+    return _fit(params, run, system, step, items, cfg.train, run_params, validate=validate, tags={"umdepth.model": "teacher"},
+                data={"prepare_kitti_raw": prepare_dir("kitti_raw")})
 
 
 # ------------------------------------------------------------------------------ student ----
@@ -266,7 +315,12 @@ def _student_common(params: Params, run: RunRef, cfg: StudentRunConfig, dataset:
         **({"student_weights": student_ref} if student_ref is not None else {}),
         "flow": None if cache is None else {"provider": to_dict(models.flow), "cache": to_dict(params.flow_cache)},
     }
-    result = _fit(params, run, system, step, items, cfg.train, run_params, validate=validate, tags={"umdepth.model": model_name})
+    data = {f"prepare_{dataset}": prepare_dir(dataset)}
+    if validate is not None and dataset != "kitti_raw":
+        data["prepare_kitti_raw"] = prepare_dir("kitti_raw")
+    if cache is not None:
+        data["flow_cache"] = cache
+    result = _fit(params, run, system, step, items, cfg.train, run_params, validate=validate, tags={"umdepth.model": model_name}, data=data)
     return result, system, train_set
 
 

@@ -57,6 +57,7 @@ __all__ = [
     "check_compatible",
     "save_weights",
     "load_weights",
+    "provenance_path",
 ]
 
 FORMAT_VERSION = 1
@@ -268,13 +269,28 @@ def check_compatible(ckpt: LoadedCheckpoint, *, params_hash: str, stage: str, fo
     warnings.warn(message.replace("cannot resume", "resuming anyway (force)"), UserWarning, stacklevel=2)
 
 
-def save_weights(path: str | Path, model_state: Mapping[str, torch.Tensor], meta: Mapping[str, Any]) -> None:
-    """Write the final weights (``{"model": state, **meta, "format_version"}``) atomically."""
+def provenance_path(weights: str | Path) -> Path:
+    """The sidecar of a weights file: ``model.pt`` -> ``model.json``."""
+    return Path(weights).with_suffix(".json")
+
+
+def save_weights(path: str | Path, model_state: Mapping[str, torch.Tensor], meta: Mapping[str, Any],
+                 *, provenance: Mapping[str, Any] | None = None) -> None:
+    """Write the final weights (``{"model": state, **meta, "format_version"}``) atomically.
+
+    ``meta`` goes into the weights file, so keep it to what describes the network (the same weights
+    then give the same bytes). ``provenance`` (commit, params hash, steps, the run's params) goes to
+    the JSON sidecar :func:`provenance_path`, written after the weights.
+    """
     torch_save(path, {**meta, "model": dict(model_state), "format_version": FORMAT_VERSION})
+    if provenance is not None:
+        from umdepth.atomic import write_json
+
+        write_json(provenance_path(path), dict(provenance))
 
 
 def load_weights(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """Read a file written by :func:`save_weights`.
+    """Read a file written by :func:`save_weights`, with its provenance sidecar merged in (when present).
 
     Raises:
         CheckpointError: unreadable file or not a weights file.
@@ -286,4 +302,15 @@ def load_weights(path: str | Path, map_location: str | torch.device = "cpu") -> 
         raise CheckpointError(f"{p}: unreadable weights file ({type(exc).__name__})") from exc
     if not isinstance(data, dict) or "model" not in data:
         raise CheckpointError(f"{p}: expected a weights file with a 'model' state dict")
+    side = provenance_path(p)
+    if side.is_file():  # the provenance sidecar fills in what the weights file does not hold itself
+        import json
+
+        try:
+            extra = json.loads(side.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise CheckpointError(f"{side}: unreadable provenance sidecar of {p} ({exc})") from exc
+        if isinstance(extra, dict):
+            config = {**(extra.get("config") or {}), **(data.get("config") or {})}
+            data = {**extra, **data, "config": config}
     return data

@@ -284,6 +284,7 @@ def train(
     force: bool = False,
     callbacks: Sequence[Callable[[StepEnd], None]] = (),
     collate_fn: Callable[[Sequence[Any]], Any] | None = None,
+    identity: Callable[[], Mapping[str, Any]] | None = None,
 ) -> TrainResult:
     """Train ``model`` with ``step_fn`` over ``train_set``; resumable, deterministic, tracked.
 
@@ -311,6 +312,9 @@ def train(
         callbacks: called with a :class:`StepEnd` after every step (in every process under
             torchrun: check :func:`umdepth.training.distributed.is_main` before writing files).
         collate_fn: batch collation (default: torch's ``default_collate``).
+        identity: called at every checkpoint; what it returns (the code and data the run read,
+            :func:`umdepth.stages.identity.run_identity`) is stored as the checkpoint's ``identity``,
+            so a caller can refuse to resume a run whose code or data changed since.
 
     Returns:
         A :class:`TrainResult`.
@@ -454,6 +458,7 @@ def train(
             "config": run_params,
             "params_hash": phash,
             "git_commit": commit,
+            "identity": dict(identity()) if identity is not None else None,
             "torch_version": str(torch.__version__),
             "extra": extra,
         }
@@ -556,9 +561,12 @@ def train(
     metrics_path = out / METRICS_FILE
 
     def finish() -> None:
-        ckpt.save_weights(weights, model.state_dict(), {"stage": stage, "step": total, "config": run_params,
-                                                       "params_hash": phash, "git_commit": commit,
-                                                       "world_size": world.world_size, "global_batch_size": global_batch})
+        # model.pt's bytes are a function of the weights and the architecture alone (a re-run with the
+        # same weights leaves it, and every stage downstream, unchanged); provenance goes to model.json.
+        ckpt.save_weights(weights, model.state_dict(), {"stage": stage, "config": {"model": run_params["model"]}} if "model" in run_params
+                          else {"stage": stage},
+                          provenance={"stage": stage, "step": total, "config": run_params, "params_hash": phash, "git_commit": commit,
+                                      "world_size": world.world_size, "global_batch_size": global_batch})
         write_json(metrics_path, {"stage": stage, "step": total, "val": val_metrics, "train": last_terms})
         tracker.log_artifact(metrics_path)
 
