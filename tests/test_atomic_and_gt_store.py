@@ -71,3 +71,29 @@ def test_atomic_files_get_umask_permissions(tmp_path):
     os.umask(mask)
     write_json(tmp_path / "m.json", {})
     assert stat.S_IMODE((tmp_path / "m.json").stat().st_mode) == 0o666 & ~mask
+
+
+def _killed_writer(target) -> None:
+    """A process killed (SIGKILL) inside an atomic write: it leaves its temporary behind."""
+    import subprocess
+    import sys
+
+    code = ("import os, signal, sys\nfrom umdepth.atomic import atomic_open\n"
+            "with atomic_open(sys.argv[1], 'wb') as fh:\n    fh.write(b'half')\n    fh.flush()\n    os.kill(os.getpid(), signal.SIGKILL)\n")
+    assert subprocess.run([sys.executable, "-c", code, str(target)], check=False).returncode == -9
+
+
+def test_temporaries_of_a_killed_writer_are_found_and_a_live_ones_kept(tmp_path):
+    from umdepth.atomic import remove_stale_temporaries
+
+    _killed_writer(tmp_path / "tables.md")
+    left = [p for p in tmp_path.iterdir()]
+    assert len(left) == 1 and left[0].name.startswith(".tables.md.") and left[0].name.endswith(".tmp")
+    with atomic_open(tmp_path / "live.txt", "w") as fh:  # this process's own write in flight is kept
+        fh.write("x")
+        assert remove_stale_temporaries(tmp_path) == left
+        assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".live.txt.")]
+    (tmp_path / ".tables.md.k3x9q2zz.tmp").write_bytes(b"")  # an older writer's name (no process id)
+    (tmp_path / "notes.tmp").write_bytes(b"")  # not ours: never touched
+    assert [p.name for p in remove_stale_temporaries(tmp_path)] == [".tables.md.k3x9q2zz.tmp"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["live.txt", "notes.tmp"]

@@ -404,6 +404,67 @@ def test_figures_are_deterministic_and_stale_ones_removed(tree, tmp_path):
     assert (out / "tables.md").read_text() == first_md
 
 
+def test_a_killed_builds_temporaries_are_removed_by_the_next_build(tree, tmp_path):
+    import subprocess
+    import sys
+
+    root, mapping, _ = tree
+    out = tmp_path / "r"
+    code = ("import os, signal, sys\nfrom umdepth.atomic import atomic_open\n"
+            "with atomic_open(sys.argv[1], 'wb') as fh:\n    fh.write(b'half')\n    os.kill(os.getpid(), signal.SIGKILL)\n")
+    for target in (out / "figures/training_curves.png", out / "tables.md", out / "plots/rows.json"):
+        assert subprocess.run([sys.executable, "-c", code, str(target)], check=False).returncode == -9
+    assert len(list(out.rglob("*.tmp"))) == 3
+    small = ReportMapping(tuple(r for r in mapping.rows if r.table == "IV"), FigureSpec(curve_stages=("train_teacher",)))
+    result = build_report(small, root / "artifacts", out)
+    assert list(out.rglob("*.tmp")) == []
+    assert not any(".tmp" in str(f) for f in result.files) and ".tmp" not in (out / "README.md").read_text()
+
+
+def _seeded_student_log(root: Path, tmp_path: Path) -> tuple[Path, Path]:
+    """A copy of the tree's artifacts whose student logs under its first seed's folder, as the pipeline writes it."""
+    import shutil
+
+    a = tmp_path / "artifacts"
+    shutil.copytree(root / "artifacts", a)
+    shutil.rmtree(a / "train_student")
+    lines = [json.dumps({"step": s, "loss/total": 2.0 / s, "loss/triplet": 0.2 / s}) for s in range(1, 6)]
+    write_text(a / "train_student/seed0/train_log.jsonl", "\n".join(lines) + "\n")
+    params = tmp_path / "params.yaml"
+    params.write_text("tracking: {enabled: false}\nreport: {seeds: [0, 1, 2], qualitative_images: [0, 1]}\n")
+    return a, params
+
+
+def test_cli_build_takes_the_report_stages_mapping(tree, tmp_path):
+    from umdepth.config import Params, load_params
+    from umdepth.reporting.build import report_mapping
+    from umdepth.reporting.cli import resolve_mapping
+
+    a, params = _seeded_student_log(tree[0], tmp_path)
+    mapping, _ = resolve_mapping(None, str(params), (), str(a))
+    assert mapping == report_mapping(load_params(params).report, a)
+    assert mapping.figures.curve_stages == ("train_teacher", "train_student/seed0")  # the student's curves are drawn
+    absent, _ = resolve_mapping(None, str(tmp_path / "absent.yaml"), (), str(a))
+    assert absent == report_mapping(Params().report, a) and all(r.seeds == (0,) for r in absent.rows if r.table == "IV")
+
+
+@pytest.mark.slow
+def test_cli_build_and_the_report_stage_write_the_same_report(tree, tmp_path):
+    from umdepth.cli import main
+    from umdepth.config import load_params
+    from umdepth.stages.report import run_report
+
+    a, params = _seeded_student_log(tree[0], tmp_path)
+    assert main(["report", "build", "--artifacts", str(a), "--out", str(tmp_path / "cli"), "--params", str(params)]) == 0
+    stage = run_report(load_params(params), artifacts=a, out=tmp_path / "stage")
+    assert not any("train_student" in w for w in stage.warnings)
+    names = sorted(p.relative_to(tmp_path / "stage") for p in (tmp_path / "stage").rglob("*") if p.is_file())
+    assert Path("plots/rows.json") in names and Path("figures/training_curves.png") in names
+    assert sorted(p.relative_to(tmp_path / "cli") for p in (tmp_path / "cli").rglob("*") if p.is_file()) == names
+    for name in names:
+        assert (tmp_path / "cli" / name).read_bytes() == (tmp_path / "stage" / name).read_bytes(), name
+
+
 def test_error_map_closed_form():
     gt = np.full((4, 8), 10.0, np.float32)
     gt[0] = 0.0  # no GT on the first row

@@ -1,32 +1,80 @@
 """``build_report``: the report stage. Reads only ``artifacts/`` (and the packaged published YAML).
 
 Writes into ``out_dir`` (atomically, each file): ``tables.md``, ``tables.tex``, ``tables.csv``,
-``figures/*.png``, ``mapping.yaml`` (the declared mapping used) and ``README.md`` (the run: profile,
-dataset and resolution of every measured row, git commits, params hashes, every figure embedded
-with a caption naming what it shows and the artifacts it came from, warnings, and the SHA-256 of
-every artifact read). A partial pipeline still yields a report: what is missing is shown as
-"not run" and listed under the warnings.
+``figures/*.png``, ``mapping.yaml`` (the declared mapping used), ``plots/rows.json`` (one record per
+measured depth row, for ``dvc plots``) and ``README.md`` (the run: profile, dataset and resolution
+of every measured row, git commits, params hashes, every figure embedded with a caption naming what
+it shows and the artifacts it came from, warnings, and the SHA-256 of every artifact read). A
+partial pipeline still yields a report: what is missing is shown as "not run" and listed under the
+warnings.
+
+The ``report`` stage and ``umdepth report build`` both take :func:`report_mapping` of the params'
+``report`` section and call :func:`build_report`: one code path, the same report.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-from umdepth.atomic import write_bytes, write_text
+from umdepth.atomic import remove_stale_temporaries, write_bytes, write_json, write_text
 from umdepth.reporting.artifacts import ArtifactStore
 from umdepth.reporting.figures import bars_figure, curves_figure, qualitative_figure, trajectory_figure
 from umdepth.reporting.map_figures import motion_figure, uncertainty_figure
-from umdepth.reporting.mapping import ReportMapping, mapping_to_yaml
+from umdepth.reporting.mapping import ReportConfig, ReportMapping, default_mapping, mapping_to_yaml
 from umdepth.reporting.published import PublishedTable, load_published
 from umdepth.reporting.resolve import ResolvedTable, resolve_tables
 from umdepth.reporting.tables import render_csv, render_latex, render_markdown
 
-__all__ = ["ReportResult", "build_report", "FIGURES_DIR"]
+__all__ = ["ReportResult", "build_report", "report_mapping", "resolve_curve_stages", "row_records", "FIGURES_DIR", "PLOTS_FILE"]
 
 FIGURES_DIR = "figures"
+PLOTS_FILE = Path("plots") / "rows.json"
+_LOG = "train_log.jsonl"
+
+
+def resolve_curve_stages(stages: tuple[str, ...], seeds: tuple[int, ...], artifacts: str | os.PathLike[str]) -> tuple[str, ...]:
+    """``train_student`` -> ``train_student/seed<first>`` when only the seed folder holds a log."""
+    artifacts = Path(artifacts)
+    out = []
+    for s in stages:
+        if not (artifacts / s / _LOG).is_file() and seeds and (artifacts / s / f"seed{seeds[0]}" / _LOG).is_file():
+            out.append(f"{s}/seed{seeds[0]}")
+        else:
+            out.append(s)
+    return tuple(out)
+
+
+def report_mapping(cfg: ReportConfig, artifacts: str | os.PathLike[str]) -> ReportMapping:
+    """The default mapping of a ``report`` section, its training-curve stages resolved in ``artifacts``.
+
+    Curve stages named without a seed folder (``train_student``) become the first seed's run
+    (``train_student/seed<k>``) where only that holds a log, as the pipeline writes it.
+    """
+    cfg = dataclasses.replace(cfg, curve_stages=resolve_curve_stages(tuple(cfg.curve_stages), tuple(cfg.seeds), artifacts))
+    return default_mapping(cfg)
+
+
+def row_records(tables: Any) -> list[dict[str, Any]]:
+    """Every measured depth row with an Abs Rel: ``{"table", "row", "dataset", "resolution", <column>: mean, ...}``.
+
+    Only rows with ``abs_rel`` (DVC's bar template needs the plotted key in every record).
+    """
+    records = []
+    for t in tables:
+        for r in t.measured:
+            rec: dict[str, Any] = {"table": t.spec.id, "row": r.label, "dataset": r.dataset, "resolution": r.resolution or ""}
+            for col, cell in zip(t.spec.columns, r.cells):
+                if cell.status == "ok" and cell.stats is not None:
+                    rec[col.id] = cell.stats.mean
+            if "abs_rel" in rec:
+                rec["row"] = f"{t.spec.id}: {r.label}"  # unique across tables (one bar each)
+                records.append(rec)
+    return records
 
 
 @dataclass(frozen=True)
@@ -128,7 +176,8 @@ def build_report(
         mapping: the declared rows and figures (:func:`umdepth.reporting.mapping.default_mapping`).
         artifacts_root: the ``artifacts/`` folder (layout: :mod:`umdepth.reporting.mapping`).
         out_dir: where the report goes (``reports/``); stale ``figures/*.png`` of an earlier build
-            that this build does not redraw are removed, so no figure outlives its artifacts.
+            that this build does not redraw are removed, so no figure outlives its artifacts, and so
+            are the temporaries a killed build left (:func:`umdepth.atomic.remove_stale_temporaries`).
         repo_root: what relative image / GT paths in the artifacts are relative to (default: the
             parent of ``artifacts_root``).
         published: the paper's tables (default: the packaged YAML).
@@ -140,6 +189,8 @@ def build_report(
     root = Path(artifacts_root)
     out = Path(out_dir)
     repo = Path(repo_root) if repo_root is not None else root.resolve().parent
+    for folder in (out, out / FIGURES_DIR, out / PLOTS_FILE.parent):
+        remove_stale_temporaries(folder)
     warnings: list[str] = []
     store = ArtifactStore(root)
     tables = resolve_tables(mapping, store, published if published is not None else load_published(), warnings)
@@ -200,6 +251,8 @@ def build_report(
     for name, text in texts.items():
         write_text(out / name, text)
         files.append(out / name)
+    write_json(out / PLOTS_FILE, row_records(tables))
+    files.append(out / PLOTS_FILE)
     from umdepth.tracking import git_commit
 
     write_text(out / "README.md", _readme(tables, warnings, files, out, store, git_commit(repo), captions))

@@ -2,8 +2,10 @@
 
 - ``build``: Tables I–IV (+ per-region, uncertainty), figures and the run's README into ``--out``.
   The mapping is ``--mapping FILE`` (YAML, see ``mapping``) or the default one built from the
-  ``report`` section of ``--params`` (defaults when the file or the section is absent). Exit 0 even
-  with missing artifacts (they are "not run" cells and warnings); ``--strict`` exits 1 then.
+  ``report`` section of ``--params`` (the params defaults when the file or the section is absent),
+  exactly as the ``report`` stage builds it (:func:`umdepth.reporting.build.report_mapping`), so
+  both write the same report. Exit 0 even with missing artifacts (they are "not run" cells and
+  warnings); ``--strict`` exits 1 then.
 - ``mapping``: print the mapping ``build`` would use, as YAML (a starting point for ``--mapping``).
 - ``published``: print the paper's published tables (from the packaged YAML) as Markdown.
 - ``check-paper``: compare the published YAML with the paper's LaTeX source; exit 1 on a difference.
@@ -19,35 +21,37 @@ from typing import Sequence
 __all__ = ["register", "main", "resolve_mapping"]
 
 
-def resolve_mapping(mapping_path: str | None, params_path: str, overrides: Sequence[str] = ()) -> tuple[object, str]:
+def resolve_mapping(mapping_path: str | None, params_path: str, overrides: Sequence[str] = (), artifacts: str = "artifacts") -> tuple[object, str]:
     """The mapping to build from, and a line saying where it came from.
 
+    Without ``mapping_path`` it is the ``report`` stage's: :func:`~umdepth.reporting.build.report_mapping`
+    of the params' ``report`` section (read as the stage reads params: :func:`umdepth.config.load_params`),
+    its curve stages resolved in ``artifacts``.
+
     Raises:
-        ConfigError: the mapping file or the ``report`` section is invalid (dotted key path).
+        ConfigError: the mapping file or the params are invalid (dotted key path).
     """
-    from umdepth.config import load_raw_params
-    from umdepth.reporting.mapping import ReportConfig, default_mapping, load_mapping
-    from umdepth.schema import ConfigError, from_dict
+    from umdepth.config import Params, load_params, load_raw_params
+    from umdepth.reporting.build import report_mapping
+    from umdepth.reporting.mapping import load_mapping
+    from umdepth.schema import ConfigError
 
     if mapping_path:
         return load_mapping(mapping_path), f"mapping {mapping_path}"
     if Path(params_path).is_file():
-        raw = load_raw_params(params_path, overrides)
-        try:
-            cfg = from_dict(ReportConfig, raw.get("report"), "report")
-        except ConfigError as exc:
-            raise ConfigError(f"{params_path}: {exc}") from None
-        where = f"default mapping from {params_path} (report section{'' if 'report' in raw else ' absent: defaults'})"
-        return default_mapping(cfg), where
+        section = "report" in load_raw_params(params_path, overrides)
+        cfg = load_params(params_path, overrides).report
+        where = f"default mapping from {params_path} (report section{'' if section else ' absent: defaults'})"
+        return report_mapping(cfg, artifacts), where
     if overrides:
         raise ConfigError(f"{params_path}: not found, cannot apply --set overrides")
-    return default_mapping(ReportConfig()), f"default mapping ({params_path} not found: defaults)"
+    return report_mapping(Params().report, artifacts), f"default mapping ({params_path} not found: defaults)"
 
 
 def _build(args: argparse.Namespace) -> int:
     from umdepth.reporting.build import build_report
 
-    mapping, where = resolve_mapping(args.mapping, args.params, args.overrides)
+    mapping, where = resolve_mapping(args.mapping, args.params, args.overrides, args.artifacts)
     artifacts = Path(args.artifacts)
     if not artifacts.is_dir():
         print(f"umdepth report build: warning: {artifacts} does not exist; every measured row will be 'not run'", file=sys.stderr)
@@ -62,7 +66,7 @@ def _build(args: argparse.Namespace) -> int:
 def _mapping(args: argparse.Namespace) -> int:
     from umdepth.reporting.mapping import mapping_to_yaml
 
-    mapping, where = resolve_mapping(None, args.params, args.overrides)
+    mapping, where = resolve_mapping(None, args.params, args.overrides, args.artifacts)
     print(f"# {where}\n" + mapping_to_yaml(mapping), end="")  # type: ignore[arg-type]
     return 0
 
@@ -110,6 +114,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     b.set_defaults(func=_build)
 
     m = sub.add_parser("mapping", help="print the mapping build would use, as YAML")
+    m.add_argument("--artifacts", default="artifacts", help="the artifacts folder the training-curve stages are looked up in (default: artifacts)")
     add_params_args(m)
     m.set_defaults(func=_mapping)
 
