@@ -3,6 +3,7 @@ see :mod:`umdepth.stages.evaluate`."""
 
 import argparse
 
+from umdepth.stages.entry import run_stage
 from umdepth.tracking import prewarm
 
 if __name__ == "__main__":
@@ -10,8 +11,12 @@ if __name__ == "__main__":
     p.add_argument("model", help="the report's model name (umdepth.stages.runs.model_source)")
     p.add_argument("--seed", type=int, default=None, help="the seed of a compared model")
     a = p.parse_args()
-    prewarm()  # MLflow is imported in a worker process while this one imports torch (umdepth.tracking.prewarm)
-    from umdepth.config import load_params
-    from umdepth.stages.evaluate import run_evaluate
 
-    run_evaluate(load_params(), a.model, seed=a.seed)
+    def main() -> None:
+        prewarm()  # MLflow is imported in a worker process while this one imports torch (umdepth.tracking.prewarm)
+        from umdepth.config import load_params
+        from umdepth.stages.evaluate import run_evaluate
+
+        run_evaluate(load_params(), a.model, seed=a.seed)
+
+    run_stage(f"evaluate@{a.model}" + (f" (seed {a.seed})" if a.seed is not None else ""), main)

@@ -2,14 +2,19 @@
 
 import argparse
 
+from umdepth.stages.entry import run_stage
 from umdepth.tracking import prewarm
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("flow_set", choices=("kitti", "odometry", "cityscapes"))
     a = p.parse_args()
-    prewarm()  # MLflow is imported in a worker process while this one imports torch (umdepth.tracking.prewarm)
-    from umdepth.config import load_params
-    from umdepth.stages.flow import run_prepare_flow
 
-    run_prepare_flow(load_params(), a.flow_set)
+    def main() -> None:
+        prewarm()  # MLflow is imported in a worker process while this one imports torch (umdepth.tracking.prewarm)
+        from umdepth.config import load_params
+        from umdepth.stages.flow import run_prepare_flow
+
+        run_prepare_flow(load_params(), a.flow_set)
+
+    run_stage(f"prepare_flow@{a.flow_set}", main)

@@ -2,14 +2,19 @@
 
 import argparse
 
+from umdepth.stages.entry import run_stage
 from umdepth.tracking import prewarm
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--baseline", default=None, help="train baselines.<name> instead of the full model")
     a = p.parse_args()
-    prewarm()  # MLflow is imported in a worker process while this one imports torch (umdepth.tracking.prewarm)
-    from umdepth.config import load_params
-    from umdepth.stages.train import run_train_cityscapes
 
-    run_train_cityscapes(load_params(), baseline=a.baseline)
+    def main() -> None:
+        prewarm()  # MLflow is imported in a worker process while this one imports torch (umdepth.tracking.prewarm)
+        from umdepth.config import load_params
+        from umdepth.stages.train import run_train_cityscapes
+
+        run_train_cityscapes(load_params(), baseline=a.baseline)
+
+    run_stage("train_cityscapes" if a.baseline is None else f"train_cityscapes_baseline@{a.baseline}", main)

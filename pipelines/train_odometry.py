@@ -1,10 +1,14 @@
 """DVC stage `train_odometry` (pose net + trajectories of the test sequences): see :mod:`umdepth.stages.train`."""
 
+from umdepth.stages.entry import run_stage
 from umdepth.tracking import prewarm
 
 if __name__ == "__main__":
-    prewarm()  # MLflow is imported in a worker process while this one imports torch (umdepth.tracking.prewarm)
-    from umdepth.config import load_params
-    from umdepth.stages.train import run_train_odometry
+    def main() -> None:
+        prewarm()  # MLflow is imported in a worker process while this one imports torch (umdepth.tracking.prewarm)
+        from umdepth.config import load_params
+        from umdepth.stages.train import run_train_odometry
 
-    run_train_odometry(load_params())
+        run_train_odometry(load_params())
+
+    run_stage("train_odometry", main)

@@ -3,6 +3,7 @@ see :mod:`umdepth.stages.train`."""
 
 import argparse
 
+from umdepth.stages.entry import run_stage
 from umdepth.tracking import prewarm
 
 if __name__ == "__main__":
@@ -12,8 +13,12 @@ if __name__ == "__main__":
     p.add_argument("--seed", type=int, required=True, help="one of report.seeds")
     p.add_argument("--resolution", default=None, help="an extra KITTI resolution WxH (report.extra_resolutions)")
     a = p.parse_args()
-    prewarm()  # MLflow is imported in a worker process while this one imports torch (umdepth.tracking.prewarm)
-    from umdepth.config import load_params
-    from umdepth.stages.train import run_train_student
 
-    run_train_student(load_params(), kind=a.kind, name=a.name, seed=a.seed, resolution=a.resolution)
+    def main() -> None:
+        prewarm()  # MLflow is imported in a worker process while this one imports torch (umdepth.tracking.prewarm)
+        from umdepth.config import load_params
+        from umdepth.stages.train import run_train_student
+
+        run_train_student(load_params(), kind=a.kind, name=a.name, seed=a.seed, resolution=a.resolution)
+
+    run_stage((f"train_student@{a.seed}" if a.kind == "student" else f"train_{a.kind}@{a.name}-{a.seed}") + (f" ({a.resolution})" if a.resolution else ""), main)

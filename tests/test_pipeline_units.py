@@ -143,3 +143,25 @@ def test_row_records_keep_depth_rows_with_a_value():
                                          ResolvedRow("measured", "not yet", "", "d", None, "x", (Cell("not run"),) * 4)), ())
     recs = row_records([table])
     assert recs == [{"table": "IV", "row": "IV: w/o Prompt", "dataset": "synthetic-KITTI", "resolution": "128x64", "abs_rel": 0.25, "rmse": 0.25, "rmse_log": 0.25}]
+
+
+def test_a_failing_stage_prints_one_line_and_the_traceback_only_under_umdepth_debug(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    from tests.repo_copy import REPO
+
+    bad = tmp_path / "params.yaml"
+    bad.write_text("training:\n  teacher:\n    train: {epochs: [oops]}\n")
+    code = ("from umdepth.stages.entry import run_stage\n"
+            "from umdepth.config import load_params\n"
+            f"run_stage('train_teacher', lambda: load_params({str(bad)!r}))\n")
+    env = {k: v for k, v in os.environ.items() if k != "UMDEPTH_DEBUG"}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, env=env, timeout=120)
+    assert proc.returncode == 1
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("train_teacher: error: ") and "Traceback" not in proc.stderr
+    assert "epochs" in lines[0] and "UMDEPTH_DEBUG=1" in lines[0]
+    debug = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, env={**env, "UMDEPTH_DEBUG": "1"}, timeout=120)
+    assert debug.returncode == 1 and "Traceback (most recent call last)" in debug.stderr

@@ -187,7 +187,11 @@ class _Channel:
         if reply.get("stale"):
             raise _Stale(reply["error"])
         if "error" in reply:
-            raise TrackingError(reply["error"])
+            message = reply["error"]
+            if "readonly" in message.replace("-", "").replace(" ", "").lower():
+                message += (" — the MLflow store is read-only for this user: make it (and its folder) writable, point "
+                            "MLFLOW_TRACKING_URI or tracking.uri at a writable store, or set tracking.enabled: false")
+            raise TrackingError(message)
         return reply.get("ok")
 
     def close(self) -> None:

@@ -11,5 +11,7 @@ lines each; this package holds the logic so it can be tested without DVC.
   ``train_odometry``, ``train_cityscapes`` (+ extra resolutions);
 - :mod:`.evaluate`: ``evaluate@<model>`` (metrics JSON, predictions, trajectories);
 - :mod:`.report`: ``report`` (Tables I-IV, figures, plot data);
-- :mod:`.compare`: ``umdepth compare`` (ablation rows side by side).
+- :mod:`.compare`: ``umdepth compare`` (ablation rows side by side);
+- :mod:`.identity`: what a training run is beyond its params (the code and data it read): resume rules;
+- :mod:`.entry`: how a stage entry ends (one line naming what failed; ``UMDEPTH_DEBUG=1``: the traceback).
 """
