@@ -182,7 +182,7 @@ models:
       uncertainty: true  # predict log sigma^2 per scale (Table IV 'w/o Uncertainty')
       uncertainty_init_var: 0.01  # sigma^2 at initialisation
       uncertainty_floor: 1.0e-06  # soft floor of sigma^2
-      uncertainty_detach: true  # the variance head reads the decoder feature without gradient: eq. (16) trains the head, not the shared depth features
+      uncertainty_detach: false  # true: the variance head reads the decoder feature without gradient (eq. (16) trains the head, not the shared features); false (paper): sigma^2 comes from the decoder's own feature, which eq. (16) also shapes
       refine: true  # uncertainty-masked refinement, eqs. (20)-(22) (Table IV 'no refine')
       refine_mode: residual_logits  # p_post module (options C / B)
       refine_quantile: 0.8  # per-image variance quantile of M_u (paper: 0.8)
@@ -285,6 +285,7 @@ training:
         out_of_image: exclude  # window pixels outside the image: excluded, or zero-feature negatives (TriDepth)
         scale_weighting: mean  # mean over feature levels (paper) or sum of L_s / 2^s (TriDepth)
         recompute: true  # recompute gathered windows in backward (memory O(k N C) instead of O(k^2 N C))
+      uncertainty_residual: gradient  # gradient: eq. (16)'s residual carries gradient, so L_u re-weights the photometric error on depth by 1/sigma^2 (paper); detached: L_u trains only sigma^2
     source_ids: [-1, 1]  # source frames of the photometric loss (monodepth2: -1, +1)
     # flip + colour jitter of the training items
     augment:
@@ -368,6 +369,7 @@ training:
         out_of_image: exclude  # window pixels outside the image: excluded, or zero-feature negatives (TriDepth)
         scale_weighting: mean  # mean over feature levels (paper) or sum of L_s / 2^s (TriDepth)
         recompute: true  # recompute gathered windows in backward (memory O(k N C) instead of O(k^2 N C))
+      uncertainty_residual: gradient  # gradient: eq. (16)'s residual carries gradient, so L_u re-weights the photometric error on depth by 1/sigma^2 (paper); detached: L_u trains only sigma^2
     # source / lookup / flow frames, motion-mask floor, triplet scales, teacher loss
     step:
       source_ids: [-1, 1]  # source frames of the photometric loss (ManyDepth: -1, +1)
@@ -464,6 +466,7 @@ training:
         out_of_image: exclude  # window pixels outside the image: excluded, or zero-feature negatives (TriDepth)
         scale_weighting: mean  # mean over feature levels (paper) or sum of L_s / 2^s (TriDepth)
         recompute: true  # recompute gathered windows in backward (memory O(k N C) instead of O(k^2 N C))
+      uncertainty_residual: gradient  # gradient: eq. (16)'s residual carries gradient, so L_u re-weights the photometric error on depth by 1/sigma^2 (paper); detached: L_u trains only sigma^2
     # source / lookup / flow frames, motion-mask floor, triplet scales, teacher loss
     step:
       source_ids: [-1, 1]  # source frames of the photometric loss (ManyDepth: -1, +1)
@@ -552,6 +555,7 @@ training:
         out_of_image: exclude  # window pixels outside the image: excluded, or zero-feature negatives (TriDepth)
         scale_weighting: mean  # mean over feature levels (paper) or sum of L_s / 2^s (TriDepth)
         recompute: true  # recompute gathered windows in backward (memory O(k N C) instead of O(k^2 N C))
+      uncertainty_residual: gradient  # gradient: eq. (16)'s residual carries gradient, so L_u re-weights the photometric error on depth by 1/sigma^2 (paper); detached: L_u trains only sigma^2
     # source / lookup / flow frames, motion-mask floor, triplet scales, teacher loss
     step:
       source_ids: [-1, 1]  # source frames of the photometric loss (ManyDepth: -1, +1)

@@ -45,7 +45,8 @@ def make_inputs(b=2, h=16, w=24, dtype=torch.float32, seed=0, scales=(0, 1, 2, 3
 def test_default_objective_has_every_term_and_sums_weighted_values():
     cfg = ObjectiveConfig()
     x = make_inputs()
-    total, terms = build_objective(cfg)(x)
+    total, values = build_objective(cfg)(x)
+    terms = {k: v for k, v in values.items() if "/" not in k}  # "<term>/<statistic>" entries are not summed
     assert tuple(terms) == TERM_NAMES
     expected = sum(getattr(cfg.weights, k) * v for k, v in terms.items())
     torch.testing.assert_close(total, expected)
@@ -161,8 +162,7 @@ def test_objective_gradcheck_float64():
     assert torch.autograd.gradcheck(
         lambda a, b: depth_terms(dataclasses.replace(x, depth={0: a, 1: b}))[0], (x.depth[0], x.depth[1]), fast_mode=True
     )
-    # the uncertainty term detaches its residual on purpose, so its gradient w.r.t. depth is *not* the
-    # derivative of its value: check it w.r.t. the log-variance only
+    # the uncertainty term w.r.t. the log-variance (its depth gradient: tests/test_losses_uncertainty.py)
     fixed = {s: d.detach() for s, d in x.depth.items()}
     unc = build_objective(ObjectiveConfig(terms=("uncertainty",), scales=(0, 1)))
     assert torch.autograd.gradcheck(

@@ -126,7 +126,7 @@ def test_fixed_batch_loss_goes_down_and_every_term_is_logged(world, tmp_path):
     items = train_items(world, is_train=False, matching=NO_MATCHING, lines=world[2][:2])  # one fixed batch of 2
     ends: list[StepEnd] = []
     train(system, make_student_step(system), items, run_cfg(steps_per_epoch=12, freeze_at=None), tmp_path, stage="train_student", callbacks=[ends.append])
-    expected = set(ABLATION_TERMS["um_depth"]) | {"teacher/photometric", "teacher/smoothness"}
+    expected = set(ABLATION_TERMS["um_depth"]) | {"teacher/photometric", "teacher/smoothness"} | set(objective_module.UNCERTAINTY_STATISTICS)
     assert all(set(e.terms) == expected for e in ends)
     assert all(np.isfinite(v) for e in ends for v in e.terms.values())
     assert ends[-1].loss < 0.8 * ends[0].loss
@@ -253,7 +253,7 @@ def test_ablation_without_triplet_never_computes_it_or_the_motion_mask(world, mo
     base, _, lines = world
     no_flow = StudentItems(KittiRawDataset(base / "kitti", lines, H, W, load_truth=False), None, matching=NO_MATCHING)
     total, terms = make_student_step(system, student_objective_config("wo_optical_flow"))(_one_batch(no_flow), ctx)
-    assert set(terms) == set(ABLATION_TERMS["wo_optical_flow"]) | {"teacher/photometric", "teacher/smoothness"}
+    assert set(terms) == set(ABLATION_TERMS["wo_optical_flow"]) | {"teacher/photometric", "teacher/smoothness"} | set(objective_module.UNCERTAINTY_STATISTICS)
     assert calls == {"triplet": 0, "motion": 0} and torch.isfinite(total)
     with pytest.raises(KeyError, match="cached optical flow"):  # the full objective needs the flow keys
         make_student_step(system)(_one_batch(no_flow), ctx)

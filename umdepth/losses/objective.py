@@ -19,10 +19,14 @@ Terms and their scale aggregation (docs/decisions.md, losses section):
 - ``triplet`` (eq. (15)): over the decoder levels given in ``ObjectiveInputs.triplet_features``, aggregated
   by ``TripletConfig.scale_weighting`` (paper: mean over levels).
 - ``uncertainty`` (eq. (16)): per scale with a log-variance map, upsampled (bilinear) to full resolution, the
-  residual being that scale's photometric residual; mean over those scales.
+  residual being that scale's photometric residual (with gradient unless ``uncertainty_residual`` is
+  ``detached``); mean over those scales.
 
-``total = sum_k weight_k * term_k``; the returned dict holds each enabled term's *unweighted* value. A term
-left out of ``ObjectiveConfig.terms`` is never computed (nor are the warps if no enabled term needs them).
+``total = sum_k weight_k * term_k``; the returned dict holds each enabled term's *unweighted* value and, next to
+them, detached statistics named ``<term>/<statistic>`` that never enter the total (``uncertainty/log_var_mean``,
+``_std``, ``_min``, ``_max``: ``log sigma^2`` over the full-resolution maps of every scale, to watch the variance
+against its floor). A term left out of ``ObjectiveConfig.terms`` is never computed (nor are the warps if no
+enabled term needs them).
 """
 
 from __future__ import annotations
@@ -43,10 +47,12 @@ from umdepth.losses.triplet import TripletConfig, multiscale_triplet_loss
 from umdepth.losses.uncertainty import uncertainty_loss
 from umdepth.schema import ConfigError, spec
 
-__all__ = ["TERM_NAMES", "LossWeights", "ObjectiveConfig", "ObjectiveInputs", "Objective", "build_objective"]
+__all__ = ["TERM_NAMES", "UNCERTAINTY_STATISTICS", "LossWeights", "ObjectiveConfig", "ObjectiveInputs", "Objective", "build_objective"]
 
 TermName = Literal["photometric", "smoothness", "consistency", "triplet", "uncertainty"]
 TERM_NAMES: tuple[str, ...] = ("photometric", "smoothness", "consistency", "triplet", "uncertainty")
+# logged next to the terms when ``uncertainty`` is enabled, never summed into the total
+UNCERTAINTY_STATISTICS: tuple[str, ...] = tuple(f"uncertainty/log_var_{k}" for k in ("mean", "std", "min", "max"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,6 +83,10 @@ class ObjectiveConfig:
     smoothness_scale_decay: bool = spec(True, doc="weight the smoothness of scale s by 1 / 2^s (ManyDepth)")
     padding_mode: Literal["border", "zeros", "reflection"] = spec("border", doc="grid_sample padding of the warp")
     triplet: TripletConfig = spec(default_factory=TripletConfig, doc="isolated triplet loss switches")
+    uncertainty_residual: Literal["gradient", "detached"] = spec(
+        "gradient", doc="gradient: eq. (16)'s residual carries gradient, so L_u re-weights the photometric error on depth by 1/sigma^2 "
+        "(paper); detached: L_u trains only sigma^2"
+    )
 
     def validate(self) -> None:
         if len(set(self.terms)) != len(self.terms):
@@ -146,6 +156,7 @@ class _Context:
         self._mask: Tensor | None = None
         self._target_stats: SSIMStats | None = None
         self._identity_errors: dict[str, list[Tensor]] = {}  # term -> pe(I_s, I_t) per source (automask)
+        self.statistics: dict[str, Tensor] = {}  # "<term>/<name>" -> detached scalar, logged but never summed
 
     def need(self, term: str, field: str) -> object:
         value = getattr(self.x, field)
@@ -284,13 +295,19 @@ def _uncertainty(ctx: _Context) -> Tensor:
             f"objective: term 'uncertainty' needs ObjectiveInputs.log_variance at one of scales {list(ctx.cfg.scales)}, "
             f"got {sorted(log_var)}"
         )
-    losses = []
+    losses, maps = [], []
+    gradient = ctx.cfg.uncertainty_residual == "gradient"
     for s in scales:
         residual = ctx.photometric("uncertainty", s).residual
         lv = log_var[s]
         if lv.shape[-2:] != residual.shape[-2:]:
             lv = F.interpolate(lv, size=residual.shape[-2:], mode="bilinear", align_corners=False)
-        losses.append(uncertainty_loss(residual, lv))
+        losses.append(uncertainty_loss(residual, lv, residual_gradient=gradient))
+        maps.append(lv.detach().float().flatten())
+    with torch.no_grad():
+        every = torch.cat(maps)
+        stats = (every.mean(), every.std(correction=0), every.min(), every.max())
+        ctx.statistics.update(zip(UNCERTAINTY_STATISTICS, stats))
     return _mean(losses)
 
 
@@ -322,7 +339,8 @@ class Objective:
 
         Returns:
             ``(total, terms)``: ``total = sum(weight * value)`` (scalar with graph); ``terms`` maps each enabled
-            term name to its unweighted scalar value.
+            term name to its unweighted scalar value, then the detached ``<term>/<statistic>`` entries (not
+            in ``total``; see the module docstring).
         """
         ctx = _Context(self.config, inputs, generator)
         values: dict[str, Tensor] = {}
@@ -334,6 +352,7 @@ class Objective:
             contribution = value.to(torch.promote_types(value.dtype, torch.float32)) * weight
             total = contribution if total is None else total + contribution
         assert total is not None  # ObjectiveConfig.validate forbids an empty term list
+        values.update(ctx.statistics)
         return total, values
 
 

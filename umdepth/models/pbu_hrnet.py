@@ -76,7 +76,8 @@ class PBUHRNetConfig:
     uncertainty_init_var: float = spec(1e-2, min=0.0, min_exclusive=True, doc="sigma^2 at initialisation")
     uncertainty_floor: float = spec(1e-6, min=0.0, min_exclusive=True, doc="soft floor of sigma^2")
     uncertainty_detach: bool = spec(
-        True, doc="the variance head reads the decoder feature without gradient: eq. (16) trains the head, not the shared depth features"
+        False, doc="true: the variance head reads the decoder feature without gradient (eq. (16) trains the head, not the shared "
+        "features); false (paper): sigma^2 comes from the decoder's own feature, which eq. (16) also shapes"
     )
     refine: bool = spec(True, doc="uncertainty-masked refinement, eqs. (20)-(22) (Table IV 'no refine')")
     refine_mode: Literal["residual_logits", "neighbourhood"] = spec("residual_logits", doc="p_post module (options C / B)")
@@ -284,8 +285,8 @@ class PBUHRNet(nn.Module):
             depth_pre = expected_depth(probs, centres)
             log_var = None
             if heads.uncertainty is not None:
-                # detached by default: with the residual of eq. (16) detached, its gradient through a shared
-                # feature would train the depth features to predict the photometric error (decisions.md)
+                # the paper's sigma^2 "from the fusion module" shares the feature; detaching it is the
+                # option for a run where eq. (16) must not shape the depth features (decisions.md)
                 log_var = heads.uncertainty(h.detach() if cfg.uncertainty_detach else h)
             depth, depth_post, mask = depth_pre, None, None
             if heads.refiner is not None:

@@ -1,7 +1,8 @@
 """The uncertainty head of PBU-HRNet: per-pixel log-variance s = log sigma^2 (eq. (16), (20)).
 
 The paper says sigma^2 comes from "the fusion module" without more detail; we read it as a small
-per-scale head on the prompt-fused decoder feature (paper-notes.md). The head predicts log-variance,
+per-scale head on the prompt-fused decoder feature (paper-notes.md), read with gradient by default
+(``pbu.uncertainty_detach: false``), so eq. (16) shapes that shared feature too. The head predicts log-variance,
 not variance, so the loss ``mean(r^2 exp(-s) + s)`` stays finite, and floors it softly,
 ``s = logaddexp(raw, log floor)`` (= log(exp(raw) + floor)), so that sigma^2 >= floor and the
 gradient never dies. The last bias starts at ``log(init_var - floor)``, i.e. sigma^2 = init_var
