@@ -236,6 +236,45 @@ def test_student_augmentation_flags():
         student(image, lookup, T, K, static_camera=torch.tensor([True]))
 
 
+def test_static_camera_matches_against_the_given_frame():
+    """ManyDepth's static-camera items match the current image against the *un-augmented* current frame
+    (``("color", 0, 0)``), not the colour-jittered input: ``static_lookup`` is that frame."""
+    torch.manual_seed(0)
+    student = build_student(from_dict(StudentConfig, RESNET_SMALL)).eval()
+    image, lookup, T, K = _pair(2, 64, 128)
+    plain = (image * 0.8 + 0.1).clamp(0, 1)  # the frame before colour jitter
+    static = torch.tensor([True, False])
+    with torch.no_grad():
+        out = student(image, lookup, T, K, static_camera=static, static_lookup=plain)
+        manual = student(image, torch.stack([plain[0], lookup[1]]), T, K)
+        jittered = student(image, lookup, T, K, static_camera=static)  # without it: the input image itself
+    torch.testing.assert_close(out.cost_volume.cost, manual.cost_volume.cost)
+    assert not torch.equal(out.cost_volume.cost[0], jittered.cost_volume.cost[0])
+    with pytest.raises(ValueError, match="static_lookup"):
+        student(image, lookup, T, K, static_camera=static, static_lookup=plain[:1])
+
+
+@pytest.mark.parametrize("decoder", ["plain", "pbu_hrnet"])
+def test_decoder_skip_at_the_matching_level(decoder):
+    """ManyDepth's wiring: the plain decoder's stride-4 skip is the encoder's pre-matching feature, the
+    cost volume reaches it only through the deeper levels. PBU-HRNet reads the fused level."""
+    torch.manual_seed(0)
+    student = build_student(from_dict(StudentConfig, {**RESNET_SMALL, "decoder": decoder})).eval()
+    image, lookup, T, K = _pair(2, 64, 128)
+    seen = {}
+    student.decoder.register_forward_pre_hook(lambda m, args, kwargs: seen.update(feats=args[0]), with_kwargs=True)
+    level = student.matching_level
+    with torch.no_grad():
+        student(image, lookup, T, K)
+        plain_feats = student.encoder(image)
+    assert student.pre_matching_skip == (decoder == "plain")
+    if decoder == "plain":
+        torch.testing.assert_close(seen["feats"][level], plain_feats[level])
+    else:
+        assert not torch.allclose(seen["feats"][level], plain_feats[level])
+    assert not torch.allclose(seen["feats"][level + 1], plain_feats[level + 1])  # the cost volume is in there
+
+
 def test_student_state_dict_holds_depth_range_and_update_freeze():
     student = build_student(from_dict(StudentConfig, RESNET_SMALL))
     state = student.state_dict()

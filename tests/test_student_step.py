@@ -14,6 +14,7 @@ from torch.utils.data import default_collate
 
 import umdepth.losses.objective as objective_module
 import umdepth.training.student_step as student_step
+from umdepth.data.augment import AugmentConfig
 from umdepth.data.cityscapes import CityscapesDataset
 from umdepth.data.kitti_raw import KittiRawDataset
 from umdepth.data.splits import read_split
@@ -232,6 +233,28 @@ def test_step_distils_the_pixels_the_cost_volume_did_not_observe(world, monkeypa
     assert conf is not None and conf.shape == (2, 1, H // 4, W // 4)
     assert not conf[..., :2, :].any() and not conf[..., :, :2].any()  # the 2-px border at H/4 is never observed
     assert seen["mask"][..., : 2 * 4, :].all() and seen["mask"][..., :, : 2 * 4].all()  # ... so M = 1 there
+
+
+def test_static_camera_items_match_against_the_unaugmented_current_frame(world, monkeypatch):
+    """ManyDepth overwrites a static-camera item's lookup with ``("color", 0, 0)`` (no colour jitter), while
+    the current frame enters the student colour-jittered."""
+    system = tiny_system()
+    seen = {}
+    real_forward = system.student.forward
+
+    def recording_forward(*a, **k):
+        seen.update(args=a, kwargs=k)
+        return real_forward(*a, **k)
+
+    monkeypatch.setattr(system.student, "forward", recording_forward)
+    base, _, lines = world
+    jitter = AugmentConfig(colour_prob=1.0, flip_prob=0.0)
+    ds = KittiRawDataset(base / "kitti", lines, H, W, frame_ids=(0, -1, 1), is_train=True, augment=jitter, seed=0, load_truth=False)
+    batch = _one_batch(StudentItems(ds, None, matching=MatchingAugmentationConfig(static_camera_prob=1.0, zero_cost_volume_prob=0.0)))
+    assert not torch.equal(batch[("color", 0, 0)], batch[("color_aug", 0, 0)])  # the items are colour-jittered
+    make_student_step(system, student_objective_config("wo_optical_flow"))(batch, StepContext(0, 0, 10, True, torch.device("cpu")))
+    assert seen["kwargs"]["static_camera"].all()
+    assert torch.equal(seen["args"][0], batch[("color_aug", 0, 0)]) and torch.equal(seen["kwargs"]["static_lookup"], batch[("color", 0, 0)])
 
 
 def test_ablation_without_triplet_never_computes_it_or_the_motion_mask(world, monkeypatch):

@@ -151,6 +151,10 @@ def _check_features(features: Sequence[Tensor], channels: Sequence[int], owner: 
 class DepthDecoder(nn.Module):
     """Monodepth2-style sigmoid-disparity decoder behind any encoder.
 
+    Behind the student (the ManyDepth-like baseline) it reads ManyDepth's levels: the skip at the
+    matching stride is the encoder's pre-matching feature (``pre_matching_skip``, read by
+    :class:`umdepth.models.student.Student`); the teacher has no matching and is unaffected.
+
     Args:
         encoder_channels: channels of the encoder levels (shallow to deep).
         encoder_reductions: strides of the encoder levels (e.g. (2, 4, 8, 16, 32)).
@@ -159,6 +163,9 @@ class DepthDecoder(nn.Module):
         scales: output scales (s -> stride 2**s), each must be a stage stride.
         min_depth, max_depth: depth range of :func:`disp_to_depth`.
     """
+
+    #: ManyDepth feeds this decoder the matching level's feature from *before* the cost volume fusion.
+    pre_matching_skip = True
 
     def __init__(
         self,

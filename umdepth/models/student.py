@@ -1,15 +1,19 @@
 """The multi-frame student, eq. (1): D_t = theta_multi(I_t, I_{t-1}) (ManyDepth-style).
 
 1. The encoder runs on I_t up to its stride-4 level (``forward_until``).
-2. Without gradient, the same encoder stem runs on the lookup frame (I_{t-1}; or I_t itself for items
-   flagged ``static_camera``), and :func:`matching_cost_volume` compares the two stride-4 features
+2. Without gradient, the same encoder stem runs on the lookup frame (I_{t-1}; for items flagged
+   ``static_camera`` the current frame, ManyDepth's un-augmented ``("color", 0, 0)`` when the caller
+   gives it as ``static_lookup``), and :func:`matching_cost_volume` compares the two stride-4 features
    under ``n`` depth hypotheses from the :class:`AdaptiveDepthRange` (items flagged ``no_pose`` get a
    zero cost volume).
 3. ``reduce``: a 3x3 conv + ReLU of cat(feature, cost volume), brought to the form of the encoder's own
    stride-4 output (``normalize_replacement``: unchanged for ResNet, the stage LayerNorm for GroupMamba),
    replaces the stride-4 feature and the encoder continues from there (``forward_after``).
 4. The decoder (PBU-HRNet, or the plain monodepth2 decoder for the ManyDepth-like baseline) maps the
-   encoder levels to depth at 4 scales.
+   encoder levels to depth at 4 scales. The plain decoder reads ManyDepth's levels: its stride-4 skip is
+   the encoder's *pre-matching* feature, so the cost volume reaches it only through the deeper levels
+   (``pre_matching_skip``). PBU-HRNet reads the fused stride-4 level: the paper's student "builds a
+   cost-volume, processes it with a GroupMamba encoder, and decodes the features" of that encoder.
 
 The pose ``T_lookup_from_current`` is given in (the shared pose net's prediction, computed by the
 caller under ``no_grad`` as ManyDepth does for matching).
@@ -75,6 +79,9 @@ class Student(nn.Module):
         matching_reduction: stride of the matched features (ManyDepth: 4).
         edge_margin: border pixels excluded from matching.
         chunk: hypotheses per warp call.
+        pre_matching_skip: give the decoder the matching level's pre-matching feature instead of the
+            fused one (ManyDepth's wiring); None: the decoder's ``pre_matching_skip`` attribute (True for
+            :class:`~umdepth.models.depth_decoder.DepthDecoder`), else False.
     """
 
     def __init__(
@@ -87,6 +94,7 @@ class Student(nn.Module):
         matching_reduction: int = 4,
         edge_margin: float = 2.0,
         chunk: int = 16,
+        pre_matching_skip: bool | None = None,
     ) -> None:
         super().__init__()
         if encoder.num_input_images != 1:
@@ -99,6 +107,7 @@ class Student(nn.Module):
         self.matching_reduction = int(matching_reduction)
         self.edge_margin = float(edge_margin)
         self.chunk = int(chunk)
+        self.pre_matching_skip = bool(getattr(decoder, "pre_matching_skip", False) if pre_matching_skip is None else pre_matching_skip)
         c = encoder.channels[self.matching_level]
         # ManyDepth's reduce conv: (C + n) -> C, 3x3, ReLU (encoder-side, zero padding).
         self.reduce = nn.Sequential(nn.Conv2d(c + self.num_depth_bins, c, 3, padding=1), nn.ReLU(inplace=True))
@@ -112,6 +121,7 @@ class Student(nn.Module):
         *,
         static_camera: Tensor | None = None,
         no_pose: Tensor | None = None,
+        static_lookup: Tensor | None = None,
         scales: Sequence[int] | None = None,
     ) -> StudentOutput:
         """Predict the current frame's depth from (I_t, I_{t-1}).
@@ -122,9 +132,12 @@ class Student(nn.Module):
             T_lookup_from_current: (B, 4, 4) pose mapping current-camera points to the lookup camera
                 (``T_{t -> t-1}``); used without gradient.
             K: (B, 3|4, 3|4) intrinsics of the H x W input (scaled here to the matching stride).
-            static_camera: optional (B,) bool: match against I_t itself (ManyDepth's static-camera
-                augmentation: the cost volume carries no depth information).
+            static_camera: optional (B,) bool: match against the current frame itself (ManyDepth's
+                static-camera augmentation: the cost volume carries no depth information).
             no_pose: optional (B,) bool: zero cost volume (ManyDepth's "missing pose" augmentation).
+            static_lookup: optional (B, 3, H, W): the current frame as the static-camera items' lookup
+                (ManyDepth: the un-augmented ``("color", 0, 0)``, while ``image`` is colour-jittered);
+                None: ``image``.
             scales: the decoder's output scales to compute (None: all; inference: ``(0,)``).
 
         Returns:
@@ -135,11 +148,15 @@ class Student(nn.Module):
         b, _, H, W = image.shape
         static = _flags(static_camera, b, "static_camera", image.device)
         skip = _flags(no_pose, b, "no_pose", image.device)
+        if static_lookup is None:
+            static_lookup = image
+        elif static_lookup.shape != image.shape:
+            raise ValueError(f"static_lookup: expected the image's shape {tuple(image.shape)}, got {tuple(static_lookup.shape)}")
         level = self.matching_level
         feats = self.encoder.forward_until(image, level)
         current = feats[level]
         with torch.no_grad():
-            lookup_images = torch.where(static.view(b, 1, 1, 1), image, lookup)
+            lookup_images = torch.where(static.view(b, 1, 1, 1), static_lookup.to(lookup.dtype), lookup)
             lookup_feat = self.encoder.forward_until(lookup_images, level)[level]
             h, w = current.shape[-2:]
             K_match = scale_intrinsics(K.to(current.device), w / W, h / H)
@@ -157,6 +174,8 @@ class Student(nn.Module):
         # the next encoder stage was pretrained on this level's own output form (GroupMamba: its stage norm)
         fused = self.encoder.normalize_replacement(level, fused)
         feats = self.encoder.forward_after([*feats[:level], fused], level)
+        if self.pre_matching_skip:
+            feats[level] = current  # ManyDepth: the decoder's skip at this stride never sees the cost volume
         if getattr(self.decoder, "uses_depth_range", False):
             # bins over the matching range: the student's depth lives on the teacher's scale (decisions.md)
             decoded = self.decoder(feats, depth_range=(float(self.depth_range.min_depth), float(self.depth_range.max_depth)), scales=scales)

@@ -9,7 +9,8 @@ One step, ManyDepth's recipe with UM-Depth's additions (paper numbering, see pap
 2. **Student** ``D_t = theta_multi(I_t, I_{t-1})`` (eq. (1)): the cost volume uses the matching pose
    ``T_{t -> lookup}`` = the loss pose *detached* (the same pose-net forward, so the same numbers as
    ManyDepth's separate ``no_grad`` call) and the items' matching-augmentation flags
-   (``static_camera``: lookup := current frame; ``no_pose``: zero cost volume; drawn per item by
+   (``static_camera``: lookup := the un-augmented current frame ``("color", 0, 0)``, as ManyDepth;
+   ``no_pose``: zero cost volume; drawn per item by
    :class:`StudentItems` from the item seed). A lookup frame the loader could not find counts as
    ``no_pose`` too.
 3. The cost volume's **adaptive depth range** takes one EMA step from ``D_hat`` (after the student
@@ -294,8 +295,10 @@ def make_student_step(
         no_pose = _flag(batch, "no_pose", b, device)
         if lookup_valid is not None:
             no_pose = no_pose | ~lookup_valid.to(device=device, dtype=torch.bool).reshape(b)
+        # a static-camera item matches against the un-augmented current frame, as ManyDepth
         out = system.student(target_aug, aug[cfg.lookup_id], poses[cfg.lookup_id].detach(), K,
-                             static_camera=_flag(batch, "static_camera", b, device), no_pose=no_pose)
+                             static_camera=_flag(batch, "static_camera", b, device), no_pose=no_pose,
+                             static_lookup=_get(batch, ("color", 0, 0)))
 
         # 3. adaptive depth range from the teacher (a no-op once frozen)
         system.student.depth_range.update(teacher_depth.detach())
