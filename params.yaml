@@ -234,7 +234,7 @@ training:
       teacher_lr: null  # Adam lr of the freeze_groups (teacher + pose) while they train; null = lr (ManyDepth: one lr for all)
       betas: [0.9, 0.999]  # Adam betas
       weight_decay: 0.0  # Adam L2 weight decay (ManyDepth: 0)
-      adam_impl: fused  # Adam's implementation: fused (one kernel per parameter; 3x faster on CPU) or for_loop (torch's per-tensor loop, as runs before session 4; rounding differs by ~1 ulp)
+      adam_impl: fused  # Adam's implementation: fused (one kernel per parameter; 3x faster on CPU) or for_loop (torch's per-tensor loop, as earlier runs; rounding differs by ~1 ulp)
       lr_decay_factor: 0.1  # lr multiplier for the final part of the run (paper: 0.1)
       lr_decay_at: 0.75  # fraction of the run after which lr is multiplied by lr_decay_factor (paper: last 5 of 20 epochs = 0.75; 1 = never)
       freeze_at: null  # fraction of the run from which the freeze_groups (teacher + pose) stop training (ManyDepth: epoch 15 of 20); null = never
@@ -318,7 +318,7 @@ training:
       teacher_lr: 0.0001  # Adam lr of the freeze_groups (teacher + pose) while they train; null = lr (ManyDepth: one lr for all)
       betas: [0.9, 0.999]  # Adam betas
       weight_decay: 0.0  # Adam L2 weight decay (ManyDepth: 0)
-      adam_impl: fused  # Adam's implementation: fused (one kernel per parameter; 3x faster on CPU) or for_loop (torch's per-tensor loop, as runs before session 4; rounding differs by ~1 ulp)
+      adam_impl: fused  # Adam's implementation: fused (one kernel per parameter; 3x faster on CPU) or for_loop (torch's per-tensor loop, as earlier runs; rounding differs by ~1 ulp)
       lr_decay_factor: 0.1  # lr multiplier for the final part of the run (paper: 0.1)
       lr_decay_at: 0.75  # fraction of the run after which lr is multiplied by lr_decay_factor (paper: last 5 of 20 epochs = 0.75; 1 = never)
       freeze_at: 0.0  # fraction of the run from which the freeze_groups (teacher + pose) stop training (ManyDepth: epoch 15 of 20); null = never
@@ -415,7 +415,7 @@ training:
       teacher_lr: 0.0001  # Adam lr of the freeze_groups (teacher + pose) while they train; null = lr (ManyDepth: one lr for all)
       betas: [0.9, 0.999]  # Adam betas
       weight_decay: 0.0  # Adam L2 weight decay (ManyDepth: 0)
-      adam_impl: fused  # Adam's implementation: fused (one kernel per parameter; 3x faster on CPU) or for_loop (torch's per-tensor loop, as runs before session 4; rounding differs by ~1 ulp)
+      adam_impl: fused  # Adam's implementation: fused (one kernel per parameter; 3x faster on CPU) or for_loop (torch's per-tensor loop, as earlier runs; rounding differs by ~1 ulp)
       lr_decay_factor: 0.1  # lr multiplier for the final part of the run (paper: 0.1)
       lr_decay_at: 0.75  # fraction of the run after which lr is multiplied by lr_decay_factor (paper: last 5 of 20 epochs = 0.75; 1 = never)
       freeze_at: 0.75  # fraction of the run from which the freeze_groups (teacher + pose) stop training (ManyDepth: epoch 15 of 20); null = never
@@ -504,7 +504,7 @@ training:
       teacher_lr: 0.0001  # Adam lr of the freeze_groups (teacher + pose) while they train; null = lr (ManyDepth: one lr for all)
       betas: [0.9, 0.999]  # Adam betas
       weight_decay: 0.0  # Adam L2 weight decay (ManyDepth: 0)
-      adam_impl: fused  # Adam's implementation: fused (one kernel per parameter; 3x faster on CPU) or for_loop (torch's per-tensor loop, as runs before session 4; rounding differs by ~1 ulp)
+      adam_impl: fused  # Adam's implementation: fused (one kernel per parameter; 3x faster on CPU) or for_loop (torch's per-tensor loop, as earlier runs; rounding differs by ~1 ulp)
       lr_decay_factor: 0.1  # lr multiplier for the final part of the run (paper: 0.1)
       lr_decay_at: 0.75  # fraction of the run after which lr is multiplied by lr_decay_factor (paper: last 5 of 20 epochs = 0.75; 1 = never)
       freeze_at: 0.75  # fraction of the run from which the freeze_groups (teacher + pose) stop training (ManyDepth: epoch 15 of 20); null = never

@@ -3,8 +3,8 @@
 Cases:
 
 - ``dilated depthwise 3x3``: the refiner's dilated depthwise conv (PBU-HRNet, dilations 2 and 4),
-  forward + backward, as ``F.conv2d(..., dilation=d, groups=C)`` (the baseline, how it ran before
-  session 3) vs :func:`umdepth.models.refine.dilated_depthwise_conv3x3` (an undilated depthwise conv over
+  forward + backward, as ``F.conv2d(..., dilation=d, groups=C)`` (the baseline, the form it
+  replaced) vs :func:`umdepth.models.refine.dilated_depthwise_conv3x3` (an undilated depthwise conv over
   the ``d x d`` sub-grids). Sizes: the embedded student's refiner inputs (4 x 32 x 64 x 192 and
   4 x 32 x 32 x 96) and the paper size 1 x 32 x 192 x 640.
 
@@ -26,7 +26,7 @@ Conv = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, int], torch.Tensor]
 
 
 def dilated_conv_before(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None, d: int) -> torch.Tensor:
-    """The refiner's dilated depthwise conv as it ran before session 3 (``F.conv2d`` with ``dilation=d``)."""
+    """The refiner's dilated depthwise conv in the form it replaced (``F.conv2d`` with ``dilation=d``)."""
     return F.conv2d(x, w, b, padding=d, dilation=d, groups=x.shape[1])
 
 

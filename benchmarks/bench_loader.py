@@ -1,6 +1,6 @@
 """Data loading vs consumption: images/s of the training DataLoader vs images/s of the training step.
 
-Issue 8, case 3: the loader must deliver at least 3x what the step consumes. One case per run
+Target: the loader delivers at least 3x what the step consumes. One case per run
 (``teacher``, ``student``) at the size and batch of ``training.<run>`` in ``/work/main/params.yaml``:
 
 - ``loader nw=0`` (baseline) and ``loader nw=2``: the loop's own loader
@@ -182,7 +182,7 @@ def loader_case(params: Params, run: str, *, world: Path, height: int, width: in
     info = {"input": [batch, 3, height, width], "items": len(items), "steps_per_call": STEPS_PER_CALL, "profile": params.profile,
             "note": "x baseline of a step variant = its images/s / the nw=0 loader's (equal images per call)"}
     return Case(name=f"loader {run} {params.profile} {batch}x{height}x{width}", variants=variants, repeats=repeats, warmup=1, info=info,
-                target="loader images/s >= 3x step images/s (issue 8, case 3)")
+                target="loader images/s >= 3x step images/s")
 
 
 def cases(quick: bool) -> list[Case]:

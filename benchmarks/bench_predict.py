@@ -5,7 +5,7 @@ Cases (variants interleaved; the first is the baseline):
 - ``predict student paper 1x3x192x640``: the UM-Depth student at the paper profile's widths
   (GroupMamba-Tiny + cost volume + PBU-HRNet, random init) on a KITTI-size frame pair (375 x 1242,
   resized to 192 x 640 by the predictor, as a user's run); variants ``fp32``, ``bf16``, ``bf16+cl``
-  (the predictor's ``precision`` / ``channels_last`` options). Target (issue 8, case 5): bf16 >= 2x fp32.
+  (the predictor's ``precision`` / ``channels_last`` options). Target: bf16 >= 2x fp32.
 - the same at the embedded profile's size and widths (``training.student.height/width``).
 - ``flow teacher at inference``: the paper's claim that the flow teacher costs nothing at inference.
   ``student`` (fp32, what ``umdepth predict`` runs) vs ``student + teacher + flow + rigid flow``:
@@ -73,7 +73,7 @@ def _predict_case(params: Params, label: str, height: int, width: int, frames: t
     info = {"network_input": [1, 3, height, width], "frame": list(image.shape), "parameters": count_parameters(probe.system),
             "pass": "DepthPredictor(image, previous): resize, pose, student, resize back", "profile": params.profile}
     return Case(name=f"predict student {label} 1x3x{height}x{width}", variants=[variant(*v) for v in PREDICT_VARIANTS], repeats=repeats,
-                warmup=1, info=info, target="bf16 >= 2x fp32 (issue 8, case 5); ratios only (shared machine)")
+                warmup=1, info=info, target="bf16 >= 2x fp32; ratios only (shared machine)")
 
 
 class _WithFlowTeacher:

@@ -1,33 +1,32 @@
-"""The training step before and after sessions 3-4, each variant in its own worker process.
+"""The training step of the baseline and of the shipped code and settings, each variant in its own worker process.
 
 torch's CPU threads come from GNU OpenMP (libgomp), which reads its settings once, when torch is
 imported, so every variant is a worker process (:mod:`benchmarks.step_worker`) holding one
 :class:`~benchmarks.bench_training.LoopStep`; a timed call sends it ``step`` and waits for ``done``
 (the pipe round trip is microseconds against a step of hundreds of ms). Variants:
 
-- ``session 2 (before)``: ``OMP_WAIT_POLICY=PASSIVE`` alone (what the Makefile exported: idle threads
-  sleep at once and every parallel op waits for them to wake) and the session-2 kernels (``--before``:
+- ``baseline (PASSIVE, earlier kernels, per-tensor Adam)``: ``OMP_WAIT_POLICY=PASSIVE`` alone (idle threads
+  sleep at once and every parallel op waits for them to wake) and the earlier kernels (``--before``:
   NaN fill of uninitialised memory, dilated depthwise conv, contiguous SSIM box filter, per-tensor Adam);
-- ``kernels now, PASSIVE``: this code, the old environment;
+- ``kernels now, PASSIVE``: this code, the baseline's environment;
 - ``now: PASSIVE + GOMP_SPINCOUNT=10000``: this code and the Makefile's environment (threads spin briefly,
   then sleep) -- the shipped default;
 - ``now, libgomp default``: neither variable (spin 300,000 iterations, then sleep);
 - ``now, bf16+cl``: the shipped environment and the loop's fastest switches, ``train.precision: bf16`` +
-  ``train.channels_last: true`` (session 4: bf16 had looked slower only because the 192 x 640 cases ran
-  the paper profile's 8 threads on 2 cores). Its ratio to ``session 2 (before)`` is issue 8's "best
-  settings vs plain fp32 contiguous";
+  ``train.channels_last: true``. Its ratio to the baseline is the "best settings vs plain fp32
+  contiguous" figure (target: >= 2.5x);
 - ``now, bf16+cl, glibc's default malloc`` (192 x 640 cases only): the same with
   ``train.retain_freed_memory: false``, glibc mapping and unmapping every tensor over 32 MiB
   (:mod:`umdepth.allocator`; no tensor of the embedded size is that large). Every other "now" variant keeps
-  freed memory, as shipped; ``session 2 (before)`` does not.
+  freed memory, as shipped; the baseline does not.
 
 All workers live during the whole case; an idle one is blocked on its pipe, its OpenMP threads asleep
 after their spin. The settings do not change results; a box crowded with other jobs favours no spin
 (docs/decisions.md, "OpenMP"). Cases: teacher, UM-Depth student and ManyDepth-like at the embedded size,
 the teacher and the UM-Depth student at 1 x 192 x 640 (paper profile widths; :data:`PAPER_SETTINGS` only:
-memory; two warm-up steps: in session 5's runs the first step after a single warm-up was still 20-40 %
-slower than the next ones). Every worker runs the harness's thread count (``bench_training.HOST_THREADS``); a case's workers
-are closed when it ends.
+memory; two warm-up steps: after a single warm-up the first timed step was still 20-40 % slower than the
+next ones). Every worker runs the harness's thread count (``bench_training.HOST_THREADS``); a case's workers
+are closed when it ends. Measured figures: docs/performance.md.
 
 Run: ``.venv/bin/python -m benchmarks --only step_settings`` (``--quick``: tiny teacher, one repeat).
 """
@@ -47,10 +46,12 @@ REPO = Path(__file__).resolve().parents[1]
 _PASSIVE = {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": None}
 _SPIN = {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "10000"}
 _DEFAULT_MALLOC = "now, bf16+cl, glibc's default malloc"
-#: (variant name, environment overrides (None = unset), worker runs the session-2 kernels, bf16 + channels_last,
+#: the earlier kernels and environment every ratio of this bench is taken against
+BASELINE = "baseline (PASSIVE, earlier kernels, per-tensor Adam)"
+#: (variant name, environment overrides (None = unset), worker runs the earlier kernels, bf16 + channels_last,
 #: glibc's default malloc instead of train.retain_freed_memory)
 SETTINGS: tuple[tuple[str, dict[str, str | None], bool, bool, bool], ...] = (
-    ("session 2 (before)", _PASSIVE, True, False, True),
+    (BASELINE, _PASSIVE, True, False, True),
     ("kernels now, PASSIVE", _PASSIVE, False, False, False),
     ("now: PASSIVE + GOMP_SPINCOUNT=10000", _SPIN, False, False, False),
     ("now, libgomp default", {"OMP_WAIT_POLICY": None, "GOMP_SPINCOUNT": None}, False, False, False),
@@ -104,7 +105,7 @@ class Worker:
 
 
 def _variant(name: str, model: str, size: str, overrides: dict[str, str | None], before: bool, bf16_cl: bool, default_malloc: bool) -> Variant:
-    info: dict[str, Any] = {"environment": dict(overrides), "session2_kernels": before, "precision": "bf16" if bf16_cl else "fp32",
+    info: dict[str, Any] = {"environment": dict(overrides), "earlier_kernels": before, "precision": "bf16" if bf16_cl else "fp32",
                             "channels_last": bf16_cl, "retain_freed_memory": not default_malloc, "worker_step_s": []}
 
     def run(worker: Worker) -> None:
@@ -115,7 +116,7 @@ def _variant(name: str, model: str, size: str, overrides: dict[str, str | None],
 
 #: the variants of the 192 x 640 cases: a worker holding the paper-size student needs ~4 GB, five of them
 #: did not fit the 24 GB box (one was killed for memory)
-PAPER_SETTINGS = ("session 2 (before)", "now: PASSIVE + GOMP_SPINCOUNT=10000", "now, bf16+cl", _DEFAULT_MALLOC)
+PAPER_SETTINGS = (BASELINE, "now: PASSIVE + GOMP_SPINCOUNT=10000", "now, bf16+cl", _DEFAULT_MALLOC)
 #: the embedded cases: no tensor there is over glibc's 32 MiB mmap ceiling, so the malloc variant is left out
 EMBEDDED_SETTINGS = tuple(s[0] for s in SETTINGS if s[0] != _DEFAULT_MALLOC)
 
@@ -124,7 +125,7 @@ def settings_case(model: str, size: str, *, repeats: int, warmup: int = 1, only:
     chosen = [s for s in SETTINGS if only is None or s[0] in only]
     return Case(name=f"step settings {model} {size}", variants=[_variant(n, model, size, o, b, bf, dm) for n, o, b, bf, dm in chosen],
                 repeats=repeats, warmup=warmup, info={"pass": "loop step, a worker process per variant", "model": model, "size": size},
-                target="best >= 2.5x session 2's plain fp32 (issue 8, case 2); a crowded box favours no spin")
+                target="best >= 2.5x the baseline's plain fp32; a crowded box favours no spin")
 
 
 def cases(quick: bool) -> list[Case]:

@@ -36,17 +36,17 @@ Each variant's info records ``images_per_step`` and ``images_per_s`` (median ove
 after the first). Run: ``OMP_WAIT_POLICY=PASSIVE .venv/bin/python -m benchmarks --only training``
 (``--quick``: tiny networks at 1 x 64 x 64).
 
-In-process interference (measured, session 5): variants that share a process slow each other, and unevenly.
+In-process interference (measured): variants that share a process slow each other, and unevenly.
 The embedded UM-Depth student, 2 threads: each variant alone in its process fp32 ~830 ms, bf16+cl ~620 ms
 (1.33x); the two interleaved in one process fp32 1222, bf16+cl 1296 ms (0.94x); with
 ``ONEDNN_PRIMITIVE_CACHE_CAPACITY=16384`` 952 / 857 ms (1.11x); even two fp32 copies of the step interleaved
 run 10-25 % slower than one alone. So this module's ratios understate bf16+cl at the embedded size; the
 precision decisions rest on :mod:`benchmarks.bench_step_settings`, which holds each variant in its own worker
-process (docs/decisions.md, "Session 5: in-process bench interference").
+process (docs/performance.md, "In-process interference of bench variants").
 
 Threads: every case runs at the harness's thread count (:data:`HOST_THREADS`), not the profile's
-``train.threads``: the paper profile's 8 threads on a 2-core box oversubscribe the cores (until session 4
-the 192 x 640 cases ran so, and bf16 looked 3x slower than fp32 there: docs/decisions.md).
+``train.threads``: the paper profile's 8 threads on a 2-core box oversubscribe the cores (the 192 x 640 cases
+once ran so, and bf16 looked 3x slower than fp32 there: docs/performance.md, "Thread count of the benchmark cases").
 
 Known problem (torch 2.13 CPU), avoided: under bf16 autocast the weight gradient of a *dilated*
 depthwise conv is wrong (NaN / garbage; some shapes segfault). The PBU-HRNet refiner (dilations 1, 2, 4)
@@ -93,7 +93,7 @@ PARAMS_PATH = Path(__file__).resolve().parents[1] / "params.yaml"
 MODELS = ("teacher", "student", "manydepth", "resnet34")
 #: (name, train.precision, train.channels_last)
 PRECISION_VARIANTS = (("fp32", "fp32", False), ("bf16", "bf16", False), ("bf16+cl", "bf16", True))
-#: the fp32 step as it ran before session 3: torch's NaN fill of every ``torch.empty`` left on (it comes with
+#: the fp32 step as it ran earlier: torch's NaN fill of every ``torch.empty`` left on (it comes with
 #: ``use_deterministic_algorithms``; :func:`umdepth.training.determinism.configure` now turns it off)
 NAN_FILL_VARIANT = "fp32 NaN-fill (before)"
 #: the paper profile names ImageNet checkpoints that are not shipped: random init instead
@@ -108,7 +108,7 @@ _NO_WEIGHTS = (
 _TOTAL_STEPS = 1_000_000
 #: the harness's thread count (``--threads``, else torch's default: one per available core), read at import.
 #: Every case runs at it: the paper profile's ``train.threads: 8`` on a 2-core box oversubscribes the cores
-#: and made bf16 weight gradients 25x slower (docs/decisions.md, "Session 4: threads")
+#: and made bf16 weight gradients 25x slower (docs/performance.md, "Thread count of the benchmark cases")
 HOST_THREADS = torch.get_num_threads()
 
 
@@ -118,7 +118,7 @@ def paper_params() -> Params:
 
 
 def embedded_params() -> Params:
-    """``params.yaml`` as committed (the embedded profile unless the lead switched it)."""
+    """``params.yaml`` as committed (the embedded profile unless another one was applied)."""
     return load_params(PARAMS_PATH)
 
 
@@ -356,7 +356,7 @@ def _check_terms(setup: TrainingSetup) -> dict[str, float]:
 def training_case(params: Params, model: str, label: str, *, height: int | None = None, width: int | None = None, batch_size: int | None = None,
                   tiny: bool = False, repeats: int = 3) -> Case:
     """The three precision variants of one model's training step (``fp32`` first: the baseline), and the fp32
-    step with torch's NaN fill of uninitialised memory back on (how every step ran before session 3)."""
+    step with torch's NaN fill of uninitialised memory back on (how every step ran earlier)."""
 
     def make() -> TrainingSetup:
         return build_setup(params, model, height=height, width=width, batch_size=batch_size, tiny=tiny)
@@ -370,7 +370,7 @@ def training_case(params: Params, model: str, label: str, *, height: int | None 
     variants = [_variant(make, n, p, cl, int(b)) for n, p, cl in PRECISION_VARIANTS]
     variants.append(_variant(make, NAN_FILL_VARIANT, "fp32", False, int(b), nan_fill=True))
     return Case(name=f"train {model} {label} {b}x{h}x{w}", variants=variants, repeats=repeats, warmup=1, info=info,
-                target="best >= 2.5x fp32 (issue 8, case 2); ratios only (shared machine)")
+                target="best >= 2.5x fp32; ratios only (shared machine)")
 
 
 def cases(quick: bool) -> list[Case]:

@@ -7,10 +7,10 @@ the paper profile, or tiny networks at 1 x 64 x 64; fp32 contiguous, or with ``-
 stdin with ``done <seconds>`` after one loop step; it exits on ``quit`` or at the end of stdin (so it
 never outlives the bench). ``--default-malloc``: ``train.retain_freed_memory: false`` (:mod:`umdepth.allocator`).
 
-``--before`` puts back, in this process only, the kernel-level forms the step had before
-session 3 (docs/decisions.md): torch's NaN fill of uninitialised memory, the refiner's dilated depthwise
+``--before`` puts back, in this process only, the earlier kernel-level forms of the step
+(docs/decisions.md, performance section): torch's NaN fill of uninitialised memory, the refiner's dilated depthwise
 conv as ``F.conv2d(dilation=d)``, SSIM's box filter on contiguous tensors and Adam's per-tensor loop
-(``train.adam_impl: for_loop``; the identity errors once per step, session 4, are not undone). Its allocator is
+(``train.adam_impl: for_loop``; computing automask's identity errors once per step is not undone). Its allocator is
 glibc's default (``--before`` implies ``--default-malloc``). The OpenMP side is the
 environment the bench starts the worker with.
 """
@@ -22,7 +22,7 @@ import sys
 import time
 
 
-def _restore_session2_kernels() -> None:
+def _restore_earlier_kernels() -> None:
     """The refiner's dilated conv and SSIM's contiguous box filter as before (the NaN fill: ``LoopStep(nan_fill=True)``)."""
     import torch
     import torch.nn.functional as F
@@ -53,14 +53,14 @@ def main(argv: list[str]) -> int:
     from benchmarks.bench_training import LoopStep, build_setup, embedded_params, paper_params
 
     if args.before:
-        _restore_session2_kernels()
+        _restore_earlier_kernels()
     if args.size == "paper":
         setup = build_setup(paper_params(), args.model, height=192, width=640, batch_size=1)
     elif args.size == "tiny":
         setup = build_setup(embedded_params(), args.model, height=64, width=64, batch_size=1, tiny=True)
     else:
         setup = build_setup(embedded_params(), args.model)
-    if args.before:  # session 2's Adam: torch's per-tensor loop
+    if args.before:  # the baseline's Adam: torch's per-tensor loop
         setup = dataclasses.replace(setup, train=dataclasses.replace(setup.train, adam_impl="for_loop"))
     if args.before or args.default_malloc:
         setup = dataclasses.replace(setup, train=dataclasses.replace(setup.train, retain_freed_memory=False))

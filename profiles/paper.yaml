@@ -40,7 +40,7 @@ flow_cache: {workers: 8}
 # Adam 1e-4, batch 12, 20 epochs (5 on Cityscapes), lr x0.1 for the last quarter, teacher + pose frozen
 # from epoch 15 of 20 (ManyDepth), 640x192 KITTI / KITTI Odometry, 416x128 Cityscapes.
 # bf16 autocast + channels_last (weights, gradients and Adam in fp32): the fastest training step measured
-# at 192x640 (docs/decisions.md, "Session 4"); the profile paper-fp32 is this one in exact fp32.
+# at 192x640 (docs/decisions.md, "The paper profile trains in bf16"); the profile paper-fp32 is this one in exact fp32.
 training:
   teacher:
     height: 192

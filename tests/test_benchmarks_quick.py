@@ -52,7 +52,7 @@ def test_quick_mode_runs_every_case(name, tmp_path, capsys):
         assert set(student["info"]["terms"]) >= {"photometric", "smoothness", "consistency", "triplet", "uncertainty"}
     if name == "step_settings":  # one worker process per variant; each reports the step it timed itself
         rows = record["cases"][0]["variants"]
-        assert [r["variant"] for r in rows][0] == "session 2 (before)" and rows[0]["info"]["session2_kernels"] is True
+        assert [r["variant"] for r in rows][0] == "baseline (PASSIVE, earlier kernels, per-tensor Adam)" and rows[0]["info"]["earlier_kernels"] is True
         assert all(r["info"]["worker_step_s"] and min(r["info"]["worker_step_s"]) > 0 for r in rows)
     if name == "predict":
         names = [[r["variant"] for r in c["variants"]] for c in record["cases"]]

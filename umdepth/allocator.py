@@ -6,7 +6,7 @@ each larger tensor (a 1 x 128 x 192 x 640 fp32 bin-logit map is 63 MB; the paper
 makes dozens per step) is page-faulted in and zeroed by the kernel on every allocation. Measured on 2
 cores: ``x.neg()`` of such a map 26.7 ms with the default allocator, 11.5 ms with freed memory kept;
 the paper-size student's bf16 + channels_last training step 1.07-1.36x faster in three benchmark runs
-(docs/decisions.md, "Session 5: freed CPU memory is kept for reuse"). At the embedded size no tensor is
+(docs/decisions.md, "Freed CPU memory is kept for reuse"). At the embedded size no tensor is
 that large and nothing changes.
 
 :func:`retain_freed_memory` switches ``mmap`` off for the heap (``M_MMAP_MAX = 0``) and stops trimming

@@ -47,7 +47,7 @@ def flow_difference(flow: Tensor, rigid: Tensor) -> Tensor:
         raise ValueError(f"flow_difference: flow {tuple(flow.shape)} and rigid {tuple(rigid.shape)} must have one shape")
     d = flow - rigid
     # hypot of the two channels, not Tensor.norm(dim=1): torch 2.13's CPU norm over a 2-long channel dim took
-    # 9.5 ms at 4x2x64x192 against 0.07 ms (same values to 5e-7; docs/decisions.md, session 3)
+    # 9.5 ms at 4x2x64x192 against 0.07 ms (same values to 5e-7; docs/decisions.md, "Two small reductions written out")
     return torch.hypot(d[:, :1], d[:, 1:])
 
 

@@ -277,7 +277,7 @@ def _decls(*rows: tuple[str, str, str]) -> Any:
 class ReportConfig:
     """The ``report`` params section: what the default mapping declares (model names, seeds, datasets).
 
-    The stage names are the lead's; change them here, not in code. A fully custom mapping can be
+    The stage names are those of dvc.yaml; change them here, not in code. A fully custom mapping can be
     given as YAML instead (``umdepth report build --mapping FILE``; start from ``umdepth report mapping``).
     A paper profile would set, e.g.::
 

@@ -41,7 +41,7 @@ class TrainConfig:
     betas: tuple[float, float] = spec((0.9, 0.999), min=0.0, max=1.0, doc="Adam betas")
     weight_decay: float = spec(0.0, min=0.0, max=1.0, doc="Adam L2 weight decay (ManyDepth: 0)")
     adam_impl: Literal["fused", "for_loop"] = spec(
-        "fused", doc="Adam's implementation: fused (one kernel per parameter; 3x faster on CPU) or for_loop (torch's per-tensor loop, as runs before session 4; rounding differs by ~1 ulp)",
+        "fused", doc="Adam's implementation: fused (one kernel per parameter; 3x faster on CPU) or for_loop (torch's per-tensor loop, as earlier runs; rounding differs by ~1 ulp)",
     )
     lr_decay_factor: float = spec(0.1, min=0.0, min_exclusive=True, max=1.0, doc="lr multiplier for the final part of the run (paper: 0.1)")
     lr_decay_at: float = spec(0.75, min=0.0, max=1.0, doc="fraction of the run after which lr is multiplied by lr_decay_factor (paper: last 5 of 20 epochs = 0.75; 1 = never)")
