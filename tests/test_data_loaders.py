@@ -143,13 +143,14 @@ def test_a_missing_neighbour_is_an_error_by_default_naming_path_item_and_the_opt
 
 
 def test_a_blank_neighbour_warns_once_per_missing_file(world, recwarn):
-    folder = splits.read_split(world / "splits" / "test_files.txt")[0].folder
+    folder = splits.read_split(world / "splits" / "train_files.txt")[0].folder  # a drive no other test reads at its edges
     last = RAW.frames_per_drive - 1
     lines = [splits.SplitLine(folder, 0, "l"), splits.SplitLine(folder, last, "l")]
-    ds = KittiRawDataset(world / "kitti", lines, 32, 64, num_scales=1, missing_neighbour="blank")
-    for _ in range(3):
-        for i in range(len(ds)):
-            ds[i]
+    for _ in range(2):  # a second copy of the dataset (e.g. one per evaluated model) does not repeat it
+        ds = KittiRawDataset(world / "kitti", lines, 32, 64, num_scales=1, missing_neighbour="blank")
+        for _ in range(3):
+            for i in range(len(ds)):
+                ds[i]
     messages = [str(w.message) for w in recwarn if "using a blank" in str(w.message)]
     assert len(messages) == 2  # frame -1 of the first item, frame +1 of the last: once each, not once per access
     assert f"{-1:010d}.png" in messages[0] and f"{last + 1:010d}.png" in messages[1]

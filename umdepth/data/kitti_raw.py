@@ -49,6 +49,10 @@ __all__ = [
 ]
 
 MissingNeighbour = Literal["blank", "current", "error"]
+
+#: (path, policy) of the missing neighbours already warned about: once per file and process, however
+#: many items, epochs or dataset copies (evaluation builds one per model) read it.
+_WARNED_MISSING: set[tuple[Path, str]] = set()
 IntrinsicsSource = Literal["fixed", "calib"]
 
 
@@ -96,7 +100,7 @@ class MonoSequenceDataset(Dataset):
             path and the item (``"error"``, default: a deleted or mis-copied frame would otherwise change
             the training signal unseen), a blank (zeros) image (``"blank"``, ManyDepth's fill, e.g. for
             evaluation lists that name the first frame of a drive) or a copy of frame 0 (``"current"``, a
-            static camera). The substitutes warn once per missing file (not once per access).
+            static camera). The substitutes warn once per missing file and process (not once per access).
     """
 
     def __init__(
@@ -125,7 +129,6 @@ class MonoSequenceDataset(Dataset):
         self.seed = seed
         self.epoch = 0
         self.missing_neighbour = missing_neighbour
-        self._warned_missing: set[Path] = set()
 
     # ------------------------------------------------------------------ subclass hooks
     def frame_path(self, index: int, fid: Hashable) -> Path:
@@ -171,8 +174,8 @@ class MonoSequenceDataset(Dataset):
                 if self.missing_neighbour == "error":
                     raise FileNotFoundError(f"{what}; pass missing_neighbour='blank' (ManyDepth's zeros image) or 'current' "
                                             f"(a copy of frame 0) to accept missing neighbours") from None
-                if path not in self._warned_missing:
-                    self._warned_missing.add(path)
+                if (path, self.missing_neighbour) not in _WARNED_MISSING:
+                    _WARNED_MISSING.add((path, self.missing_neighbour))
                     fill = "a blank (zeros) image" if self.missing_neighbour == "blank" else "a copy of frame 0"
                     warnings.warn(f"{what}; using {fill} (missing_neighbour={self.missing_neighbour!r})", UserWarning, stacklevel=2)
                 frames[fid], found[fid] = (None if self.missing_neighbour == "blank" else frames[0]), False
