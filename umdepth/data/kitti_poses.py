@@ -20,7 +20,7 @@ __all__ = ["PoseFileError", "ROTATION_TOLERANCE", "read_kitti_poses", "write_kit
 
 #: Largest ``max |R^T R - I|`` (entrywise) a pose's rotation block may have. The devkit's
 #: ``poses/XX.txt`` print 7 significant digits, which leaves about 1e-6; 1e-3 still refuses a
-#: block scaled by 1.0005 or sheared by 1e-3.
+#: block scaled by 1.0005 or sheared by 2e-3.
 ROTATION_TOLERANCE = 1e-3
 
 
