@@ -82,7 +82,7 @@ PROTOCOLS: tuple[str, ...] = ("eigen", "eigen_benchmark", "cityscapes", "dense")
 
 #: Largest relative difference ``|(w/h) / (W/H) - 1|`` of a prediction's aspect ratio from its
 #: truth's that is scored without ``allow_resize``: the KITTI dates' image sizes (1224x370 to
-#: 1242x375 and 1241x376) are within 0.99 % of the 640x192 network input; 1024x320 is 3.4 % off.
+#: 1242x375 and 1241x376) are within 0.99 % of the 640x192 network input; 1024x320 is 3.1-3.4 % off.
 ASPECT_TOLERANCE = 0.01
 
 
