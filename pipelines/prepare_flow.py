@@ -3,7 +3,6 @@
 import argparse
 
 from umdepth.stages.entry import run_stage
-from umdepth.tracking import prewarm
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__)
@@ -11,7 +10,6 @@ if __name__ == "__main__":
     a = p.parse_args()
 
     def main() -> None:
-        prewarm()  # MLflow is imported in a worker process while this one imports torch (umdepth.tracking.prewarm)
         from umdepth.config import load_params
         from umdepth.stages.flow import run_prepare_flow
 

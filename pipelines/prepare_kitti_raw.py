@@ -1,11 +1,10 @@
 """DVC stage `prepare_kitti_raw`: see :mod:`umdepth.data.prepare` for what it writes."""
 
 from umdepth.stages.entry import run_stage
-from umdepth.tracking import prewarm
 
 if __name__ == "__main__":
+
     def main() -> None:
-        prewarm()  # MLflow is imported in a worker process while this one imports torch (umdepth.tracking.prewarm)
         from umdepth.commands.prepare_cmd import run_prepare
 
         run_prepare("kitti_raw", progress=False)

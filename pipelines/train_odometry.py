@@ -1,11 +1,10 @@
 """DVC stage `train_odometry` (pose net + trajectories of the test sequences): see :mod:`umdepth.stages.train`."""
 
 from umdepth.stages.entry import run_stage
-from umdepth.tracking import prewarm
 
 if __name__ == "__main__":
+
     def main() -> None:
-        prewarm()  # MLflow is imported in a worker process while this one imports torch (umdepth.tracking.prewarm)
         from umdepth.config import load_params
         from umdepth.stages.train import run_train_odometry
 

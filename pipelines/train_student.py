@@ -4,7 +4,6 @@ see :mod:`umdepth.stages.train`."""
 import argparse
 
 from umdepth.stages.entry import run_stage
-from umdepth.tracking import prewarm
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__)
@@ -15,7 +14,6 @@ if __name__ == "__main__":
     a = p.parse_args()
 
     def main() -> None:
-        prewarm()  # MLflow is imported in a worker process while this one imports torch (umdepth.tracking.prewarm)
         from umdepth.config import load_params
         from umdepth.stages.train import run_train_student
 

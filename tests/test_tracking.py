@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import multiprocessing as mp
 import socket
 import time
@@ -108,120 +107,74 @@ def test_disabled_tracking_writes_nothing(fake_repo, monkeypatch):
     assert not (fake_repo / "mlflow.db").exists()
 
 
-@pytest.fixture(params=["daemon", "private"])
-def server_mode(request, monkeypatch):
-    """Both MLflow server kinds: the per-user daemon (default) and a private worker process."""
-    from umdepth import tracking
-
-    tracking._close_channel()
-    monkeypatch.setenv("UMDEPTH_TRACKING_DAEMON", "1" if request.param == "daemon" else "0")
-    yield request.param
-    tracking._close_channel()
-
-
-def test_prewarmed_server_serves_every_run_of_its_process_and_disabled_tracking_hangs_up(fake_repo, monkeypatch, server_mode):
-    from umdepth import tracking
-
+def test_runs_log_artifacts_and_mlflow_source_tags(fake_repo, monkeypatch):
     monkeypatch.chdir(fake_repo)
-    tracking.prewarm()
-    channel = tracking._channel
-    assert channel is not None and not channel.exited
-    assert (channel._sock is not None) == (server_mode == "daemon")
-    tracking.prewarm()
-    assert tracking._channel is channel  # idempotent: one connection per process
     cfg = TrackingConfig(experiment="warm")
-    with start_run(cfg, stage="a") as first:
-        first.set_tags({"x": 1})
     (fake_repo / "note.txt").write_text("hi")
-    with start_run(cfg, stage="b", params={"p": 2}) as second:
-        second.log_artifact("note.txt")  # relative to this process's cwd, not the server's
-    assert tracking._channel is channel  # reused by the second run
+    with start_run(cfg, stage="b", params={"p": 2}) as run:
+        run.log_artifact("note.txt")
+        run.set_tags({"x": 1})
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient(tracking_uri=tracking_uri(cfg))
-    assert client.get_run(first.run_id).data.tags["x"] == "1"
-    assert client.get_run(second.run_id).data.params == {"p": "2"}
-    assert [a.path for a in client.list_artifacts(second.run_id)] == ["note.txt"]
-    with start_run(TrackingConfig(enabled=False), stage="off"):
-        pass
-    assert tracking._channel is None and channel.exited
+    got = client.get_run(run.run_id)
+    assert got.data.params == {"p": "2"} and got.data.tags["x"] == "1"
+    assert [a.path for a in client.list_artifacts(run.run_id)] == ["note.txt"]
+    assert got.data.tags["mlflow.source.type"] == "LOCAL" and got.data.tags["mlflow.source.name"]
+    commit = got.data.tags["umdepth.git_commit"]
+    if commit != "unknown":
+        assert got.data.tags["mlflow.source.git.commit"] == commit.removesuffix("-dirty")
 
 
-def _run_in_child(uri: str, queue) -> None:
-    from umdepth import tracking
-
-    with tracking.start_run(TrackingConfig(uri=uri, experiment="shared"), stage="child") as run:
-        run.log_metrics({"m": 1.0})
-    queue.put(run.run_id)
-
-
-def test_two_processes_share_one_daemon_and_a_replaced_store_is_not_written_through_a_stale_engine(tmp_path, monkeypatch):
-    from umdepth import tracking
-
-    tracking._close_channel()
-    monkeypatch.setenv("UMDEPTH_TRACKING_DAEMON", "1")
-    monkeypatch.setattr(tracking, "_daemon_retired", False)
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
-    ctx = mp.get_context("spawn")
-    queue = ctx.Queue()
-    procs = [ctx.Process(target=_run_in_child, args=(uri, queue)) for _ in range(2)]
-    for p in procs:
-        p.start()
-    for p in procs:
-        p.join(120)
-    assert [p.exitcode for p in procs] == [0, 0]
-    ids = [queue.get(timeout=5) for _ in procs]
-    from mlflow.tracking import MlflowClient
-
-    assert {MlflowClient(tracking_uri=uri).get_run(i).info.status for i in ids} == {"FINISHED"}
-    (tmp_path / "mlflow.db").unlink()  # the daemon's cached engine points at the deleted file now
-    with start_run(TrackingConfig(uri=uri, experiment="fresh"), stage="after") as run:
-        pass
-    import sqlite3
-
-    # Read the new file directly: this process's MLflow also cached an engine on the deleted one.
-    with contextlib.closing(sqlite3.connect(tmp_path / "mlflow.db")) as db:
-        assert db.execute("SELECT status FROM runs WHERE run_uuid = ?", (run.run_id,)).fetchall() == [("FINISHED",)]
-    assert tracking._channel._proc is not None  # this process moved to a private worker
-    tracking._close_channel()
-
-
-def test_store_error_in_the_server_raises_tracking_error_naming_the_call(tmp_path, server_mode):
+def test_store_error_raises_tracking_error_naming_the_store(tmp_path):
     (tmp_path / "file").write_text("not a folder")
     cfg = TrackingConfig(uri=f"sqlite:///{tmp_path}/file/mlflow.db")
-    with pytest.raises(TrackingError, match="open"):
+    with pytest.raises((TrackingError, OSError), match="file"):
         with start_run(cfg, stage="x"):
             pass
 
 
-def test_dead_private_worker_is_reported_then_replaced(fake_repo, monkeypatch):
-    from umdepth import tracking
+def test_read_only_store_error_says_how_to_fix_it(tmp_path):
+    import os
 
-    tracking._close_channel()
-    monkeypatch.setenv("UMDEPTH_TRACKING_DAEMON", "0")
-    monkeypatch.chdir(fake_repo)
-    tracking.prewarm()
-    dead = tracking._channel
-    dead._proc.kill()
-    dead._proc.wait()
-    with pytest.raises(TrackingError, match="worker exited"):
-        dead.request("set_terminated", run_id="r", status="FINISHED")
-    with start_run(TrackingConfig(experiment="again"), stage="x") as run:
-        assert run.active
-    assert tracking._channel is not dead and not tracking._channel.exited
-    tracking._close_channel()
+    if os.geteuid() == 0:
+        pytest.skip("root writes read-only files")
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    with start_run(TrackingConfig(uri=uri), stage="first"):
+        pass
+    (tmp_path / "mlflow.db").chmod(0o444)
+    tmp_path.chmod(0o555)
+    try:
+        with pytest.raises(TrackingError, match="read-only for this user"):
+            with start_run(TrackingConfig(uri=uri), stage="second"):
+                pass
+    finally:
+        tmp_path.chmod(0o755)
 
 
-def test_a_tracked_process_never_imports_mlflow(tmp_path):
+def test_reading_params_never_imports_mlflow(tmp_path):
     import subprocess
     import sys
 
-    code = ("import sys\nfrom umdepth.tracking import TrackingConfig, prewarm, start_run\nprewarm()\n"
-            f"with start_run(TrackingConfig(uri='sqlite:///{tmp_path}/mlflow.db'), stage='s', params={{'a': 1}}) as run:\n"
+    code = ("import sys\nfrom umdepth.tracking import TrackingConfig, start_run\n"
+            "with start_run(TrackingConfig(enabled=False), stage='s', params={'a': 1}) as run:\n"
             "    run.log_metrics({'m': 1.0})\n"
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('mlflow', 'sqlalchemy', 'alembic', 'torch')))\n")
     out = subprocess.run([sys.executable, "-c", code], cwd=repo_root(), capture_output=True, text=True, timeout=120, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_no_tracking_process_outlives_its_run(tmp_path):
+    import subprocess
+    import sys
+
+    code = ("import os\nfrom umdepth.tracking import TrackingConfig, start_run\n"
+            f"with start_run(TrackingConfig(uri='sqlite:///{tmp_path}/mlflow.db'), stage='s') as run:\n"
+            "    run.log_metrics({'m': 1.0})\n"
+            "print(os.getpid())\n")
+    pid = subprocess.run([sys.executable, "-c", code], cwd=repo_root(), capture_output=True, text=True, timeout=120, check=True).stdout.strip()
+    children = subprocess.run(["ps", "-o", "pid=", "--ppid", pid], capture_output=True, text=True).stdout.split()
+    assert children == []
 
 
 def test_git_commit_ignores_the_files_dvc_rewrites_during_a_repro(tmp_path):
@@ -258,7 +211,7 @@ def test_a_run_left_running_by_a_killed_stage_is_marked_killed_at_the_next_start
     code = ("import sys, time\nfrom umdepth.tracking import TrackingConfig, start_run\n"
             f"with start_run(TrackingConfig(uri='{uri}'), stage='train_teacher') as run:\n"
             "    print(run.run_id, flush=True)\n    time.sleep(300)\n")
-    env = {**os.environ, "UMDEPTH_TRACKING_DAEMON": "0"}
+    env = dict(os.environ)
     proc = subprocess.Popen([sys.executable, "-c", code], cwd=repo_root(), stdout=subprocess.PIPE, text=True, env=env)
     try:
         killed_id = proc.stdout.readline().strip()

@@ -106,13 +106,9 @@ def rows_from_artifacts(artifacts: str | Path = "artifacts") -> list[CompareRow]
 
 def rows_from_mlflow(tracking: Any, *, profile: str | None = None) -> list[CompareRow]:
     """The newest finished ``evaluate@`` run per (artifact, profile) of the tracking store."""
-    from mlflow.tracking import MlflowClient
+    from umdepth.tracking import mlflow_client
 
-    from umdepth.tracking import init_store, tracking_uri
-
-    uri = tracking_uri(tracking)
-    init_store(uri, timeout=tracking.probe_timeout_s)
-    client = MlflowClient(tracking_uri=uri)
+    client = mlflow_client(tracking)
     exp = client.get_experiment_by_name(tracking.experiment)
     if exp is None:
         return []
