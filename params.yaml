@@ -272,6 +272,7 @@ training:
       photometric_mask: automask  # automask: single-frame teacher; consistency: (1 - M) of eq. (9) for the student
       automask_noise: 1.0e-05  # tie-break noise of the identity error (0: deterministic)
       consistency_threshold: 1.0  # threshold of eq. (7)
+      consistency_teacher: scale0  # D_hat of eq. (8) at scale s: scale0 = the full-resolution teacher at every scale (the paper's one D_hat); same_scale = the teacher's scale-s depth upsampled as the student's (ManyDepth)
       smoothness_scale_decay: true  # weight the smoothness of scale s by 1 / 2^s (ManyDepth)
       padding_mode: border  # grid_sample padding of the warp
       # isolated triplet loss switches
@@ -356,6 +357,7 @@ training:
       photometric_mask: consistency  # automask: single-frame teacher; consistency: (1 - M) of eq. (9) for the student
       automask_noise: 1.0e-05  # tie-break noise of the identity error (0: deterministic)
       consistency_threshold: 1.0  # threshold of eq. (7)
+      consistency_teacher: scale0  # D_hat of eq. (8) at scale s: scale0 = the full-resolution teacher at every scale (the paper's one D_hat); same_scale = the teacher's scale-s depth upsampled as the student's (ManyDepth)
       smoothness_scale_decay: true  # weight the smoothness of scale s by 1 / 2^s (ManyDepth)
       padding_mode: border  # grid_sample padding of the warp
       # isolated triplet loss switches
@@ -453,6 +455,7 @@ training:
       photometric_mask: consistency  # automask: single-frame teacher; consistency: (1 - M) of eq. (9) for the student
       automask_noise: 1.0e-05  # tie-break noise of the identity error (0: deterministic)
       consistency_threshold: 1.0  # threshold of eq. (7)
+      consistency_teacher: scale0  # D_hat of eq. (8) at scale s: scale0 = the full-resolution teacher at every scale (the paper's one D_hat); same_scale = the teacher's scale-s depth upsampled as the student's (ManyDepth)
       smoothness_scale_decay: true  # weight the smoothness of scale s by 1 / 2^s (ManyDepth)
       padding_mode: border  # grid_sample padding of the warp
       # isolated triplet loss switches
@@ -542,6 +545,7 @@ training:
       photometric_mask: consistency  # automask: single-frame teacher; consistency: (1 - M) of eq. (9) for the student
       automask_noise: 1.0e-05  # tie-break noise of the identity error (0: deterministic)
       consistency_threshold: 1.0  # threshold of eq. (7)
+      consistency_teacher: scale0  # D_hat of eq. (8) at scale s: scale0 = the full-resolution teacher at every scale (the paper's one D_hat); same_scale = the teacher's scale-s depth upsampled as the student's (ManyDepth)
       smoothness_scale_decay: true  # weight the smoothness of scale s by 1 / 2^s (ManyDepth)
       padding_mode: border  # grid_sample padding of the warp
       # isolated triplet loss switches
@@ -584,24 +588,30 @@ ablations:
   no_flow:
     model: {}  # overrides of models.student (nested mapping or dotted keys)
     terms: [photometric, smoothness, consistency, uncertainty]  # objective terms of this run (photometric, smoothness, consistency, triplet, uncertainty)
+    objective: {}  # overrides of the run's objective besides its terms (nested mapping or dotted keys)
   no_uncertainty:
     model: {pbu: {refine: false, uncertainty: false}}  # overrides of models.student (nested mapping or dotted keys)
     terms: [photometric, smoothness, consistency, triplet]  # objective terms of this run (photometric, smoothness, consistency, triplet, uncertainty)
+    objective: {}  # overrides of the run's objective besides its terms (nested mapping or dotted keys)
   uncertainty_no_refine:
     model: {pbu: {refine: false}}  # overrides of models.student (nested mapping or dotted keys)
     terms: [photometric, smoothness, consistency, triplet, uncertainty]  # objective terms of this run (photometric, smoothness, consistency, triplet, uncertainty)
+    objective: {}  # overrides of the run's objective besides its terms (nested mapping or dotted keys)
   no_prompt:
     model: {pbu: {prompt: false}}  # overrides of models.student (nested mapping or dotted keys)
     terms: [photometric, smoothness, consistency, triplet, uncertainty]  # objective terms of this run (photometric, smoothness, consistency, triplet, uncertainty)
+    objective: {}  # overrides of the run's objective besides its terms (nested mapping or dotted keys)
   resnet34:
     model: {encoder: {depths: null, dims: null, mlp_ratios: null, name: resnet34, stem_channels: null, width: 0.25}}  # overrides of models.student (nested mapping or dotted keys)
     terms: [photometric, smoothness, consistency, triplet, uncertainty]  # objective terms of this run (photometric, smoothness, consistency, triplet, uncertainty)
+    objective: {}  # overrides of the run's objective besides its terms (nested mapping or dotted keys)
 # baselines under the same conditions (Monodepth2-like = the teacher run)
 baselines:
   # ManyDepth-like: the student run with ResNet18, plain decoder, no flow / uncertainty / prompt / bins terms
   manydepth:
     model: {decoder: plain, encoder: {depths: null, dims: null, mlp_ratios: null, name: resnet18, stem_channels: null, width: 0.25}}  # overrides of models.student (nested mapping or dotted keys)
     terms: [photometric, smoothness, consistency]  # objective terms of this run (photometric, smoothness, consistency, triplet, uncertainty)
+    objective: {consistency_teacher: same_scale}  # overrides of the run's objective besides its terms (nested mapping or dotted keys)
 # evaluate@<model>: protocols, per-region and uncertainty metrics
 evaluation:
   kitti: {protocol: eigen}  # KITTI depth protocol: a preset name + field overrides (depth_config_from_dict)

@@ -112,6 +112,26 @@ def test_unconfident_cost_volume_pixels_are_distilled_not_photometric():
     torch.testing.assert_close(mixed["consistency"], expected)
 
 
+def test_consistency_teacher_full_resolution_or_same_scale():
+    """Eq. (8) at scale s: ``scale0`` compares with the full-resolution teacher at every scale (the paper's
+    one D_hat), ``same_scale`` with the teacher's scale-s depth upsampled like the student's (ManyDepth)."""
+    x = make_inputs()
+    g = torch.Generator().manual_seed(1)
+    teacher = {s: torch.rand(2, 1, 16 >> s, 24 >> s, generator=g) * 5 + 1 for s in range(4)}
+    x = dataclasses.replace(x, teacher_depth=teacher, consistency_mask=torch.ones(2, 1, 16, 24))
+
+    def up(d):
+        return 1.0 / torch.nn.functional.interpolate(1.0 / d, size=(16, 24), mode="bilinear")
+
+    student = {s: up(d) for s, d in x.depth.items()}
+    _, scale0 = build_objective(ObjectiveConfig(terms=("consistency",)))(x)
+    torch.testing.assert_close(scale0["consistency"], torch.stack([(student[s] - teacher[0]).abs().mean() for s in range(4)]).mean())
+    _, same = build_objective(ObjectiveConfig(terms=("consistency",), consistency_teacher="same_scale"))(x)
+    torch.testing.assert_close(same["consistency"], torch.stack([(student[s] - up(teacher[s])).abs().mean() for s in range(4)]).mean())
+    with pytest.raises(ValueError, match="consistency_teacher 'same_scale' needs ObjectiveInputs.teacher_depth as scale -> depth"):
+        build_objective(ObjectiveConfig(terms=("consistency",), consistency_teacher="same_scale"))(dataclasses.replace(x, teacher_depth=teacher[0]))
+
+
 def test_static_scene_has_zero_photometric_error():
     x = make_inputs()
     eye = torch.eye(4).expand(2, 4, 4)

@@ -297,6 +297,40 @@ def test_manydepth_baseline_step_and_model_objective_mismatch(world):
         make_student_step(system, student_objective_config("manydepth_baseline"), step_cfg=StudentStepConfig(source_ids=(1,)))
 
 
+@pytest.mark.parametrize("run", ["um_depth", "manydepth_baseline"])
+def test_consistency_target_per_scale_follows_the_run(world, monkeypatch, run):
+    """The ManyDepth-like baseline compares the student's scale-s depth with the teacher's scale-s depth
+    (ManyDepth); the UM-Depth student with the one full-resolution teacher map (the paper's eq. (8))."""
+    system = tiny_system("plain" if run == "manydepth_baseline" else "pbu_hrnet")
+    objective_cfg = student_objective_config(run)
+    assert objective_cfg.consistency_teacher == ("same_scale" if run == "manydepth_baseline" else "scale0")
+    seen: list[torch.Tensor] = []
+    real_loss = objective_module.consistency_loss
+    monkeypatch.setattr(objective_module, "consistency_loss", lambda d, t, m: seen.append(t) or real_loss(d, t, m))
+    objective_cfg = dataclasses.replace(objective_cfg, terms=("photometric", "consistency"))
+    batch = _one_batch(train_items(world, is_train=False, matching=NO_MATCHING))
+    make_student_step(system, objective_cfg)(batch, StepContext(0, 0, 10, True, torch.device("cpu")))
+    with torch.no_grad():
+        teacher = system.teacher(batch[("color_aug", 0, 0)])
+    assert len(seen) == 4
+    for s, t in enumerate(seen):
+        want = teacher[s if run == "manydepth_baseline" else 0].depth
+        want = 1.0 / torch.nn.functional.interpolate(1.0 / want, size=(H, W), mode="bilinear") if want.shape[-2:] != (H, W) else want
+        torch.testing.assert_close(t, want, msg=f"scale {s}")
+
+
+def test_pipeline_baseline_objective_is_manydepths():
+    from umdepth.stages.sections import BaselinesSection, default_ablations
+
+    assert BaselinesSection().manydepth.objective_config(ObjectiveConfig()).consistency_teacher == "same_scale"
+    assert all(v.objective_config(ObjectiveConfig()).consistency_teacher == "scale0" for v in default_ablations().values())
+    variant = BaselinesSection().manydepth
+    with pytest.raises(ConfigError, match="consistency_teacher"):
+        dataclasses.replace(variant, objective={"consistency_teacher": "per_pixel"}).objective_config(ObjectiveConfig())
+    with pytest.raises(ConfigError, match="objective.terms"):
+        dataclasses.replace(variant, objective={"terms": ["photometric"]}).objective_config(ObjectiveConfig())
+
+
 def test_matching_flags_are_a_function_of_the_item_seed_with_paper_rates():
     cfg = MatchingAugmentationConfig()
     draws = [student_step.matching_flags(7, e, i, cfg) for e in range(4) for i in range(1000)]

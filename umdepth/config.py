@@ -201,6 +201,7 @@ def _check_variant(where: str, variant: VariantConfig, params: Params) -> None:
     """The override set must build a valid student config whose decoder has what the terms need."""
     try:
         student = variant.student_config(params.models.student)
+        variant.objective_config(params.training.student.objective)
     except ConfigError as exc:
         raise ConfigError(f"{where}.{exc}") from None
     if "uncertainty" in variant.terms and not (student.decoder == "pbu_hrnet" and student.pbu.uncertainty):

@@ -13,7 +13,9 @@ Terms and their scale aggregation (docs/decisions.md, losses section):
   student, ``"consistency"``) or none; then the mean over scales.
 - ``smoothness`` (eq. (6)): at each scale's own resolution, weighted ``1 / 2^s`` (ManyDepth), mean over scales;
   ``lambda_sm = 1e-3`` is the term weight.
-- ``consistency`` (eq. (8)): ``mean(M |D_s - D_hat|)`` per scale at full resolution, mean over scales; ``M`` is
+- ``consistency`` (eq. (8)): ``mean(M |D_s - D_hat|)`` per scale at full resolution, mean over scales; ``D_hat`` is
+  the full-resolution teacher at every scale (``consistency_teacher="scale0"``, the paper's single ``D_hat``) or the
+  teacher's own scale-``s`` depth upsampled like ``D_s`` (``"same_scale"``, ManyDepth); ``M`` is
   computed once from the scale-0 teacher depth, the cost volume's confidence and the augmentation flags
   (ManyDepth).
 - ``triplet`` (eq. (15)): over the decoder levels given in ``ObjectiveInputs.triplet_features``, aggregated
@@ -80,6 +82,10 @@ class ObjectiveConfig:
     )
     automask_noise: float = spec(1e-5, min=0.0, doc="tie-break noise of the identity error (0: deterministic)")
     consistency_threshold: float = spec(1.0, min=0.0, doc="threshold of eq. (7)")
+    consistency_teacher: Literal["scale0", "same_scale"] = spec(
+        "scale0", doc="D_hat of eq. (8) at scale s: scale0 = the full-resolution teacher at every scale (the paper's one D_hat); "
+        "same_scale = the teacher's scale-s depth upsampled as the student's (ManyDepth)"
+    )
     smoothness_scale_decay: bool = spec(True, doc="weight the smoothness of scale s by 1 / 2^s (ManyDepth)")
     padding_mode: Literal["border", "zeros", "reflection"] = spec("border", doc="grid_sample padding of the warp")
     triplet: TripletConfig = spec(default_factory=TripletConfig, doc="isolated triplet loss switches")
@@ -117,7 +123,8 @@ class ObjectiveInputs:
         disp: scale -> disparity for the smoothness term (default ``1 / depth``; monodepth2 smooths the
             sigmoid output instead).
         colour: scale -> ``I_t`` at that scale for the smoothness term (default: area-resized ``target``).
-        teacher_depth: ``(B, 1, H, W)`` teacher depth ``D_hat`` (or scale -> depth; scale 0 gives ``M``).
+        teacher_depth: ``(B, 1, H, W)`` teacher depth ``D_hat``, or scale -> ``(B, 1, H/2^s, W/2^s)`` the
+            teacher's depth per scale (needed by ``consistency_teacher="same_scale"``); scale 0 gives ``M``.
         cost_volume_depth: ``(B, 1, h, w)`` arg-min depth of the cost volume ``D_cv``.
         augmented: ``(B,)`` bool, items with static-camera / zero-pose augmentation (``M = 1``).
         cost_volume_confidence: ``(B, 1, h, w)`` the cost volume's confidence (1 = every hypothesis
@@ -144,6 +151,13 @@ class ObjectiveInputs:
     motion_mask: Tensor | None = None
     triplet_features: Mapping[int, Tensor] | None = None
     log_variance: Mapping[int, Tensor] | None = None
+
+
+def _full_resolution(depth: Tensor, size: torch.Size) -> Tensor:
+    """``depth`` at ``size``, upsampled as disparity (bilinear), as monodepth2/ManyDepth do before converting."""
+    if depth.shape[-2:] == size:
+        return depth
+    return 1.0 / F.interpolate(1.0 / depth, size=size, mode="bilinear", align_corners=False)
 
 
 class _Context:
@@ -173,12 +187,7 @@ class _Context:
 
     def full_depth(self, term: str, s: int) -> Tensor:
         if s not in self._full_depth:
-            d = self.depth_at(term, s)
-            size = self.x.target.shape[-2:]
-            if d.shape[-2:] != size:
-                # upsample as disparity, as monodepth2/ManyDepth do before converting to depth
-                d = 1.0 / F.interpolate(1.0 / d, size=size, mode="bilinear", align_corners=False)
-            self._full_depth[s] = d
+            self._full_depth[s] = _full_resolution(self.depth_at(term, s), self.x.target.shape[-2:])
         return self._full_depth[s]
 
     def teacher_depth(self, term: str, s: int) -> Tensor:
@@ -188,7 +197,17 @@ class _Context:
                 raise ValueError(f"objective: term {term!r} needs ObjectiveInputs.teacher_depth[{s}]")
             return td[s]
         assert isinstance(td, Tensor)
+        if s != 0:
+            raise ValueError(
+                f"objective: term {term!r} with consistency_teacher 'same_scale' needs ObjectiveInputs.teacher_depth as scale -> depth, "
+                f"got one map"
+            )
         return td
+
+    def consistency_target(self, s: int) -> Tensor:
+        """``D_hat`` that scale ``s`` of eq. (8) is compared with, at full resolution."""
+        teacher = self.teacher_depth("consistency", s if self.cfg.consistency_teacher == "same_scale" else 0)
+        return _full_resolution(teacher, self.x.target.shape[-2:])
 
     def mask(self, term: str) -> Tensor:
         if self._mask is None:
@@ -268,14 +287,7 @@ def _smoothness(ctx: _Context) -> Tensor:
 
 def _consistency(ctx: _Context) -> Tensor:
     m = ctx.mask("consistency")
-    losses = []
-    for s in ctx.cfg.scales:
-        teacher = ctx.teacher_depth("consistency", s)
-        depth = ctx.full_depth("consistency", s)
-        if teacher.shape[-2:] != depth.shape[-2:]:
-            teacher = F.interpolate(teacher, size=depth.shape[-2:], mode="bilinear", align_corners=False)
-        losses.append(consistency_loss(depth, teacher, m))
-    return _mean(losses)
+    return _mean([consistency_loss(ctx.full_depth("consistency", s), ctx.consistency_target(s), m) for s in ctx.cfg.scales])
 
 
 def _triplet(ctx: _Context) -> Tensor:

@@ -37,7 +37,7 @@ from umdepth.models.pbu_hrnet import PBUHRNetConfig
 from umdepth.models.flow.base import FlowConfig
 from umdepth.schema import ConfigError, spec
 from umdepth.training.config import TrainConfig
-from umdepth.training.student_step import ABLATION_TERMS, MatchingAugmentationConfig, StudentStepConfig
+from umdepth.training.student_step import ABLATION_OBJECTIVE, ABLATION_TERMS, MatchingAugmentationConfig, StudentStepConfig
 from umdepth.training.validation import ValidationConfig
 
 __all__ = [
@@ -249,11 +249,14 @@ class VariantConfig:
     """A NAMED override set of the student run: one Table IV row or a baseline.
 
     ``model`` overrides ``models.student`` (a nested mapping, or dotted keys: ``{pbu: {prompt: false}}``
-    == ``{pbu.prompt: false}``); ``terms`` are the objective's terms (eq. (17) minus what the row removes).
+    == ``{pbu.prompt: false}``); ``terms`` are the objective's terms (eq. (17) minus what the row removes);
+    ``objective`` overrides the run's other objective settings the same way (the ManyDepth-like baseline:
+    ``{consistency_teacher: same_scale}``).
     """
 
     model: dict[str, Any] = spec(default_factory=dict, doc="overrides of models.student (nested mapping or dotted keys)")
     terms: tuple[TermName, ...] = spec(TERM_NAMES, doc="objective terms of this run (photometric, smoothness, consistency, triplet, uncertainty)")
+    objective: dict[str, Any] = spec(default_factory=dict, doc="overrides of the run's objective besides its terms (nested mapping or dotted keys)")
 
     def overrides(self) -> dict[str, Any]:
         """The model overrides as dotted keys.
@@ -271,19 +274,29 @@ class VariantConfig:
             raise ConfigError(f"model: applied to models.student: {exc}") from None
 
     def objective_config(self, base: ObjectiveConfig) -> ObjectiveConfig:
-        return dataclasses.replace(base, terms=tuple(self.terms))
+        """``base`` with the ``objective`` overrides and the terms (dotted key named on error)."""
+        dotted = flatten_overrides(self.objective)
+        if "terms" in dotted:
+            raise ConfigError("objective.terms: give the run's terms as the variant's terms, not as an objective override")
+        try:
+            cfg = with_overrides(base, dotted)
+        except ConfigError as exc:
+            raise ConfigError(f"objective: applied to the run's objective: {exc}") from None
+        return dataclasses.replace(cfg, terms=tuple(self.terms))
 
     def validate(self) -> None:
         if len(set(self.terms)) != len(self.terms) or not self.terms:
             raise ConfigError(f"terms: expected distinct term names, at least one, got {list(self.terms)}")
         self.overrides()
+        flatten_overrides(self.objective)
 
 
 def _variant(library_name: str, resnet_width: float = EMBEDDED_RESNET_WIDTH) -> VariantConfig:
     dotted = dict(TABLE_IV_STUDENT_OVERRIDES.get(library_name, {}))  # w/o flow is an objective-only switch
     if str(dotted.get("encoder.name", "")).startswith("resnet"):
         dotted["encoder.width"] = resnet_width  # the profile chooses the ResNet width (build.py)
-    return VariantConfig(model=nest_overrides(dotted), terms=ABLATION_TERMS[library_name])  # type: ignore[arg-type]
+    objective = nest_overrides(ABLATION_OBJECTIVE.get(library_name, {}))
+    return VariantConfig(model=nest_overrides(dotted), terms=ABLATION_TERMS[library_name], objective=objective)  # type: ignore[arg-type]
 
 
 def default_ablations() -> dict[str, VariantConfig]:

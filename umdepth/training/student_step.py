@@ -58,6 +58,7 @@ __all__ = [
     "MatchingAugmentationConfig",
     "StudentStepConfig",
     "ABLATION_TERMS",
+    "ABLATION_OBJECTIVE",
     "student_objective_config",
     "matching_flags",
     "StudentItems",
@@ -115,15 +116,24 @@ ABLATION_TERMS: dict[str, tuple[str, ...]] = {
 }
 
 
+#: Objective settings other than the terms where a run differs from the UM-Depth student. The
+#: ManyDepth-like baseline compares scale s with the teacher's scale s, as ManyDepth; the UM-Depth
+#: student (every Table IV row) with the one full-resolution D_hat of the paper's eq. (8).
+ABLATION_OBJECTIVE: dict[str, dict[str, Any]] = {
+    "manydepth_baseline": {"consistency_teacher": "same_scale"},
+}
+
+
 def student_objective_config(ablation: str = "um_depth", base: ObjectiveConfig | None = None) -> ObjectiveConfig:
-    """The student objective of run ``ablation``: ``base`` (default: the UM-Depth student) with its terms.
+    """The student objective of run ``ablation``: ``base`` (default: the UM-Depth student) with its terms
+    and its :data:`ABLATION_OBJECTIVE` settings.
 
     Raises:
         ConfigError: unknown ablation name (the known ones are listed).
     """
     if ablation not in ABLATION_TERMS:
         raise ConfigError(f"ablation: expected one of {', '.join(ABLATION_TERMS)}, got {ablation!r}")
-    return dataclasses.replace(base or ObjectiveConfig(), terms=ABLATION_TERMS[ablation])  # type: ignore[arg-type]
+    return dataclasses.replace(base or ObjectiveConfig(), terms=ABLATION_TERMS[ablation], **ABLATION_OBJECTIVE.get(ablation, {}))  # type: ignore[arg-type]
 
 
 def matching_flags(seed: int, epoch: int, index: int, config: MatchingAugmentationConfig) -> tuple[bool, bool]:
@@ -237,6 +247,11 @@ def _check_compatible(system: StudentSystem, objective: Objective, cfg: StudentS
         bad = [s for s in cfg.triplet_scales if s not in scales]
         if bad:
             raise ConfigError(f"triplet_scales: the student decoder gives scales {sorted(scales)}, not {bad}")
+    if "consistency" in terms and objective.config.consistency_teacher == "same_scale":
+        teacher_scales = set(getattr(system.teacher.decoder, "scales", ()))
+        bad = [s for s in objective.config.scales if s not in teacher_scales]
+        if bad:
+            raise ConfigError(f"objective.consistency_teacher: 'same_scale' compares each scale with the teacher's, which gives scales {sorted(teacher_scales)}, not {bad}")
     if objective.config.photometric_mask != "consistency" and "consistency" in terms:
         raise ConfigError("objective.photometric_mask: the student's photometric term is masked by (1 - M) of eq. (9): expected 'consistency'")
 
@@ -320,7 +335,7 @@ def make_student_step(
             poses={f: poses[f].detach() for f in cfg.source_ids},
             depth={s: out[s].depth for s in scales},
             disp={s: out[s].disp for s in scales},
-            teacher_depth=teacher_depth.detach(),
+            teacher_depth={s: p.depth.detach() for s, p in teacher_out.scales.items()},
             cost_volume_depth=out.cost_volume.lowest_cost_depth,
             augmented=out.augmented,
             cost_volume_confidence=out.cost_volume.confidence,
