@@ -106,7 +106,7 @@ def test_a_finished_run_is_never_resumed(tmp_path, capsys):
     (run.directory / "checkpoints" / FINISHED_MARKER).write_text(json.dumps({"step": res.steps}))
     assert _resume_mode(run, res.params_hash, identity) == (False, None)
     out = capsys.readouterr().out
-    assert "finished (step 15) and DVC runs the stage again" in out and "starting from step 0" in out
+    assert "finished at step 15 and the stage runs again: none of its params, code or data changed" in out and "starting from step 0" in out
     assert not (run.directory / "checkpoints" / FINISHED_MARKER).exists()  # the new run is not finished
 
 

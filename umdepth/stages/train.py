@@ -122,16 +122,15 @@ def _resume_mode(run: RunRef, phash: str, identity: Mapping[str, Any]) -> tuple[
     if latest is None:
         marker.unlink(missing_ok=True)
         return "auto", None
+    reasons = []
+    if latest.payload.get("stage") != run.stage:
+        reasons.append(f"the checkpoint belongs to stage {latest.payload.get('stage')!r}")
+    if latest.payload.get("params_hash") != phash:
+        reasons.append(f"params changed since the checkpoint (hash {latest.payload.get('params_hash')}, now {phash})")
+    reasons += identity_changes(latest.payload.get("identity"), identity)
     if marker.is_file():
-        reasons = [f"the run in {run.directory} finished (step {latest.step}) and DVC runs the stage again "
-                   "(an input changed, or dvc repro -f)"]
-    else:
-        reasons = []
-        if latest.payload.get("stage") != run.stage:
-            reasons.append(f"the checkpoint belongs to stage {latest.payload.get('stage')!r}")
-        if latest.payload.get("params_hash") != phash:
-            reasons.append(f"params changed since the checkpoint (hash {latest.payload.get('params_hash')}, now {phash})")
-        reasons += identity_changes(latest.payload.get("identity"), identity)
+        why = "; ".join(reasons) if reasons else "none of its params, code or data changed (dvc repro -f, or another dependency)"
+        reasons = [f"the run in {run.directory} finished at step {latest.step} and the stage runs again: {why}"]
     if reasons:
         _say(f"{run.stage}: " + "; ".join(reasons) + "; starting from step 0")
         marker.unlink(missing_ok=True)

@@ -268,6 +268,192 @@ def _ddp_step(wrapped: nn.Module, batch: Any, ctx: StepContext, stage: str) -> A
             f"{exc}") from exc
 
 
+def _pick_checkpoint(ckpt_dir: Path, resume: bool | Literal["auto"], *, phash: str, stage: str, force: bool,
+                     world: distributed.World) -> ckpt.LoadedCheckpoint | None:
+    """The checkpoint to resume from. Process 0 picks it (and alone deletes old ones with resume=False);
+    the others load the file it picked, so every process starts from the same state."""
+    picked: list[ckpt.LoadedCheckpoint | None] = [None]
+
+    def lookup() -> str | None:
+        picked[0] = _resume_point(ckpt_dir, resume, phash=phash, stage=stage, force=force)
+        return None if picked[0] is None else str(picked[0].path)
+
+    path = distributed.on_main(lookup, "the lookup of the checkpoint to resume from")
+    if path is None or picked[0] is not None:
+        return picked[0]
+    try:
+        return ckpt.LoadedCheckpoint(Path(path), ckpt.load_checkpoint(path))
+    except ckpt.CheckpointError as exc:
+        raise ckpt.CheckpointError(f"{exc} (process {world.rank}: every process loads the checkpoint process 0 picked, "
+                                   "so out_dir must be on a file system all processes see)") from exc
+
+
+@dataclass
+class _Run:
+    """What a checkpoint and the final outputs of one run are made of."""
+
+    stage: str
+    model: nn.Module
+    optimizer: torch.optim.Optimizer
+    scheduler: Any
+    cfg: TrainConfig
+    world: distributed.World
+    ckpt_dir: Path
+    items: int
+    per_epoch: int
+    total: int
+    run_params: dict[str, Any]
+    phash: str
+    commit: str
+    identity: Callable[[], Mapping[str, Any]] | None
+    extra: dict[str, Any] = dataclasses.field(default_factory=dict)  # what the loop keeps across a resume
+
+    @property
+    def global_batch(self) -> int:
+        return self.cfg.batch_size * self.world.world_size
+
+    def payload(self, step: int) -> dict[str, Any]:
+        return {
+            "stage": self.stage,
+            "step": step,
+            "epoch": step // self.per_epoch,
+            "total_steps": self.total,
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "rng": capture_rng(),
+            "data_order": {"seed": self.cfg.seed, "items": self.items, "samples_per_epoch": self.per_epoch * self.global_batch,
+                           "next_sample": step * self.global_batch, "world_size": self.world.world_size},
+            "config": self.run_params,
+            "params_hash": self.phash,
+            "git_commit": self.commit,
+            "identity": dict(self.identity()) if self.identity is not None else None,
+            "torch_version": str(torch.__version__),
+            "extra": self.extra,
+        }
+
+    def save(self, step: int) -> Path:
+        """Write the checkpoint of ``step`` (process 0; every process's RNG state goes into its file)."""
+        ranks_rng = distributed.all_gather_object(capture_rng()) if self.world.distributed else None
+
+        def write() -> Path:
+            data = self.payload(step)
+            if ranks_rng is not None:
+                data["rng_ranks"] = ranks_rng
+            return ckpt.save_checkpoint(self.ckpt_dir, data, keep_last=self.cfg.keep_last)
+
+        return distributed.on_main(write, f"writing the checkpoint of step {step}")
+
+    def write_outputs(self, weights: Path, metrics_path: Path, val_metrics: Mapping[str, float], last_terms: Mapping[str, float],
+                      tracker: Any) -> None:
+        # model.pt's bytes are a function of the weights and the architecture alone (a re-run with the
+        # same weights leaves it, and every stage downstream, unchanged); provenance goes to model.json.
+        meta: dict[str, Any] = {"stage": self.stage}
+        if "model" in self.run_params:
+            meta["config"] = {"model": self.run_params["model"]}
+        ckpt.save_weights(weights, self.model.state_dict(), meta,
+                          provenance={"stage": self.stage, "step": self.total, "config": self.run_params, "params_hash": self.phash,
+                                      "git_commit": self.commit, "world_size": self.world.world_size,
+                                      "global_batch_size": self.global_batch})
+        write_json(metrics_path, {"stage": self.stage, "step": self.total, "val": dict(val_metrics), "train": dict(last_terms)})
+        tracker.log_artifact(metrics_path)
+
+
+def _restore(latest: ckpt.LoadedCheckpoint, run: _Run, schedule: Schedule, frozen_names: tuple[str, ...], *, force: bool) -> int:
+    """Load ``latest`` into the run (weights, optimiser, schedule, RNG, the loop's extras); returns its step.
+
+    Raises:
+        ParamsMismatchError: another process count, or another training set (without ``force``).
+    """
+    p, world, cfg = latest.payload, run.world, run.cfg
+    run.model.load_state_dict(p["model"])
+    run.optimizer.load_state_dict(p["optimizer"])
+    run.scheduler.load_state_dict(p["scheduler"])
+    start = int(p["step"])
+    order = p.get("data_order", {})
+    then_world = int(order.get("world_size", 1))
+    message = None
+    if then_world != world.world_size:
+        message = (f"{latest.path}: written by a run of {then_world} process(es) (global batch {then_world * cfg.batch_size}), "
+                   f"this run has {world.world_size} (global batch {run.global_batch}); the data order, the epoch length and "
+                   f"the schedule depend on the global batch: launch with torchrun --nproc_per_node {then_world}")
+        hint = " (or pass force=True to resume anyway)"
+    elif order.get("items") != run.items or order.get("samples_per_epoch") != run.per_epoch * run.global_batch:
+        message = (f"{latest.path}: the training set changed since the checkpoint "
+                   f"({order.get('items')} items, {order.get('samples_per_epoch')} samples/epoch then; "
+                   f"{run.items} items, {run.per_epoch * run.global_batch} now)")
+        hint = "; pass force=True to resume anyway"
+    if message is not None:
+        if not force:
+            raise ckpt.ParamsMismatchError(message + hint)
+        warnings.warn(message, UserWarning, stacklevel=3)
+    # The lr of each group is a pure function of the step: set it from the current schedule.
+    for g in run.optimizer.param_groups:
+        g["lr"] = g["initial_lr"] * schedule.lr_factor(start, frozen_group=g["name"] in frozen_names)
+    ranks_rng = p.get("rng_ranks") or []
+    restore_rng(ranks_rng[world.rank] if world.distributed and world.rank < len(ranks_rng) else p["rng"])
+    run.extra = dict(p.get("extra", {}))
+    return start
+
+
+class _Freeze:
+    """The freeze of ``cfg.freeze_groups`` and, under torchrun, the DDP wrapper of the step it rebuilds."""
+
+    def __init__(self, model: nn.Module, step_fn: StepFn, optimizer: torch.optim.Optimizer, frozen_names: tuple[str, ...],
+                 cfg: TrainConfig, stage: str) -> None:
+        self.model, self.step_fn, self.optimizer, self.frozen_names, self.cfg, self.stage = model, step_fn, optimizer, frozen_names, cfg, stage
+        self.frozen = False
+        self.wrapped: nn.Module | None = None  # the DDP wrapper of the step under torchrun
+
+    def rewrap(self) -> None:
+        # DDP waits for a gradient of every parameter that required one when it was built: after
+        # the freeze a new wrapper over the still-trainable parameters replaces the old one (whose
+        # hooks fire no more: it never runs another forward).
+        self.wrapped = None
+        self.wrapped = distributed.wrap(self.model, self.step_fn, find_unused_parameters=self.cfg.find_unused_parameters)
+
+    def apply(self) -> None:
+        hook = getattr(self.model, "freeze_teacher", None)
+        if callable(hook):
+            hook()
+        freeze_groups(self.optimizer, self.frozen_names)
+        self.frozen = True
+        if self.wrapped is not None:
+            self.rewrap()
+
+    def step(self, batch: Any, ctx: StepContext) -> Any:
+        return self.step_fn(batch, ctx) if self.wrapped is None else _ddp_step(self.wrapped, batch, ctx, self.stage)
+
+
+def _optimise(loss: torch.Tensor, optimizer: torch.optim.Optimizer, scheduler: Any, cfg: TrainConfig, *, stage: str, step: int, epoch: int,
+              last_checkpoint: Path | None) -> float | None:
+    """Backward, optional gradient clipping, Adam and lr steps; returns the gradient norm when clipping."""
+    optimizer.zero_grad(set_to_none=True)  # None (not 0) keeps frozen params out of Adam
+    loss.backward()
+    grad_norm = None
+    if cfg.grad_clip is not None:
+        trainable = [q for g in optimizer.param_groups for q in g["params"] if q.grad is not None]
+        grad_norm = float(torch.nn.utils.clip_grad_norm_(trainable, cfg.grad_clip))
+        if not math.isfinite(grad_norm):
+            raise NonFiniteLossError(
+                f"stage {stage}: non-finite gradient norm ({grad_norm}) at step {step} (epoch {epoch}); "
+                f"the run stopped before applying it, last good checkpoint: {last_checkpoint or 'none yet'}",
+                step=step, terms=["grad_norm"])
+    optimizer.step()
+    scheduler.step()
+    return grad_norm
+
+
+def _step_metrics(terms: Mapping[str, float], lrs: Mapping[str, float], frozen_names: tuple[str, ...], rate: float, epoch: int,
+                  grad_norm: float | None) -> dict[str, float]:
+    """One logged step: the loss terms, the student's lr (and every group's), throughput, epoch, gradient norm."""
+    student_lr = next((v for k, v in lrs.items() if k not in frozen_names), next(iter(lrs.values())))
+    metrics = {**terms, "lr": student_lr, **{f"lr/{k}": v for k, v in lrs.items()}, "images_per_s": rate, "epoch": float(epoch)}
+    if grad_norm is not None:
+        metrics["grad_norm"] = grad_norm
+    return metrics
+
+
 def train(
     model: nn.Module,
     step_fn: StepFn,
@@ -359,57 +545,16 @@ def train(
     optimizer = build_optimizer(groups, cfg)
     scheduler = build_scheduler(optimizer, schedule, frozen_names)
 
-    # ---- where to start -------------------------------------------------------------------
-    # Process 0 picks the checkpoint (and alone deletes old ones with resume=False); the others
-    # load the file it picked, so every process starts from the same state.
-    latest: ckpt.LoadedCheckpoint | None = None
-
-    def lookup() -> str | None:
-        nonlocal latest
-        latest = _resume_point(ckpt_dir, resume, phash=phash, stage=stage, force=force)
-        return None if latest is None else str(latest.path)
-
-    picked = distributed.on_main(lookup, "the lookup of the checkpoint to resume from")
-    if picked is not None and latest is None:
-        try:
-            latest = ckpt.LoadedCheckpoint(Path(picked), ckpt.load_checkpoint(picked))
-        except ckpt.CheckpointError as exc:
-            raise ckpt.CheckpointError(f"{exc} (process {world.rank}: every process loads the checkpoint process 0 picked, "
-                                       "so out_dir must be on a file system all processes see)") from exc
-    extra: dict[str, Any] = {}
+    latest = _pick_checkpoint(ckpt_dir, resume, phash=phash, stage=stage, force=force, world=world)
+    run = _Run(stage=stage, model=model, optimizer=optimizer, scheduler=scheduler, cfg=cfg, world=world, ckpt_dir=ckpt_dir,
+               items=len(train_set), per_epoch=per_epoch, total=total, run_params=run_params, phash=phash, commit=commit,
+               identity=identity)  # type: ignore[arg-type]
+    start = 0 if latest is None else _restore(latest, run, schedule, frozen_names, force=force)
     if latest is None:
-        start = 0
         # Process 0 draws what a single-process run draws; the others their own streams (their
         # dropout masks and tie-break noise must not repeat process 0's).
         seed_everything(derive_seed(cfg.seed, "train") if world.rank == 0 else derive_seed(cfg.seed, "train", "rank", world.rank))
     else:
-        p = latest.payload
-        model.load_state_dict(p["model"])
-        optimizer.load_state_dict(p["optimizer"])
-        scheduler.load_state_dict(p["scheduler"])
-        start = int(p["step"])
-        order = p.get("data_order", {})
-        then_world = int(order.get("world_size", 1))
-        if then_world != world.world_size:
-            message = (f"{latest.path}: written by a run of {then_world} process(es) (global batch {then_world * cfg.batch_size}), "
-                       f"this run has {world.world_size} (global batch {global_batch}); the data order, the epoch length and "
-                       f"the schedule depend on the global batch: launch with torchrun --nproc_per_node {then_world}")
-            if not force:
-                raise ckpt.ParamsMismatchError(message + " (or pass force=True to resume anyway)")
-            warnings.warn(message, UserWarning, stacklevel=2)
-        elif order.get("items") != len(train_set) or order.get("samples_per_epoch") != per_epoch * global_batch:  # type: ignore[arg-type]
-            message = (f"{latest.path}: the training set changed since the checkpoint "
-                       f"({order.get('items')} items, {order.get('samples_per_epoch')} samples/epoch then; "
-                       f"{len(train_set)} items, {per_epoch * global_batch} now)")  # type: ignore[arg-type]
-            if not force:
-                raise ckpt.ParamsMismatchError(message + "; pass force=True to resume anyway")
-            warnings.warn(message, UserWarning, stacklevel=2)
-        # The lr of each group is a pure function of the step: set it from the current schedule.
-        for g in optimizer.param_groups:
-            g["lr"] = g["initial_lr"] * schedule.lr_factor(start, frozen_group=g["name"] in frozen_names)
-        ranks_rng = p.get("rng_ranks") or []
-        restore_rng(ranks_rng[world.rank] if world.distributed and world.rank < len(ranks_rng) else p["rng"])
-        extra = dict(p.get("extra", {}))
         log.info("%s: resuming from %s (step %d of %d)", stage, latest.path, start, total)
     if world.distributed:
         log.info("%s: process %d of %d, batch %d per process, global batch %d", stage, world.rank, world.world_size, cfg.batch_size, global_batch)
@@ -417,63 +562,11 @@ def train(
                       "umdepth.world_size": world.world_size, "umdepth.global_batch_size": global_batch})
 
     model.train()
-    frozen = False
-    wrapped: nn.Module | None = None  # the DDP wrapper of the step under torchrun
-
-    def rewrap() -> None:
-        # DDP waits for a gradient of every parameter that required one when it was built: after
-        # the freeze a new wrapper over the still-trainable parameters replaces the old one (whose
-        # hooks fire no more: it never runs another forward).
-        nonlocal wrapped
-        wrapped = None
-        wrapped = distributed.wrap(model, step_fn, find_unused_parameters=cfg.find_unused_parameters)
-
-    def apply_freeze() -> None:
-        nonlocal frozen
-        hook = getattr(model, "freeze_teacher", None)
-        if callable(hook):
-            hook()
-        freeze_groups(optimizer, frozen_names)
-        frozen = True
-        if wrapped is not None:
-            rewrap()
-
+    freeze = _Freeze(model, step_fn, optimizer, frozen_names, cfg, stage)
     if schedule.is_frozen(start):
-        apply_freeze()
+        freeze.apply()
     if world.distributed:
-        rewrap()
-
-    def payload(step: int) -> dict[str, Any]:
-        return {
-            "stage": stage,
-            "step": step,
-            "epoch": step // per_epoch,
-            "total_steps": total,
-            "model": model.state_dict(),
-            "optimizer": optimizer.state_dict(),
-            "scheduler": scheduler.state_dict(),
-            "rng": capture_rng(),
-            "data_order": {"seed": cfg.seed, "items": len(train_set), "samples_per_epoch": per_epoch * global_batch,  # type: ignore[arg-type]
-                           "next_sample": step * global_batch, "world_size": world.world_size},
-            "config": run_params,
-            "params_hash": phash,
-            "git_commit": commit,
-            "identity": dict(identity()) if identity is not None else None,
-            "torch_version": str(torch.__version__),
-            "extra": extra,
-        }
-
-    def save(step: int) -> Path:
-        # Every process's RNG state goes into process 0's file: a resumed process continues its own stream.
-        ranks_rng = distributed.all_gather_object(capture_rng()) if world.distributed else None
-
-        def write() -> Path:
-            data = payload(step)
-            if ranks_rng is not None:
-                data["rng_ranks"] = ranks_rng
-            return ckpt.save_checkpoint(ckpt_dir, data, keep_last=cfg.keep_last)
-
-        return distributed.on_main(write, f"writing the checkpoint of step {step}")
+        freeze.rewrap()
 
     def run_validation(step: int) -> dict[str, float]:
         assert validate is not None
@@ -481,9 +574,9 @@ def train(
 
     last_path = latest.path if latest is not None else None
     last_saved = latest.step if latest is not None else None
-    last_terms: dict[str, float] = dict(extra.get("last_terms", {}))
-    val_metrics: dict[str, float] = dict(extra.get("last_val", {}))
-    val_step = extra.get("last_val_step")
+    last_terms: dict[str, float] = dict(run.extra.get("last_terms", {}))
+    val_metrics: dict[str, float] = dict(run.extra.get("last_val", {}))
+    val_step = run.extra.get("last_val_step")
     autocast = cfg.precision == "bf16"
     bar = Progress(total, start, enabled=cfg.progress and world.is_main, desc=stage)
     meter = Throughput()
@@ -495,60 +588,44 @@ def train(
     step = start
     try:
         for batch in loader:
-            if schedule.is_frozen(step) and not frozen:
-                apply_freeze()
+            if schedule.is_frozen(step) and not freeze.frozen:
+                freeze.apply()
             epoch = step // per_epoch
-            ctx = StepContext(step, epoch, total, frozen, device)
+            ctx = StepContext(step, epoch, total, freeze.frozen, device)
             batch = to_device(batch, device, channels_last=cfg.channels_last, non_blocking=device.type == "cuda")
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
-                loss, terms = step_fn(batch, ctx) if wrapped is None else _ddp_step(wrapped, batch, ctx, stage)
+                loss, terms = freeze.step(batch, ctx)
             loss_value, term_values = _finite_values(loss, terms, step=step + 1, epoch=epoch, stage=stage, last_checkpoint=last_path,
                                                      processes=world.world_size)
             if not loss.requires_grad:
                 raise RuntimeError(f"stage {stage}: the loss at step {step + 1} does not depend on any trainable parameter")
             lrs = group_lrs(optimizer)  # the lr this step is taken with
-            optimizer.zero_grad(set_to_none=True)  # None (not 0) keeps frozen params out of Adam
-            loss.backward()
-            grad_norm = None
-            if cfg.grad_clip is not None:
-                trainable = [q for g in optimizer.param_groups for q in g["params"] if q.grad is not None]
-                grad_norm = float(torch.nn.utils.clip_grad_norm_(trainable, cfg.grad_clip))
-                if not math.isfinite(grad_norm):
-                    raise NonFiniteLossError(
-                        f"stage {stage}: non-finite gradient norm ({grad_norm}) at step {step + 1} (epoch {epoch}); "
-                        f"the run stopped before applying it, last good checkpoint: {last_path or 'none yet'}",
-                        step=step + 1, terms=["grad_norm"])
-            optimizer.step()
-            scheduler.step()
+            grad_norm = _optimise(loss, optimizer, scheduler, cfg, stage=stage, step=step + 1, epoch=epoch, last_checkpoint=last_path)
             step += 1
             meter.add(global_batch)
             last_terms = {f"loss/{k}": v for k, v in term_values.items()} | {"loss/total": loss_value}
 
             shown = None
             if step % cfg.log_every == 0 or step == total:
-                student_lr = next((v for k, v in lrs.items() if k not in frozen_names), next(iter(lrs.values())))
-                metrics = {**last_terms, "lr": student_lr, **{f"lr/{k}": v for k, v in lrs.items()},
-                           "images_per_s": meter.rate(), "epoch": float(epoch)}
-                if grad_norm is not None:
-                    metrics["grad_norm"] = grad_norm
+                metrics = _step_metrics(last_terms, lrs, frozen_names, meter.rate(), epoch, grad_norm)
                 tracker.log_metrics(metrics, step=step)
-                shown = {"loss": loss_value, **term_values, "lr": student_lr, "img/s": metrics["images_per_s"]}
+                shown = {"loss": loss_value, **term_values, "lr": metrics["lr"], "img/s": metrics["images_per_s"]}
             if validate is not None and ((cfg.val_every and step % cfg.val_every == 0) or step == total):
                 with meter.paused():
                     val_metrics, val_step = run_validation(step), step
                 tracker.log_metrics({f"val/{k}": v for k, v in val_metrics.items()}, step=step)
                 bar.write(f"{stage} step {step}: " + ", ".join(f"val/{k} {v:.4g}" for k, v in val_metrics.items()))
             if step % cfg.checkpoint_every == 0 or step == total:
-                extra = {"last_terms": last_terms, "last_val": val_metrics, "last_val_step": val_step}
+                run.extra = {"last_terms": last_terms, "last_val": val_metrics, "last_val_step": val_step}
                 with meter.paused():
-                    last_path = save(step)
+                    last_path = run.save(step)
                 last_saved = step
             bar.update(step, shown, epoch=epoch)
             for cb in callbacks:
                 cb(StepEnd(step, epoch, total, loss_value, dict(term_values), model, optimizer))
     finally:
         bar.close()
-    wrapped = None
+    freeze.wrapped = None
     distributed.sync_buffers(model)  # the last forward left each process with its own BatchNorm statistics
 
     # ---- the end: the final checkpoint was written at step == total; weights and metrics -----
@@ -557,18 +634,7 @@ def train(
     if validate is not None and val_step != total:
         val_metrics = run_validation(total)
         tracker.log_metrics({f"val/{k}": v for k, v in val_metrics.items()}, step=total)
-    weights = out / WEIGHTS_FILE
-    metrics_path = out / METRICS_FILE
-
-    def finish() -> None:
-        # model.pt's bytes are a function of the weights and the architecture alone (a re-run with the
-        # same weights leaves it, and every stage downstream, unchanged); provenance goes to model.json.
-        ckpt.save_weights(weights, model.state_dict(), {"stage": stage, "config": {"model": run_params["model"]}} if "model" in run_params
-                          else {"stage": stage},
-                          provenance={"stage": stage, "step": total, "config": run_params, "params_hash": phash, "git_commit": commit,
-                                      "world_size": world.world_size, "global_batch_size": global_batch})
-        write_json(metrics_path, {"stage": stage, "step": total, "val": val_metrics, "train": last_terms})
-        tracker.log_artifact(metrics_path)
-
-    distributed.on_main(finish, "writing model.pt and metrics.json")  # the others wait until the files exist
+    weights, metrics_path = out / WEIGHTS_FILE, out / METRICS_FILE
+    distributed.on_main(lambda: run.write_outputs(weights, metrics_path, val_metrics, last_terms, tracker),
+                        "writing model.pt and metrics.json")  # the others wait until the files exist
     return TrainResult(total, start if latest is not None else None, val_metrics, last_terms, last_path, weights, metrics_path, phash)
