@@ -1,6 +1,6 @@
 """Report additions: best-per-column bold in comparable blocks (tables.tex, booktabs, structure), the
 motion-mask table, the uncertainty-map and motion-mask figures and their README captions, and the
-evaluate stage's mask helpers (M_flow of eqs. (10)-(12) as training builds it, agreement, resizing).
+evaluate stage's mask functions (M_flow of eqs. (10)-(12) as training builds it, agreement, resizing).
 
 pdflatex is not installed here: the LaTeX is checked structurally (braces, environments, math
 delimiters, booktabs rules, ASCII only, the bold cells)."""
@@ -161,7 +161,7 @@ def test_report_tables_tex_is_structurally_sound(fig_tree):
     assert [r.label for r in motion.rows] == ["UM-Depth (ours)"]
 
 
-# ---- evaluate-side helpers -----------------------------------------------------------------------
+# ---- evaluate-side functions ---------------------------------------------------------------------
 
 def test_mask_agreement_closed_form():
     pred = np.zeros((1, 2, 4), bool)

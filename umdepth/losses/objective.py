@@ -333,7 +333,7 @@ _TERM_FUNCTIONS: dict[str, Callable[[_Context], Tensor]] = {
 
 
 class Objective:
-    """Callable objective holding only the enabled terms (see module docstring). Stateless between calls."""
+    """Callable objective of eqs. (9) and (17) holding only the enabled terms (see module docstring). Stateless between calls."""
 
     def __init__(self, config: ObjectiveConfig) -> None:
         config.validate()  # a config built directly (not through from_dict) is checked here

@@ -262,7 +262,7 @@ def isolated_triplet_loss(
     out_of_image: OutOfImage = "exclude",
     recompute: bool = True,
 ) -> Tensor:
-    """Isolated triplet loss of eq. (15) at one feature level.
+    """Isolated triplet loss of eq. (15) at one feature level, with ``D+`` / ``D-`` of eqs. (13)-(14).
 
     Args:
         features: ``(B, C, h, w)`` depth-decoder features (normalised here along ``C``).

@@ -90,7 +90,7 @@ class PoseNet(nn.Module):
 
 
 def pose_source_from_target(pose_net: PoseNet, target: Tensor, source: Tensor, source_offset: int) -> Tensor:
-    """``T_source_from_target`` (B, 4, 4) for a source frame at ``source_offset`` (-1, +1, ...) from the target.
+    """``T_source_from_target`` (B, 4, 4), the ``T_{t->s}`` of eq. (2), for a source frame at ``source_offset`` (-1, +1, ...) from the target.
 
     Frames enter the pose net in temporal order; a source before the target gets the inverted matrix
     (monodepth2's rule, see the module docstring).

@@ -13,6 +13,8 @@ The paper leaves the module producing p_post ("range-map module") unspecified. T
 
 from __future__ import annotations
 
+import math
+
 from collections.abc import Sequence
 
 import torch
@@ -31,28 +33,35 @@ __all__ = [
 ]
 
 
+@torch.no_grad()
 def uncertainty_mask(log_var: Tensor, quantile: float = 0.8) -> Tensor:
     """M_u of eq. (20): pixels whose variance exceeds the per-image ``quantile`` of the variances.
 
     .. math:: M_u = \\sigma^2 > \\epsilon, \\quad \\epsilon = \\text{80th percentile of } \\sigma^2
 
-    The log is monotone, so thresholding s = log sigma^2 at its quantile is the same test. No gradient
-    (the mask is a selection, the variance is detached).
+    The log is monotone, so thresholding ``s = log sigma^2`` at its quantile is the same test: pass the
+    log-variance or the variance. No gradient (the mask is a selection). The quantile interpolates
+    linearly, as ``torch.quantile``, but through ``kthvalue``: ``torch.quantile`` refuses inputs of more
+    than 16M elements per call.
 
     Args:
-        log_var: (B, 1, h, w) log-variance.
+        log_var: (B, 1, h, w) log-variance (or variance).
         quantile: the per-image quantile in (0, 1) (paper: 0.8, the top 20 % are refined).
 
     Returns:
-        (B, 1, h, w) float mask in {0, 1}.
+        (B, 1, h, w) bool, True = high uncertainty.
     """
     if log_var.dim() != 4 or log_var.shape[1] != 1:
-        raise ValueError(f"log_var: expected (B, 1, h, w), got {tuple(log_var.shape)}")
+        raise ValueError(f"uncertainty_mask: log_var: expected shape (B, 1, h, w), got {tuple(log_var.shape)}")
     if not 0.0 < quantile < 1.0:
-        raise ValueError(f"quantile: expected in (0, 1), got {quantile}")
-    s = log_var.detach().float().flatten(1)
-    threshold = torch.quantile(s, quantile, dim=1, keepdim=True)
-    return (s > threshold).to(log_var.dtype).view_as(log_var)
+        raise ValueError(f"uncertainty_mask: quantile must be in (0, 1), got {quantile}")
+    flat = log_var.detach().float().flatten(1)  # (B, hw)
+    pos = quantile * (flat.shape[1] - 1)
+    lo, hi = math.floor(pos), math.ceil(pos)
+    v_lo = flat.kthvalue(lo + 1, dim=1).values
+    v_hi = v_lo if hi == lo else flat.kthvalue(hi + 1, dim=1).values
+    threshold = v_lo + (v_hi - v_lo) * (pos - lo)
+    return (flat > threshold[:, None]).view_as(log_var)
 
 
 def blend_refined(mask: Tensor, depth_post: Tensor, depth_pre: Tensor) -> Tensor:
@@ -109,7 +118,7 @@ class SeparableConv(nn.Module):
 
 
 class ResidualLogitRefiner(nn.Module):
-    """Option C: ``p_post = softmax((logits + R(logits, feature)) / T)``, R zero at init, T = 1 at init.
+    """Option C: ``p_post`` of eq. (21) ``= softmax((logits + R(logits, feature)) / T)``, R zero at init, T = 1 at init.
 
     Args:
         n_bins: number of bins (logit channels).

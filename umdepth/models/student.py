@@ -124,7 +124,7 @@ class Student(nn.Module):
         static_lookup: Tensor | None = None,
         scales: Sequence[int] | None = None,
     ) -> StudentOutput:
-        """Predict the current frame's depth from (I_t, I_{t-1}).
+        """Predict the current frame's depth ``D_t = theta_multi(I_t, I_{t-1})`` (eq. (1)).
 
         Args:
             image: (B, 3, H, W) current frame I_t in [0, 1].

@@ -44,7 +44,7 @@ def check_flow(flow: np.ndarray, height: int, width: int, source: str) -> np.nda
 
 
 class FlowProvider(ABC):
-    """A frozen optical-flow teacher: ``provider(img_t, img_ref) -> (H, W, 2) float32`` flow t -> ref.
+    """A frozen optical-flow teacher (eq. (10)): ``provider(img_t, img_ref) -> (H, W, 2) float32`` flow t -> ref.
 
     ``frames`` optionally names the pair (frame indices ``(t, ref)`` in the provider's sequence);
     only providers that read stored truth (:class:`~umdepth.models.flow.oracle.OracleFlow`) need it.
