@@ -3,6 +3,8 @@
 - No tracked file uses the vocabulary of the work that produced it (work sessions, their leads, briefs,
   helpers, tickets, numbered issues): code, docs, params and profiles describe what the code does and why.
   The allow-list holds real API names (``distributed.session``) and ordinary English ("leads to").
+- A reference to an entry of ``docs/decisions.md`` / ``docs/performance.md`` by its quoted title
+  (``docs/decisions.md, "OpenMP"``) finds a heading that contains the title.
 - The README's equation table maps each of the paper's 22 equations to the function that implements it,
   and each named function exists and cites its equation in its docstring.
 """
@@ -43,6 +45,8 @@ CITATION = re.compile(r"\beqs?\.\s*(\(\d+\)(?:\s*(?:-|–|,|/|and|or)\s*\(\d+\))
 TABLE_ROW = re.compile(r"^\|\s*\((\d+)\)\s*\|(.*)\|\s*$")
 FUNCTION_NAME = re.compile(r"`(umdepth(?:\.\w+)+)`")
 NO_IMPLEMENTATION = "no implementation"
+#: ``docs/decisions.md, "Title"`` (also ``decisions.md, "Title"`` and ``performance.md``), the title in straight quotes
+DOC_REFERENCE = re.compile(r'\b(decisions|performance)\.md,\s*"([^"]+)"')
 
 
 def tracked_files() -> list[str]:
@@ -159,3 +163,25 @@ def test_each_function_of_the_equation_table_exists_and_cites_its_equation(numbe
         assert number in cited_equations(doc), (
             f"README.md equation ({number}): the docstring of {name} does not cite eq. ({number}) "
             f"(it cites {sorted(cited_equations(doc)) or 'nothing'})")
+
+
+def test_references_to_doc_entries_name_existing_headings():
+    headings = {
+        doc: [line.lstrip("#").strip() for line in (REPO / "docs" / f"{doc}.md").read_text(encoding="utf-8").splitlines()
+              if line.startswith("#")]
+        for doc in ("decisions", "performance")
+    }
+    missing = []
+    for name in tracked_files():
+        path = REPO / name
+        if not path.is_file() or name.startswith("docs/"):
+            continue
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            continue
+        for number, line in enumerate(text.splitlines(), 1):
+            for doc, title in DOC_REFERENCE.findall(line):
+                if not any(title in heading for heading in headings[doc]):
+                    missing.append(f'{name}:{number}: docs/{doc}.md has no heading with "{title}"')
+    assert not missing, "\n".join(missing)
