@@ -90,7 +90,7 @@ def test_uncertainty_mask_is_the_per_image_top_20_percent():
 def test_uncertainty_bad_input():
     with pytest.raises(ValueError, match=r"uncertainty_loss: residual \(1, 1, 2, 2\) and log_variance"):
         uncertainty_loss(torch.ones(1, 1, 2, 2), torch.ones(1, 1, 2, 3))
-    with pytest.raises(ValueError, match=r"uncertainty_mask: variance: expected shape"):
+    with pytest.raises(ValueError, match=r"uncertainty_mask: log_var: expected shape"):
         uncertainty_mask(torch.ones(1, 2, 2))
     with pytest.raises(ValueError, match=r"quantile must be in \(0, 1\)"):
         uncertainty_mask(torch.ones(1, 1, 2, 2), quantile=1.0)

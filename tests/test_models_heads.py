@@ -143,7 +143,7 @@ def test_uncertainty_head_starts_at_init_var_and_floors():
 def test_uncertainty_mask_top_20_percent_per_image():
     s = torch.stack([torch.arange(100.0), -torch.arange(100.0)]).view(2, 1, 10, 10)
     m = uncertainty_mask(s, 0.8)
-    assert m.sum().item() == 40  # 20 of 100 per image
+    assert m.dtype == torch.bool and m.sum().item() == 40  # 20 of 100 per image
     assert m[0].view(-1)[80:].eq(1).all() and m[0].view(-1)[:80].eq(0).all()
     assert m[1].view(-1)[:20].eq(1).all() and m[1].view(-1)[20:].eq(0).all()
     # strict ">": a constant map marks nothing (no pixel above the 80th percentile)

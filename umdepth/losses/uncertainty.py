@@ -27,6 +27,8 @@ import math
 import torch
 from torch import Tensor
 
+from umdepth.models.refine import uncertainty_mask  # eq. (20): defined once, with the refinement that uses it
+
 __all__ = ["soft_log_variance", "uncertainty_loss", "uncertainty_mask"]
 
 
@@ -74,31 +76,3 @@ def uncertainty_loss(residual: Tensor, log_variance: Tensor, weight: Tensor | No
             return per_pixel.mean()
         w = weight.detach().to(dtype).expand_as(per_pixel)
         return (per_pixel * w).sum() / w.sum().clamp(min=1e-7)
-
-
-@torch.no_grad()
-def uncertainty_mask(variance: Tensor, quantile: float = 0.8) -> Tensor:
-    """``M_u`` of eq. (20): pixels whose variance exceeds the per-image ``quantile`` (paper: 80th percentile).
-
-    Pass the variance or the log-variance: the mask is the same (``log`` is monotone). Detached.
-
-    Args:
-        variance: ``(B, 1, H, W)`` ``sigma^2`` (or ``log sigma^2``).
-        quantile: per-image threshold quantile in ``(0, 1)`` (linear interpolation, as ``torch.quantile``).
-
-    Returns:
-        ``(B, 1, H, W)`` bool, True = high uncertainty (about the top ``1 - quantile`` of each image).
-    """
-    if variance.ndim != 4 or variance.shape[1] != 1:
-        raise ValueError(f"uncertainty_mask: variance: expected shape (B, 1, H, W), got {tuple(variance.shape)}")
-    if not 0.0 < quantile < 1.0:
-        raise ValueError(f"uncertainty_mask: quantile must be in (0, 1), got {quantile}")
-    flat = variance.detach().float().flatten(1)  # (B, HW)
-    # kthvalue-based linear-interpolated quantile: torch.quantile refuses inputs above 16M elements
-    n = flat.shape[1]
-    pos = quantile * (n - 1)
-    lo, hi = math.floor(pos), math.ceil(pos)
-    v_lo = flat.kthvalue(lo + 1, dim=1).values
-    v_hi = v_lo if hi == lo else flat.kthvalue(hi + 1, dim=1).values
-    eps_q = v_lo + (v_hi - v_lo) * (pos - lo)
-    return variance > eps_q.to(variance.dtype).reshape(-1, 1, 1, 1)

@@ -291,7 +291,7 @@ class PBUHRNet(nn.Module):
             depth, depth_post, mask = depth_pre, None, None
             if heads.refiner is not None:
                 assert log_var is not None  # validated: refine needs uncertainty
-                mask = uncertainty_mask(log_var, cfg.refine_quantile)
+                mask = uncertainty_mask(log_var, cfg.refine_quantile).to(log_var.dtype)
                 depth_post = expected_depth(heads.refiner(logits, h, log_var, probs), centres)
                 depth = blend_refined(mask, depth_post, depth_pre)
             out[s] = DepthPrediction(
