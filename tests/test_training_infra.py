@@ -683,3 +683,18 @@ def test_configure_retains_freed_memory_only_when_asked(monkeypatch):
     restore_settings(configure(threads=1, deterministic=False, retain_freed_memory=True))
     assert calls == [1]
     assert TrainConfig().retain_freed_memory  # the default of every profile
+
+
+def test_bf16_support_reads_the_cpu_flags_and_the_loop_warns_when_emulated(tmp_path, monkeypatch):
+    from umdepth.training import loop
+    from umdepth.training.precision import Bf16Support, bf16_support
+
+    amx = bf16_support("cpu", cpuinfo="processor: 0\nflags\t\t: fpu avx512f avx512_bf16 amx_bf16 amx_tile\n")
+    assert amx.native and "amx_bf16" in amx.detail and amx.tags()["umdepth.bf16_native"] == "true"
+    plain = bf16_support("cpu", cpuinfo="flags\t\t: fpu avx2 avx512f\n")
+    assert not plain.native and "avx512f" in plain.detail
+    monkeypatch.setattr(loop, "bf16_support", lambda device: Bf16Support("cpu", False, "CPU flags: avx2"))
+    tracker = FakeTracker()
+    with pytest.warns(UserWarning, match="has no native bf16 .*set train.precision: fp32"):
+        run(tmp_path, cfg(precision="bf16", max_steps=1), tracker=tracker)
+    assert tracker.tags["umdepth.bf16_native"] == "false"

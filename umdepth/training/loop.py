@@ -58,6 +58,7 @@ from umdepth.training import checkpoint as ckpt
 from umdepth.training import distributed
 from umdepth.training.config import TrainConfig
 from umdepth.training.data_order import make_train_loader
+from umdepth.training.precision import bf16_support
 from umdepth.training.determinism import capture_rng, configure, derive_seed, restore_rng, rng_fork, seed_everything
 from umdepth.training.progress import Progress, Throughput
 from umdepth.training.schedule import (
@@ -522,6 +523,13 @@ def train(
     settings = configure(threads=cfg.threads, deterministic=cfg.deterministic, device=device, retain_freed_memory=cfg.retain_freed_memory)
     for line in settings.advice:
         log.warning("determinism: %s", line)
+    if cfg.precision == "bf16":
+        support = bf16_support(device)
+        tracker.set_tags(support.tags())
+        if not support.native:
+            warnings.warn(f"stage {stage}: train.precision is bf16, but this {support.device} has no native bf16 ({support.detail}): "
+                          "PyTorch emulates it, which is slower than fp32 here; set train.precision: fp32 (e.g. the embedded "
+                          "or paper-fp32 profile) for the fastest run on this machine", UserWarning, stacklevel=2)
     if world.is_main:
         ckpt.remove_stale_temporaries(ckpt_dir)
 
