@@ -53,3 +53,38 @@ def test_internal_errors_are_not_swallowed(monkeypatch):
 def test_console_script_runs():
     proc = subprocess.run([sys.executable, "-m", "umdepth.cli", "config", "profiles"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and "embedded" in proc.stdout.split()
+
+
+def _foreign_python_env() -> dict[str, str]:
+    import os
+
+    return {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "UMDEPTH_DEBUG")}
+
+
+def test_a_stage_started_by_a_python_without_the_packages_names_the_venv():
+    # `-S` skips site-packages: the interpreter a shell without the venv on PATH would run for dvc.yaml's `python -m`
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    proc = subprocess.run(
+        [sys.executable, "-S", "-m", "pipelines.report"],
+        cwd=repo, env=_foreign_python_env(), capture_output=True, text=True, timeout=60,
+    )
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr and "ModuleNotFoundError" not in proc.stderr
+    assert lines[0].startswith(f"pipelines: this Python ({sys.executable}) does not have umdepth's packages (torch")
+    assert " not found); " in lines[0]
+    assert "source .venv/bin/activate" in lines[0] and "make setup" in lines[0]
+
+
+def test_the_venv_check_is_silent_when_the_packages_are_there():
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    proc = subprocess.run(
+        [sys.executable, "-c", "import pipelines, sys; print(sys.modules.get('torch') is None)"],
+        cwd=repo, env=_foreign_python_env(), capture_output=True, text=True, timeout=60,
+    )
+    # the check looks for the packages without importing them (a stage that needs no torch stays fast)
+    assert proc.returncode == 0 and proc.stdout.strip() == "True" and proc.stderr == ""
