@@ -49,6 +49,13 @@ def _try(cmd: list[str], root) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, cwd=root, env=_env(root), capture_output=True, text=True, timeout=1500)
 
 
+def _commit(root, message: str) -> None:
+    """Commit the lock (queued and --temp experiments start from the last commit, not the workspace)."""
+    run(["git", "add", "-A"], root)
+    if _try(["git", "diff", "--cached", "--quiet"], root).returncode:
+        run(["git", "-c", "user.email=t@t", "-c", "user.name=t", "commit", "-qm", message], root)
+
+
 def _ran(out: str) -> set[str]:
     return {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
 
@@ -140,14 +147,15 @@ def test_a_params_typo_fails_in_one_line_and_loses_nothing(repo):
 
 def test_an_evaluation_only_experiment_restores_the_weights_instead_of_training(repo):
     run(["dvc", "repro", "evaluate@teacher"], repo)
-    for cmd in (["git", "add", "-A"], ["git", "-c", "user.email=t@t", "-c", "user.name=t", "commit", "-qm", "lock"]):
-        run(cmd, repo)
+    _commit(repo, "lock")
     out = run(["dvc", "exp", "run", "--temp", "-S", "evaluation.batch_size=1", "evaluate@teacher"], repo)
     ran = _ran(out)
     assert ran == {"evaluate@teacher"}, ran
 
 
 def test_two_queued_evaluation_only_experiments_run_no_training_stage(repo):
+    run(["dvc", "repro", "evaluate@teacher"], repo)
+    _commit(repo, "lock")
     for value in ("1", "2"):
         run(["dvc", "exp", "run", "--queue", "-S", f"evaluation.batch_size={value}", "evaluate@teacher"], repo)
     run(["dvc", "queue", "start", "-j", "1"], repo)
