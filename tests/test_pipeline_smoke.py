@@ -160,3 +160,30 @@ def test_compare_prints_the_ablation_rows(smoke_repo):
     assert float(next(r for r in rows if r["model"] == "student")["abs_rel"]) == metrics["abs_rel"]
     from_mlflow = _run([str(BIN / "python"), "-m", "umdepth.cli", "compare", "--source", "mlflow", "--csv"], root)
     assert float(next(r for r in csv.DictReader(io.StringIO(from_mlflow)) if r["model"] == "student")["abs_rel"]) == pytest.approx(metrics["abs_rel"])
+
+
+@pytest.mark.slow
+def test_a_failing_report_stage_leaves_every_report_file_in_place(smoke_repo):
+    import hashlib
+    import os
+    import subprocess
+
+    from tests.repo_copy import BIN
+
+    root, _ = smoke_repo
+    files = sorted(p for p in (root / "reports").rglob("*") if p.is_file() and ".gitignore" not in p.name)
+    assert any(p.name == "tables.md" for p in files)
+    before = {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in files}
+    params = root / "params.yaml"
+    text = params.read_text()
+    bad = text.replace("  error_max: 0.3", "  error_max: high", 1)
+    assert bad != text
+    params.write_text(bad)
+    try:
+        env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}", "UMDEPTH_REPO_ROOT": str(root)}
+        proc = subprocess.run(["dvc", "repro"], cwd=root, env=env, capture_output=True, text=True, timeout=1500)
+        assert proc.returncode != 0 and "error_max" in proc.stderr
+        assert {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in files if p.exists()} == before
+        assert all(p.exists() for p in files)
+    finally:
+        params.write_text(text)
