@@ -1,10 +1,11 @@
 """``umdepth predict`` end to end on a few synthetic frames with freshly initialised tiny checkpoints:
-teacher and student (previous frame), image folder and video, file formats (16-bit PNG = depth * 256,
-npz, magma preview), and the user errors."""
+teacher and student (previous frame), image folder and video, file formats (relative depth by default,
+the KITTI 16-bit PNG = metres * 256 only with a metric scale, npz, magma preview), and the user errors."""
 
 from __future__ import annotations
 
 import argparse
+import json
 
 import cv2
 import numpy as np
@@ -50,6 +51,9 @@ def checkpoints(tmp_path_factory):
     student = build_student_system(TEACHER, POSE, STUDENT)
     save_weights(base / "student.pt", student.state_dict(),
                  {"stage": "train_student", "config": {"model": model_description("student", teacher=TEACHER, pose=POSE, student=STUDENT, height=64, width=64)}})  # fmt: skip
+    save_weights(base / "teacher_run.pt", teacher.state_dict(),
+                 {"stage": "train_teacher", "config": {"model": model_description("teacher", teacher=TEACHER, pose=POSE, height=64, width=64)}},
+                 provenance={"stage": "train_teacher", "params_hash": "def456"})  # fmt: skip
     save_weights(base / "bare.pt", teacher.state_dict(), {"stage": "train_teacher", "config": {}})
     return base
 
@@ -65,26 +69,97 @@ def frames(tmp_path_factory):
     return folder, images
 
 
-def test_teacher_on_a_folder_writes_png16_npz_and_preview(checkpoints, frames, tmp_path):
-    folder, _ = frames
+def test_teacher_on_a_folder_writes_relative_depth_and_a_preview_by_default(checkpoints, frames, tmp_path):
+    folder, images = frames
     summary = run_predict(folder, tmp_path, checkpoints / "teacher.pt", progress=False)
-    assert summary.frames == 3 and summary.network == "teacher" and len(summary.files) == 9
-    png = read_png_uint16(tmp_path / "img_01_depth.png")
-    with np.load(tmp_path / "img_01_depth.npz") as z:
-        depth, disp = z["depth"], z["disparity"]
-    assert png.shape == depth.shape == (FRAME_H, FRAME_W)  # the frame's own size
+    assert summary.frames == 3 and summary.network == "teacher" and summary.metric_scale is None
+    # network units are no metres: nothing named or encoded like a KITTI depth map
+    assert sorted(p.name for p in summary.files) == sorted(f"img_{i:02d}_{k}" for i in range(3) for k in ("depth_relative.npz", "preview.png"))
+    assert not list(tmp_path.glob("*_depth.png"))
+    with np.load(tmp_path / "img_01_depth_relative.npz") as z:
+        depth, disp, units = z["depth"], z["disparity"], str(z["units"])
+    assert units == "relative" and depth.shape == (FRAME_H, FRAME_W)  # the frame's own size
     assert np.all(depth > 0) and np.allclose(depth * disp, 1.0, rtol=1e-5)
-    assert np.abs(png16_to_depth(png) - depth).max() <= 0.5 / 256 + 1e-6  # depth * 256, rounded
+    assert np.array_equal(depth, DepthPredictor.from_checkpoint(checkpoints / "teacher.pt")(images[1]).depth)  # unscaled
     preview = read_rgb(tmp_path / "img_01_preview.png")
     assert preview.shape == (FRAME_H, FRAME_W, 3) and len(np.unique(preview.reshape(-1, 3), axis=0)) > 1
 
 
+def test_a_metric_scale_writes_the_kitti_png_in_metres(checkpoints, frames, tmp_path):
+    folder, images = frames
+    summary = run_predict(folder, tmp_path, checkpoints / "teacher.pt", depth_scale=40.0, progress=False)
+    assert summary.metric_scale == 40.0 and len(summary.files) == 9
+    raw = DepthPredictor.from_checkpoint(checkpoints / "teacher.pt")(images[1]).depth
+    png = read_png_uint16(tmp_path / "img_01_depth.png")
+    with np.load(tmp_path / "img_01_depth.npz") as z:
+        depth, units = z["depth"], str(z["units"])
+    assert units == "metres" and np.allclose(depth, raw * 40.0, rtol=1e-6)
+    assert png.shape == (FRAME_H, FRAME_W) and np.abs(png16_to_depth(png) - depth).max() <= 0.5 / 256 + 1e-4  # metres * 256, rounded
+    # metres * 256 keeps the map's detail; network units * 256 collapse it into a few grey levels
+    assert len(np.unique(png)) > 10 * len(np.unique(depth_to_png16(raw)))
+
+
+def test_the_kitti_png_without_a_metric_scale_is_refused(checkpoints, frames, tmp_path):
+    folder, _ = frames
+    with pytest.raises(PredictError, match=r"png16.*metres.*--scale FACTOR or --scale-from"):
+        run_predict(folder, tmp_path / "o", checkpoints / "teacher.pt", formats=("png16",), progress=False)
+    assert not (tmp_path / "o").exists()
+    with pytest.raises(PredictError, match="depth_scale: expected > 0"):
+        run_predict(folder, tmp_path / "o", checkpoints / "teacher.pt", depth_scale=0.0, progress=False)
+
+
+def _metrics(path, **over):
+    m = {"protocol": "eigen", "abs_rel": 0.1, "ratio_median": 25.0, "ratio_std": 0.05, "median_scaling": True,
+         "pred_depth_scale_factor": 1.0, "n_images": 697, "network": "teacher", "params_hash": None, **over}
+    path.write_text(json.dumps(m))
+    return path
+
+
+def test_scale_from_an_evaluation_metrics_file(checkpoints, frames, tmp_path, capsys):
+    folder, images = frames
+    metrics = _metrics(tmp_path / "metrics.json", pred_depth_scale_factor=2.0)
+    summary = run_predict(folder, tmp_path / "o", checkpoints / "teacher.pt", scale_from=metrics, formats=("png16",), preview=False, progress=False)
+    assert summary.metric_scale == pytest.approx(50.0)  # what the evaluation multiplied by: factor, then the median ratio
+    raw = DepthPredictor.from_checkpoint(checkpoints / "teacher.pt")(images[0]).depth
+    assert np.abs(png16_to_depth(read_png_uint16(tmp_path / "o" / "img_00_depth.png")) - raw * 50.0).max() <= 0.5 / 256 + 1e-4
+    # the CLI flag, and a line saying where the scale came from
+    args = ["predict", str(folder), "--checkpoint", str(checkpoints / "teacher.pt"), "--out", str(tmp_path / "c"), "--quiet", "--no-preview"]
+    assert cli_main([*args, "--scale-from", str(metrics)]) == 0
+    out = capsys.readouterr().out
+    assert "metres" in out and "50" in out and str(metrics) in out
+    assert sorted(p.name for p in (tmp_path / "c").iterdir())[:2] == ["img_00_depth.npz", "img_00_depth.png"]
+    with pytest.raises(SystemExit):  # one scale or the other
+        cli_main([*args, "--scale-from", str(metrics), "--scale", "3"])
+    assert "not allowed with argument" in capsys.readouterr().err
+
+
+def test_scale_from_refuses_a_file_that_does_not_hold_this_model_s_scale(checkpoints, frames, tmp_path):
+    folder, _ = frames
+    ckpt = checkpoints / "teacher.pt"
+
+    def refused(metrics, match, network="auto"):
+        with pytest.raises(PredictError, match=match):
+            run_predict(folder, tmp_path / "o", ckpt, scale_from=metrics, network=network, progress=False)
+
+    refused(tmp_path / "missing.json", "missing.json: no such file")
+    (tmp_path / "odometry.json").write_text(json.dumps({"09": {"ate": 1.0}}))
+    refused(tmp_path / "odometry.json", r"odometry.json: no 'ratio_median'.*metrics.json of a depth evaluation")
+    refused(_metrics(tmp_path / "nan.json", ratio_median=None), r"nan.json: 'ratio_median' is not a positive number")
+    refused(_metrics(tmp_path / "student.json", network="student"), r"student.json: measured the student network.*runs the teacher")
+    ckpt = checkpoints / "teacher_run.pt"
+    refused(_metrics(tmp_path / "run.json", params_hash="abc123"), r"run.json: measured the training run with params hash abc123.*def456")
+    assert run_predict(folder, tmp_path / "ok", ckpt, scale_from=_metrics(tmp_path / "same.json", params_hash="def456"), progress=False).metric_scale == 25.0
+    (tmp_path / "bad.json").write_text("{not json")
+    refused(tmp_path / "bad.json", "bad.json: not a JSON file")
+    assert not (tmp_path / "o").exists()  # refused before anything was written
+    with pytest.raises(PredictError, match="give one metric scale, not both"):
+        run_predict(folder, tmp_path / "o", ckpt, scale_from=tmp_path / "same.json", depth_scale=2.0, progress=False)
 def test_student_reads_the_previous_frame(checkpoints, frames, tmp_path):
     folder, images = frames
     summary = run_predict(folder, tmp_path, checkpoints / "student.pt", formats=("npz",), preview=False, progress=False)
-    assert summary.network == "student" and sorted(p.name for p in summary.files) == [f"img_{i:02d}_depth.npz" for i in range(3)]
+    assert summary.network == "student" and sorted(p.name for p in summary.files) == [f"img_{i:02d}_depth_relative.npz" for i in range(3)]
     predictor = DepthPredictor.from_checkpoint(checkpoints / "student.pt")
-    with np.load(tmp_path / "img_02_depth.npz") as z:
+    with np.load(tmp_path / "img_02_depth_relative.npz") as z:
         assert np.allclose(z["depth"], predictor(images[2], images[1]).depth) and "log_variance" in z.files
     # the same frame with another previous frame gives another depth: the cost volume is used
     assert not np.allclose(predictor(images[2], images[1]).depth, predictor(images[2], images[2]).depth)
@@ -109,7 +184,7 @@ def test_video_input(checkpoints, frames, tmp_path):
     for img in images:
         writer.write(cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
     writer.release()
-    summary = run_predict(video, tmp_path / "out", checkpoints / "student.pt", formats=("png16",), progress=False)
+    summary = run_predict(video, tmp_path / "out", checkpoints / "student.pt", formats=("png16",), depth_scale=30.0, progress=False)
     assert summary.frames == 3
     assert sorted(p.name for p in summary.files) == sorted(f"frame_{i:06d}_{k}.png" for i in range(3) for k in ("depth", "preview"))
 
@@ -149,7 +224,7 @@ def test_user_errors(checkpoints, frames, tmp_path, capsys):
     assert cli_main(["predict", str(tmp_path / "empty"), "--checkpoint", str(checkpoints / "teacher.pt"), "--out", str(tmp_path / "o")]) == 2
     assert "umdepth predict: error:" in capsys.readouterr().err
     assert cli_main(["predict", str(folder), "--checkpoint", str(checkpoints / "teacher.pt"), "--out", str(tmp_path / "ok"), "--quiet", "--no-preview"]) == 0
-    assert sorted(p.name for p in (tmp_path / "ok").iterdir())[:2] == ["img_00_depth.npz", "img_00_depth.png"]
+    assert sorted(p.name for p in (tmp_path / "ok").iterdir())[:2] == ["img_00_depth_relative.npz", "img_01_depth_relative.npz"]
     sub = argparse.ArgumentParser().add_subparsers()
     register(sub)
     assert "predict" in sub.choices
@@ -195,7 +270,7 @@ def test_precision_option_errors_and_cli_flags(checkpoints, frames, tmp_path, ca
     args = ["predict", str(folder), "--checkpoint", str(checkpoints / "student.pt"), "--out", str(tmp_path / "bf"), "--quiet",
             "--no-preview", "--format", "npz", "--precision", "bf16", "--channels-last"]
     assert cli_main(args) == 0
-    with np.load(tmp_path / "bf" / "img_02_depth.npz") as z:
+    with np.load(tmp_path / "bf" / "img_02_depth_relative.npz") as z:
         expected = DepthPredictor.from_checkpoint(checkpoints / "student.pt", precision="bf16", channels_last=True)(images[2], images[1])
         assert np.allclose(z["depth"], expected.depth)
     with pytest.raises(SystemExit) as exc:  # argparse refuses an unknown precision with status 2

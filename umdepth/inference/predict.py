@@ -8,15 +8,22 @@
 - **Resolution.** Each frame is resized to the training resolution stored in the checkpoint (or
   ``height``/``width``); the predicted disparity ``1 / D`` is resized back to the frame's size
   (bilinear, as the evaluation protocol resizes disparities) and inverted.
-- **Units.** Self-supervised monocular depth is known only up to scale: values are the network's own
-  units (its training range 0.1-100), multiplied by ``depth_scale`` (e.g. a median-scaling ratio
-  measured on the evaluation split) — not metres unless so calibrated.
-- **Outputs** per frame ``<name>``: ``<name>_depth.png`` 16-bit PNG of ``round(depth * 256)`` (the KITTI
-  depth-map convention: depth = value / 256, 0 = no depth; values clipped to [1, 65535], i.e. depth
-  up to 256); ``<name>_depth.npz`` with ``depth`` and ``disparity`` (H, W) float32 (and
-  ``log_variance`` for a student with an uncertainty head); ``<name>_preview.png``, the disparity in
-  matplotlib's ``magma`` colormap (per-frame range [min, 95th percentile], as monodepth2's previews).
-  Video frames are named ``frame_000000``, ...; every file is written atomically.
+- **Units.** Self-supervised monocular depth is known only up to scale: the network's own units (its
+  training range 0.1-100; a trained KITTI model says 0.1-0.5 where the truth says 5-80 m) are no
+  metres. By default the outputs are *relative* depth and their names say so. A metric scale, the
+  metres per network unit, is either given (``depth_scale``, e.g. a ratio measured against LiDAR) or
+  read from the ``metrics.json`` of the model's depth evaluation (``scale_from``: the factor the
+  evaluation multiplied by, ``pred_depth_scale_factor * ratio_median``, the median over the test
+  split of the per-image median-scaling ratios); only then are the outputs metres.
+- **Outputs** per frame ``<name>``, relative (no metric scale): ``<name>_depth_relative.npz`` with
+  ``depth`` and ``disparity`` (H, W) float32 in network units, ``units = "relative"`` (and
+  ``log_variance`` for a student with an uncertainty head). With a metric scale: ``<name>_depth.npz``
+  (the same arrays in metres, ``units = "metres"``) and, format ``png16``, ``<name>_depth.png``, the
+  KITTI depth-map convention: 16-bit ``round(metres * 256)``, 0 = no depth, clipped to [1, 65535]
+  (up to 256 m). A ``png16`` without a metric scale is refused: a KITTI tool would read network
+  units as metres. Either way ``<name>_preview.png``, the disparity in matplotlib's ``magma`` colormap
+  (per-frame range [min, 95th percentile], as monodepth2's previews). Video frames are named
+  ``frame_000000``, ...; every file is written atomically.
 - **Precision.** ``precision="bf16"`` runs the networks under ``torch.autocast`` in bfloat16 (weights
   stay fp32; the depth is converted to fp32 before it is inverted and resized); ``channels_last`` puts
   the network and its inputs in channels-last memory format. Both change the numbers slightly (bf16
@@ -26,6 +33,8 @@
 
 from __future__ import annotations
 
+import json
+import math
 import os
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -55,6 +64,7 @@ __all__ = [
     "depth_to_png16",
     "png16_to_depth",
     "colourise_disparity",
+    "scale_from_metrics",
     "predict_frames",
     "PredictSummary",
     "run_predict",
@@ -124,6 +134,8 @@ class DepthPredictor:
         if self.channels_last:
             self.system.to(memory_format=torch.channels_last)
         self.lookup_offset = int(description.get("lookup_offset", -1))
+        #: the training run's params hash (from the weights' provenance; None when the file has none)
+        self.params_hash: str | None = None
         K = np.eye(4, dtype=np.float32)
         K[:3, :3] = np.asarray(description["intrinsics"], dtype=np.float32)
         K[0] *= self.width
@@ -152,7 +164,10 @@ class DepthPredictor:
             system.load_state_dict(data["model"], strict=True)
         except RuntimeError as exc:
             raise CheckpointError(f"{p}: the weights do not fit the model description they carry: {exc}") from None
-        return cls(system, description, network, device=device, height=height, width=width, precision=precision, channels_last=channels_last)
+        predictor = cls(system, description, network, device=device, height=height, width=width, precision=precision,
+                        channels_last=channels_last)
+        predictor.params_hash = data.get("params_hash")
+        return predictor
 
     @property
     def uses_previous(self) -> bool:
@@ -290,15 +305,59 @@ def colourise_disparity(disp: np.ndarray, colormap: str = "magma") -> np.ndarray
     return (rgba[..., :3] * 255.0 + 0.5).astype(np.uint8)
 
 
-def _write_outputs(out: Path, name: str, result: DepthResult, formats: Sequence[str], preview: bool, depth_scale: float) -> list[Path]:
-    depth = result.depth * np.float32(depth_scale)
+def scale_from_metrics(path: str | os.PathLike[str], *, network: str | None = None, params_hash: str | None = None) -> float:
+    """Metres per network unit measured by a depth evaluation: ``pred_depth_scale_factor * ratio_median``.
+
+    ``path`` is the ``metrics.json`` of ``evaluate@<model>`` (``artifacts/evaluate/<model>/metrics.json``,
+    or ``umdepth evaluate depth --out``): the evaluation multiplied each prediction by
+    ``pred_depth_scale_factor`` and then, with median scaling, by the image's ratio
+    ``median(gt) / median(pred)``; ``ratio_median`` is the median of those ratios over the split.
+    Without median scaling the factor alone is the scale.
+
+    Args:
+        network: the network the predictions come from; refused if the file measured another one.
+        params_hash: the training run of the checkpoint; refused if the file measured another run.
+
+    Raises:
+        PredictError: no such file, not JSON, no positive ratio, or another network or run.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise PredictError(f"{p}: no such file (expected the metrics.json of a depth evaluation, artifacts/evaluate/<model>/metrics.json)")
+    try:
+        m = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise PredictError(f"{p}: not a JSON file ({exc})") from None
+    if not isinstance(m, dict) or "ratio_median" not in m:
+        raise PredictError(f"{p}: no 'ratio_median' (expected the metrics.json of a depth evaluation, artifacts/evaluate/<model>/metrics.json)")
+    ratio, factor, median_scaling = m["ratio_median"], m.get("pred_depth_scale_factor", 1.0), m.get("median_scaling", True)
+    if not _positive(factor):
+        raise PredictError(f"{p}: 'pred_depth_scale_factor' is not a positive number (got {factor!r})")
+    if median_scaling and not _positive(ratio):
+        raise PredictError(f"{p}: 'ratio_median' is not a positive number (got {ratio!r}): the evaluation measured no scale")
+    if network is not None and m.get("network") not in (None, network):
+        raise PredictError(f"{p}: measured the {m['network']} network; this prediction runs the {network} (its scale differs)")
+    if params_hash is not None and m.get("params_hash") not in (None, params_hash):
+        raise PredictError(f"{p}: measured the training run with params hash {m['params_hash']}; the checkpoint holds run {params_hash}")
+    return float(factor * ratio) if median_scaling else float(factor)
+
+
+def _positive(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+
+
+def _write_outputs(out: Path, name: str, result: DepthResult, formats: Sequence[str], preview: bool, metric_scale: float | None) -> list[Path]:
+    metric = metric_scale is not None
+    depth = result.depth * np.float32(metric_scale) if metric else result.depth
     written = []
     if "png16" in formats:
+        assert metric, "png16 needs metres (checked by predict_frames)"
         written.append(out / f"{name}_depth.png")
         write_image(written[-1], depth_to_png16(depth))
     if "npz" in formats:
-        written.append(out / f"{name}_depth.npz")
-        arrays = {"depth": depth.astype(np.float32), "disparity": (1.0 / depth).astype(np.float32)}
+        written.append(out / f"{name}_depth.npz" if metric else out / f"{name}_depth_relative.npz")
+        arrays = {"depth": depth.astype(np.float32), "disparity": (1.0 / depth).astype(np.float32),
+                  "units": np.asarray("metres" if metric else "relative")}
         if result.log_variance is not None:
             arrays["log_variance"] = result.log_variance
         save_npz(written[-1], **arrays)
@@ -313,24 +372,23 @@ def predict_frames(
     frames: Iterable[tuple[str, np.ndarray]],
     out_dir: str | os.PathLike[str],
     *,
-    formats: Sequence[str] = OUTPUT_FORMATS,
+    formats: Sequence[str] | None = None,
     preview: bool = True,
-    depth_scale: float = 1.0,
+    depth_scale: float | None = None,
     total: int | None = None,
     progress: bool = True,
 ) -> tuple[int, list[Path]]:
     """Predict every frame (in order; the student reads the previous one) and write its outputs.
+
+    ``depth_scale``: metres per network unit; None writes relative depth. ``formats`` (default: every
+    format the scale allows, :func:`_formats`) as in the module docstring.
 
     Returns:
         ``(frames predicted, files written)``.
     """
     from tqdm import tqdm
 
-    bad = [f for f in formats if f not in OUTPUT_FORMATS]
-    if bad or not (formats or preview):
-        raise PredictError(f"formats: expected a subset of {OUTPUT_FORMATS} (or a preview), got {list(formats)}")
-    if not depth_scale > 0:
-        raise PredictError(f"depth_scale: expected > 0, got {depth_scale}")
+    formats = _formats(formats, preview, depth_scale)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     previous: np.ndarray | None = None
@@ -344,14 +402,30 @@ def predict_frames(
     return count, written
 
 
+def _formats(formats: Sequence[str] | None, preview: bool, depth_scale: float | None) -> tuple[str, ...]:
+    """The depth outputs to write; raises PredictError for unknown ones or a KITTI PNG without metres."""
+    if depth_scale is not None and not (isinstance(depth_scale, (int, float)) and depth_scale > 0 and math.isfinite(depth_scale)):
+        raise PredictError(f"depth_scale: expected > 0 (metres per network unit), got {depth_scale}")
+    if formats is None:
+        return OUTPUT_FORMATS if depth_scale is not None else ("npz",)
+    bad = [f for f in formats if f not in OUTPUT_FORMATS]
+    if bad or not (formats or preview):
+        raise PredictError(f"formats: expected a subset of {OUTPUT_FORMATS} (or a preview), got {list(formats)}")
+    if "png16" in formats and depth_scale is None:
+        raise PredictError("format png16 is the KITTI depth map (metres * 256) and needs metres: give the metric scale with "
+                           "--scale FACTOR or --scale-from artifacts/evaluate/<model>/metrics.json (without one, npz holds relative depth)")
+    return tuple(formats)
+
+
 @dataclass(frozen=True)
 class PredictSummary:
-    """What :func:`run_predict` did."""
+    """What :func:`run_predict` did; ``metric_scale`` is the metres per network unit applied (None: relative depth)."""
 
     frames: int
     network: str
     files: tuple[Path, ...]
     out_dir: Path
+    metric_scale: float | None = None
 
 
 def run_predict(
@@ -360,27 +434,36 @@ def run_predict(
     checkpoint: str | os.PathLike[str],
     *,
     network: NetworkChoice = "auto",
-    formats: Sequence[str] = OUTPUT_FORMATS,
+    formats: Sequence[str] | None = None,
     preview: bool = True,
     device: str = "cpu",
     height: int | None = None,
     width: int | None = None,
-    depth_scale: float = 1.0,
+    depth_scale: float | None = None,
+    scale_from: str | os.PathLike[str] | None = None,
     progress: bool = True,
     precision: Precision = "fp32",
     channels_last: bool = False,
 ) -> PredictSummary:
     """``umdepth predict``: depth of an image folder or a video file with a trained checkpoint.
 
-    ``precision`` (``fp32`` / ``bf16``) and ``channels_last`` as in :class:`DepthPredictor`.
+    Relative depth unless a metric scale is given: ``depth_scale`` (metres per network unit) or
+    ``scale_from``, a depth evaluation's ``metrics.json`` (:func:`scale_from_metrics`; it must have
+    measured this checkpoint's network and training run). ``precision`` (``fp32`` / ``bf16``) and
+    ``channels_last`` as in :class:`DepthPredictor`.
 
     Raises:
         FileNotFoundError: missing checkpoint, folder or video.
         CheckpointError: unreadable checkpoint / no model description.
-        PredictError: empty folder, unreadable video, bad options.
+        PredictError: empty folder, unreadable video, bad options, both scales, an unusable metrics file.
     """
     if precision not in PRECISIONS:  # before any file is read
         raise PredictError(f"precision: expected one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if depth_scale is not None and scale_from is not None:
+        raise PredictError("depth_scale and scale_from: give one metric scale, not both")
+    if scale_from is not None:
+        scale_from_metrics(scale_from)  # the file's own errors before the model loads
+    _formats(formats, preview, 1.0 if scale_from is not None else depth_scale)
     src = Path(source)
     if not src.exists():
         raise FileNotFoundError(f"input {str(src)!r} does not exist (expected an image folder or a video file)")
@@ -390,5 +473,7 @@ def run_predict(
         frames, total = iter_video(src), _video_length(src)
     predictor = DepthPredictor.from_checkpoint(checkpoint, network, device=device, height=height, width=width, precision=precision,
                                                channels_last=channels_last)
+    if scale_from is not None:
+        depth_scale = scale_from_metrics(scale_from, network=predictor.network, params_hash=predictor.params_hash)
     n, files = predict_frames(predictor, frames, out_dir, formats=formats, preview=preview, depth_scale=depth_scale, total=total, progress=progress)
-    return PredictSummary(n, predictor.network, tuple(files), Path(out_dir))
+    return PredictSummary(n, predictor.network, tuple(files), Path(out_dir), depth_scale)
