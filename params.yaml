@@ -252,7 +252,8 @@ training:
       grad_clip: null  # max global gradient norm; null = no clipping
       log_every: 5  # steps between metric logs (loss/<term>, lr, images_per_s)
       val_every: 100  # steps between validations; null = only at the end
-      progress: false  # tqdm bar on a terminal (never under CI); plain lines every log_every otherwise
+      progress: false  # tqdm bar on a terminal (never under CI); false: plain lines there too
+      progress_every_s: 10.0  # longest silence between plain progress lines (no bar: a pipe, CI, DVC's log, progress false), seconds; the last step always gets one; null = no lines
       sync_batchnorm: false  # under torchrun with >1 process: BatchNorm statistics over the global batch (SyncBatchNorm, CUDA only); false = per process, as monodepth2/ManyDepth
       find_unused_parameters: false  # under torchrun: let DDP skip trainable parameters unused in a step (needed e.g. with student_step.teacher_loss: false); the teacher freeze needs no such switch
       dist_timeout_s: 1800.0  # under torchrun: how long a process waits for the others (process 0 validates and writes checkpoints meanwhile)
@@ -337,7 +338,8 @@ training:
       grad_clip: null  # max global gradient norm; null = no clipping
       log_every: 5  # steps between metric logs (loss/<term>, lr, images_per_s)
       val_every: 40  # steps between validations; null = only at the end
-      progress: false  # tqdm bar on a terminal (never under CI); plain lines every log_every otherwise
+      progress: false  # tqdm bar on a terminal (never under CI); false: plain lines there too
+      progress_every_s: 10.0  # longest silence between plain progress lines (no bar: a pipe, CI, DVC's log, progress false), seconds; the last step always gets one; null = no lines
       sync_batchnorm: false  # under torchrun with >1 process: BatchNorm statistics over the global batch (SyncBatchNorm, CUDA only); false = per process, as monodepth2/ManyDepth
       find_unused_parameters: false  # under torchrun: let DDP skip trainable parameters unused in a step (needed e.g. with student_step.teacher_loss: false); the teacher freeze needs no such switch
       dist_timeout_s: 1800.0  # under torchrun: how long a process waits for the others (process 0 validates and writes checkpoints meanwhile)
@@ -435,7 +437,8 @@ training:
       grad_clip: null  # max global gradient norm; null = no clipping
       log_every: 5  # steps between metric logs (loss/<term>, lr, images_per_s)
       val_every: null  # steps between validations; null = only at the end
-      progress: false  # tqdm bar on a terminal (never under CI); plain lines every log_every otherwise
+      progress: false  # tqdm bar on a terminal (never under CI); false: plain lines there too
+      progress_every_s: 10.0  # longest silence between plain progress lines (no bar: a pipe, CI, DVC's log, progress false), seconds; the last step always gets one; null = no lines
       sync_batchnorm: false  # under torchrun with >1 process: BatchNorm statistics over the global batch (SyncBatchNorm, CUDA only); false = per process, as monodepth2/ManyDepth
       find_unused_parameters: false  # under torchrun: let DDP skip trainable parameters unused in a step (needed e.g. with student_step.teacher_loss: false); the teacher freeze needs no such switch
       dist_timeout_s: 1800.0  # under torchrun: how long a process waits for the others (process 0 validates and writes checkpoints meanwhile)
@@ -525,7 +528,8 @@ training:
       grad_clip: null  # max global gradient norm; null = no clipping
       log_every: 5  # steps between metric logs (loss/<term>, lr, images_per_s)
       val_every: null  # steps between validations; null = only at the end
-      progress: false  # tqdm bar on a terminal (never under CI); plain lines every log_every otherwise
+      progress: false  # tqdm bar on a terminal (never under CI); false: plain lines there too
+      progress_every_s: 10.0  # longest silence between plain progress lines (no bar: a pipe, CI, DVC's log, progress false), seconds; the last step always gets one; null = no lines
       sync_batchnorm: false  # under torchrun with >1 process: BatchNorm statistics over the global batch (SyncBatchNorm, CUDA only); false = per process, as monodepth2/ManyDepth
       find_unused_parameters: false  # under torchrun: let DDP skip trainable parameters unused in a step (needed e.g. with student_step.teacher_loss: false); the teacher freeze needs no such switch
       dist_timeout_s: 1800.0  # under torchrun: how long a process waits for the others (process 0 validates and writes checkpoints meanwhile)

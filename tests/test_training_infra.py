@@ -485,12 +485,12 @@ def test_progress_lines_and_throughput_excludes_paused_time(capsys):
     import io
 
     stream = io.StringIO()
-    p = Progress(10, 2, stream=stream, desc="train_x", interactive=False)
+    p = Progress(4, 2, stream=stream, desc="train_x", interactive=False)
     p.update(3)
     p.update(4, {"loss": 0.5, "lr": 1e-4}, epoch=0)
     p.close()
     lines = stream.getvalue().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("train_x step 4/10 | epoch 0 | loss 0.5 | lr 0.0001 | ETA ")
+    assert len(lines) == 1 and lines[0].startswith("train_x step 4/4 | epoch 0 | loss 0.5 | lr 0.0001 | ETA ")
     now = [0.0]
     t = Throughput(clock=lambda: now[0])
     t.add(12)
@@ -698,3 +698,57 @@ def test_bf16_support_reads_the_cpu_flags_and_the_loop_warns_when_emulated(tmp_p
     with pytest.warns(UserWarning, match="has no native bf16 .*set train.precision: fp32"):
         run(tmp_path, cfg(precision="bf16", max_steps=1), tracker=tracker)
     assert tracker.tags["umdepth.bf16_native"] == "false"
+
+
+# ------------------------------------------------------------------ progress: lines in time ----
+class FakeClock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _lines_at(step_s: float, steps: int, **kw) -> tuple[list[float], list[str]]:
+    """(clock time of each line, the lines) of a line-mode run whose steps take ``step_s`` seconds."""
+    import io
+
+    clock, stream, times = FakeClock(), io.StringIO(), []
+    p = Progress(steps, 0, stream=stream, desc="train_x", clock=clock, **{"interactive": False, "every_s": 10.0, **kw})
+    for step in range(1, steps + 1):
+        clock.t += step_s
+        before = stream.getvalue().count("\n")
+        p.update(step, {"loss": 1.0 / step} if step % 5 == 0 else None, epoch=step // 50)
+        if stream.getvalue().count("\n") > before:
+            times.append(clock.t)
+    p.close()
+    return times, stream.getvalue().splitlines()
+
+
+def test_plain_lines_come_at_least_every_progress_every_s():
+    times, lines = _lines_at(3.0, 100)  # 300 s of 3-s steps
+    gaps = np.diff([0.0, *times])
+    assert gaps.max() <= 10.0 and gaps[:-1].min() >= 10.0 - 3.0  # never silent for 10 s, never a line per step (but the last)
+    assert times[-1] == 300.0 and lines[-1].startswith("train_x step 100/100 | epoch 2 | loss 0.01 | ETA 0:00:00")
+    # the latest logged scalars ride on each line, whichever step logged them
+    assert lines[0] == "train_x step 3/100 | epoch 0 | ETA 0:04:51"
+    assert lines[1].startswith("train_x step 6/100 | epoch 0 | loss 0.2 | ETA ")
+    # steps longer than the interval: a line after each one
+    times, lines = _lines_at(15.0, 4)
+    assert times == [15.0, 30.0, 45.0, 60.0]
+    # a run shorter than the interval says where it ended
+    times, lines = _lines_at(0.01, 20)
+    assert len(lines) == 1 and lines[0].startswith("train_x step 20/20 ")
+
+
+def test_progress_false_means_no_bar_but_lines_and_the_loop_prints_them(tmp_path, capsys):
+    # progress: false on a terminal: lines, not a bar (the embedded profile's stages were silent for minutes)
+    times, lines = _lines_at(3.0, 40, interactive=True, bar=False)
+    assert len(lines) == 14 and all("\r" not in line for line in lines)  # every 9 s, and the end
+    times, lines = _lines_at(3.0, 40, bar=False, every_s=None)  # no interval: nothing
+    assert lines == []
+    # the loop passes train.progress and train.progress_every_s on
+    run(tmp_path / "a", cfg(progress=False, progress_every_s=1e-9, max_steps=3, val_every=None))
+    err = capsys.readouterr().err
+    assert [line.split(" | ")[0] for line in err.splitlines() if " | " in line] == [f"train_test step {k}/3" for k in (1, 2, 3)]
+    assert TrainConfig().progress_every_s == 10.0

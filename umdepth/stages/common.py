@@ -36,7 +36,7 @@ __all__ = [
 
 #: TrainConfig knobs that do not change what a run computes: left out of the params hash, so that
 #: e.g. logging more often does not invalidate a checkpoint to resume from.
-NON_RESULT_KEYS = ("progress", "log_every", "checkpoint_every", "keep_last", "num_workers", "val_every", "dist_timeout_s")
+NON_RESULT_KEYS = ("progress", "progress_every_s", "log_every", "checkpoint_every", "keep_last", "num_workers", "val_every", "dist_timeout_s")
 
 
 def manifest_of(dataset: str) -> dict[str, Any]:

@@ -586,7 +586,7 @@ def train(
     val_metrics: dict[str, float] = dict(run.extra.get("last_val", {}))
     val_step = run.extra.get("last_val_step")
     autocast = cfg.precision == "bf16"
-    bar = Progress(total, start, enabled=cfg.progress and world.is_main, desc=stage)
+    bar = Progress(total, start, enabled=world.is_main, bar=cfg.progress, every_s=cfg.progress_every_s, desc=stage)
     meter = Throughput()
     loader = make_train_loader(
         train_set, batch_size=cfg.batch_size, samples_per_epoch=per_epoch * global_batch, seed=cfg.seed,
