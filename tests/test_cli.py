@@ -88,3 +88,27 @@ def test_the_venv_check_is_silent_when_the_packages_are_there():
     )
     # the check looks for the packages without importing them (a stage that needs no torch stays fast)
     assert proc.returncode == 0 and proc.stdout.strip() == "True" and proc.stderr == ""
+
+
+def _evaluated(root, artifact: str, **metrics) -> None:
+    import json
+
+    d = root / "evaluate" / artifact
+    d.mkdir(parents=True)
+    (d / "metrics.json").write_text(json.dumps({"profile": "embedded", "dataset": "kitti", "resolution": [640, 192], **metrics}))
+
+
+def test_compare_refuses_an_unknown_metric_and_lists_the_available_ones(tmp_path, capsys):
+    _evaluated(tmp_path, "student@seed0", abs_rel=0.12, a1=0.85, uncertainty={"ause_abs_rel": 0.03})
+    _evaluated(tmp_path, "teacher", abs_rel=0.15, a1=0.80)
+    base = ["compare", "--artifacts", str(tmp_path), "--all", "--params", str(tmp_path / "none.yaml")]
+    assert cli.main([*base, "--metric", "abs_rel", "--metric", "nonexistent"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("umdepth compare: error: unknown metric 'nonexistent'")
+    assert "available: a1, abs_rel, uncertainty/ause_abs_rel" in err[0]
+    # a metric that only some rows have is no error: the others show "-"
+    assert cli.main([*base, "--metric", "uncertainty/ause_abs_rel"]) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[2].split()[-1] == "0.0300" and table[3].split()[-1] == "-"

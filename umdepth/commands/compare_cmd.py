@@ -55,5 +55,12 @@ def _run(args: argparse.Namespace) -> int:
     if not selected:
         print(f"umdepth compare: no evaluated rows match (source {args.source}); run `dvc repro` first", file=sys.stderr)
         return 1
+    if args.metric:  # the defaults are depth metrics: a pose-only selection shows them as "-"
+        try:
+            compare.check_metrics(selected, metrics)
+        except compare.UnknownMetricError as exc:
+            from umdepth.cli import UserError
+
+            raise UserError(str(exc)) from None
     sys.stdout.write(compare.render_csv(selected, metrics) if args.csv else compare.render_table(selected, metrics))
     return 0

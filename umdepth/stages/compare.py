@@ -26,9 +26,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["CompareRow", "DEFAULT_METRICS", "rows_from_artifacts", "rows_from_mlflow", "select_rows", "aggregate_rows", "render_table", "render_csv", "split_artifact"]
+__all__ = ["CompareRow", "DEFAULT_METRICS", "UnknownMetricError", "check_metrics", "rows_from_artifacts", "rows_from_mlflow", "select_rows", "aggregate_rows", "render_table", "render_csv", "split_artifact"]
 
 DEFAULT_METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1")
+
+
+class UnknownMetricError(ValueError):
+    """A metric asked for is held by none of the rows (a typo, or a metric of another kind of model)."""
 
 
 @dataclass(frozen=True)
@@ -153,6 +157,20 @@ def aggregate_rows(rows: Sequence[CompareRow]) -> list[CompareRow]:
         std = {k: statistics.stdev([r.metrics[k] for r in rs]) for k in keys} if len(rs) > 1 else {}
         out.append(CompareRow(model, None, profile, rs[0].dataset, rs[0].resolution, mean, "mean of seeds", len(rs), std))
     return out
+
+
+def check_metrics(rows: Sequence[CompareRow], metrics: Sequence[str]) -> None:
+    """Refuse a metric none of ``rows`` has; one that only some rows have is shown as ``-`` for the others.
+
+    Raises:
+        UnknownMetricError: names the unknown metrics and lists those the rows hold.
+    """
+    available = sorted(set().union(*(r.metrics for r in rows)))
+    unknown = [m for m in metrics if m not in available]
+    if unknown:
+        names = ", ".join(repr(m) for m in unknown)
+        raise UnknownMetricError(f"unknown metric{'s' if len(unknown) > 1 else ''} {names} (none of the {len(rows)} rows has {'them' if len(unknown) > 1 else 'it'}); "
+                                 f"available: {', '.join(available) or 'none'}")
 
 
 def _value(r: CompareRow, key: str, decimals: int) -> str:
