@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from umdepth.data.kitti_poses import PoseFileError, read_kitti_poses, write_kitti_poses
+from umdepth.data.kitti_poses import PoseFileError, read_kitti_poses, read_pose_file, write_kitti_poses
 from umdepth.evaluation.cli import register
 from umdepth.evaluation.depth_protocol import EvaluationInputError
 from umdepth.evaluation.odometry import (
@@ -371,3 +371,127 @@ def test_cli_odometry_unequal_lengths_and_bad_line_name_the_files(tmp_path, caps
     args = _parser().parse_args(["evaluate", "odometry", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "gt.txt"), "--lengths", "-5"])
     assert args.func(args) == 2
     assert "odometry.segment_lengths" in capsys.readouterr().err
+
+
+# --- kitti-odom-eval's frame-index format: 13 numbers a line, the frame index first ---
+def _noisy(gt: np.ndarray, seed: int = 1) -> np.ndarray:
+    """A drifting estimate of ``gt`` at 0.4x its scale (a monocular trajectory)."""
+    rng = np.random.default_rng(seed)
+    rel = relative_from_absolute(gt)
+    for m in rel:
+        m[:3, :3] = m[:3, :3] @ _rot(rng.standard_normal(3), 0.003)
+        m[:3, 3] = m[:3, 3] * 0.4 * (1 + 0.03 * rng.standard_normal()) + 0.01 * rng.standard_normal(3)
+    return chain_relative_poses(rel)
+
+
+#: held frames of a 300-frame sequence: one run of missing frames, lone gaps, a late end
+FRAMES = np.array([i for i in range(287) if not (40 <= i < 55 or i % 17 == 3)])
+
+
+def test_frame_index_pose_file_round_trips_and_reads_a_hand_made_one(tmp_path):
+    poses = _drive(300)[FRAMES]
+    write_kitti_poses(tmp_path / "idx.txt", poses, frames=FRAMES)
+    lines = (tmp_path / "idx.txt").read_text().splitlines()
+    assert len(lines) == len(FRAMES) and all(len(line.split()) == 13 for line in lines) and lines[3].split()[0] == "4"
+    back = read_pose_file(tmp_path / "idx.txt")
+    assert back.indexed and back.frames.dtype == np.int64
+    np.testing.assert_array_equal(back.frames, FRAMES)
+    np.testing.assert_array_equal(back.poses, poses)
+    # as kitti-odom-eval's readers write them: the index as a float, any whitespace
+    (tmp_path / "hand.txt").write_text("0 1 0 0 0 0 1 0 0 0 0 1 0\n5.0  1 0 0 0.5 0 1 0 0 0 0 1 4\n\n7\t1 0 0 1 0 1 0 0 0 0 1 6\n")
+    hand = read_pose_file(tmp_path / "hand.txt")
+    assert hand.frames.tolist() == [0, 5, 7] and hand.poses[1, 0, 3] == 0.5 and hand.poses[2, 2, 3] == 6.0
+    write_kitti_poses(tmp_path / "p12.txt", poses[:4])
+    plain = read_pose_file(tmp_path / "p12.txt")
+    assert not plain.indexed and plain.frames.tolist() == [0, 1, 2, 3]
+    # the dense reader takes a frame-index file only when it holds every frame from 0
+    write_kitti_poses(tmp_path / "all.txt", poses[:4], frames=np.arange(4))
+    np.testing.assert_array_equal(read_kitti_poses(tmp_path / "all.txt"), poses[:4])
+    with pytest.raises(PoseFileError, match=r"hand\.txt: frame-index pose file without frames 1-4 .*every frame"):
+        read_kitti_poses(tmp_path / "hand.txt")
+
+
+@pytest.mark.parametrize(
+    "content, match",
+    [
+        ("0 1 0 0 0 0 1 0 0 0 0 1 0\n1 1 0 0 0 0 1 0 0 0 0 1\n", r"bad\.txt:2: expected 13 numbers \(a frame index and a 3x4 pose, as line 1\), got 12"),
+        ("1 0 0 0 0 1 0 0 0 0 1 0\n1 1 0 0 0 0 1 0 0 0 0 1 0\n", r"bad\.txt:2: expected 12 numbers \(a 3x4 pose, as line 1\), got 13"),
+        ("2.5 1 0 0 0 0 1 0 0 0 0 1 0\n", r"bad\.txt:1: the frame index 2\.5 is not a non-negative integer"),
+        ("-1 1 0 0 0 0 1 0 0 0 0 1 0\n", r"bad\.txt:1: the frame index -1 is not a non-negative integer"),
+        ("4 1 0 0 0 0 1 0 0 0 0 1 0\n4 1 0 0 0 0 1 0 0 0 0 1 0\n", r"bad\.txt:2: frame 4 after frame 4: frame indices must increase"),
+        ("0 1 0 0 0 0 1 0 0 0 0 1 0\n1 0 1 0 0 1 0 0 0 0 0 1 0\n", r"bad\.txt:2: .*reflection"),
+    ],
+)
+def test_bad_frame_index_lines_name_file_and_line(tmp_path, content, match):
+    (tmp_path / "bad.txt").write_text(content)
+    with pytest.raises(PoseFileError, match=match):
+        read_pose_file(tmp_path / "bad.txt")
+
+
+@pytest.mark.parametrize("align", ["7dof", "scale", "6dof", "none"])
+def test_held_frames_score_as_the_12_column_poses_restricted_to_them(align):
+    gt = _drive(300, seed=3)
+    pred = _noisy(gt)
+    cfg = OdometryEvalConfig(align=align, segment_lengths=(50.0, 100.0))
+    held = evaluate_odometry(gt, pred[FRAMES], cfg, frames=FRAMES)
+    restricted = evaluate_odometry(gt[FRAMES], pred[FRAMES], cfg)
+    # re-based at the first held frame, aligned over the held frames, ATE and RPE over them
+    for key in ("scale", "ate", "rpe_trans", "rpe_rot"):
+        assert held[key] == pytest.approx(restricted[key], rel=1e-12, abs=1e-12), key
+    assert held["n_frames"] == len(FRAMES) and held["n_gt_frames"] == 300
+    # segments: measured along the whole GT path, every step_frames GT frames, kept when both ends are held
+    gt_r = np.linalg.inv(gt[FRAMES[0]])[None] @ gt
+    pred_r = np.linalg.inv(pred[FRAMES[0]])[None] @ pred[FRAMES]
+    aligned = np.broadcast_to(np.eye(4), gt.shape).copy()  # at the frames not held: never read below
+    aligned[FRAMES] = align_trajectory(gt_r[FRAMES], pred_r, align)[0]
+    every = segment_errors(gt_r, aligned, cfg.segment_lengths, 10)
+    keep = np.isin(every["first"], FRAMES) & np.isin(every["last"], FRAMES)
+    assert 0 < keep.sum() < keep.size and held["n_segments"] == keep.sum()
+    assert held["t_err"] == pytest.approx(100.0 * np.mean(every["t"][keep]), rel=1e-12)
+    assert held["r_err"] == pytest.approx(np.degrees(np.mean(every["r"][keep])) * 100.0, rel=1e-12)
+    assert held["per_length"]["50"]["n_segments"] == int(np.sum(keep & (every["length"] == 50.0)))
+    assert math.isnan(held["ate_5frame"]) and any("consecutive" in w for w in held["warnings"])  # snippets need every frame
+
+
+def test_a_frame_index_file_holding_every_frame_scores_as_the_12_column_file(tmp_path):
+    gt = _drive(300, seed=3)
+    pred = _noisy(gt)
+    cfg = OdometryEvalConfig(segment_lengths=(50.0, 100.0))
+    dense = evaluate_odometry(gt, pred, cfg)
+    indexed = evaluate_odometry(gt, pred, cfg, frames=np.arange(300))
+    assert indexed == dense | {"n_gt_frames": 300}
+    # a late start: re-based at the first held frame, snippets from the held run of frames
+    late = evaluate_odometry(gt, pred[100:], cfg, frames=np.arange(100, 300))
+    alone = evaluate_odometry(gt[100:], pred[100:], cfg)
+    for key in ("scale", "ate", "rpe_trans", "rpe_rot", "ate_5frame", "t_err", "r_err"):  # 100: a segment start
+        assert late[key] == pytest.approx(alone[key], rel=1e-12, abs=1e-12), key
+
+
+def test_held_frames_that_do_not_fit_the_gt_fail_clearly():
+    gt = _drive(30)
+    with pytest.raises(EvaluationInputError, match=r"frames: frame 30 is past the end of gt \(30 poses, frames 0-29\)"):
+        evaluate_odometry(gt, gt[:3], frames=np.array([0, 5, 30]))
+    with pytest.raises(EvaluationInputError, match="frames: 3 frame indices for 2 poses of pred"):
+        evaluate_odometry(gt, gt[:2], frames=np.array([0, 5, 6]))
+    with pytest.raises(EvaluationInputError, match="frames: expected increasing frame indices"):
+        evaluate_odometry(gt, gt[:3], frames=np.array([0, 6, 5]))
+
+
+def test_cli_odometry_reads_the_frame_index_format(tmp_path, capsys):
+    gt = _drive(300, seed=3)
+    pred = _noisy(gt)
+    write_kitti_poses(tmp_path / "gt.txt", gt)
+    write_kitti_poses(tmp_path / "vo.txt", pred[FRAMES], frames=FRAMES)
+    args = _parser().parse_args(["evaluate", "odometry", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "vo.txt"), "--lengths", "50", "100", "--json"])
+    assert args.func(args) == 0
+    m = json.loads(capsys.readouterr().out)
+    expected = evaluate_odometry(read_kitti_poses(tmp_path / "gt.txt"), read_pose_file(tmp_path / "vo.txt").poses,
+                                 OdometryEvalConfig(segment_lengths=(50.0, 100.0)), frames=FRAMES)
+    assert m["n_frames"] == len(FRAMES) and m["t_err"] == pytest.approx(expected["t_err"]) and m["ate"] == pytest.approx(expected["ate"])
+    args = _parser().parse_args(["evaluate", "odometry", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "vo.txt"), "--lengths", "50"])
+    assert args.func(args) == 0
+    assert f"{len(FRAMES)} of 300 frames" in capsys.readouterr().out
+    write_kitti_poses(tmp_path / "past.txt", pred[:3], frames=np.array([0, 1, 400]))
+    args = _parser().parse_args(["evaluate", "odometry", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "past.txt")])
+    assert args.func(args) == 2
+    assert "past.txt holds frame 400" in capsys.readouterr().err

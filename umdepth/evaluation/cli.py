@@ -11,7 +11,9 @@ File formats:
   array would otherwise be resized and scored); ``--allow-resize`` resizes it as monodepth2 does.
 - **Depth GT** (``--gt``): the sparse artifact of :mod:`umdepth.data.depth_gt` (``.npz``) or a dense
   ``.npy`` (N, H, W) (0 = no GT).
-- **Poses** (``--gt``/``--pred`` for odometry): KITTI pose files (:mod:`umdepth.data.kitti_poses`).
+- **Poses** (``--gt``/``--pred`` for odometry): KITTI pose files (:mod:`umdepth.data.kitti_poses`);
+  ``--pred`` may also be kitti-odom-eval's frame-index form (13 numbers a line, frames may be
+  skipped), which is scored on the frames it holds.
 
 Metrics JSON: flat keys, NaN written as ``null``; written atomically.
 """
@@ -30,7 +32,7 @@ import numpy as np
 
 from umdepth.atomic import save_npz, write_json, write_text
 from umdepth.data.depth_gt import DepthGT, DepthGTError, load_depth_gt
-from umdepth.data.kitti_poses import PoseFileError, read_kitti_poses
+from umdepth.data.kitti_poses import PoseFileError, read_kitti_poses, read_pose_file
 from umdepth.evaluation.depth_metrics import METRIC_NAMES
 from umdepth.evaluation.depth_protocol import PROTOCOLS, EvaluationInputError, as_prediction_stack, check_prediction_shapes, depth_eval_config, evaluate_depth
 from umdepth.evaluation.odometry import DEVKIT_SEGMENT_LENGTHS, OdometryEvalConfig, evaluate_odometry
@@ -135,13 +137,17 @@ def _emit(metrics: dict[str, Any], args: argparse.Namespace, text: str) -> None:
 def run_odometry(args: argparse.Namespace) -> int:
     """Handler of ``evaluate odometry``."""
     gt = read_kitti_poses(args.gt)
-    pred = read_kitti_poses(args.pred)
-    if gt.shape[0] != pred.shape[0]:
+    est = read_pose_file(args.pred)
+    pred = est.poses
+    if not est.indexed and gt.shape[0] != pred.shape[0]:
         raise EvaluationInputError(f"{args.pred} has {pred.shape[0]} poses but {args.gt} has {gt.shape[0]}: trajectories must have equal length")
+    if est.indexed and est.frames[-1] >= gt.shape[0]:
+        raise EvaluationInputError(f"{args.pred} holds frame {int(est.frames[-1])} but {args.gt} has {gt.shape[0]} poses (frames 0-{gt.shape[0] - 1})")
     cfg = from_dict(OdometryEvalConfig, {"align": args.align, "segment_lengths": list(args.lengths), "step_frames": args.step}, "odometry")
-    m = evaluate_odometry(gt, pred, cfg)
+    m = evaluate_odometry(gt, pred, cfg, frames=est.frames if est.indexed else None)
+    frames = f"{m['n_frames']} frames" if m["n_frames"] == m["n_gt_frames"] else f"{m['n_frames']} of {m['n_gt_frames']} frames"
     text = (
-        f"{Path(args.pred).name} vs {Path(args.gt).name} ({m['n_frames']} frames, {m['gt_path_length']:.1f} m, align {m['align']}, scale {m['scale']:.4f})\n"
+        f"{Path(args.pred).name} vs {Path(args.gt).name} ({frames}, {m['gt_path_length']:.1f} m, align {m['align']}, scale {m['scale']:.4f})\n"
         f"  t_err {m['t_err']:.2f} %   r_err {m['r_err']:.2f} deg/100m   ATE {m['ate']:.2f} m   "
         f"RPE {m['rpe_trans']:.4f} m, {m['rpe_rot']:.4f} deg   5-frame ATE {m['ate_5frame']:.4f} ± {m['ate_5frame_std']:.4f} m"
         + "".join(f"\n  warning: {w}" for w in m["warnings"])
@@ -205,7 +211,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     od = sub.add_parser("odometry", help="KITTI devkit t_err/r_err, ATE, RPE, 5-frame ATE of one sequence")
     od.add_argument("--gt", required=True, help="GT poses, KITTI format (12 numbers per line, camera-to-world)")
-    od.add_argument("--pred", required=True, help="estimated poses, same format and length")
+    od.add_argument("--pred", required=True, help="estimated poses, same format and length; or 13 numbers a line, the frame index first "
+                    "(kitti-odom-eval; frames may be skipped: scored on the frames it holds)")
     od.add_argument("--align", choices=("7dof", "scale", "6dof", "none"), default="7dof", help="alignment before the errors (default 7dof Umeyama Sim(3))")
     od.add_argument("--lengths", type=float, nargs="+", default=list(DEVKIT_SEGMENT_LENGTHS), metavar="M", help="segment lengths in metres (default: devkit 100..800)")
     od.add_argument("--step", type=int, default=10, help="a segment starts every STEP frames (default 10)")

@@ -16,6 +16,13 @@ Trajectories are (N, 4, 4) camera-to-world poses ``T_world_from_cam_i`` (KITTI `
 4. ATE = RMSE of the aligned positions; RPE = mean translation / rotation error per frame step;
 5. monodepth2's 5-frame-snippet ATE (scale-aligned per snippet) as a secondary number.
 
+An estimate may hold only some frames (``frames``: kitti-odom-eval's frame-index pose files, 13
+numbers a line, from VO systems that skip frames). As kitti-odom-eval then does: both trajectories are
+re-based at the first held frame; the alignment, the ATE and the RPE (between consecutive held
+poses) use the held frames; the segments are those of the whole GT (path distances along every GT
+frame, a start every ``step_frames`` GT frames) whose start and end frames are both held. The
+snippet ATE needs consecutive frames and is NaN (with a warning) when frames are skipped.
+
 Precision: the C++ devkit accumulates path distances and errors in float32; this module uses float64
 (as kitti-odom-eval does). The two differ only when a path distance lands within float32 rounding of a
 segment boundary, which moves one segment end by one frame.
@@ -179,12 +186,16 @@ def _rotation_angle(mats: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip(0.5 * (tr - 1.0), -1.0, 1.0))
 
 
-def segment_errors(gt: np.ndarray, pred: np.ndarray, lengths: tuple[float, ...] = DEVKIT_SEGMENT_LENGTHS, step_frames: int = 10) -> dict[str, np.ndarray]:
+def segment_errors(gt: np.ndarray, pred: np.ndarray, lengths: tuple[float, ...] = DEVKIT_SEGMENT_LENGTHS, step_frames: int = 10,
+                   frames: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """The devkit's per-segment errors (``calcSequenceErrors``), vectorised.
 
     Args:
-        gt: (N, 4, 4) GT poses. pred: (N, 4, 4) estimated poses (already aligned).
+        gt: (N, 4, 4) GT poses. pred: (N, 4, 4) estimated poses (already aligned), or (M, 4, 4) the
+            poses of ``frames``.
         lengths: segment lengths in metres. step_frames: spacing of segment starts.
+        frames: (M,) increasing GT frame indices that ``pred`` holds; None: every frame. Segments are
+            found on the whole GT and kept when both their ends are held (kitti-odom-eval).
 
     Returns:
         ``first`` (S,) start frames, ``last`` (S,) end frames, ``length`` (S,) L,
@@ -200,11 +211,17 @@ def segment_errors(gt: np.ndarray, pred: np.ndarray, lengths: tuple[float, ...] 
     length = np.broadcast_to(lens[None, :], last.shape)
     ok = last < gt.shape[0]
     first, last, length = first[ok], last[ok], length[ok]
+    at = np.arange(gt.shape[0])  # where each GT frame's pose is in pred (-1: not held)
+    if frames is not None:
+        at = np.full(gt.shape[0], -1)
+        at[np.asarray(frames)] = np.arange(len(frames))
+        held = (at[first] >= 0) & (at[last] >= 0)
+        first, last, length = first[held], last[held], length[held]
     if first.size == 0:
         empty = np.zeros(0)
         return {"first": first.astype(np.int64), "last": last.astype(np.int64), "length": empty, "t": empty, "r": empty}
     delta_gt = np.linalg.inv(gt[first]) @ gt[last]
-    delta_pred = np.linalg.inv(pred[first]) @ pred[last]
+    delta_pred = np.linalg.inv(pred[at[first]]) @ pred[at[last]]
     err = np.linalg.inv(delta_pred) @ delta_gt
     t = np.linalg.norm(err[:, :3, 3], axis=1) / length
     r = _rotation_angle(err) / length
@@ -329,40 +346,65 @@ def snippet_ate(gt: np.ndarray, pred: np.ndarray, snippet_frames: int = 5) -> tu
     return float(np.mean(ates)), float(np.std(ates))
 
 
-def evaluate_odometry(gt_poses: Any, pred_poses: Any, config: OdometryEvalConfig | None = None) -> dict[str, Any]:
+def _held_frames(frames: Any, n_gt: int, n_pred: int) -> np.ndarray:
+    """(M,) int64 frame indices of an estimate with M poses, checked against a GT of N poses."""
+    f = np.asarray(frames)
+    if f.ndim != 1 or (f.size and not np.issubdtype(f.dtype, np.integer)):
+        raise EvaluationInputError(f"frames: expected a 1-D array of integer frame indices, got {f.dtype} {f.shape}")
+    if f.shape[0] != n_pred:
+        raise EvaluationInputError(f"frames: {f.shape[0]} frame indices for {n_pred} poses of pred")
+    if f.size and (f[0] < 0 or np.any(np.diff(f) <= 0)):
+        raise EvaluationInputError("frames: expected increasing frame indices, each >= 0 and held once")
+    if f.size and f[-1] >= n_gt:
+        raise EvaluationInputError(f"frames: frame {int(f[-1])} is past the end of gt ({n_gt} poses, frames 0-{n_gt - 1})")
+    return f.astype(np.int64)
+
+
+def evaluate_odometry(gt_poses: Any, pred_poses: Any, config: OdometryEvalConfig | None = None, *, frames: Any = None) -> dict[str, Any]:
     """Full KITTI odometry evaluation of one sequence.
 
     Args:
         gt_poses: (N, 4, 4) or (N, 3, 4) GT camera-to-world poses.
-        pred_poses: (N, 4, 4) or (N, 3, 4) estimated camera-to-world poses (e.g. chained network output).
+        pred_poses: (N, 4, 4) or (N, 3, 4) estimated camera-to-world poses (e.g. chained network
+            output), or (M, ...) the poses of ``frames``.
         config: alignment mode, segment lengths, start spacing.
+        frames: (M,) increasing GT frame indices the estimate holds (a frame-index pose file,
+            :func:`umdepth.data.kitti_poses.read_pose_file`); None: every frame. See the module
+            docstring for what is evaluated then.
 
     Returns:
         JSON-ready dict: ``t_err`` (%), ``r_err`` (deg/100 m), ``ate`` (m), ``rpe_trans`` (m/frame),
         ``rpe_rot`` (deg/frame), ``ate_5frame`` and ``ate_5frame_std`` (m, monodepth2 snippets),
-        ``align``, ``scale`` (alignment scale), ``n_frames``, ``n_segments``, ``gt_path_length`` (m),
-        ``per_length`` ({"100": {"t_err", "r_err", "n_segments"}, ...}), ``warnings`` (list of str).
-        When no segment fits (a short sequence), ``t_err``/``r_err`` are NaN and ``warnings`` says why.
+        ``align``, ``scale`` (alignment scale), ``n_frames`` (evaluated), ``n_gt_frames``,
+        ``n_segments``, ``gt_path_length`` (m), ``per_length`` ({"100": {"t_err", "r_err",
+        "n_segments"}, ...}), ``warnings`` (list of str). When no segment fits (a short sequence),
+        ``t_err``/``r_err`` are NaN and ``warnings`` says why.
 
     Raises:
-        EvaluationInputError: shapes differ, fewer than 2 poses, non-finite values, or a rotation
-            block that is not a rotation (:func:`check_rotations`).
+        EvaluationInputError: shapes differ, fewer than 2 poses, non-finite values, a rotation
+            block that is not a rotation (:func:`check_rotations`), or ``frames`` that do not fit.
     """
     cfg = config or OdometryEvalConfig()
     gt = as_pose_array(gt_poses, "gt")
     pred = as_pose_array(pred_poses, "pred")
     check_rotations(gt, "gt")
     check_rotations(pred, "pred")
-    if gt.shape[0] != pred.shape[0]:
-        raise EvaluationInputError(f"gt has {gt.shape[0]} poses but pred has {pred.shape[0]}: trajectories must have equal length")
-    if gt.shape[0] < 2:
-        raise EvaluationInputError(f"gt: need at least 2 poses, got {gt.shape[0]}")
+    if frames is None:
+        if gt.shape[0] != pred.shape[0]:
+            raise EvaluationInputError(f"gt has {gt.shape[0]} poses but pred has {pred.shape[0]}: trajectories must have equal length")
+        held = np.arange(gt.shape[0])
+    else:
+        held = _held_frames(frames, gt.shape[0], pred.shape[0])
+    if held.shape[0] < 2:
+        raise EvaluationInputError(f"{'gt' if frames is None else 'pred'}: need at least 2 poses, got {held.shape[0]}")
     warnings: list[str] = []
-    gt_r, pred_r = rebase_to_first(gt), rebase_to_first(pred)
+    # the whole GT re-based at the first held frame: its path distances place the segments
+    gt_r, pred_r = np.linalg.inv(gt[held[0]])[None] @ gt, rebase_to_first(pred)
+    gt_held = gt_r[held]
     if cfg.align in ("7dof", "scale") and float(np.sum(pred_r[:, :3, 3] ** 2)) == 0.0:
         warnings.append("estimated trajectory has no translation: alignment scale left at 1")
-    aligned, info = align_trajectory(gt_r, pred_r, cfg.align)
-    seg = segment_errors(gt_r, aligned, tuple(cfg.segment_lengths), cfg.step_frames)
+    aligned, info = align_trajectory(gt_held, pred_r, cfg.align)
+    seg = segment_errors(gt_r, aligned, tuple(cfg.segment_lengths), cfg.step_frames, None if frames is None else held)
     path = float(trajectory_distances(gt_r)[-1])
     nan = float("nan")
     if seg["t"].size:
@@ -370,10 +412,13 @@ def evaluate_odometry(gt_poses: Any, pred_poses: Any, config: OdometryEvalConfig
         r_err = float(np.degrees(np.mean(seg["r"])) * 100.0)
     else:
         t_err = r_err = nan
-        warnings.append(
-            f"no segment fits: GT path length {path:.2f} m does not exceed the shortest segment length "
-            f"{min(cfg.segment_lengths):g} m; t_err/r_err are NaN (pass shorter segment_lengths)"
-        )
+        if path > min(cfg.segment_lengths):
+            warnings.append(f"no segment has both its ends among the {held.shape[0]} held frames; t_err/r_err are NaN")
+        else:
+            warnings.append(
+                f"no segment fits: GT path length {path:.2f} m does not exceed the shortest segment length "
+                f"{min(cfg.segment_lengths):g} m; t_err/r_err are NaN (pass shorter segment_lengths)"
+            )
     per_length: dict[str, Any] = {}
     for length in cfg.segment_lengths:
         sel = seg["length"] == length
@@ -382,19 +427,25 @@ def evaluate_odometry(gt_poses: Any, pred_poses: Any, config: OdometryEvalConfig
             "r_err": float(np.degrees(np.mean(seg["r"][sel])) * 100.0) if sel.any() else nan,
             "n_segments": int(sel.sum()),
         }
-    rpe_t, rpe_r = relative_pose_error(gt_r, aligned)
-    ate5, ate5_std = snippet_ate(gt, pred, cfg.snippet_frames)
+    rpe_t, rpe_r = relative_pose_error(gt_held, aligned)
+    if np.all(np.diff(held) == 1):
+        ate5, ate5_std = snippet_ate(gt[held], pred, cfg.snippet_frames)
+    else:
+        ate5 = ate5_std = nan
+        warnings.append(f"the {cfg.snippet_frames}-frame snippet ATE needs consecutive frames; the estimate skips "
+                        f"{int(held[-1] - held[0] + 1 - held.shape[0])}: ate_5frame is NaN")
     return {
         "t_err": t_err,
         "r_err": r_err,
-        "ate": absolute_trajectory_error(gt_r, aligned),
+        "ate": absolute_trajectory_error(gt_held, aligned),
         "rpe_trans": rpe_t,
         "rpe_rot": rpe_r,
         "ate_5frame": ate5,
         "ate_5frame_std": ate5_std,
         "align": cfg.align,
         "scale": float(info["scale"]),
-        "n_frames": int(gt.shape[0]),
+        "n_frames": int(held.shape[0]),
+        "n_gt_frames": int(gt.shape[0]),
         "n_segments": int(seg["t"].size),
         "gt_path_length": path,
         "segment_lengths": [float(x) for x in cfg.segment_lengths],
