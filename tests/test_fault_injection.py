@@ -156,7 +156,7 @@ def test_an_evaluation_only_experiment_restores_the_weights_instead_of_training(
 def test_two_queued_evaluation_only_experiments_run_no_training_stage(repo):
     run(["dvc", "repro", "evaluate@teacher"], repo)
     _commit(repo, "lock")
-    for value in ("1", "2"):
+    for value in ("1", "3"):  # the smoke profile's evaluation.batch_size is 2
         run(["dvc", "exp", "run", "--queue", "-S", f"evaluation.batch_size={value}", "evaluate@teacher"], repo)
     run(["dvc", "queue", "start", "-j", "1"], repo)
     deadline = time.monotonic() + 900
