@@ -10,6 +10,9 @@ STAMP  := $(VENV)/.setup-stamp
 export OMP_WAIT_POLICY ?= PASSIVE
 export GOMP_SPINCOUNT ?= 10000
 export PATH := $(BIN):$(PATH)
+# The `peers` extra of pyproject.toml (official ManyDepth / Monodepth2 for the differential tests and
+# benchmarks/bench_peers.py): versions from constraints.txt, --no-deps so pip never resolves a torch for them.
+PEERS  := manydepth monodepth2
 
 .PHONY: setup test test-slow test-all reproduce bench bench-quick clean-venv
 
@@ -22,6 +25,7 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/python -m pip install -q --disable-pip-version-check --upgrade pip
 	$(BIN)/python -m pip install -q --disable-pip-version-check -c constraints.txt torch==2.13.0
 	$(BIN)/python -m pip install -q --disable-pip-version-check -c constraints.txt -e '.[dev,bench]'
+	$(BIN)/python -m pip install -q --disable-pip-version-check --no-deps -c constraints.txt $(PEERS)
 	touch $(STAMP)
 
 test: setup
