@@ -182,7 +182,12 @@ def test_a_missing_neighbour_fails_naming_the_file_and_loses_nothing(repo):
     image = root / folder / "image_02" / "data" / f"{frame + 1:010d}.png"
     assert image.is_file(), image
     saved = image.read_bytes()
+    params = repo / "params.yaml"
+    text = params.read_text()
+    whole_epoch = text.replace("      max_steps: 3", "      max_steps: null", 1)  # every training item is read
+    assert whole_epoch != text
     image.unlink()
+    params.write_text(whole_epoch)
     try:
         # -s: this stage alone (DVC would otherwise re-run prepare_kitti_raw, whose output changed)
         proc = _try(["dvc", "repro", "-f", "-s", "train_teacher"], repo)
@@ -192,3 +197,4 @@ def test_a_missing_neighbour_fails_naming_the_file_and_loses_nothing(repo):
         assert _sha(repo / TEACHER / "model.pt") == before
     finally:
         image.write_bytes(saved)
+        params.write_text(text)
