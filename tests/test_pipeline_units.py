@@ -58,8 +58,13 @@ def test_dvc_yaml_stages_agree_with_the_run_layout():
     assert "ablations" not in stages["train_student"]["params"]  # a row edit must not re-run the student
     for name in ("train_student", "train_baseline", "train_ablation", "train_teacher", "train_odometry", "train_cityscapes"):
         outs = stages[name]["outs"] if "outs" in stages[name] else stages[name]["do"]["outs"]
-        persisted = [next(iter(o)) for o in outs if isinstance(o, dict) and next(iter(o.values())).get("persist")]
-        assert any(p.endswith("/checkpoints") for p in persisted) and any(p.endswith("/train_log.jsonl") for p in persisted), name
+        paths = [next(iter(o)) if isinstance(o, dict) else o for o in outs]
+        # checkpoints/ is resume state, never an output (an uncached output would keep DVC from
+        # restoring the stage); every output is cached and persist (a failing run leaves it in place)
+        assert not any(p.endswith("/checkpoints") for p in paths), name
+        assert any(p.endswith("/model.pt") for p in paths) and any(p.endswith("/train_log.jsonl") for p in paths), name
+        for o in outs:
+            assert isinstance(o, dict) and next(iter(o.values())).get("persist") is True and next(iter(o.values())).get("cache", True), (name, o)
     reports = [next(iter(o)) if isinstance(o, dict) else o for o in stages["report"]["outs"]]
     assert "reports" not in reports and "reports/tables.md" in reports  # explicit outs: benchmarks live in reports/ too
 
