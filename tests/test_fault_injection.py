@@ -176,10 +176,10 @@ def test_two_queued_evaluation_only_experiments_run_no_training_stage(repo):
 def test_a_missing_neighbour_fails_naming_the_file_and_loses_nothing(repo):
     before = _sha(repo / TEACHER / "model.pt")
     split = (repo / "artifacts/prepare_kitti_raw/splits/train_files.txt").read_text().split()
-    folder, frame = split[0], int(split[1])
+    folder, frame, side = split[0], int(split[1]), split[2]
     manifest = json.loads((repo / "artifacts/prepare_kitti_raw/manifest.json").read_text())
     root = repo / "artifacts/prepare_kitti_raw" / manifest["dataset_root"]
-    image = root / folder / "image_02" / "data" / f"{frame + 1:010d}.png"
+    image = root / folder / {"l": "image_02", "r": "image_03"}[side] / "data" / f"{frame + 1:010d}.png"
     assert image.is_file(), image
     saved = image.read_bytes()
     params = repo / "params.yaml"
