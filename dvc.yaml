@@ -28,7 +28,7 @@ stages:
       - pipelines/prepare_kitti_raw.py
       - umdepth/data
       - umdepth/commands/prepare_cmd.py
-      - umdepth/config.py
+      - umdepth/config
       - umdepth/schema.py
     params:
       - data.kitti_raw
@@ -45,7 +45,7 @@ stages:
       - pipelines/prepare_odometry.py
       - umdepth/data
       - umdepth/commands/prepare_cmd.py
-      - umdepth/config.py
+      - umdepth/config
       - umdepth/schema.py
     params:
       - data.odometry
@@ -62,7 +62,7 @@ stages:
       - pipelines/prepare_cityscapes.py
       - umdepth/data
       - umdepth/commands/prepare_cmd.py
-      - umdepth/config.py
+      - umdepth/config
       - umdepth/schema.py
     params:
       - data.cityscapes
@@ -90,7 +90,7 @@ stages:
         - umdepth/training/flow_cache.py
         - umdepth/models/flow
         - umdepth/data
-        - umdepth/config.py
+        - umdepth/config
         - umdepth/schema.py
         - ${item.prepare}
       params:
@@ -120,7 +120,7 @@ stages:
       - umdepth/geometry
       - umdepth/data
       - umdepth/evaluation
-      - umdepth/config.py
+      - umdepth/config
       - umdepth/schema.py
       - umdepth/tracking.py
       - umdepth/reporting/mapping.py
@@ -166,7 +166,7 @@ stages:
       - umdepth/geometry
       - umdepth/data
       - umdepth/evaluation
-      - umdepth/config.py
+      - umdepth/config
       - umdepth/schema.py
       - umdepth/tracking.py
       - umdepth/reporting/mapping.py
@@ -215,7 +215,7 @@ stages:
       - umdepth/geometry
       - umdepth/data
       - umdepth/evaluation
-      - umdepth/config.py
+      - umdepth/config
       - umdepth/schema.py
       - umdepth/tracking.py
       - umdepth/reporting/mapping.py
@@ -265,7 +265,7 @@ stages:
       - umdepth/geometry
       - umdepth/data
       - umdepth/evaluation
-      - umdepth/config.py
+      - umdepth/config
       - umdepth/schema.py
       - umdepth/tracking.py
       - umdepth/reporting/mapping.py
@@ -312,7 +312,7 @@ stages:
       - umdepth/geometry
       - umdepth/data
       - umdepth/evaluation
-      - umdepth/config.py
+      - umdepth/config
       - umdepth/schema.py
       - umdepth/tracking.py
       - umdepth/reporting/mapping.py
@@ -362,7 +362,7 @@ stages:
       - umdepth/geometry
       - umdepth/data
       - umdepth/evaluation
-      - umdepth/config.py
+      - umdepth/config
       - umdepth/schema.py
       - umdepth/tracking.py
       - umdepth/reporting/mapping.py
@@ -411,7 +411,7 @@ stages:
         - umdepth/geometry
         - umdepth/data
         - umdepth/evaluation
-        - umdepth/config.py
+        - umdepth/config
         - umdepth/schema.py
         - umdepth/tracking.py
         - umdepth/reporting/mapping.py
@@ -460,7 +460,7 @@ stages:
         - umdepth/geometry
         - umdepth/data
         - umdepth/evaluation
-        - umdepth/config.py
+        - umdepth/config
         - umdepth/schema.py
         - umdepth/tracking.py
         - umdepth/reporting/mapping.py
@@ -500,7 +500,7 @@ stages:
       - umdepth/geometry
       - umdepth/data
       - umdepth/evaluation
-      - umdepth/config.py
+      - umdepth/config
       - umdepth/schema.py
       - umdepth/tracking.py
       - umdepth/reporting/mapping.py
@@ -543,7 +543,7 @@ stages:
       - umdepth/geometry
       - umdepth/data
       - umdepth/evaluation
-      - umdepth/config.py
+      - umdepth/config
       - umdepth/schema.py
       - umdepth/tracking.py
       - umdepth/reporting/mapping.py
@@ -583,7 +583,7 @@ stages:
         - umdepth/losses
         - umdepth/geometry
         - umdepth/data
-        - umdepth/config.py
+        - umdepth/config
         - umdepth/schema.py
         - umdepth/reporting/mapping.py
         - ${item.weights}
@@ -613,7 +613,7 @@ stages:
       - umdepth/losses
       - umdepth/geometry
       - umdepth/data
-      - umdepth/config.py
+      - umdepth/config
       - umdepth/schema.py
       - umdepth/reporting/mapping.py
       - artifacts/prepare_kitti_raw
@@ -644,7 +644,7 @@ stages:
       - umdepth/losses
       - umdepth/geometry
       - umdepth/data
-      - umdepth/config.py
+      - umdepth/config
       - umdepth/schema.py
       - umdepth/reporting/mapping.py
       - artifacts/prepare_kitti_raw
@@ -675,7 +675,7 @@ stages:
       - umdepth/losses
       - umdepth/geometry
       - umdepth/data
-      - umdepth/config.py
+      - umdepth/config
       - umdepth/schema.py
       - umdepth/reporting/mapping.py
       - artifacts/prepare_kitti_raw
@@ -746,7 +746,7 @@ stages:
       - pipelines/report.py
       - umdepth/stages/report.py
       - umdepth/reporting
-      - umdepth/config.py
+      - umdepth/config
       - artifacts/evaluate
       - artifacts/train_teacher/train_log.jsonl
       - artifacts/train_student

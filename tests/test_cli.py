@@ -43,7 +43,7 @@ def test_internal_errors_are_not_swallowed(monkeypatch):
         raise ZeroDivisionError("a bug")
 
     parser = cli.build_parser()
-    monkeypatch.setattr(cli, "build_parser", lambda: parser)
+    monkeypatch.setattr(cli, "build_parser", lambda argv=None: parser)
     args = parser.parse_args(["config", "profiles"])
     monkeypatch.setattr(parser, "parse_args", lambda argv=None: type(args)(**{**vars(args), "func": boom}))
     with pytest.raises(ZeroDivisionError):

@@ -59,7 +59,9 @@ def test_dvc_yaml_stages_agree_with_the_run_layout():
     for name in ("train_student", "train_baseline", "train_ablation", "train_teacher", "train_odometry", "train_cityscapes"):
         outs = stages[name]["outs"] if "outs" in stages[name] else stages[name]["do"]["outs"]
         persisted = [next(iter(o)) for o in outs if isinstance(o, dict) and next(iter(o.values())).get("persist")]
-        assert any(p.endswith("/checkpoints") for p in persisted) and any(p.endswith("/train_log.jsonl") for p in persisted), name
+        assert any(p.endswith("/train_log.jsonl") for p in persisted), name
+        # checkpoints/ is resume state (umdepth.stages.identity), not an output: DVC must not cache or delete it
+        assert not any(p.endswith("/checkpoints") for p in persisted), name
     reports = [next(iter(o)) if isinstance(o, dict) else o for o in stages["report"]["outs"]]
     assert "reports" not in reports and "reports/tables.md" in reports  # explicit outs: benchmarks live in reports/ too
 

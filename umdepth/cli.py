@@ -12,25 +12,29 @@ import importlib
 import sys
 from typing import Sequence
 
-# (module, what it adds) — imported lazily so `umdepth --help` stays fast.
-_COMMANDS = (
-    "umdepth.commands.config_cmd",
-    "umdepth.commands.prepare_cmd",
-    "umdepth.commands.compare_cmd",
-    "umdepth.evaluation.cli",
-    "umdepth.inference.cli",
-    "umdepth.reporting.cli",
-)
+# command -> the module that registers it; imported lazily: a call imports only its own command's
+# module (`umdepth config check` loads no torch, cv2 or mlflow), `umdepth --help` imports them all.
+_COMMANDS = {
+    "config": "umdepth.commands.config_cmd",
+    "prepare": "umdepth.commands.prepare_cmd",
+    "compare": "umdepth.commands.compare_cmd",
+    "evaluate": "umdepth.evaluation.cli",
+    "predict": "umdepth.inference.cli",
+    "report": "umdepth.reporting.cli",
+}
 
 
 class UserError(Exception):
     """Raised for problems the user can fix; printed without a traceback."""
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The parser; with ``argv`` naming a command, only that command's module is imported."""
     parser = argparse.ArgumentParser(prog="umdepth", description="UM-Depth reproducibility and benchmark harness")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in _COMMANDS:
+    first = next((a for a in (argv or ()) if not a.startswith("-")), None)
+    names = [_COMMANDS[first]] if first in _COMMANDS else list(_COMMANDS.values())
+    for name in names:
         try:
             module = importlib.import_module(name)
         except ModuleNotFoundError as exc:
@@ -79,7 +83,8 @@ def _is_user_error(exc: BaseException) -> bool:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)

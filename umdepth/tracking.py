@@ -27,12 +27,11 @@ import os
 import subprocess
 import urllib.error
 import urllib.request
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
 from umdepth.paths import repo_root
-from umdepth.schema import spec
+from umdepth.config.tracking import TrackingConfig
 
 __all__ = ["TrackingConfig", "TrackingError", "tracking_uri", "init_store", "Tracker", "start_run", "params_hash", "git_commit", "mlflow_client"]
 
@@ -46,14 +45,6 @@ os.environ.setdefault("GIT_PYTHON_REFRESH", "quiet")
 
 class TrackingError(RuntimeError):
     """The tracking store cannot be reached or initialised."""
-
-
-@dataclass(frozen=True)
-class TrackingConfig:
-    enabled: bool = spec(True, doc="log runs to MLflow")
-    experiment: str = spec("umdepth", doc="MLflow experiment name")
-    uri: str | None = spec(None, doc="tracking URI; null = sqlite:///<repo>/mlflow.db (MLFLOW_TRACKING_URI wins)")
-    probe_timeout_s: float = spec(3.0, min=0.1, max=60.0, doc="timeout of the reachability probe of a remote server")
 
 
 def tracking_uri(cfg: TrackingConfig | None = None, root: Path | None = None) -> str:

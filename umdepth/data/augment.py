@@ -25,7 +25,7 @@ from kornia.color import hsv_to_rgb, rgb_to_hsv
 
 from umdepth.data.images import resize_image
 from umdepth.data.kitti_calib import intrinsics_pyramid
-from umdepth.schema import spec
+from umdepth.config.training import AugmentConfig
 
 __all__ = [
     "AugmentConfig",
@@ -43,18 +43,6 @@ __all__ = [
 ]
 
 FrameId = Hashable  # int offsets, or "s" for the stereo partner
-
-
-@dataclass(frozen=True)
-class AugmentConfig:
-    """Training-time augmentation knobs (monodepth2 defaults)."""
-
-    colour_prob: float = spec(0.5, min=0.0, max=1.0, doc="probability of colour jitter per item")
-    flip_prob: float = spec(0.5, min=0.0, max=1.0, doc="probability of a horizontal flip per item")
-    brightness: float = spec(0.2, min=0.0, max=1.0, doc="brightness factor drawn from [1-b, 1+b]")
-    contrast: float = spec(0.2, min=0.0, max=1.0, doc="contrast factor drawn from [1-c, 1+c]")
-    saturation: float = spec(0.2, min=0.0, max=1.0, doc="saturation factor drawn from [1-s, 1+s]")
-    hue: float = spec(0.1, min=0.0, max=0.5, doc="hue shift drawn from [-h, h] (fraction of the circle)")
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from umdepth.atomic import write_bytes, write_json
-from umdepth.config import CityscapesSource, DataConfig, KittiRawSource, OdometrySource
+from umdepth.config.data import CityscapesSource, DataConfig, KittiRawSource, OdometrySource
 from umdepth.data.splits import read_cityscapes_split, read_split
 
 __all__ = ["prepare_kitti_raw", "prepare_odometry", "prepare_cityscapes", "read_manifest", "PrepareError", "PREPARERS"]

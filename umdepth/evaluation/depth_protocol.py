@@ -31,14 +31,14 @@ on purpose (e.g. ManyDepth's 416x128 Cityscapes input for a 2048x768 truth) and 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Iterator, Literal, Mapping, Sequence
+from typing import Any, Iterator, Sequence
 
 import cv2
 import numpy as np
 
 from umdepth.data.depth_gt import DepthGT
 from umdepth.evaluation.depth_metrics import METRIC_NAMES, error_row, errors_to_dict
-from umdepth.schema import ConfigError, from_dict, spec, to_dict
+from umdepth.config.evaluation import PROTOCOLS, DepthEvalConfig, depth_config_from_dict, depth_eval_config
 
 __all__ = [
     "GARG_CROP",
@@ -78,7 +78,6 @@ CITYSCAPES_CROP: tuple[int, int, int, int, int] = (1024, 2048, 256, 192, 1856)
 #: monodepth2: stereo models trained with a 0.1 baseline; KITTI's rig is 0.54 m.
 STEREO_SCALE_FACTOR = 5.4
 
-PROTOCOLS: tuple[str, ...] = ("eigen", "eigen_benchmark", "cityscapes", "dense")
 
 #: Largest relative difference ``|(w/h) / (W/H) - 1|`` of a prediction's aspect ratio from its
 #: truth's that is scored without ``allow_resize``: the KITTI dates' image sizes (1224x370 to
@@ -88,70 +87,6 @@ ASPECT_TOLERANCE = 0.01
 
 class EvaluationInputError(ValueError):
     """Predictions or ground truth handed to an evaluation have the wrong shape, count or content."""
-
-
-@dataclass(frozen=True)
-class DepthEvalConfig:
-    """Every constant of a depth evaluation protocol (defaults: KITTI Eigen, monocular)."""
-
-    protocol: Literal["eigen", "eigen_benchmark", "cityscapes", "dense"] = spec(
-        "eigen", doc="name recorded with the metrics; use depth_eval_config(name) for the preset values"
-    )
-    min_depth: float = spec(1e-3, min=0.0, min_exclusive=True, doc="GT mask lower bound (exclusive) and prediction clamp")
-    max_depth: float = spec(80.0, min=0.0, min_exclusive=True, doc="GT mask upper bound (exclusive) and prediction clamp")
-    gt_range_mask: bool = spec(True, doc="mask min_depth < gt < max_depth; false: gt > 0 only (monodepth2's eigen_benchmark)")
-    crop: Literal["garg", "cityscapes", "none"] = spec("garg", doc="evaluation crop")
-    gt_keep_top: float = spec(1.0, min=0.0, max=1.0, min_exclusive=True, doc="fraction of GT rows kept from the top before anything else (Cityscapes 0.75)")
-    median_scaling: bool = spec(True, doc="per-image median(gt)/median(pred) scaling (monocular models)")
-    pred_depth_scale_factor: float = spec(1.0, min=0.0, min_exclusive=True, doc="fixed factor applied first (5.4 for stereo models)")
-    pred_kind: Literal["disparity", "depth"] = spec("disparity", doc="what the prediction arrays hold")
-
-    def validate(self) -> None:
-        if self.min_depth >= self.max_depth:
-            raise ConfigError(f"min_depth: expected < max_depth ({self.max_depth}), got {self.min_depth}")
-
-
-def depth_eval_config(protocol: str = "eigen", **overrides: Any) -> DepthEvalConfig:
-    """The preset of a named protocol, with field overrides.
-
-    - ``eigen``: KITTI Eigen split (697 images), Garg crop, 1e-3 < gt < 80, median scaling.
-    - ``eigen_benchmark``: improved GT (652 images), no crop, mask gt > 0 (as monodepth2; GT above
-      80 m then still counts, with the prediction clamped to 80).
-    - ``cityscapes``: ManyDepth protocol: top 3/4 of the GT, crop ``[256:, 192:1856]`` at 1024x2048,
-      1e-3 < gt < 80, median scaling.
-    - ``dense``: dense synthetic GT: no crop, 1e-3 < gt < 80, median scaling.
-
-    Raises:
-        ConfigError: unknown protocol or an invalid override.
-    """
-    return _build(protocol, overrides, "")
-
-
-_PRESETS: dict[str, dict[str, Any]] = {
-    "eigen": dict(crop="garg", gt_range_mask=True, gt_keep_top=1.0),
-    "eigen_benchmark": dict(crop="none", gt_range_mask=False, gt_keep_top=1.0),
-    "cityscapes": dict(crop="cityscapes", gt_range_mask=True, gt_keep_top=0.75),
-    "dense": dict(crop="none", gt_range_mask=True, gt_keep_top=1.0),
-}
-
-
-def _build(protocol: Any, overrides: Mapping[str, Any], path: str) -> DepthEvalConfig:
-    prefix = f"{path}." if path else ""
-    if protocol not in _PRESETS:
-        raise ConfigError(f"{prefix}protocol: expected one of {', '.join(PROTOCOLS)}, got {protocol!r}")
-    base = to_dict(DepthEvalConfig())
-    # from_dict checks types, bounds, unknown keys and validate() on preset + overrides together.
-    return from_dict(DepthEvalConfig, {**base, **_PRESETS[protocol], **overrides, "protocol": protocol}, path)
-
-
-def depth_config_from_dict(data: Mapping[str, Any] | None, path: str = "") -> DepthEvalConfig:
-    """Build the config from a params mapping: the named ``protocol`` preset, then the other keys on top.
-
-    ``from_dict(DepthEvalConfig, ...)`` alone would take ``protocol: cityscapes`` as a mere label and
-    keep the Eigen crop; this applies the preset first. Errors carry the dotted ``path``.
-    """
-    data = dict(data or {})
-    return _build(data.pop("protocol", "eigen"), data, path)
 
 
 def kept_height(height: int, cfg: DepthEvalConfig) -> int:

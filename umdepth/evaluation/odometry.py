@@ -23,14 +23,13 @@ segment boundary, which moves one segment end by one frame.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 
 from umdepth.data.kitti_poses import ROTATION_TOLERANCE
 from umdepth.evaluation.depth_protocol import EvaluationInputError
-from umdepth.schema import ConfigError, spec
+from umdepth.config.evaluation import DEVKIT_SEGMENT_LENGTHS, OdometryEvalConfig
 
 __all__ = [
     "DEVKIT_SEGMENT_LENGTHS",
@@ -50,23 +49,8 @@ __all__ = [
     "evaluate_odometry",
 ]
 
-DEVKIT_SEGMENT_LENGTHS: tuple[float, ...] = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
 AlignMode = Literal["7dof", "scale", "6dof", "none"]
 Convention = Literal["prev_from_next", "next_from_prev"]
-
-
-@dataclass(frozen=True)
-class OdometryEvalConfig:
-    """Constants of the odometry evaluation (defaults: the KITTI devkit, 7-DoF alignment)."""
-
-    align: Literal["7dof", "scale", "6dof", "none"] = spec("7dof", doc="alignment of the estimate to GT before the errors")
-    segment_lengths: tuple[float, ...] = spec(DEVKIT_SEGMENT_LENGTHS, min=0.0, min_exclusive=True, doc="segment lengths in metres (devkit: 100..800)")
-    step_frames: int = spec(10, min=1, doc="a segment starts every step_frames frames (devkit: 10)")
-    snippet_frames: int = spec(5, min=2, doc="frames per snippet of the monodepth2 snippet ATE")
-
-    def validate(self) -> None:
-        if not self.segment_lengths:
-            raise ConfigError("segment_lengths: expected at least one length")
 
 
 def as_pose_array(poses: Any, name: str = "poses") -> np.ndarray:

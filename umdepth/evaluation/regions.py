@@ -19,8 +19,7 @@ an image contributes nothing to the per-image mean; a region empty everywhere gi
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import cv2
 import numpy as np
@@ -36,21 +35,11 @@ from umdepth.evaluation.depth_protocol import (
     prediction_to_depth,
     valid_mask,
 )
-from umdepth.schema import spec
+from umdepth.config.evaluation import RegionEvalConfig
 
 __all__ = ["REGION_NAMES", "RegionEvalConfig", "boundary_band", "region_depth_metrics"]
 
 REGION_NAMES: tuple[str, ...] = ("all", "dynamic", "boundary", "static", "textureless")
-
-
-@dataclass(frozen=True)
-class RegionEvalConfig:
-    """Knobs of the per-region evaluation."""
-
-    boundary_px: int = spec(5, min=0, doc="half-width k of the boundary band (pixels each side of a dynamic-mask edge)")
-    aggregate: Literal["per_image", "pooled"] = spec(
-        "per_image", doc="per_image: mean of per-image errors over images where the region is non-empty; pooled: one error over all region pixels"
-    )
 
 
 def boundary_band(dynamic: np.ndarray, k: int) -> np.ndarray:

@@ -18,27 +18,19 @@ confident (variance or std both work: only the order matters).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
 
 from umdepth.data.depth_gt import DepthGT
 from umdepth.evaluation.depth_protocol import DepthEvalConfig, EvaluationInputError, protocol_pixels
-from umdepth.schema import spec
+from umdepth.config.evaluation import UncertaintyEvalConfig
 
 __all__ = ["UNCERTAINTY_METRICS", "UncertaintyEvalConfig", "sparsification", "evaluate_uncertainty"]
 
 UNCERTAINTY_METRICS: tuple[str, ...] = ("abs_rel", "rmse")
 
 _trapz = getattr(np, "trapezoid", None) or np.trapz  # numpy < 2 only has trapz
-
-
-@dataclass(frozen=True)
-class UncertaintyEvalConfig:
-    """Knobs of the sparsification evaluation."""
-
-    n_intervals: int = spec(50, min=2, doc="removal fractions 0, 1/n, ..., (n-1)/n (mono-uncertainty: 50)")
 
 
 def _pixel_errors(gt: np.ndarray, pred: np.ndarray) -> dict[str, np.ndarray]:

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Mapping
-from typing import Literal
 
 import torch
 import torch.nn.functional as F
@@ -43,71 +42,16 @@ from torch import Tensor
 
 from umdepth.geometry.warp import warp_image
 from umdepth.losses.consistency import consistency_loss, consistency_mask
-from umdepth.losses.photometric import PhotometricResult, SSIMStats, SSIMWindow, identity_errors, photometric_loss, ssim_stats
+from umdepth.losses.photometric import PhotometricResult, SSIMStats, identity_errors, photometric_loss, ssim_stats
 from umdepth.losses.smoothness import smoothness_loss
-from umdepth.losses.triplet import TripletConfig, multiscale_triplet_loss
+from umdepth.losses.triplet import multiscale_triplet_loss
 from umdepth.losses.uncertainty import uncertainty_loss
-from umdepth.schema import ConfigError, spec
+from umdepth.config.objective import TERM_NAMES, LossWeights, ObjectiveConfig
 
 __all__ = ["TERM_NAMES", "UNCERTAINTY_STATISTICS", "LossWeights", "ObjectiveConfig", "ObjectiveInputs", "Objective", "build_objective"]
 
-TermName = Literal["photometric", "smoothness", "consistency", "triplet", "uncertainty"]
-TERM_NAMES: tuple[str, ...] = ("photometric", "smoothness", "consistency", "triplet", "uncertainty")
 # logged next to the terms when ``uncertainty`` is enabled, never summed into the total
 UNCERTAINTY_STATISTICS: tuple[str, ...] = tuple(f"uncertainty/log_var_{k}" for k in ("mean", "std", "min", "max"))
-
-
-@dataclasses.dataclass(frozen=True)
-class LossWeights:
-    """Term weights of eqs. (9) and (17) (paper values)."""
-
-    photometric: float = spec(1.0, min=0.0, doc="weight of L_ph")
-    smoothness: float = spec(1e-3, min=0.0, doc="lambda_sm of eq. (9) (further / 2^s per scale)")
-    consistency: float = spec(1.0, min=0.0, doc="weight of L_consistency (1 in eq. (9))")
-    triplet: float = spec(0.1, min=0.0, doc="lambda_tri of eq. (17)")
-    uncertainty: float = spec(1.0, min=0.0, doc="lambda_u of eq. (17)")
-
-
-@dataclasses.dataclass(frozen=True)
-class ObjectiveConfig:
-    """Which terms the objective holds and how each is computed. Defaults: the UM-Depth student."""
-
-    terms: tuple[TermName, ...] = spec(TERM_NAMES, doc="enabled terms; an ablation removes names here")
-    weights: LossWeights = spec(default_factory=LossWeights, doc="term weights")
-    scales: tuple[int, ...] = spec((0, 1, 2, 3), min=0, doc="decoder scales s (resolution / 2^s); S = len(scales)")
-    alpha: float = spec(0.85, min=0.0, max=1.0, doc="SSIM weight of eq. (4)")
-    ssim_window: SSIMWindow = spec("box3", doc="box3: monodepth2's 3x3 box SSIM; gaussian11: kornia's (comparison only)")
-    photometric_mask: Literal["none", "automask", "consistency"] = spec(
-        "consistency", doc="automask: single-frame teacher; consistency: (1 - M) of eq. (9) for the student"
-    )
-    automask_noise: float = spec(1e-5, min=0.0, doc="tie-break noise of the identity error (0: deterministic)")
-    consistency_threshold: float = spec(1.0, min=0.0, doc="threshold of eq. (7)")
-    consistency_teacher: Literal["scale0", "same_scale"] = spec(
-        "scale0", doc="D_hat of eq. (8) at scale s: scale0 = the full-resolution teacher at every scale (the paper's one D_hat); "
-        "same_scale = the teacher's scale-s depth upsampled as the student's (ManyDepth)"
-    )
-    smoothness_scale_decay: bool = spec(True, doc="weight the smoothness of scale s by 1 / 2^s (ManyDepth)")
-    padding_mode: Literal["border", "zeros", "reflection"] = spec("border", doc="grid_sample padding of the warp")
-    triplet: TripletConfig = spec(default_factory=TripletConfig, doc="isolated triplet loss switches")
-    uncertainty_residual: Literal["gradient", "detached"] = spec(
-        "gradient", doc="gradient: eq. (16)'s residual carries gradient, so L_u re-weights the photometric error on depth by 1/sigma^2 "
-        "(paper); detached: L_u trains only sigma^2"
-    )
-
-    def validate(self) -> None:
-        if len(set(self.terms)) != len(self.terms):
-            raise ConfigError(f"terms: duplicated names in {list(self.terms)}")
-        if not self.terms:
-            raise ConfigError("terms: expected at least one term, got none")
-        if not self.scales or len(set(self.scales)) != len(self.scales):
-            raise ConfigError(f"scales: expected distinct scale indices, got {list(self.scales)}")
-
-    @classmethod
-    def teacher(cls, **overrides: object) -> ObjectiveConfig:
-        """The single-frame teacher: automasked photometric loss + smoothness (monodepth2/ManyDepth)."""
-        values: dict[str, object] = dict(terms=("photometric", "smoothness"), photometric_mask="automask")
-        values.update(overrides)
-        return cls(**values)  # type: ignore[arg-type]
 
 
 @dataclasses.dataclass

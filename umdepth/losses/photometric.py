@@ -19,11 +19,13 @@ shared by every source and scale (:func:`ssim_stats`; 1.5x faster ``pe`` fwd+bwd
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Literal, NamedTuple
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+
+from umdepth.config.objective import SSIMWindow
 
 __all__ = [
     "SSIMWindow",
@@ -39,7 +41,6 @@ __all__ = [
     "photometric_loss",
 ]
 
-SSIMWindow = Literal["box3", "gaussian11"]
 _WINDOWS = ("box3", "gaussian11")
 
 

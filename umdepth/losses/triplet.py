@@ -38,70 +38,15 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
-from typing import Literal
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 from torch.utils.checkpoint import checkpoint
 
-from umdepth.schema import ConfigError, spec
+from umdepth.config.objective import CountRule, Distance, Negative, OutOfImage, ScaleWeighting, TripletConfig
 
 __all__ = ["TripletConfig", "TripletHingeStats", "boundary_anchors", "isolated_triplet_loss", "multiscale_triplet_loss", "triplet_hinge_stats"]
-
-Distance = Literal["squared", "euclidean"]
-Negative = Literal["mean", "hardest"]
-CountRule = Literal["greater_than_k", "at_least_k_minus_1"]
-OutOfImage = Literal["exclude", "negative"]
-ScaleWeighting = Literal["mean", "pow2"]
-
-
-@dataclasses.dataclass(frozen=True)
-class TripletConfig:
-    """Knobs of the isolated triplet loss (eqs. (13)-(15)); defaults follow the paper's text."""
-
-    kernel_size: int = spec(5, min=3, doc="k: window side (odd); the paper leaves it open, TriDepth uses 5")
-    margin: float = spec(0.65, min=0.0, doc="m0 of eq. (15), in the units of distance (TriDepth tuned 0.65 on the Euclidean one)")
-    distance: Distance = spec(
-        "squared", doc="squared: ||f_i - f_j||^2 of eqs. (13)-(14) (paper); euclidean: ||f_i - f_j|| = sqrt(2 - 2 cos) (TriDepth)"
-    )
-    negative: Negative = spec("mean", doc="mean negative distance (paper) or hardest negative (TriDepth)")
-    count_rule: CountRule = spec("greater_than_k", doc="|P+| > k and |P-| > k (paper) or >= k - 1 (TriDepth)")
-    anchor_in_positives: bool = spec(False, doc="count the anchor itself as a positive (TriDepth)")
-    out_of_image: OutOfImage = spec("exclude", doc="window pixels outside the image: excluded, or zero-feature negatives (TriDepth)")
-    scale_weighting: ScaleWeighting = spec("mean", doc="mean over feature levels (paper) or sum of L_s / 2^s (TriDepth)")
-    recompute: bool = spec(True, doc="recompute gathered windows in backward (memory O(k N C) instead of O(k^2 N C))")
-
-    def validate(self) -> None:
-        if self.kernel_size % 2 != 1:
-            raise ConfigError(f"kernel_size: expected an odd int >= 3, got {self.kernel_size}")
-
-    @classmethod
-    def tridepth(cls, **overrides: object) -> TripletConfig:
-        """The TriDepth-code variant of every switch."""
-        values: dict[str, object] = dict(
-            distance="euclidean",
-            negative="hardest",
-            count_rule="at_least_k_minus_1",
-            anchor_in_positives=True,
-            out_of_image="negative",
-            scale_weighting="pow2",
-        )
-        values.update(overrides)
-        return cls(**values)  # type: ignore[arg-type]
-
-    def loss_kwargs(self) -> dict[str, object]:
-        """Keyword arguments of :func:`isolated_triplet_loss`."""
-        return {
-            "kernel_size": self.kernel_size,
-            "margin": self.margin,
-            "distance": self.distance,
-            "negative": self.negative,
-            "count_rule": self.count_rule,
-            "anchor_in_positives": self.anchor_in_positives,
-            "out_of_image": self.out_of_image,
-            "recompute": self.recompute,
-        }
 
 
 def _labels_at(mask: Tensor, size: tuple[int, int]) -> Tensor:

@@ -24,6 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from umdepth.config.models import DEFAULT_SCALES
 from umdepth.geometry.depth import disp_to_depth
 
 __all__ = [
@@ -37,8 +38,6 @@ __all__ = [
     "select_scales",
     "DEFAULT_SCALES",
 ]
-
-DEFAULT_SCALES: tuple[int, ...] = (0, 1, 2, 3)
 
 
 @dataclass

@@ -23,15 +23,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Literal
 
 import torch
 from torch import Tensor, nn
 
 from umdepth.models.bins import BinLogitsHead, BinWidthHead, bin_centres, bin_probabilities, expected_depth
 from umdepth.models.depth_decoder import (
-    DEFAULT_SCALES,
     ConvELU,
     DecoderOutput,
     DepthPrediction,
@@ -43,66 +40,9 @@ from umdepth.models.depth_decoder import (
 from umdepth.models.prompt import PromptedFusion
 from umdepth.models.refine import NeighbourhoodRefiner, ResidualLogitRefiner, blend_refined, uncertainty_mask
 from umdepth.models.uncertainty_head import UncertaintyHead
-from umdepth.schema import ConfigError, spec
+from umdepth.config.models import PAPER_PBU_CHANNELS, PBUHRNetConfig
 
 __all__ = ["PBUHRNetConfig", "PBUHRNet", "PAPER_PBU_CHANNELS"]
-
-# Decoder widths at strides 1, 2, 4, 8, 16, 32 for the paper profile (monodepth2/HR-Depth widths,
-# the stride-32 bottleneck projected to 256).
-PAPER_PBU_CHANNELS = (16, 32, 64, 128, 256, 256)
-
-
-@dataclass(frozen=True)
-class PBUHRNetConfig:
-    """Every knob of PBU-HRNet (defaults: the embedded CPU profile; paper values in the docs)."""
-
-    channels: tuple[int, ...] = spec(
-        (8, 16, 24, 32, 48, 64), min=4, doc="decoder widths at strides 1, 2, 4, 8, 16, 32 (paper: 16, 32, 64, 128, 256, 256)"
-    )
-    scales: tuple[int, ...] = spec(DEFAULT_SCALES, min=0, max=3, doc="output scales (s -> H / 2**s)")
-    bin_range: Literal["fixed", "cost_volume"] = spec(
-        "fixed", doc="fixed: bins over [min_depth, max_depth]; cost_volume: over the student's adaptive matching range (the teacher's scale)"
-    )
-    min_depth: float = spec(0.1, min=0.0, min_exclusive=True, doc="d_min of the bins (ManyDepth range 0.1; bin_range fixed)")
-    max_depth: float = spec(100.0, min=0.0, min_exclusive=True, doc="d_max of the bins (ManyDepth range 100; bin_range fixed)")
-    n_bins: int = spec(32, min=2, max=512, doc="number of adaptive bins (paper profile: 128, SQLdepth; AdaBins 256)")
-    bin_width_hidden: int = spec(64, min=4, doc="hidden width of the bin-width MLP")
-    bin_logit_hidden: int = spec(32, min=4, doc="hidden channels of the per-pixel bin-logit MLP (at least C_s)")
-    prompt: bool = spec(True, doc="Table IV 'w/o Prompt' switches this off")
-    prompt_len: int = spec(5, min=1, max=64, doc="learnable maps per prompt bank (PromptIR: 5)")
-    prompt_ratio: float = spec(0.5, min=0.0, min_exclusive=True, max=4.0, doc="prompt channels / feature channels")
-    prompt_size: tuple[int, int] = spec((6, 20), min=1, doc="stored (h, w) of each prompt map")
-    uncertainty: bool = spec(True, doc="predict log sigma^2 per scale (Table IV 'w/o Uncertainty')")
-    uncertainty_init_var: float = spec(1e-2, min=0.0, min_exclusive=True, doc="sigma^2 at initialisation")
-    uncertainty_floor: float = spec(1e-6, min=0.0, min_exclusive=True, doc="soft floor of sigma^2")
-    uncertainty_detach: bool = spec(
-        False, doc="true: the variance head reads the decoder feature without gradient (eq. (16) trains the head, not the shared "
-        "features); false (paper): sigma^2 comes from the decoder's own feature, which eq. (16) also shapes"
-    )
-    refine: bool = spec(True, doc="uncertainty-masked refinement, eqs. (20)-(22) (Table IV 'no refine')")
-    refine_mode: Literal["residual_logits", "neighbourhood"] = spec("residual_logits", doc="p_post module (options C / B)")
-    refine_quantile: float = spec(0.8, min=0.0, max=1.0, doc="per-image variance quantile of M_u (paper: 0.8)")
-    refine_hidden: int = spec(32, min=4, doc="hidden channels of the residual-logit refiner")
-    refine_dilations: tuple[int, ...] = spec((1, 2, 4), min=1, doc="dilations of the refiner's separable convs")
-    refine_kernel: int = spec(5, min=3, doc="window of the neighbourhood refiner (odd)")
-
-    def validate(self) -> None:
-        if len(self.channels) != 6:
-            raise ConfigError(f"channels: expected 6 widths (strides 1, 2, 4, 8, 16, 32), got {list(self.channels)}")
-        if not self.min_depth < self.max_depth:
-            raise ConfigError(f"max_depth: expected > min_depth ({self.min_depth}), got {self.max_depth}")
-        if self.refine and not self.uncertainty:
-            raise ConfigError("refine: the refinement is masked by the uncertainty (eq. 20): needs uncertainty: true")
-        if not 0.0 < self.refine_quantile < 1.0:
-            raise ConfigError(f"refine_quantile: expected in (0, 1), got {self.refine_quantile}")
-        if self.refine_kernel % 2 == 0:
-            raise ConfigError(f"refine_kernel: expected an odd window, got {self.refine_kernel}")
-        if len(self.refine_dilations) < 2:
-            raise ConfigError(f"refine_dilations: expected 2 or more separable convs, got {list(self.refine_dilations)}")
-        if self.uncertainty_floor >= self.uncertainty_init_var:
-            raise ConfigError(f"uncertainty_floor: expected < uncertainty_init_var ({self.uncertainty_init_var}), got {self.uncertainty_floor}")
-        if len(set(self.scales)) != len(self.scales):
-            raise ConfigError(f"scales: expected distinct scales, got {list(self.scales)}")
 
 
 class SqueezeExcite(nn.Module):

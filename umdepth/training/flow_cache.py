@@ -37,7 +37,7 @@ import re
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import cv2
 import numpy as np
@@ -46,7 +46,7 @@ from torch.utils.data import DataLoader, Dataset
 from umdepth.atomic import atomic_open, write_json
 from umdepth.data.augment import NO_AUGMENTATION
 from umdepth.data.images import resize_image
-from umdepth.schema import ConfigError, spec
+from umdepth.config.training import FlowCacheConfig
 
 __all__ = [
     "FORMAT_VERSION",
@@ -69,20 +69,6 @@ _UNSAFE = re.compile(r"[^A-Za-z0-9._-]")
 
 class FlowCacheError(RuntimeError):
     """A flow cache is missing, incomplete, of other settings, or lacks a pair; the message names it."""
-
-
-@dataclass(frozen=True)
-class FlowCacheConfig:
-    """How the flow cache of the training pairs is computed (the ``prepare_flow`` stage's section)."""
-
-    source_ids: tuple[int, ...] = spec((-1,), doc="source frame ids per item (eq. (10): t -> t-1)")
-    dtype: Literal["float16", "float32"] = spec("float16", doc="stored precision (float16: 0.06 px steps at 100 px, half the disk)")
-    resolution: Literal["train", "native"] = spec("train", doc="train: flow of the height x width frames; native: of the frames as read, resized")
-    workers: int = spec(0, min=0, max=64, doc="DataLoader processes that read and resize the frames (the provider runs in the main process)")
-
-    def validate(self) -> None:
-        if not self.source_ids or 0 in self.source_ids or len(set(self.source_ids)) != len(self.source_ids):
-            raise ConfigError(f"source_ids: expected distinct non-zero frame offsets, got {list(self.source_ids)}")
 
 
 @dataclass(frozen=True)

@@ -48,7 +48,9 @@ from torch.utils.data import Dataset
 from umdepth.losses import Objective, ObjectiveConfig, ObjectiveInputs, build_objective, rigid_motion
 from umdepth.models.pbu_hrnet import PBUHRNet
 from umdepth.models.pose import pose_source_from_target
-from umdepth.schema import ConfigError, spec
+from umdepth.config.sections import ABLATION_OBJECTIVE, ABLATION_TERMS
+from umdepth.config.training import MatchingAugmentationConfig, StudentStepConfig
+from umdepth.schema import ConfigError
 from umdepth.training.determinism import derive_seed
 from umdepth.training.flow_cache import FlowCache, flip_flow
 from umdepth.training.loop import StepContext
@@ -65,63 +67,6 @@ __all__ = [
     "make_student_step",
     "run_student_training",
 ]
-
-
-@dataclasses.dataclass(frozen=True)
-class MatchingAugmentationConfig:
-    """ManyDepth's matching augmentation, one draw per item (exclusive events)."""
-
-    static_camera_prob: float = spec(0.25, min=0.0, max=1.0, doc="P(lookup := current frame) per item (ManyDepth: 0.25)")
-    zero_cost_volume_prob: float = spec(0.25, min=0.0, max=1.0, doc="P(zero cost volume) per item (ManyDepth: 0.25, the zeroed pose)")
-
-    def validate(self) -> None:
-        if self.static_camera_prob + self.zero_cost_volume_prob > 1.0:
-            raise ConfigError(
-                f"zero_cost_volume_prob: the two exclusive probabilities must sum to <= 1, got {self.static_camera_prob} + {self.zero_cost_volume_prob}"
-            )
-
-
-@dataclasses.dataclass(frozen=True)
-class StudentStepConfig:
-    """The student step's own knobs (the objective's are in :class:`umdepth.losses.ObjectiveConfig`)."""
-
-    source_ids: tuple[int, ...] = spec((-1, 1), doc="source frames of the photometric loss (ManyDepth: -1, +1)")
-    lookup_id: int = spec(-1, doc="frame id of the cost volume's lookup frame (ManyDepth: -1; Cityscapes: -1 with frame_stride 2)")
-    flow_source: int = spec(-1, doc="frame id of the cached flow and rigid flow of eqs. (10)-(12) (paper: t -> t-1)")
-    motion_min_threshold: float | None = spec(None, min=0.0, doc="absolute floor (pixels) on tau of eq. (12); null = the paper's per-image mean")
-    triplet_scales: tuple[int, ...] = spec((1, 2, 3), min=0, max=3, doc="decoder scales whose features enter eq. (15) (TriDepth: H/2, H/4, H/8)")
-    teacher_loss: bool = spec(True, doc="train teacher + pose on their own objective until the freeze (ManyDepth: yes; off: they get no gradient, the student's loss never trains them)")
-
-    def validate(self) -> None:
-        if not self.source_ids or 0 in self.source_ids or len(set(self.source_ids)) != len(self.source_ids):
-            raise ConfigError(f"source_ids: expected distinct non-zero frame offsets, got {list(self.source_ids)}")
-        if self.lookup_id == 0:
-            raise ConfigError("lookup_id: expected a non-zero frame offset (the lookup is another frame), got 0")
-        if self.flow_source not in self.source_ids:
-            raise ConfigError(f"flow_source: expected one of source_ids {list(self.source_ids)} (its pose gives the rigid flow), got {self.flow_source}")
-        if not self.triplet_scales:
-            raise ConfigError("triplet_scales: expected at least one scale")
-
-
-#: Objective terms of each student run (Table IV rows and the ManyDepth-like baseline). The model
-#: side of each row is :data:`umdepth.models.build.TABLE_IV_STUDENT_OVERRIDES`.
-ABLATION_TERMS: dict[str, tuple[str, ...]] = {
-    "um_depth": ("photometric", "smoothness", "consistency", "triplet", "uncertainty"),
-    "wo_optical_flow": ("photometric", "smoothness", "consistency", "uncertainty"),
-    "wo_uncertainty_no_refine": ("photometric", "smoothness", "consistency", "triplet"),
-    "w_uncertainty_no_refine": ("photometric", "smoothness", "consistency", "triplet", "uncertainty"),
-    "wo_prompt": ("photometric", "smoothness", "consistency", "triplet", "uncertainty"),
-    "resnet34_encoder": ("photometric", "smoothness", "consistency", "triplet", "uncertainty"),
-    "manydepth_baseline": ("photometric", "smoothness", "consistency"),
-}
-
-
-#: Objective settings other than the terms where a run differs from the UM-Depth student. The
-#: ManyDepth-like baseline compares scale s with the teacher's scale s, as ManyDepth; the UM-Depth
-#: student (every Table IV row) with the one full-resolution D_hat of the paper's eq. (8).
-ABLATION_OBJECTIVE: dict[str, dict[str, Any]] = {
-    "manydepth_baseline": {"consistency_teacher": "same_scale"},
-}
 
 
 def student_objective_config(ablation: str = "um_depth", base: ObjectiveConfig | None = None) -> ObjectiveConfig:

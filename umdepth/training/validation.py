@@ -15,43 +15,21 @@ the plain decoder equals the ``0.01 + 9.99 sigmoid`` disparity of the protocol.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 from torch.utils.data import DataLoader, Dataset, Subset, default_collate
 
-from umdepth.evaluation.depth_protocol import PROTOCOLS, depth_eval_config, evaluate_depth, merge_results
-from umdepth.schema import ConfigError, spec
+from umdepth.evaluation.depth_protocol import depth_eval_config, evaluate_depth, merge_results
+from umdepth.config.training import ValidationConfig
 from umdepth.training.student_system import StudentSystem, student_forward
 
 __all__ = ["ValidationConfig", "student_disparity", "teacher_disparity", "make_depth_validator", "validation_subset"]
 
 PredictFn = Callable[[nn.Module, Mapping[Any, Any]], Tensor]
-
-
-@dataclasses.dataclass(frozen=True)
-class ValidationConfig:
-    """How the val split is scored during training."""
-
-    protocol: Literal["eigen", "eigen_benchmark", "cityscapes", "dense"] = spec(
-        "eigen", doc="evaluation preset (umdepth.evaluation.depth_eval_config); synthetic dense truth: dense"
-    )
-    gt_key: Literal["depth_gt", "truth_depth"] = spec("depth_gt", doc="item key of the GT map (truth_depth: the synthetic sidecar)")
-    median_scaling: bool = spec(True, doc="per-image median scaling (monocular models)")
-    max_items: int | None = spec(None, min=1, doc="score this many items, evenly spaced over the split (null: all)")
-    batch_size: int = spec(4, min=1, doc="images per forward pass")
-    network: Literal["student", "teacher"] = spec("student", doc="which depth network of the system is scored")
-    lookup_id: int = spec(-1, doc="the student's lookup frame id (the val items must carry it)")
-
-    def validate(self) -> None:
-        if self.protocol not in PROTOCOLS:  # pragma: no cover - Literal already checks
-            raise ConfigError(f"protocol: expected one of {PROTOCOLS}, got {self.protocol!r}")
-        if self.lookup_id == 0:
-            raise ConfigError("lookup_id: expected a non-zero frame offset, got 0")
 
 
 def _first(batch: Mapping[Any, Any], key: Any) -> Tensor:

@@ -23,101 +23,17 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from typing import Literal
 
 import torch
 from torch import Tensor, nn
 
-from umdepth.schema import ConfigError, spec
+from umdepth.config.models import EncoderConfig, EncoderName, InputNorm
 
 __all__ = ["EncoderConfig", "Encoder", "InputNorm", "EncoderName"]
 
-EncoderName = Literal["resnet18", "resnet34", "groupmamba_tiny", "groupmamba"]
-InputNorm = Literal["auto", "monodepth2", "imagenet", "none"]
 
 _IMAGENET_MEAN = (0.485, 0.456, 0.406)
 _IMAGENET_STD = (0.229, 0.224, 0.225)
-
-# The official GroupMamba-Tiny (Shaker et al. 2024, ``groupmamba_tiny``): stem width, stage widths,
-# blocks per stage and FFN expansion per stage.
-GROUPMAMBA_TINY = {
-    "stem_channels": 32,
-    "dims": (64, 128, 348, 448),
-    "depths": (3, 4, 9, 3),
-    "mlp_ratios": (8.0, 8.0, 4.0, 4.0),
-}
-# The CPU-sized variant used by the embedded profile (1.15 M parameters): Tiny's MLP ratios, half its
-# stage-1 width (and stem), fewer blocks.
-GROUPMAMBA_CPU = {
-    "stem_channels": 16,
-    "dims": (32, 64, 128, 192),
-    "depths": (1, 1, 2, 1),
-    "mlp_ratios": (8.0, 8.0, 4.0, 4.0),
-}
-
-
-@dataclass(frozen=True)
-class EncoderConfig:
-    """Which encoder to build and how large (defaults: the embedded CPU profile's student encoder).
-
-    ``groupmamba_tiny`` is the official Tiny model exactly (its shape fields must stay unset);
-    ``groupmamba`` is the same code with the shape fields below (unset fields take the CPU variant's
-    values). ``width`` scales the ResNet channel counts (ImageNet weights load only at width 1).
-    """
-
-    name: EncoderName = spec("groupmamba", doc="encoder family / preset")
-    width: float = spec(1.0, min=0.0625, max=4.0, doc="ResNet channel multiplier (1 = torchvision widths)")
-    stem_channels: int | None = spec(None, min=4, doc="GroupMamba stem width (variant 'groupmamba' only)")
-    dims: tuple[int, ...] | None = spec(None, min=4, doc="GroupMamba stage widths, 4 stages, each divisible by 4")
-    depths: tuple[int, ...] | None = spec(None, min=1, doc="GroupMamba blocks per stage, 4 stages")
-    mlp_ratios: tuple[float, ...] | None = spec(None, min=0.25, doc="GroupMamba FFN expansion per stage")
-    d_state: int = spec(1, min=1, max=64, doc="GroupMamba SSM state size (official: 1)")
-    drop_path: float = spec(0.0, min=0.0, max=0.9, doc="GroupMamba stochastic-depth rate (linear over blocks)")
-    num_input_images: int = spec(1, min=1, max=8, doc="RGB frames stacked on the channel axis (pose net: 2)")
-    weights: str | None = spec(None, doc="path of an ImageNet checkpoint to load by parameter name")
-    scan_impl: Literal["fast", "reference"] = spec("fast", doc="selective-scan implementation (GroupMamba)")
-    input_norm: InputNorm = spec("auto", doc="input normalisation inside the encoder (see base.py)")
-
-    @property
-    def is_resnet(self) -> bool:
-        return self.name.startswith("resnet")
-
-    def validate(self) -> None:
-        """Cross-field checks; raise :class:`ConfigError` naming the offending key."""
-        shape_fields = {k: getattr(self, k) for k in ("stem_channels", "dims", "depths", "mlp_ratios")}
-        if self.is_resnet or self.name == "groupmamba_tiny":
-            for key, value in shape_fields.items():
-                if value is not None:
-                    raise ConfigError(f"{key}: only used by name 'groupmamba', got {value!r} with name {self.name!r}")
-        if not self.is_resnet and self.width != 1.0:
-            raise ConfigError(f"width: only used by ResNet encoders, got {self.width} with name {self.name!r} (use dims)")
-        if self.is_resnet and self.weights is not None and self.width != 1.0:
-            raise ConfigError(f"weights: ImageNet weights need width 1.0, got width {self.width}")
-        if self.name == "groupmamba":
-            for key in ("dims", "depths", "mlp_ratios"):
-                value = shape_fields[key]
-                if value is not None and len(value) != 4:
-                    raise ConfigError(f"{key}: expected 4 values (one per stage), got {list(value)}")
-            for i, d in enumerate(self.groupmamba_shape()["dims"]):  # type: ignore[arg-type]
-                if d % 4 or d < 16:
-                    raise ConfigError(f"dims[{i}]: expected a multiple of 4 (four scan groups) and >= 16 (the C//16 affinity bottleneck), got {d}")
-
-    def groupmamba_shape(self) -> dict[str, object]:
-        """Stem/dims/depths/mlp_ratios of a GroupMamba variant (Tiny preset or CPU defaults + overrides)."""
-        if self.name == "groupmamba_tiny":
-            return dict(GROUPMAMBA_TINY)
-        shape = dict(GROUPMAMBA_CPU)
-        for key in shape:
-            value = getattr(self, key)
-            if value is not None:
-                shape[key] = tuple(float(v) for v in value) if key == "mlp_ratios" else value
-        return shape
-
-    def resolved_input_norm(self) -> InputNorm:
-        if self.input_norm != "auto":
-            return self.input_norm
-        return "monodepth2" if self.is_resnet else "imagenet"
 
 
 class Encoder(nn.Module, ABC):

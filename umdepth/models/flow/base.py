@@ -13,12 +13,10 @@ computed once and cached by the flow stage.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
-from umdepth.schema import ConfigError, spec
+from umdepth.config.models import FlowConfig
 
 __all__ = ["FlowProvider", "FlowConfig", "check_image_pair", "check_flow"]
 
@@ -61,17 +59,3 @@ class FlowProvider(ABC):
         return check_flow(self.compute(img_t, img_ref, frames), h, w, type(self).__name__)
 
 
-@dataclass(frozen=True)
-class FlowConfig:
-    """Which flow teacher computes F_{t -> t-1} (eq. (10))."""
-
-    method: Literal["dis", "rpknet", "oracle"] = spec("dis", doc="dis: OpenCV DIS (no weights); rpknet: the paper's (ptlflow + weights); oracle: true flow")
-    dis_preset: Literal["ultrafast", "fast", "medium"] = spec("medium", doc="OpenCV DIS preset")
-    rpknet_weights: str | None = spec(None, doc="rpknet: path of a ptlflow RPKNet checkpoint (e.g. rpknet-kitti)")
-    rpknet_iters: int = spec(32, min=1, max=64, doc="rpknet: refinement iterations (32 with the released weights)")
-    rpknet_group_norm_groups: int = spec(4, min=1, doc="rpknet: group_norm_num_groups (4 for the released weights; class default 8 loads but is wrong)")
-    device: str = spec("cpu", doc="rpknet: torch device")
-
-    def validate(self) -> None:
-        if self.method == "rpknet" and not self.rpknet_weights:
-            raise ConfigError('rpknet_weights: required when method is "rpknet" (expected the path of an RPKNet checkpoint), got null')

@@ -11,10 +11,19 @@ path, the bad value and what was expected.
 
 Stages receive only their section (``params.data.kitti_raw``, ``params.training.student``, ...),
 never this module's globals. The pipeline sections (``models``, ``flow_cache``, ``training``,
-``ablations``, ``baselines``, ``evaluation``, ``report``) are defined in :mod:`umdepth.stages.sections`
-(and :class:`umdepth.reporting.mapping.ReportConfig`); :meth:`Params.validate` checks that they agree
-with each other and with the stage graph of ``dvc.yaml`` (every ablation row has a report row, the
-seeded models are the ones the graph seeds, ...).
+``ablations``, ``baselines``, ``evaluation``, ``report``) are defined in :mod:`umdepth.config.sections`;
+:meth:`Params.validate` checks that they agree with each other and with the stage graph of ``dvc.yaml``
+(every ablation row has a report row, the seeded models are the ones the graph seeds, ...).
+
+This package holds every section ``params.yaml`` is parsed into, as plain frozen dataclasses
+(:mod:`~umdepth.config.data`, :mod:`~umdepth.config.synthetic`, :mod:`~umdepth.config.scene`,
+:mod:`~umdepth.config.models`, :mod:`~umdepth.config.objective`, :mod:`~umdepth.config.training`,
+:mod:`~umdepth.config.evaluation`, :mod:`~umdepth.config.report`, :mod:`~umdepth.config.tracking`,
+:mod:`~umdepth.config.sections`) with the schema machinery (:mod:`~umdepth.config.schema`). It imports
+only the standard library, ``yaml`` and itself (plus :mod:`umdepth.paths` and :mod:`umdepth.atomic`,
+standard-library leaves, inside the functions that write files), so every module may import its section
+from here, reading or checking the params never loads torch, and a stage's code dependencies do not
+include the modules of other stages through their config.
 
 A params mapping (``params.yaml`` or a profile overlay) is merged onto the dataclass defaults section
 by section before it is parsed (:func:`merge_onto_defaults`): a partial section such as
@@ -31,14 +40,14 @@ import os
 import typing
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import yaml
 
-from umdepth.data.synthetic.config import SyntheticConfig
-from umdepth.reporting.mapping import ReportConfig
-from umdepth.schema import ConfigError, from_dict, replace_path, spec, to_dict
-from umdepth.stages.sections import (
+from umdepth.config.data import CityscapesSource, DataConfig, KittiRawSource, OdometrySource
+from umdepth.config.report import ReportConfig
+from umdepth.config.schema import ConfigError, from_dict, replace_path, spec, to_dict
+from umdepth.config.sections import (
     BaselinesSection,
     EvaluationSection,
     ModelsSection,
@@ -47,8 +56,8 @@ from umdepth.stages.sections import (
     default_ablations,
     parse_resolution,
 )
-from umdepth.tracking import TrackingConfig
-from umdepth.training.flow_cache import FlowCacheConfig
+from umdepth.config.tracking import TrackingConfig
+from umdepth.config.training import FlowCacheConfig
 
 __all__ = [
     "Params",
@@ -69,63 +78,6 @@ __all__ = [
 
 PROFILE_DIR = "profiles"
 DEFAULT_PROFILE = "embedded"
-
-
-@dataclass(frozen=True)
-class KittiRawSource:
-    """Where KITTI raw comes from. ``synthetic``: rendered by the prepare stage into its output."""
-
-    source: Literal["synthetic", "real"] = spec("synthetic")
-    root: str | None = spec(None, doc="real: the KITTI raw root (holding <date>/ folders)")
-    train_split: str | None = spec(None, doc="real: monodepth2-format split file for training (e.g. eigen_zhou/train_files.txt)")
-    val_split: str | None = spec(None, doc="real: split file for validation")
-    test_split: str | None = spec(None, doc="real: split file for testing (e.g. eigen/test_files.txt)")
-    img_ext: Literal["png", "jpg"] = spec("png")
-
-    def validate(self) -> None:
-        if self.source == "real":
-            for key in ("root", "train_split", "val_split", "test_split"):
-                if not getattr(self, key):
-                    raise ConfigError(f"{key}: required when source is \"real\" (expected a path), got null")
-
-
-@dataclass(frozen=True)
-class OdometrySource:
-    source: Literal["synthetic", "real"] = spec("synthetic")
-    root: str | None = spec(None, doc="real: the KITTI Odometry root (holding sequences/ and poses/)")
-    train_sequences: tuple[int, ...] = spec((0, 1, 2, 3, 4, 5, 6, 7, 8), min=0, max=21)
-    test_sequences: tuple[int, ...] = spec((9, 10), min=0, max=21)
-    img_ext: Literal["png", "jpg"] = spec("png")
-
-    def validate(self) -> None:
-        if self.source == "real" and not self.root:
-            raise ConfigError('root: required when source is "real" (expected a path), got null')
-        overlap = sorted(set(self.train_sequences) & set(self.test_sequences))
-        if overlap:
-            raise ConfigError(f"test_sequences: expected no overlap with train_sequences, got shared {overlap}")
-
-
-@dataclass(frozen=True)
-class CityscapesSource:
-    source: Literal["synthetic", "real"] = spec("synthetic")
-    root: str | None = spec(None, doc="real: the Cityscapes root (holding leftImg8bit_sequence/, camera/, disparity/)")
-    train_split: str = spec("train", doc="folder split of leftImg8bit_sequence/ used for training")
-    test_split: str = spec("test", doc="folder split holding the evaluation images (camera/, disparity/)")
-    test_split_file: str | None = spec(None, doc="real: ManyDepth-format test list (<city> <city>_<seq>_<frame>), e.g. cityscapes/test_files.txt")
-
-    def validate(self) -> None:
-        if self.source == "real":
-            for key in ("root", "test_split_file"):
-                if not getattr(self, key):
-                    raise ConfigError(f'{key}: required when source is "real" (expected a path), got null')
-
-
-@dataclass(frozen=True)
-class DataConfig:
-    kitti_raw: KittiRawSource = spec(default_factory=KittiRawSource)
-    odometry: OdometrySource = spec(default_factory=OdometrySource)
-    cityscapes: CityscapesSource = spec(default_factory=CityscapesSource)
-    synthetic: SyntheticConfig = spec(default_factory=SyntheticConfig)
 
 
 #: Models of the report that the stage graph of dvc.yaml produces (Params.validate checks the report section).

@@ -1,0 +1,218 @@
+"""Typed, validated config sections: the machinery behind ``umdepth.config``.
+
+A section is a frozen dataclass whose fields carry their type annotation and, optionally, bounds
+and choices declared with :func:`spec`. :func:`from_dict` builds a section from the plain mapping
+read from ``params.yaml`` and fails on the first problem with the dotted key path, the bad value
+and what was expected, e.g.::
+
+    data.synthetic.frames_per_drive: expected int >= 3, got "ten"
+
+Supported annotations: ``int``, ``float``, ``bool``, ``str``, ``Literal[...]``, ``X | None``,
+``tuple[X, ...]``, ``tuple[X, Y]``, ``dict[str, X]`` and nested section dataclasses.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from collections.abc import Mapping
+from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_hints
+
+__all__ = ["ConfigError", "spec", "from_dict", "to_dict", "replace_path"]
+
+T = TypeVar("T")
+_MISSING = dataclasses.MISSING
+
+
+class ConfigError(ValueError):
+    """A params value is missing, unknown, of the wrong type or out of range."""
+
+
+def spec(
+    default: Any = _MISSING,
+    *,
+    min: float | None = None,  # noqa: A002 - reads naturally at the call site
+    max: float | None = None,  # noqa: A002
+    min_exclusive: bool = False,
+    choices: tuple[Any, ...] | None = None,
+    doc: str = "",
+    default_factory: Any = _MISSING,
+) -> Any:
+    """A dataclass field with validation metadata (bounds are inclusive unless ``min_exclusive``)."""
+    meta = {"min": min, "max": max, "min_exclusive": min_exclusive, "choices": choices, "doc": doc}
+    if default_factory is not _MISSING:
+        return dataclasses.field(default_factory=default_factory, metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def _fmt(value: Any) -> str:
+    return f'"{value}"' if isinstance(value, str) else repr(value)
+
+
+def _type_name(tp: Any) -> str:
+    origin = get_origin(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(_fmt(a) for a in get_args(tp))
+    if origin in (Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in get_args(tp))
+    if tp is type(None):
+        return "null"
+    if origin is tuple:
+        args = get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f"list of {_type_name(args[0])}"
+        return f"list of {len(args)} [" + ", ".join(_type_name(a) for a in args) + "]"
+    if origin is dict:
+        return f"mapping of {_type_name(get_args(tp)[1])}"
+    if dataclasses.is_dataclass(tp):
+        return f"mapping ({tp.__name__})"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _bounds_text(meta: Mapping[str, Any]) -> str:
+    parts = []
+    if meta.get("min") is not None:
+        parts.append((">" if meta.get("min_exclusive") else ">=") + f" {meta['min']}")
+    if meta.get("max") is not None:
+        parts.append(f"<= {meta['max']}")
+    return " and ".join(parts)
+
+
+def _convert(value: Any, tp: Any, path: str) -> Any:
+    origin = get_origin(tp)
+    if tp is Any:
+        return value
+    if origin in (Union, types.UnionType):
+        args = get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _convert(value, arg, path)
+            except ConfigError as exc:
+                errors.append(exc)
+        raise ConfigError(f"{path}: expected {_type_name(tp)}, got {_fmt(value)}")
+    if origin is Literal:
+        if any(a == value and type(a) is type(value) for a in get_args(tp)):
+            return value
+        raise ConfigError(f"{path}: expected {_type_name(tp)}, got {_fmt(value)}")
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{path}: expected {_type_name(tp)}, got {_fmt(value)}")
+        return from_dict(tp, value, path)
+    if origin is tuple:
+        args = get_args(tp)
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{path}: expected {_type_name(tp)}, got {_fmt(value)}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(v, args[0], f"{path}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{path}: expected {_type_name(tp)}, got {len(value)} items {_fmt(list(value))}")
+        return tuple(_convert(v, a, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+    if origin is dict:
+        key_tp, val_tp = get_args(tp)
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{path}: expected {_type_name(tp)}, got {_fmt(value)}")
+        return {str(k): _convert(v, val_tp, f"{path}.{k}") for k, v in value.items()}
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"{path}: expected bool (true/false), got {_fmt(value)}")
+    if tp is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        raise ConfigError(f"{path}: expected int, got {_fmt(value)}")
+    if tp is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+        raise ConfigError(f"{path}: expected float, got {_fmt(value)}")
+    if tp is str:
+        if isinstance(value, str):
+            return value
+        raise ConfigError(f"{path}: expected str, got {_fmt(value)}")
+    raise TypeError(f"{path}: unsupported annotation {tp!r} in a config section")
+
+
+def _check(value: Any, tp: Any, meta: Mapping[str, Any], path: str) -> None:
+    bounds = _bounds_text(meta)
+    expect = f"{_type_name(tp)} {bounds}".strip()
+    choices = meta.get("choices")
+    if choices is not None and value not in choices:
+        raise ConfigError(f"{path}: expected one of {', '.join(_fmt(c) for c in choices)}, got {_fmt(value)}")
+    values = value if isinstance(value, tuple) else (value,)
+    for v in values:
+        if not isinstance(v, (int, float)) or isinstance(v, bool):
+            continue
+        lo, hi = meta.get("min"), meta.get("max")
+        if lo is not None and (v < lo or (meta.get("min_exclusive") and v == lo)):
+            raise ConfigError(f"{path}: expected {expect}, got {_fmt(value)}")
+        if hi is not None and v > hi:
+            raise ConfigError(f"{path}: expected {expect}, got {_fmt(value)}")
+
+
+def from_dict(cls: type[T], data: Mapping[str, Any] | None, path: str = "") -> T:
+    """Build the frozen dataclass ``cls`` from ``data``; missing keys take the field defaults.
+
+    Raises:
+        ConfigError: on an unknown key, a missing required key, a wrong type or a value out of
+            range; the message starts with the dotted key path.
+    """
+    data = {} if data is None else data
+    prefix = f"{path}." if path else ""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{path or '<root>'}: expected a mapping ({cls.__name__}), got {_fmt(data)}")
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        known = ", ".join(sorted(fields))
+        raise ConfigError(f"{prefix}{unknown[0]}: unknown key (known keys of {path or '<root>'}: {known})")
+    kwargs: dict[str, Any] = {}
+    for name, fld in fields.items():
+        key_path = f"{prefix}{name}"
+        if name in data:
+            value = _convert(data[name], hints[name], key_path)
+        elif fld.default is not _MISSING:
+            value = fld.default
+        elif fld.default_factory is not _MISSING:  # type: ignore[misc]
+            value = fld.default_factory()  # type: ignore[misc]
+        else:
+            raise ConfigError(f"{key_path}: required key is missing (expected {_type_name(hints[name])})")
+        if name in data:
+            _check(value, hints[name], fld.metadata, key_path)
+        kwargs[name] = value
+    obj = cls(**kwargs)
+    post = getattr(obj, "validate", None)
+    if callable(post):
+        try:
+            post()
+        except ConfigError as exc:
+            raise ConfigError(f"{prefix}{exc}") from None
+    return obj
+
+
+def to_dict(obj: Any) -> Any:
+    """Plain YAML/JSON-ready mapping of a section (tuples become lists)."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (tuple, list)):
+        return [to_dict(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: to_dict(v) for k, v in obj.items()}
+    return obj
+
+
+def replace_path(data: dict[str, Any], dotted: str, value: Any) -> None:
+    """Set ``data[a][b][c] = value`` for ``dotted == "a.b.c"`` (creating mappings on the way)."""
+    node = data
+    keys = dotted.split(".")
+    for key in keys[:-1]:
+        child = node.setdefault(key, {})
+        if not isinstance(child, dict):
+            raise ConfigError(f"{dotted}: cannot descend into {key!r}, it holds {_fmt(child)}")
+        node = child
+    node[keys[-1]] = value
