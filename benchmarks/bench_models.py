@@ -22,8 +22,8 @@ from typing import Any
 import torch
 
 from benchmarks.harness import Case, Variant
+from umdepth.config import profile_params
 from umdepth.models.build import (
-    TABLE_IV_STUDENT_OVERRIDES,
     StudentConfig,
     TeacherConfig,
     build_student,
@@ -102,7 +102,8 @@ def _case(name: str, make: Callable[[], tuple[torch.nn.Module, tuple[Any, ...]]]
 
 
 def cases(quick: bool) -> list[Case]:
-    baseline = TABLE_IV_STUDENT_OVERRIDES["manydepth_baseline"]
+    # the ManyDepth-like student as the paper profile's ``baselines.manydepth`` defines it (own init: no weights file)
+    baseline = {k: v for k, v in profile_params("paper").baselines.manydepth.overrides().items() if k != "encoder.weights"}
     if quick:
         b, h, w = 1, 64, 128
         return [

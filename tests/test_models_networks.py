@@ -9,9 +9,9 @@ import time
 import pytest
 import torch
 
+from umdepth.config import Params, profile_params
 from umdepth.geometry.pose import invert_pose
 from umdepth.models.build import (
-    TABLE_IV_STUDENT_OVERRIDES,
     PoseConfig,
     StudentConfig,
     TeacherConfig,
@@ -110,17 +110,28 @@ def test_pose_net_convention_and_shapes():
 # ---- student: every combination at the embedded size -------------------------------------------------
 
 
-VARIANTS = sorted(TABLE_IV_STUDENT_OVERRIDES)
+def _variant_overrides(params) -> dict[str, dict]:
+    """The student of every run: ``full``, each ``ablations`` row that changes the model, the ``manydepth`` baseline
+    (params.yaml's sections: the one definition of a Table IV row)."""
+    rows = {row: v.overrides() for row, v in params.ablations.items() if v.model}
+    return {"full": {}, **rows, "manydepth": params.baselines.manydepth.overrides()}
+
+
+EMBEDDED_VARIANTS = _variant_overrides(Params())
+# the paper's ResNet rows load ImageNet weights from data/weights/: built here from their own init
+PAPER_VARIANTS = {k: {kk: vv for kk, vv in v.items() if kk != "encoder.weights"} for k, v in _variant_overrides(profile_params("paper")).items()}
+VARIANTS = sorted(EMBEDDED_VARIANTS)
+assert sorted(PAPER_VARIANTS) == VARIANTS
 
 
 def _student_cfg(variant: str, base: dict) -> StudentConfig:
     cfg = from_dict(StudentConfig, base)
-    return with_overrides(cfg, TABLE_IV_STUDENT_OVERRIDES[variant])
+    return with_overrides(cfg, EMBEDDED_VARIANTS[variant])
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_student_table_iv_variants_embedded(variant):
-    needs_gm = "encoder.name" not in TABLE_IV_STUDENT_OVERRIDES[variant]
+    needs_gm = "encoder.name" not in EMBEDDED_VARIANTS[variant]
     if needs_gm and not HAS_GROUPMAMBA:
         pytest.skip("GroupMamba encoder not available yet")
     cfg = _student_cfg(variant, {})
@@ -315,7 +326,7 @@ def test_build_config_errors():
 
 
 def _paper_student(variant: str) -> StudentConfig:
-    return with_overrides(paper_student_config(), TABLE_IV_STUDENT_OVERRIDES[variant])
+    return with_overrides(paper_student_config(), PAPER_VARIANTS[variant])
 
 
 def test_paper_parameter_counts():
@@ -323,7 +334,7 @@ def test_paper_parameter_counts():
         "teacher (ResNet18 + monodepth2 decoder)": count_parameters(build_teacher(paper_teacher_config())),
         "pose (ResNet18 x2 input + pose decoder)": count_parameters(build_pose(paper_pose_config())),
     }
-    variants = VARIANTS if HAS_GROUPMAMBA else ["resnet34_encoder", "manydepth_baseline"]
+    variants = VARIANTS if HAS_GROUPMAMBA else ["resnet34", "manydepth"]
     for v in variants:
         student = build_student(_paper_student(v))
         counts[f"student {v}"] = count_parameters(student)
@@ -338,7 +349,7 @@ def test_paper_parameter_counts():
 # Paper size, batch 1: each of these takes 1-7 s on 2 shared cores (none over the 10 s "slow" line).
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_student_paper_size_shapes(variant):
-    needs_gm = "encoder.name" not in TABLE_IV_STUDENT_OVERRIDES[variant]
+    needs_gm = "encoder.name" not in PAPER_VARIANTS[variant]
     if needs_gm and not HAS_GROUPMAMBA:
         pytest.skip("GroupMamba encoder not available yet")
     cfg = _paper_student(variant)

@@ -13,15 +13,13 @@ import yaml
 from umdepth.config import Params, apply_profile, available_profiles, load_params, merge_onto_defaults, profile_params, render_params_yaml
 from umdepth.losses import ObjectiveConfig
 from umdepth.models.build import (
-    TABLE_IV_STUDENT_OVERRIDES,
     paper_pose_config,
     paper_student_config,
     paper_teacher_config,
     with_overrides,
 )
 from umdepth.schema import ConfigError, from_dict, to_dict
-from umdepth.stages.sections import ABLATION_ROWS, VariantConfig, flatten_overrides, nest_overrides, parse_resolution
-from umdepth.training.student_step import ABLATION_TERMS
+from umdepth.stages.sections import VariantConfig, flatten_overrides, nest_overrides, parse_resolution
 
 PROFILES = ("embedded", "smoke", "paper")
 
@@ -58,17 +56,19 @@ def test_every_ablation_and_baseline_builds_its_student_and_objective(profiles):
                 assert student.decoder == "pbu_hrnet" and student.pbu.uncertainty, (name, where)
 
 
-def test_ablation_rows_are_the_library_table_iv_rows(profiles):
+def test_ablation_rows_are_the_papers_table_iv_rows(profiles):
+    """params.yaml's ``ablations`` is the one definition of a row: each switches off what Table IV's row removes."""
     emb = profiles["embedded"]
-    assert set(emb.ablations) == set(ABLATION_ROWS)
-    for row, lib in ABLATION_ROWS.items():
-        v = emb.ablations[row]
-        assert v.terms == ABLATION_TERMS[lib]
-        expected = dict(TABLE_IV_STUDENT_OVERRIDES.get(lib, {}))
-        got = v.overrides()
-        got.pop("encoder.width", None)  # the profile chooses the ResNet width
-        assert got == expected, row
-    assert emb.baselines.manydepth.terms == ABLATION_TERMS["manydepth_baseline"]
+    full = ("photometric", "smoothness", "consistency", "triplet", "uncertainty")
+    assert sorted(emb.ablations) == sorted(["no_flow", "no_uncertainty", "uncertainty_no_refine", "no_prompt", "resnet34"])
+    for name, params in profiles.items():
+        rows = {row: (v.overrides(), v.terms) for row, v in params.ablations.items()}
+        assert rows["no_flow"] == ({}, tuple(t for t in full if t != "triplet")), name
+        assert rows["no_uncertainty"] == ({"pbu.uncertainty": False, "pbu.refine": False}, tuple(t for t in full if t != "uncertainty")), name
+        assert rows["uncertainty_no_refine"] == ({"pbu.refine": False}, full), name
+        assert rows["no_prompt"] == ({"pbu.prompt": False}, full), name
+        assert rows["resnet34"][0]["encoder.name"] == "resnet34" and rows["resnet34"][1] == full, name
+    assert emb.baselines.manydepth.terms == ("photometric", "smoothness", "consistency")
     assert emb.baselines.manydepth.student_config(emb.models.student).decoder == "plain"
     assert {r.model for r in emb.report.ablation_rows} == {f"ablation_{k}" for k in emb.ablations} | {"student"}
 

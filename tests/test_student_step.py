@@ -6,6 +6,7 @@ training-time validation = the evaluation protocol, and the Cityscapes wiring (l
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,28 +26,42 @@ from umdepth.data.synthetic.write_kitti_raw import write_kitti_raw
 from umdepth.evaluation import depth_eval_config, evaluate_depth
 from umdepth.inference.predict import DepthPredictor
 from umdepth.losses import ObjectiveConfig, ObjectiveInputs, build_objective
-from umdepth.models.build import TABLE_IV_STUDENT_OVERRIDES, CostVolumeConfig, PoseConfig, StudentConfig, TeacherConfig, build_pose, build_teacher, with_overrides
+from umdepth.models.build import CostVolumeConfig, PoseConfig, StudentConfig, TeacherConfig, build_pose, build_teacher, with_overrides
 from umdepth.models.encoders import EncoderConfig
 from umdepth.models.flow import FlowProvider
 from umdepth.models.pbu_hrnet import PBUHRNetConfig
 from umdepth.models.pose import pose_source_from_target
-from umdepth.schema import ConfigError
+from umdepth.config import load_params
+from umdepth.config.sections import VariantConfig
+from umdepth.schema import ConfigError, from_dict
 from umdepth.training import TrainConfig, seed_everything, train
 from umdepth.training.checkpoint import CheckpointError, save_weights
 from umdepth.training.flow_cache import FlowCache, compute_flow_cache
 from umdepth.training.loop import StepContext, StepEnd
 from umdepth.training.student_step import (
-    ABLATION_TERMS,
     MatchingAugmentationConfig,
     StudentItems,
     StudentStepConfig,
     make_student_step,
     run_student_training,
-    student_objective_config,
 )
 from umdepth.training.student_system import build_student_system, init_from_teacher_run
 from umdepth.training.teacher_step import TeacherSystem
 from umdepth.training.validation import ValidationConfig, make_depth_validator, student_disparity
+
+#: the Table IV rows and the baseline as params.yaml defines them (its ``ablations`` / ``baselines``)
+PARAMS = load_params(Path(__file__).resolve().parents[1] / "params.yaml")
+
+
+def run_variant(run: str) -> VariantConfig:
+    """``full`` (the UM-Depth student), an ``ablations`` row, or ``manydepth`` (the baseline)."""
+    if run == "full":
+        return VariantConfig()
+    return PARAMS.baselines.manydepth if run == "manydepth" else PARAMS.ablations[run]
+
+
+def run_objective(run: str) -> ObjectiveConfig:
+    return run_variant(run).objective_config(ObjectiveConfig())
 
 H, W = 64, 64  # the smallest size whose stride-32 level (2 x 2) the reflection padding accepts
 RAW = SyntheticKittiRawConfig(dates=("2011_09_26",), drives_per_date=2, frames_per_drive=5, width=128, height=64, test_drives=1,
@@ -75,7 +90,7 @@ def tiny_configs(decoder: str = "pbu_hrnet") -> tuple[TeacherConfig, PoseConfig,
         cost_volume=CostVolumeConfig(num_depth_bins=8),
     )
     if decoder == "plain":
-        student = with_overrides(student, {**TABLE_IV_STUDENT_OVERRIDES["manydepth_baseline"], "encoder.width": 0.0625})
+        student = with_overrides(student, {**run_variant("manydepth").overrides(), "encoder.width": 0.0625})
     return teacher, pose, student
 
 
@@ -127,7 +142,7 @@ def test_fixed_batch_loss_goes_down_and_every_term_is_logged(world, tmp_path):
     items = train_items(world, is_train=False, matching=NO_MATCHING, lines=world[2][:2])  # one fixed batch of 2
     ends: list[StepEnd] = []
     train(system, make_student_step(system), items, run_cfg(steps_per_epoch=12, freeze_at=None), tmp_path, stage="train_student", callbacks=[ends.append])
-    expected = set(ABLATION_TERMS["um_depth"]) | {"teacher/photometric", "teacher/smoothness"} | set(objective_module.UNCERTAINTY_STATISTICS)
+    expected = set(run_variant("full").terms) | {"teacher/photometric", "teacher/smoothness"} | set(objective_module.UNCERTAINTY_STATISTICS)
     assert all(set(e.terms) == expected for e in ends)
     assert all(np.isfinite(v) for e in ends for v in e.terms.values())
     assert ends[-1].loss < 0.8 * ends[0].loss
@@ -228,7 +243,7 @@ def test_step_distils_the_pixels_the_cost_volume_did_not_observe(world, monkeypa
 
     monkeypatch.setattr(objective_module, "consistency_mask", recording_mask)
     batch = _one_batch(train_items(world, is_train=False, matching=NO_MATCHING))
-    make_student_step(system, student_objective_config("wo_optical_flow"))(batch, StepContext(0, 0, 10, True, torch.device("cpu")))
+    make_student_step(system, run_objective("no_flow"))(batch, StepContext(0, 0, 10, True, torch.device("cpu")))
     conf = seen["confidence"]
     assert conf is not None and conf.shape == (2, 1, H // 4, W // 4)
     assert not conf[..., :2, :].any() and not conf[..., :, :2].any()  # the 2-px border at H/4 is never observed
@@ -252,7 +267,7 @@ def test_static_camera_items_match_against_the_unaugmented_current_frame(world, 
     ds = KittiRawDataset(base / "kitti", lines, H, W, frame_ids=(0, -1, 1), is_train=True, augment=jitter, seed=0, load_truth=False)
     batch = _one_batch(StudentItems(ds, None, matching=MatchingAugmentationConfig(static_camera_prob=1.0, zero_cost_volume_prob=0.0)))
     assert not torch.equal(batch[("color", 0, 0)], batch[("color_aug", 0, 0)])  # the items are colour-jittered
-    make_student_step(system, student_objective_config("wo_optical_flow"))(batch, StepContext(0, 0, 10, True, torch.device("cpu")))
+    make_student_step(system, run_objective("no_flow"))(batch, StepContext(0, 0, 10, True, torch.device("cpu")))
     assert seen["kwargs"]["static_camera"].all()
     assert torch.equal(seen["args"][0], batch[("color_aug", 0, 0)]) and torch.equal(seen["kwargs"]["static_lookup"], batch[("color", 0, 0)])
 
@@ -275,8 +290,8 @@ def test_ablation_without_triplet_never_computes_it_or_the_motion_mask(world, mo
     ctx = StepContext(0, 0, 10, False, torch.device("cpu"))
     base, _, lines = world
     no_flow = StudentItems(KittiRawDataset(base / "kitti", lines, H, W, load_truth=False), None, matching=NO_MATCHING)
-    total, terms = make_student_step(system, student_objective_config("wo_optical_flow"))(_one_batch(no_flow), ctx)
-    assert set(terms) == set(ABLATION_TERMS["wo_optical_flow"]) | {"teacher/photometric", "teacher/smoothness"} | set(objective_module.UNCERTAINTY_STATISTICS)
+    total, terms = make_student_step(system, run_objective("no_flow"))(_one_batch(no_flow), ctx)
+    assert set(terms) == set(run_variant("no_flow").terms) | {"teacher/photometric", "teacher/smoothness"} | set(objective_module.UNCERTAINTY_STATISTICS)
     assert calls == {"triplet": 0, "motion": 0} and torch.isfinite(total)
     with pytest.raises(KeyError, match="cached optical flow"):  # the full objective needs the flow keys
         make_student_step(system)(_one_batch(no_flow), ctx)
@@ -287,23 +302,23 @@ def test_ablation_without_triplet_never_computes_it_or_the_motion_mask(world, mo
 def test_manydepth_baseline_step_and_model_objective_mismatch(world):
     system = tiny_system("plain")
     ctx = StepContext(0, 0, 10, True, torch.device("cpu"))  # after the freeze: no teacher terms
-    total, terms = make_student_step(system, student_objective_config("manydepth_baseline"))(_one_batch(train_items(world, is_train=False)), ctx)
+    total, terms = make_student_step(system, run_objective("manydepth"))(_one_batch(train_items(world, is_train=False)), ctx)
     assert set(terms) == {"photometric", "smoothness", "consistency"} and torch.isfinite(total) and total.requires_grad
     with pytest.raises(ConfigError, match="uncertainty head"):
-        make_student_step(system, student_objective_config("um_depth"))
-    with pytest.raises(ConfigError, match="ablation"):
-        student_objective_config("wo_everything")
+        make_student_step(system, run_objective("full"))
+    with pytest.raises(ConfigError, match="terms"):
+        from_dict(VariantConfig, {"terms": ["everything"]})
     with pytest.raises(ConfigError, match="flow_source"):
-        make_student_step(system, student_objective_config("manydepth_baseline"), step_cfg=StudentStepConfig(source_ids=(1,)))
+        make_student_step(system, run_objective("manydepth"), step_cfg=StudentStepConfig(source_ids=(1,)))
 
 
-@pytest.mark.parametrize("run", ["um_depth", "manydepth_baseline"])
+@pytest.mark.parametrize("run", ["full", "manydepth"])
 def test_consistency_target_per_scale_follows_the_run(world, monkeypatch, run):
     """The ManyDepth-like baseline compares the student's scale-s depth with the teacher's scale-s depth
     (ManyDepth); the UM-Depth student with the one full-resolution teacher map (the paper's eq. (8))."""
-    system = tiny_system("plain" if run == "manydepth_baseline" else "pbu_hrnet")
-    objective_cfg = student_objective_config(run)
-    assert objective_cfg.consistency_teacher == ("same_scale" if run == "manydepth_baseline" else "scale0")
+    system = tiny_system("plain" if run == "manydepth" else "pbu_hrnet")
+    objective_cfg = run_objective(run)
+    assert objective_cfg.consistency_teacher == ("same_scale" if run == "manydepth" else "scale0")
     seen: list[torch.Tensor] = []
     real_loss = objective_module.consistency_loss
     monkeypatch.setattr(objective_module, "consistency_loss", lambda d, t, m: seen.append(t) or real_loss(d, t, m))
@@ -314,7 +329,7 @@ def test_consistency_target_per_scale_follows_the_run(world, monkeypatch, run):
         teacher = system.teacher(batch[("color_aug", 0, 0)])
     assert len(seen) == 4
     for s, t in enumerate(seen):
-        want = teacher[s if run == "manydepth_baseline" else 0].depth
+        want = teacher[s if run == "manydepth" else 0].depth
         want = 1.0 / torch.nn.functional.interpolate(1.0 / want, size=(H, W), mode="bilinear") if want.shape[-2:] != (H, W) else want
         torch.testing.assert_close(t, want, msg=f"scale {s}")
 

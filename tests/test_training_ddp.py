@@ -387,13 +387,13 @@ import test_student_step as S
 from umdepth.data.splits import read_split
 from umdepth.training import distributed
 from umdepth.training.loop import train
-from umdepth.training.student_step import make_student_step, student_objective_config
+from umdepth.training.student_step import make_student_step
 
 base = Path(sys.argv[1])
 items = S.train_items((base, None, read_split(base / "splits" / "train_files.txt")), is_train=True)
 system = S.tiny_system()
 cfg = S.run_cfg(epochs=2, steps_per_epoch=2, freeze_at=0.5, checkpoint_every=2)
-res = train(system, make_student_step(system, student_objective_config("um_depth")), items, cfg, base / "out", stage="train_student")
+res = train(system, make_student_step(system, S.run_objective("full")), items, cfg, base / "out", stage="train_student")
 torch.save(system.state_dict(), base / f"final_rank{{distributed.rank()}}.pt")
 """
 

@@ -39,63 +39,12 @@ __all__ = [
     "VariantConfig",
     "BaselinesSection",
     "EvaluationSection",
-    "ABLATION_ROWS",
+    "FULL_TERMS",
     "default_ablations",
     "flatten_overrides",
     "nest_overrides",
     "parse_resolution",
 ]
-
-#: Model-side switches of each Table IV row (and the ManyDepth-like baseline), as dotted overrides
-#: of the student section. "w/o Optical Flow" is an objective switch (no triplet loss), not a model one.
-#: The ResNet rows set only ``encoder.name``: the profile chooses the width (1.0 for the paper).
-TABLE_IV_STUDENT_OVERRIDES: dict[str, dict[str, Any]] = {
-    "um_depth": {},
-    "wo_uncertainty_no_refine": {"pbu.uncertainty": False, "pbu.refine": False},
-    "w_uncertainty_no_refine": {"pbu.refine": False},
-    "wo_prompt": {"pbu.prompt": False},
-    "resnet34_encoder": {"encoder.name": "resnet34", "encoder.stem_channels": None, "encoder.dims": None, "encoder.depths": None, "encoder.mlp_ratios": None},
-    "manydepth_baseline": {
-        "encoder.name": "resnet18",
-        "encoder.stem_channels": None,
-        "encoder.dims": None,
-        "encoder.depths": None,
-        "encoder.mlp_ratios": None,
-        "decoder": "plain",
-    },
-}
-
-
-#: Objective terms of each student run (Table IV rows and the ManyDepth-like baseline). The model
-#: side of each row is :data:`umdepth.models.build.TABLE_IV_STUDENT_OVERRIDES`.
-ABLATION_TERMS: dict[str, tuple[str, ...]] = {
-    "um_depth": ("photometric", "smoothness", "consistency", "triplet", "uncertainty"),
-    "wo_optical_flow": ("photometric", "smoothness", "consistency", "uncertainty"),
-    "wo_uncertainty_no_refine": ("photometric", "smoothness", "consistency", "triplet"),
-    "w_uncertainty_no_refine": ("photometric", "smoothness", "consistency", "triplet", "uncertainty"),
-    "wo_prompt": ("photometric", "smoothness", "consistency", "triplet", "uncertainty"),
-    "resnet34_encoder": ("photometric", "smoothness", "consistency", "triplet", "uncertainty"),
-    "manydepth_baseline": ("photometric", "smoothness", "consistency"),
-}
-
-
-#: Objective settings other than the terms where a run differs from the UM-Depth student. The
-#: ManyDepth-like baseline compares scale s with the teacher's scale s, as ManyDepth; the UM-Depth
-#: student (every Table IV row) with the one full-resolution D_hat of the paper's eq. (8).
-ABLATION_OBJECTIVE: dict[str, dict[str, Any]] = {
-    "manydepth_baseline": {"consistency_teacher": "same_scale"},
-}
-
-
-#: Table IV rows of the pipeline (params key -> name in :data:`ABLATION_TERMS` /
-#: :data:`TABLE_IV_STUDENT_OVERRIDES`). The report's model of row ``k`` is ``ablation_<k>``.
-ABLATION_ROWS: dict[str, str] = {
-    "no_flow": "wo_optical_flow",
-    "no_uncertainty": "wo_uncertainty_no_refine",
-    "uncertainty_no_refine": "w_uncertainty_no_refine",
-    "no_prompt": "wo_prompt",
-    "resnet34": "resnet34_encoder",
-}
 
 #: Width of the ResNet encoders of the embedded ablation / baseline rows (the paper's are 1.0).
 EMBEDDED_RESNET_WIDTH = 0.25
@@ -323,17 +272,39 @@ class VariantConfig:
         flatten_overrides(self.objective)
 
 
-def _variant(library_name: str, resnet_width: float = EMBEDDED_RESNET_WIDTH) -> VariantConfig:
-    dotted = dict(TABLE_IV_STUDENT_OVERRIDES.get(library_name, {}))  # w/o flow is an objective-only switch
-    if str(dotted.get("encoder.name", "")).startswith("resnet"):
-        dotted["encoder.width"] = resnet_width  # the profile chooses the ResNet width (build.py)
-    objective = nest_overrides(ABLATION_OBJECTIVE.get(library_name, {}))
-    return VariantConfig(model=nest_overrides(dotted), terms=ABLATION_TERMS[library_name], objective=objective)  # type: ignore[arg-type]
+def _resnet(name: str) -> dict[str, Any]:
+    # the GroupMamba shape fields of models.student must be unset for a ResNet (EncoderConfig.validate)
+    return {"name": name, "width": EMBEDDED_RESNET_WIDTH, "stem_channels": None, "dims": None, "depths": None, "mlp_ratios": None}
+
+
+#: The objective terms of the full model, eq. (17).
+FULL_TERMS: tuple[str, ...] = TERM_NAMES
 
 
 def default_ablations() -> dict[str, VariantConfig]:
-    """The five Table IV rows of the paper (embedded widths)."""
-    return {row: _variant(name) for row, name in ABLATION_ROWS.items()}
+    """The five Table IV rows of the paper (embedded widths): the default of ``params.yaml``'s ``ablations``.
+
+    This is the only definition of a row: its key names it everywhere (stage ``train_ablation@<row>-*``,
+    report model ``ablation_<row>``), ``model`` holds its architecture switches and ``terms`` its objective.
+    "w/o Optical Flow" is an objective switch (no triplet loss), not a model one.
+    """
+    return {
+        "no_flow": VariantConfig(terms=tuple(t for t in FULL_TERMS if t != "triplet")),  # type: ignore[arg-type]
+        "no_uncertainty": VariantConfig(model={"pbu": {"uncertainty": False, "refine": False}}, terms=tuple(t for t in FULL_TERMS if t != "uncertainty")),  # type: ignore[arg-type]
+        "uncertainty_no_refine": VariantConfig(model={"pbu": {"refine": False}}),
+        "no_prompt": VariantConfig(model={"pbu": {"prompt": False}}),
+        "resnet34": VariantConfig(model={"encoder": _resnet("resnet34")}),
+    }
+
+
+def _manydepth_baseline() -> VariantConfig:
+    # ManyDepth compares scale s with the teacher's scale s; the UM-Depth student (every Table IV row)
+    # with the one full-resolution D_hat of the paper's eq. (8)
+    return VariantConfig(
+        model={"encoder": _resnet("resnet18"), "decoder": "plain"},
+        terms=("photometric", "smoothness", "consistency"),
+        objective={"consistency_teacher": "same_scale"},
+    )
 
 
 @dataclass(frozen=True)
@@ -341,7 +312,7 @@ class BaselinesSection:
     """Baselines measured under the same conditions (the Monodepth2-like one is the teacher run)."""
 
     manydepth: VariantConfig = spec(
-        default_factory=lambda: _variant("manydepth_baseline"),
+        default_factory=_manydepth_baseline,
         doc="ManyDepth-like: the student run with ResNet18, plain decoder, no flow / uncertainty / prompt / bins terms",
     )
 

@@ -1,9 +1,9 @@
 """Build the teacher, the pose net and the student from frozen config sections.
 
 Defaults are the embedded CPU profile (small widths); :func:`paper_teacher_config`,
-:func:`paper_pose_config` and :func:`paper_student_config` give the paper's architectures, and
-:data:`TABLE_IV_STUDENT_OVERRIDES` the model-side switches of each Table IV row, as dotted overrides
-of the student section (apply them with :func:`with_overrides`).
+:func:`paper_pose_config` and :func:`paper_student_config` give the paper's architectures; the
+model-side switches of each Table IV row are the ``model`` overrides of its ``ablations`` entry in
+``params.yaml`` (:meth:`umdepth.config.sections.VariantConfig.student_config`).
 
 Note on nested sections: a partial ``encoder:`` mapping in params.yaml starts from
 :class:`EncoderConfig`'s own defaults, not from the defaults shown here, so always give ``name`` (and
@@ -26,7 +26,6 @@ from umdepth.models.pose import PoseDecoder, PoseNet
 from umdepth.models.student import Student
 from umdepth.models.teacher import Teacher
 from umdepth.config.models import MONODEPTH2_CHANNELS, CostVolumeConfig, PoseConfig, StudentConfig, TeacherConfig, with_overrides
-from umdepth.config.sections import TABLE_IV_STUDENT_OVERRIDES
 from umdepth.schema import ConfigError
 
 C = TypeVar("C")
@@ -44,7 +43,6 @@ __all__ = [
     "paper_teacher_config",
     "paper_pose_config",
     "paper_student_config",
-    "TABLE_IV_STUDENT_OVERRIDES",
     "MONODEPTH2_CHANNELS",
 ]
 

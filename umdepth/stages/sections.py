@@ -1,7 +1,6 @@
 """Re-export of :mod:`umdepth.config.sections` (the pipeline's params sections)."""
 
 from umdepth.config.sections import (
-    ABLATION_ROWS,
     BaselinesSection,
     EvaluationSection,
     ModelsSection,
@@ -23,7 +22,6 @@ __all__ = [
     "VariantConfig",
     "BaselinesSection",
     "EvaluationSection",
-    "ABLATION_ROWS",
     "default_ablations",
     "flatten_overrides",
     "nest_overrides",

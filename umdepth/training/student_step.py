@@ -27,15 +27,15 @@ One step, ManyDepth's recipe with UM-Depth's additions (paper numbering, see pap
    the decoder. Until the freeze, the teacher's own objective (automasked photometric + smoothness,
    as the teacher stage) is added, logged as ``teacher/photometric`` and ``teacher/smoothness``.
 
-An ablation removes a term from ``ObjectiveConfig.terms`` (:data:`ABLATION_TERMS`); a removed term is
+An ablation removes a term from ``ObjectiveConfig.terms`` (its ``terms`` in ``params.yaml``'s ``ablations``); a removed term is
 never computed, and neither is what only it needs (no motion mask without ``triplet``). The model-side
 switches (prompt, uncertainty head, refinement, encoder, plain decoder) are the student's model config
-(:data:`umdepth.models.build.TABLE_IV_STUDENT_OVERRIDES`).
+(the row's ``model`` overrides; :meth:`umdepth.config.sections.VariantConfig.objective_config` and
+``student_config`` give a row's objective and student).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from collections.abc import Mapping
 from typing import Any
@@ -48,7 +48,6 @@ from torch.utils.data import Dataset
 from umdepth.losses import Objective, ObjectiveConfig, ObjectiveInputs, build_objective, rigid_motion
 from umdepth.models.pbu_hrnet import PBUHRNet
 from umdepth.models.pose import pose_source_from_target
-from umdepth.config.sections import ABLATION_OBJECTIVE, ABLATION_TERMS
 from umdepth.config.training import MatchingAugmentationConfig, StudentStepConfig
 from umdepth.schema import ConfigError
 from umdepth.training.determinism import derive_seed
@@ -59,26 +58,11 @@ from umdepth.training.student_system import StudentSystem
 __all__ = [
     "MatchingAugmentationConfig",
     "StudentStepConfig",
-    "ABLATION_TERMS",
-    "ABLATION_OBJECTIVE",
-    "student_objective_config",
     "matching_flags",
     "StudentItems",
     "make_student_step",
     "run_student_training",
 ]
-
-
-def student_objective_config(ablation: str = "um_depth", base: ObjectiveConfig | None = None) -> ObjectiveConfig:
-    """The student objective of run ``ablation``: ``base`` (default: the UM-Depth student) with its terms
-    and its :data:`ABLATION_OBJECTIVE` settings.
-
-    Raises:
-        ConfigError: unknown ablation name (the known ones are listed).
-    """
-    if ablation not in ABLATION_TERMS:
-        raise ConfigError(f"ablation: expected one of {', '.join(ABLATION_TERMS)}, got {ablation!r}")
-    return dataclasses.replace(base or ObjectiveConfig(), terms=ABLATION_TERMS[ablation], **ABLATION_OBJECTIVE.get(ablation, {}))  # type: ignore[arg-type]
 
 
 def matching_flags(seed: int, epoch: int, index: int, config: MatchingAugmentationConfig) -> tuple[bool, bool]:
@@ -213,7 +197,7 @@ def make_student_step(
     Args:
         system: teacher + pose + student.
         objective_cfg: the student objective (default: UM-Depth, all five terms;
-            :func:`student_objective_config` gives each ablation's).
+            :meth:`~umdepth.config.sections.VariantConfig.objective_config` gives each ablation's).
         teacher_objective_cfg: the teacher's own objective until the freeze (default
             ``ObjectiveConfig.teacher()``: automasked photometric + smoothness).
         step_cfg: source / lookup / flow frames, motion-mask floor, triplet scales.
@@ -340,7 +324,7 @@ def run_student_training(
         stage: the stage name (checkpoint compatibility).
         train_cfg: :class:`umdepth.training.TrainConfig`.
         teacher_cfg, pose_cfg, student_cfg: the architecture sections.
-        objective_cfg: student objective (default UM-Depth; see :func:`student_objective_config`).
+        objective_cfg: student objective (default UM-Depth; see :meth:`umdepth.config.sections.VariantConfig.objective_config`).
         step_cfg, matching: :class:`StudentStepConfig`, :class:`MatchingAugmentationConfig`.
         flow_cache: the ``prepare_flow`` folder (required when the objective has ``triplet``).
         teacher_weights: the ``train_teacher`` stage's ``model.pt`` (None: teacher trained from its
