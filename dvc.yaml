@@ -1,6 +1,8 @@
 # The paper as one `dvc repro`. Each stage is a thin entry in pipelines/ (run with `python -m`, so the
 # workspace's own umdepth/ is imported: in a queued experiment's temporary copy too); its `deps` list
-# the library folders it imports (DVC cannot see Python imports) and its `params` the keys it reads.
+# the source files it imports (DVC cannot see Python imports: derived from the import graph, a folder
+# where all its files are imported, by `python -m umdepth.stages.graph`, which rewrites the code deps of
+# this file; a test fails when they differ), then the data it reads, and its `params` the keys it reads.
 # Every output is cached (so `dvc checkout`, `dvc exp run --queue/--temp` and a fresh clone with the
 # cache bring trained weights back without retraining) and `persist: true` (DVC does not delete it
 # before the stage runs: a stage that fails, on a params typo or an MLflow outage, leaves the previous
@@ -26,10 +28,19 @@ stages:
     cmd: python -m pipelines.prepare_kitti_raw
     deps:
       - pipelines/prepare_kitti_raw.py
-      - umdepth/data
+      - umdepth/__init__.py
+      - umdepth/atomic.py
+      - umdepth/cli.py
+      - umdepth/commands/__init__.py
+      - umdepth/commands/config_cmd.py
       - umdepth/commands/prepare_cmd.py
       - umdepth/config
+      - umdepth/data
+      - umdepth/paths.py
       - umdepth/schema.py
+      - umdepth/stages/__init__.py
+      - umdepth/stages/entry.py
+      - umdepth/tracking.py
     params:
       - data.kitti_raw
       - data.synthetic.seed
@@ -43,10 +54,19 @@ stages:
     cmd: python -m pipelines.prepare_odometry
     deps:
       - pipelines/prepare_odometry.py
-      - umdepth/data
+      - umdepth/__init__.py
+      - umdepth/atomic.py
+      - umdepth/cli.py
+      - umdepth/commands/__init__.py
+      - umdepth/commands/config_cmd.py
       - umdepth/commands/prepare_cmd.py
       - umdepth/config
+      - umdepth/data
+      - umdepth/paths.py
       - umdepth/schema.py
+      - umdepth/stages/__init__.py
+      - umdepth/stages/entry.py
+      - umdepth/tracking.py
     params:
       - data.odometry
       - data.synthetic.seed
@@ -60,10 +80,19 @@ stages:
     cmd: python -m pipelines.prepare_cityscapes
     deps:
       - pipelines/prepare_cityscapes.py
-      - umdepth/data
+      - umdepth/__init__.py
+      - umdepth/atomic.py
+      - umdepth/cli.py
+      - umdepth/commands/__init__.py
+      - umdepth/commands/config_cmd.py
       - umdepth/commands/prepare_cmd.py
       - umdepth/config
+      - umdepth/data
+      - umdepth/paths.py
       - umdepth/schema.py
+      - umdepth/stages/__init__.py
+      - umdepth/stages/entry.py
+      - umdepth/tracking.py
     params:
       - data.cityscapes
       - data.synthetic.seed
@@ -83,15 +112,32 @@ stages:
       cmd: python -m pipelines.prepare_flow ${key}
       deps:
         - pipelines/prepare_flow.py
-        - umdepth/stages/flow.py
+        - umdepth/__init__.py
+        - umdepth/allocator.py
+        - umdepth/atomic.py
+        - umdepth/config
+        - umdepth/data
+        - umdepth/models/__init__.py
+        - umdepth/models/flow
+        - umdepth/paths.py
+        - umdepth/schema.py
+        - umdepth/stages/__init__.py
         - umdepth/stages/common.py
+        - umdepth/stages/entry.py
+        - umdepth/stages/flow.py
         - umdepth/stages/runs.py
         - umdepth/stages/sections.py
+        - umdepth/tracking.py
+        - umdepth/training/__init__.py
+        - umdepth/training/checkpoint.py
+        - umdepth/training/config.py
+        - umdepth/training/data_order.py
+        - umdepth/training/determinism.py
+        - umdepth/training/distributed.py
         - umdepth/training/flow_cache.py
-        - umdepth/models/flow
-        - umdepth/data
-        - umdepth/config
-        - umdepth/schema.py
+        - umdepth/training/loop.py
+        - umdepth/training/progress.py
+        - umdepth/training/schedule.py
         - ${item.prepare}
       params:
         - models.flow
@@ -109,21 +155,52 @@ stages:
     cmd: python -m pipelines.train_teacher
     deps:
       - pipelines/train_teacher.py
-      - pipelines/train_student.py
-      - umdepth/stages/train.py
+      - umdepth/__init__.py
+      - umdepth/allocator.py
+      - umdepth/atomic.py
+      - umdepth/config
+      - umdepth/data
+      - umdepth/geometry
+      - umdepth/losses
+      - umdepth/models/__init__.py
+      - umdepth/models/bins.py
+      - umdepth/models/build.py
+      - umdepth/models/cost_volume.py
+      - umdepth/models/depth_decoder.py
+      - umdepth/models/encoders
+      - umdepth/models/pbu_hrnet.py
+      - umdepth/models/pose.py
+      - umdepth/models/prompt.py
+      - umdepth/models/refine.py
+      - umdepth/models/scan.py
+      - umdepth/models/scan_chunked.py
+      - umdepth/models/student.py
+      - umdepth/models/teacher.py
+      - umdepth/models/uncertainty_head.py
+      - umdepth/models/weights.py
+      - umdepth/paths.py
+      - umdepth/schema.py
+      - umdepth/stages/__init__.py
       - umdepth/stages/common.py
+      - umdepth/stages/entry.py
+      - umdepth/stages/identity.py
       - umdepth/stages/runs.py
       - umdepth/stages/sections.py
-      - umdepth/training
-      - umdepth/models
-      - umdepth/losses
-      - umdepth/geometry
-      - umdepth/data
-      - umdepth/evaluation
-      - umdepth/config
-      - umdepth/schema.py
+      - umdepth/stages/train.py
       - umdepth/tracking.py
-      - umdepth/reporting/mapping.py
+      - umdepth/training/__init__.py
+      - umdepth/training/checkpoint.py
+      - umdepth/training/config.py
+      - umdepth/training/data_order.py
+      - umdepth/training/determinism.py
+      - umdepth/training/distributed.py
+      - umdepth/training/flow_cache.py
+      - umdepth/training/loop.py
+      - umdepth/training/progress.py
+      - umdepth/training/schedule.py
+      - umdepth/training/student_step.py
+      - umdepth/training/student_system.py
+      - umdepth/training/teacher_step.py
       - artifacts/prepare_kitti_raw
     params:
       - data.kitti_raw
@@ -154,22 +231,53 @@ stages:
       seed: ${report.seeds}
     cmd: python -m pipelines.train_student student student --seed ${item.seed}
     deps:
-      - pipelines/train_teacher.py
       - pipelines/train_student.py
-      - umdepth/stages/train.py
+      - umdepth/__init__.py
+      - umdepth/allocator.py
+      - umdepth/atomic.py
+      - umdepth/config
+      - umdepth/data
+      - umdepth/geometry
+      - umdepth/losses
+      - umdepth/models/__init__.py
+      - umdepth/models/bins.py
+      - umdepth/models/build.py
+      - umdepth/models/cost_volume.py
+      - umdepth/models/depth_decoder.py
+      - umdepth/models/encoders
+      - umdepth/models/pbu_hrnet.py
+      - umdepth/models/pose.py
+      - umdepth/models/prompt.py
+      - umdepth/models/refine.py
+      - umdepth/models/scan.py
+      - umdepth/models/scan_chunked.py
+      - umdepth/models/student.py
+      - umdepth/models/teacher.py
+      - umdepth/models/uncertainty_head.py
+      - umdepth/models/weights.py
+      - umdepth/paths.py
+      - umdepth/schema.py
+      - umdepth/stages/__init__.py
       - umdepth/stages/common.py
+      - umdepth/stages/entry.py
+      - umdepth/stages/identity.py
       - umdepth/stages/runs.py
       - umdepth/stages/sections.py
-      - umdepth/training
-      - umdepth/models
-      - umdepth/losses
-      - umdepth/geometry
-      - umdepth/data
-      - umdepth/evaluation
-      - umdepth/config
-      - umdepth/schema.py
+      - umdepth/stages/train.py
       - umdepth/tracking.py
-      - umdepth/reporting/mapping.py
+      - umdepth/training/__init__.py
+      - umdepth/training/checkpoint.py
+      - umdepth/training/config.py
+      - umdepth/training/data_order.py
+      - umdepth/training/determinism.py
+      - umdepth/training/distributed.py
+      - umdepth/training/flow_cache.py
+      - umdepth/training/loop.py
+      - umdepth/training/progress.py
+      - umdepth/training/schedule.py
+      - umdepth/training/student_step.py
+      - umdepth/training/student_system.py
+      - umdepth/training/teacher_step.py
       - artifacts/prepare_kitti_raw
       - artifacts/prepare_flow/kitti
       - artifacts/train_teacher/model.pt
@@ -203,22 +311,53 @@ stages:
       seed: ${report.seeds}
     cmd: python -m pipelines.train_student baseline ${item.name} --seed ${item.seed}
     deps:
-      - pipelines/train_teacher.py
       - pipelines/train_student.py
-      - umdepth/stages/train.py
+      - umdepth/__init__.py
+      - umdepth/allocator.py
+      - umdepth/atomic.py
+      - umdepth/config
+      - umdepth/data
+      - umdepth/geometry
+      - umdepth/losses
+      - umdepth/models/__init__.py
+      - umdepth/models/bins.py
+      - umdepth/models/build.py
+      - umdepth/models/cost_volume.py
+      - umdepth/models/depth_decoder.py
+      - umdepth/models/encoders
+      - umdepth/models/pbu_hrnet.py
+      - umdepth/models/pose.py
+      - umdepth/models/prompt.py
+      - umdepth/models/refine.py
+      - umdepth/models/scan.py
+      - umdepth/models/scan_chunked.py
+      - umdepth/models/student.py
+      - umdepth/models/teacher.py
+      - umdepth/models/uncertainty_head.py
+      - umdepth/models/weights.py
+      - umdepth/paths.py
+      - umdepth/schema.py
+      - umdepth/stages/__init__.py
       - umdepth/stages/common.py
+      - umdepth/stages/entry.py
+      - umdepth/stages/identity.py
       - umdepth/stages/runs.py
       - umdepth/stages/sections.py
-      - umdepth/training
-      - umdepth/models
-      - umdepth/losses
-      - umdepth/geometry
-      - umdepth/data
-      - umdepth/evaluation
-      - umdepth/config
-      - umdepth/schema.py
+      - umdepth/stages/train.py
       - umdepth/tracking.py
-      - umdepth/reporting/mapping.py
+      - umdepth/training/__init__.py
+      - umdepth/training/checkpoint.py
+      - umdepth/training/config.py
+      - umdepth/training/data_order.py
+      - umdepth/training/determinism.py
+      - umdepth/training/distributed.py
+      - umdepth/training/flow_cache.py
+      - umdepth/training/loop.py
+      - umdepth/training/progress.py
+      - umdepth/training/schedule.py
+      - umdepth/training/student_step.py
+      - umdepth/training/student_system.py
+      - umdepth/training/teacher_step.py
       - artifacts/prepare_kitti_raw
       - artifacts/prepare_flow/kitti
       - artifacts/train_teacher/model.pt
@@ -253,22 +392,53 @@ stages:
       seed: ${report.seeds}
     cmd: python -m pipelines.train_student ablation ${item.row} --seed ${item.seed}
     deps:
-      - pipelines/train_teacher.py
       - pipelines/train_student.py
-      - umdepth/stages/train.py
+      - umdepth/__init__.py
+      - umdepth/allocator.py
+      - umdepth/atomic.py
+      - umdepth/config
+      - umdepth/data
+      - umdepth/geometry
+      - umdepth/losses
+      - umdepth/models/__init__.py
+      - umdepth/models/bins.py
+      - umdepth/models/build.py
+      - umdepth/models/cost_volume.py
+      - umdepth/models/depth_decoder.py
+      - umdepth/models/encoders
+      - umdepth/models/pbu_hrnet.py
+      - umdepth/models/pose.py
+      - umdepth/models/prompt.py
+      - umdepth/models/refine.py
+      - umdepth/models/scan.py
+      - umdepth/models/scan_chunked.py
+      - umdepth/models/student.py
+      - umdepth/models/teacher.py
+      - umdepth/models/uncertainty_head.py
+      - umdepth/models/weights.py
+      - umdepth/paths.py
+      - umdepth/schema.py
+      - umdepth/stages/__init__.py
       - umdepth/stages/common.py
+      - umdepth/stages/entry.py
+      - umdepth/stages/identity.py
       - umdepth/stages/runs.py
       - umdepth/stages/sections.py
-      - umdepth/training
-      - umdepth/models
-      - umdepth/losses
-      - umdepth/geometry
-      - umdepth/data
-      - umdepth/evaluation
-      - umdepth/config
-      - umdepth/schema.py
+      - umdepth/stages/train.py
       - umdepth/tracking.py
-      - umdepth/reporting/mapping.py
+      - umdepth/training/__init__.py
+      - umdepth/training/checkpoint.py
+      - umdepth/training/config.py
+      - umdepth/training/data_order.py
+      - umdepth/training/determinism.py
+      - umdepth/training/distributed.py
+      - umdepth/training/flow_cache.py
+      - umdepth/training/loop.py
+      - umdepth/training/progress.py
+      - umdepth/training/schedule.py
+      - umdepth/training/student_step.py
+      - umdepth/training/student_system.py
+      - umdepth/training/teacher_step.py
       - artifacts/prepare_kitti_raw
       - artifacts/prepare_flow/kitti
       - artifacts/train_teacher/model.pt
@@ -300,24 +470,61 @@ stages:
   train_odometry:
     cmd: python -m pipelines.train_odometry
     deps:
-      - pipelines/train_teacher.py
-      - pipelines/train_student.py
-      - umdepth/stages/train.py
+      - pipelines/train_odometry.py
+      - umdepth/__init__.py
+      - umdepth/allocator.py
+      - umdepth/atomic.py
+      - umdepth/config
+      - umdepth/data
+      - umdepth/evaluation/__init__.py
+      - umdepth/evaluation/depth_metrics.py
+      - umdepth/evaluation/depth_protocol.py
+      - umdepth/evaluation/odometry.py
+      - umdepth/evaluation/regions.py
+      - umdepth/evaluation/uncertainty.py
+      - umdepth/geometry
+      - umdepth/losses
+      - umdepth/models/__init__.py
+      - umdepth/models/bins.py
+      - umdepth/models/build.py
+      - umdepth/models/cost_volume.py
+      - umdepth/models/depth_decoder.py
+      - umdepth/models/encoders
+      - umdepth/models/pbu_hrnet.py
+      - umdepth/models/pose.py
+      - umdepth/models/prompt.py
+      - umdepth/models/refine.py
+      - umdepth/models/scan.py
+      - umdepth/models/scan_chunked.py
+      - umdepth/models/student.py
+      - umdepth/models/teacher.py
+      - umdepth/models/uncertainty_head.py
+      - umdepth/models/weights.py
+      - umdepth/paths.py
+      - umdepth/schema.py
+      - umdepth/stages/__init__.py
       - umdepth/stages/common.py
+      - umdepth/stages/entry.py
+      - umdepth/stages/identity.py
       - umdepth/stages/runs.py
       - umdepth/stages/sections.py
-      - umdepth/training
-      - umdepth/models
-      - umdepth/losses
-      - umdepth/geometry
-      - umdepth/data
-      - umdepth/evaluation
-      - umdepth/config
-      - umdepth/schema.py
+      - umdepth/stages/train.py
+      - umdepth/stages/train_odometry.py
       - umdepth/tracking.py
-      - umdepth/reporting/mapping.py
-      - artifacts/prepare_kitti_raw
-      - pipelines/train_odometry.py
+      - umdepth/training/__init__.py
+      - umdepth/training/checkpoint.py
+      - umdepth/training/config.py
+      - umdepth/training/data_order.py
+      - umdepth/training/determinism.py
+      - umdepth/training/distributed.py
+      - umdepth/training/flow_cache.py
+      - umdepth/training/loop.py
+      - umdepth/training/odometry_inference.py
+      - umdepth/training/progress.py
+      - umdepth/training/schedule.py
+      - umdepth/training/student_step.py
+      - umdepth/training/student_system.py
+      - umdepth/training/teacher_step.py
       - artifacts/prepare_odometry
       - artifacts/prepare_flow/odometry
       - artifacts/train_teacher/model.pt
@@ -350,24 +557,53 @@ stages:
   train_cityscapes:
     cmd: python -m pipelines.train_cityscapes
     deps:
-      - pipelines/train_teacher.py
-      - pipelines/train_student.py
-      - umdepth/stages/train.py
+      - pipelines/train_cityscapes.py
+      - umdepth/__init__.py
+      - umdepth/allocator.py
+      - umdepth/atomic.py
+      - umdepth/config
+      - umdepth/data
+      - umdepth/geometry
+      - umdepth/losses
+      - umdepth/models/__init__.py
+      - umdepth/models/bins.py
+      - umdepth/models/build.py
+      - umdepth/models/cost_volume.py
+      - umdepth/models/depth_decoder.py
+      - umdepth/models/encoders
+      - umdepth/models/pbu_hrnet.py
+      - umdepth/models/pose.py
+      - umdepth/models/prompt.py
+      - umdepth/models/refine.py
+      - umdepth/models/scan.py
+      - umdepth/models/scan_chunked.py
+      - umdepth/models/student.py
+      - umdepth/models/teacher.py
+      - umdepth/models/uncertainty_head.py
+      - umdepth/models/weights.py
+      - umdepth/paths.py
+      - umdepth/schema.py
+      - umdepth/stages/__init__.py
       - umdepth/stages/common.py
+      - umdepth/stages/entry.py
+      - umdepth/stages/identity.py
       - umdepth/stages/runs.py
       - umdepth/stages/sections.py
-      - umdepth/training
-      - umdepth/models
-      - umdepth/losses
-      - umdepth/geometry
-      - umdepth/data
-      - umdepth/evaluation
-      - umdepth/config
-      - umdepth/schema.py
+      - umdepth/stages/train.py
       - umdepth/tracking.py
-      - umdepth/reporting/mapping.py
-      - artifacts/prepare_kitti_raw
-      - pipelines/train_cityscapes.py
+      - umdepth/training/__init__.py
+      - umdepth/training/checkpoint.py
+      - umdepth/training/config.py
+      - umdepth/training/data_order.py
+      - umdepth/training/determinism.py
+      - umdepth/training/distributed.py
+      - umdepth/training/flow_cache.py
+      - umdepth/training/loop.py
+      - umdepth/training/progress.py
+      - umdepth/training/schedule.py
+      - umdepth/training/student_step.py
+      - umdepth/training/student_system.py
+      - umdepth/training/teacher_step.py
       - artifacts/prepare_cityscapes
       - artifacts/prepare_flow/cityscapes
       - artifacts/train_teacher/model.pt
@@ -399,24 +635,53 @@ stages:
     do:
       cmd: python -m pipelines.train_cityscapes --baseline ${item}
       deps:
-        - pipelines/train_teacher.py
-        - pipelines/train_student.py
-        - umdepth/stages/train.py
+        - pipelines/train_cityscapes.py
+        - umdepth/__init__.py
+        - umdepth/allocator.py
+        - umdepth/atomic.py
+        - umdepth/config
+        - umdepth/data
+        - umdepth/geometry
+        - umdepth/losses
+        - umdepth/models/__init__.py
+        - umdepth/models/bins.py
+        - umdepth/models/build.py
+        - umdepth/models/cost_volume.py
+        - umdepth/models/depth_decoder.py
+        - umdepth/models/encoders
+        - umdepth/models/pbu_hrnet.py
+        - umdepth/models/pose.py
+        - umdepth/models/prompt.py
+        - umdepth/models/refine.py
+        - umdepth/models/scan.py
+        - umdepth/models/scan_chunked.py
+        - umdepth/models/student.py
+        - umdepth/models/teacher.py
+        - umdepth/models/uncertainty_head.py
+        - umdepth/models/weights.py
+        - umdepth/paths.py
+        - umdepth/schema.py
+        - umdepth/stages/__init__.py
         - umdepth/stages/common.py
+        - umdepth/stages/entry.py
+        - umdepth/stages/identity.py
         - umdepth/stages/runs.py
         - umdepth/stages/sections.py
-        - umdepth/training
-        - umdepth/models
-        - umdepth/losses
-        - umdepth/geometry
-        - umdepth/data
-        - umdepth/evaluation
-        - umdepth/config
-        - umdepth/schema.py
+        - umdepth/stages/train.py
         - umdepth/tracking.py
-        - umdepth/reporting/mapping.py
-        - artifacts/prepare_kitti_raw
-        - pipelines/train_cityscapes.py
+        - umdepth/training/__init__.py
+        - umdepth/training/checkpoint.py
+        - umdepth/training/config.py
+        - umdepth/training/data_order.py
+        - umdepth/training/determinism.py
+        - umdepth/training/distributed.py
+        - umdepth/training/flow_cache.py
+        - umdepth/training/loop.py
+        - umdepth/training/progress.py
+        - umdepth/training/schedule.py
+        - umdepth/training/student_step.py
+        - umdepth/training/student_system.py
+        - umdepth/training/teacher_step.py
         - artifacts/prepare_cityscapes
         - artifacts/train_teacher/model.pt
         - artifacts/train_baseline/${item}/seed0/model.pt  # training.cityscapes.init_student_from_kitti
@@ -449,21 +714,52 @@ stages:
       cmd: python -m pipelines.train_teacher --resolution ${item}
       deps:
         - pipelines/train_teacher.py
-        - pipelines/train_student.py
-        - umdepth/stages/train.py
+        - umdepth/__init__.py
+        - umdepth/allocator.py
+        - umdepth/atomic.py
+        - umdepth/config
+        - umdepth/data
+        - umdepth/geometry
+        - umdepth/losses
+        - umdepth/models/__init__.py
+        - umdepth/models/bins.py
+        - umdepth/models/build.py
+        - umdepth/models/cost_volume.py
+        - umdepth/models/depth_decoder.py
+        - umdepth/models/encoders
+        - umdepth/models/pbu_hrnet.py
+        - umdepth/models/pose.py
+        - umdepth/models/prompt.py
+        - umdepth/models/refine.py
+        - umdepth/models/scan.py
+        - umdepth/models/scan_chunked.py
+        - umdepth/models/student.py
+        - umdepth/models/teacher.py
+        - umdepth/models/uncertainty_head.py
+        - umdepth/models/weights.py
+        - umdepth/paths.py
+        - umdepth/schema.py
+        - umdepth/stages/__init__.py
         - umdepth/stages/common.py
+        - umdepth/stages/entry.py
+        - umdepth/stages/identity.py
         - umdepth/stages/runs.py
         - umdepth/stages/sections.py
-        - umdepth/training
-        - umdepth/models
-        - umdepth/losses
-        - umdepth/geometry
-        - umdepth/data
-        - umdepth/evaluation
-        - umdepth/config
-        - umdepth/schema.py
+        - umdepth/stages/train.py
         - umdepth/tracking.py
-        - umdepth/reporting/mapping.py
+        - umdepth/training/__init__.py
+        - umdepth/training/checkpoint.py
+        - umdepth/training/config.py
+        - umdepth/training/data_order.py
+        - umdepth/training/determinism.py
+        - umdepth/training/distributed.py
+        - umdepth/training/flow_cache.py
+        - umdepth/training/loop.py
+        - umdepth/training/progress.py
+        - umdepth/training/schedule.py
+        - umdepth/training/student_step.py
+        - umdepth/training/student_system.py
+        - umdepth/training/teacher_step.py
         - artifacts/prepare_kitti_raw
       params:
         - data.kitti_raw
@@ -488,22 +784,53 @@ stages:
       seed: ${report.seeds}
     cmd: python -m pipelines.train_student student student --seed ${item.seed} --resolution ${item.res}
     deps:
-      - pipelines/train_teacher.py
       - pipelines/train_student.py
-      - umdepth/stages/train.py
+      - umdepth/__init__.py
+      - umdepth/allocator.py
+      - umdepth/atomic.py
+      - umdepth/config
+      - umdepth/data
+      - umdepth/geometry
+      - umdepth/losses
+      - umdepth/models/__init__.py
+      - umdepth/models/bins.py
+      - umdepth/models/build.py
+      - umdepth/models/cost_volume.py
+      - umdepth/models/depth_decoder.py
+      - umdepth/models/encoders
+      - umdepth/models/pbu_hrnet.py
+      - umdepth/models/pose.py
+      - umdepth/models/prompt.py
+      - umdepth/models/refine.py
+      - umdepth/models/scan.py
+      - umdepth/models/scan_chunked.py
+      - umdepth/models/student.py
+      - umdepth/models/teacher.py
+      - umdepth/models/uncertainty_head.py
+      - umdepth/models/weights.py
+      - umdepth/paths.py
+      - umdepth/schema.py
+      - umdepth/stages/__init__.py
       - umdepth/stages/common.py
+      - umdepth/stages/entry.py
+      - umdepth/stages/identity.py
       - umdepth/stages/runs.py
       - umdepth/stages/sections.py
-      - umdepth/training
-      - umdepth/models
-      - umdepth/losses
-      - umdepth/geometry
-      - umdepth/data
-      - umdepth/evaluation
-      - umdepth/config
-      - umdepth/schema.py
+      - umdepth/stages/train.py
       - umdepth/tracking.py
-      - umdepth/reporting/mapping.py
+      - umdepth/training/__init__.py
+      - umdepth/training/checkpoint.py
+      - umdepth/training/config.py
+      - umdepth/training/data_order.py
+      - umdepth/training/determinism.py
+      - umdepth/training/distributed.py
+      - umdepth/training/flow_cache.py
+      - umdepth/training/loop.py
+      - umdepth/training/progress.py
+      - umdepth/training/schedule.py
+      - umdepth/training/student_step.py
+      - umdepth/training/student_system.py
+      - umdepth/training/teacher_step.py
       - artifacts/prepare_kitti_raw
       - artifacts/prepare_flow/kitti
       - artifacts/train_teacher_${item.res}/model.pt
@@ -531,22 +858,53 @@ stages:
       seed: ${report.seeds}
     cmd: python -m pipelines.train_student baseline ${item.name} --seed ${item.seed} --resolution ${item.res}
     deps:
-      - pipelines/train_teacher.py
       - pipelines/train_student.py
-      - umdepth/stages/train.py
+      - umdepth/__init__.py
+      - umdepth/allocator.py
+      - umdepth/atomic.py
+      - umdepth/config
+      - umdepth/data
+      - umdepth/geometry
+      - umdepth/losses
+      - umdepth/models/__init__.py
+      - umdepth/models/bins.py
+      - umdepth/models/build.py
+      - umdepth/models/cost_volume.py
+      - umdepth/models/depth_decoder.py
+      - umdepth/models/encoders
+      - umdepth/models/pbu_hrnet.py
+      - umdepth/models/pose.py
+      - umdepth/models/prompt.py
+      - umdepth/models/refine.py
+      - umdepth/models/scan.py
+      - umdepth/models/scan_chunked.py
+      - umdepth/models/student.py
+      - umdepth/models/teacher.py
+      - umdepth/models/uncertainty_head.py
+      - umdepth/models/weights.py
+      - umdepth/paths.py
+      - umdepth/schema.py
+      - umdepth/stages/__init__.py
       - umdepth/stages/common.py
+      - umdepth/stages/entry.py
+      - umdepth/stages/identity.py
       - umdepth/stages/runs.py
       - umdepth/stages/sections.py
-      - umdepth/training
-      - umdepth/models
-      - umdepth/losses
-      - umdepth/geometry
-      - umdepth/data
-      - umdepth/evaluation
-      - umdepth/config
-      - umdepth/schema.py
+      - umdepth/stages/train.py
       - umdepth/tracking.py
-      - umdepth/reporting/mapping.py
+      - umdepth/training/__init__.py
+      - umdepth/training/checkpoint.py
+      - umdepth/training/config.py
+      - umdepth/training/data_order.py
+      - umdepth/training/determinism.py
+      - umdepth/training/distributed.py
+      - umdepth/training/flow_cache.py
+      - umdepth/training/loop.py
+      - umdepth/training/progress.py
+      - umdepth/training/schedule.py
+      - umdepth/training/student_step.py
+      - umdepth/training/student_system.py
+      - umdepth/training/teacher_step.py
       - artifacts/prepare_kitti_raw
       - artifacts/train_teacher_${item.res}/model.pt
     params:
@@ -573,19 +931,38 @@ stages:
       cmd: python -m pipelines.evaluate ${key}
       deps:
         - pipelines/evaluate.py
-        - umdepth/stages/evaluate.py
+        - umdepth/__init__.py
+        - umdepth/allocator.py
+        - umdepth/atomic.py
+        - umdepth/config
+        - umdepth/data
+        - umdepth/evaluation
+        - umdepth/geometry
+        - umdepth/losses
+        - umdepth/models
+        - umdepth/paths.py
+        - umdepth/schema.py
+        - umdepth/stages/__init__.py
         - umdepth/stages/common.py
+        - umdepth/stages/entry.py
+        - umdepth/stages/evaluate.py
         - umdepth/stages/runs.py
         - umdepth/stages/sections.py
-        - umdepth/evaluation
-        - umdepth/training
-        - umdepth/models
-        - umdepth/losses
-        - umdepth/geometry
-        - umdepth/data
-        - umdepth/config
-        - umdepth/schema.py
-        - umdepth/reporting/mapping.py
+        - umdepth/tracking.py
+        - umdepth/training/__init__.py
+        - umdepth/training/checkpoint.py
+        - umdepth/training/config.py
+        - umdepth/training/data_order.py
+        - umdepth/training/determinism.py
+        - umdepth/training/distributed.py
+        - umdepth/training/flow_cache.py
+        - umdepth/training/loop.py
+        - umdepth/training/odometry_inference.py
+        - umdepth/training/progress.py
+        - umdepth/training/schedule.py
+        - umdepth/training/student_system.py
+        - umdepth/training/teacher_step.py
+        - umdepth/training/validation.py
         - ${item.weights}
         - ${item.data}
       params:
@@ -603,19 +980,38 @@ stages:
     cmd: python -m pipelines.evaluate student --seed ${item.seed}
     deps:
       - pipelines/evaluate.py
-      - umdepth/stages/evaluate.py
+      - umdepth/__init__.py
+      - umdepth/allocator.py
+      - umdepth/atomic.py
+      - umdepth/config
+      - umdepth/data
+      - umdepth/evaluation
+      - umdepth/geometry
+      - umdepth/losses
+      - umdepth/models
+      - umdepth/paths.py
+      - umdepth/schema.py
+      - umdepth/stages/__init__.py
       - umdepth/stages/common.py
+      - umdepth/stages/entry.py
+      - umdepth/stages/evaluate.py
       - umdepth/stages/runs.py
       - umdepth/stages/sections.py
-      - umdepth/evaluation
-      - umdepth/training
-      - umdepth/models
-      - umdepth/losses
-      - umdepth/geometry
-      - umdepth/data
-      - umdepth/config
-      - umdepth/schema.py
-      - umdepth/reporting/mapping.py
+      - umdepth/tracking.py
+      - umdepth/training/__init__.py
+      - umdepth/training/checkpoint.py
+      - umdepth/training/config.py
+      - umdepth/training/data_order.py
+      - umdepth/training/determinism.py
+      - umdepth/training/distributed.py
+      - umdepth/training/flow_cache.py
+      - umdepth/training/loop.py
+      - umdepth/training/odometry_inference.py
+      - umdepth/training/progress.py
+      - umdepth/training/schedule.py
+      - umdepth/training/student_system.py
+      - umdepth/training/teacher_step.py
+      - umdepth/training/validation.py
       - artifacts/prepare_kitti_raw
       - artifacts/train_student/seed${item.seed}/model.pt
     params:
@@ -634,19 +1030,38 @@ stages:
     cmd: python -m pipelines.evaluate ${item.name} --seed ${item.seed}
     deps:
       - pipelines/evaluate.py
-      - umdepth/stages/evaluate.py
+      - umdepth/__init__.py
+      - umdepth/allocator.py
+      - umdepth/atomic.py
+      - umdepth/config
+      - umdepth/data
+      - umdepth/evaluation
+      - umdepth/geometry
+      - umdepth/losses
+      - umdepth/models
+      - umdepth/paths.py
+      - umdepth/schema.py
+      - umdepth/stages/__init__.py
       - umdepth/stages/common.py
+      - umdepth/stages/entry.py
+      - umdepth/stages/evaluate.py
       - umdepth/stages/runs.py
       - umdepth/stages/sections.py
-      - umdepth/evaluation
-      - umdepth/training
-      - umdepth/models
-      - umdepth/losses
-      - umdepth/geometry
-      - umdepth/data
-      - umdepth/config
-      - umdepth/schema.py
-      - umdepth/reporting/mapping.py
+      - umdepth/tracking.py
+      - umdepth/training/__init__.py
+      - umdepth/training/checkpoint.py
+      - umdepth/training/config.py
+      - umdepth/training/data_order.py
+      - umdepth/training/determinism.py
+      - umdepth/training/distributed.py
+      - umdepth/training/flow_cache.py
+      - umdepth/training/loop.py
+      - umdepth/training/odometry_inference.py
+      - umdepth/training/progress.py
+      - umdepth/training/schedule.py
+      - umdepth/training/student_system.py
+      - umdepth/training/teacher_step.py
+      - umdepth/training/validation.py
       - artifacts/prepare_kitti_raw
       - artifacts/train_baseline/${item.name}/seed${item.seed}/model.pt
     params:
@@ -665,19 +1080,38 @@ stages:
     cmd: python -m pipelines.evaluate ablation_${item.row} --seed ${item.seed}
     deps:
       - pipelines/evaluate.py
-      - umdepth/stages/evaluate.py
+      - umdepth/__init__.py
+      - umdepth/allocator.py
+      - umdepth/atomic.py
+      - umdepth/config
+      - umdepth/data
+      - umdepth/evaluation
+      - umdepth/geometry
+      - umdepth/losses
+      - umdepth/models
+      - umdepth/paths.py
+      - umdepth/schema.py
+      - umdepth/stages/__init__.py
       - umdepth/stages/common.py
+      - umdepth/stages/entry.py
+      - umdepth/stages/evaluate.py
       - umdepth/stages/runs.py
       - umdepth/stages/sections.py
-      - umdepth/evaluation
-      - umdepth/training
-      - umdepth/models
-      - umdepth/losses
-      - umdepth/geometry
-      - umdepth/data
-      - umdepth/config
-      - umdepth/schema.py
-      - umdepth/reporting/mapping.py
+      - umdepth/tracking.py
+      - umdepth/training/__init__.py
+      - umdepth/training/checkpoint.py
+      - umdepth/training/config.py
+      - umdepth/training/data_order.py
+      - umdepth/training/determinism.py
+      - umdepth/training/distributed.py
+      - umdepth/training/flow_cache.py
+      - umdepth/training/loop.py
+      - umdepth/training/odometry_inference.py
+      - umdepth/training/progress.py
+      - umdepth/training/schedule.py
+      - umdepth/training/student_system.py
+      - umdepth/training/teacher_step.py
+      - umdepth/training/validation.py
       - artifacts/prepare_kitti_raw
       - artifacts/train_ablation/${item.row}/seed${item.seed}/model.pt
     params:
@@ -695,13 +1129,38 @@ stages:
       cmd: python -m pipelines.evaluate teacher_${item}
       deps:
         - pipelines/evaluate.py
-        - umdepth/stages/evaluate.py
-        - umdepth/evaluation
-        - umdepth/training
-        - umdepth/models
-        - umdepth/losses
-        - umdepth/geometry
+        - umdepth/__init__.py
+        - umdepth/allocator.py
+        - umdepth/atomic.py
+        - umdepth/config
         - umdepth/data
+        - umdepth/evaluation
+        - umdepth/geometry
+        - umdepth/losses
+        - umdepth/models
+        - umdepth/paths.py
+        - umdepth/schema.py
+        - umdepth/stages/__init__.py
+        - umdepth/stages/common.py
+        - umdepth/stages/entry.py
+        - umdepth/stages/evaluate.py
+        - umdepth/stages/runs.py
+        - umdepth/stages/sections.py
+        - umdepth/tracking.py
+        - umdepth/training/__init__.py
+        - umdepth/training/checkpoint.py
+        - umdepth/training/config.py
+        - umdepth/training/data_order.py
+        - umdepth/training/determinism.py
+        - umdepth/training/distributed.py
+        - umdepth/training/flow_cache.py
+        - umdepth/training/loop.py
+        - umdepth/training/odometry_inference.py
+        - umdepth/training/progress.py
+        - umdepth/training/schedule.py
+        - umdepth/training/student_system.py
+        - umdepth/training/teacher_step.py
+        - umdepth/training/validation.py
         - artifacts/prepare_kitti_raw
         - artifacts/train_teacher_${item}/model.pt
       params:
@@ -721,13 +1180,38 @@ stages:
     cmd: python -m pipelines.evaluate ${item.model}_${item.res} --seed ${item.seed}
     deps:
       - pipelines/evaluate.py
-      - umdepth/stages/evaluate.py
-      - umdepth/evaluation
-      - umdepth/training
-      - umdepth/models
-      - umdepth/losses
-      - umdepth/geometry
+      - umdepth/__init__.py
+      - umdepth/allocator.py
+      - umdepth/atomic.py
+      - umdepth/config
       - umdepth/data
+      - umdepth/evaluation
+      - umdepth/geometry
+      - umdepth/losses
+      - umdepth/models
+      - umdepth/paths.py
+      - umdepth/schema.py
+      - umdepth/stages/__init__.py
+      - umdepth/stages/common.py
+      - umdepth/stages/entry.py
+      - umdepth/stages/evaluate.py
+      - umdepth/stages/runs.py
+      - umdepth/stages/sections.py
+      - umdepth/tracking.py
+      - umdepth/training/__init__.py
+      - umdepth/training/checkpoint.py
+      - umdepth/training/config.py
+      - umdepth/training/data_order.py
+      - umdepth/training/determinism.py
+      - umdepth/training/distributed.py
+      - umdepth/training/flow_cache.py
+      - umdepth/training/loop.py
+      - umdepth/training/odometry_inference.py
+      - umdepth/training/progress.py
+      - umdepth/training/schedule.py
+      - umdepth/training/student_system.py
+      - umdepth/training/teacher_step.py
+      - umdepth/training/validation.py
       - artifacts/prepare_kitti_raw
       - artifacts/train_hires/${item.model}_${item.res}/seed${item.seed}/model.pt
     params:
@@ -744,9 +1228,34 @@ stages:
     cmd: python -m pipelines.report
     deps:
       - pipelines/report.py
-      - umdepth/stages/report.py
-      - umdepth/reporting
+      - umdepth/__init__.py
+      - umdepth/atomic.py
       - umdepth/config
+      - umdepth/data/__init__.py
+      - umdepth/data/depth_gt.py
+      - umdepth/data/images.py
+      - umdepth/data/kitti_poses.py
+      - umdepth/evaluation
+      - umdepth/paths.py
+      - umdepth/reporting/__init__.py
+      - umdepth/reporting/artifacts.py
+      - umdepth/reporting/build.py
+      - umdepth/reporting/figures.py
+      - umdepth/reporting/map_figures.py
+      - umdepth/reporting/mapping.py
+      - umdepth/reporting/paper_tex.py
+      - umdepth/reporting/published.py
+      - umdepth/reporting/published_tables.yaml
+      - umdepth/reporting/resolve.py
+      - umdepth/reporting/seeds.py
+      - umdepth/reporting/tables.py
+      - umdepth/schema.py
+      - umdepth/stages/__init__.py
+      - umdepth/stages/entry.py
+      - umdepth/stages/report.py
+      - umdepth/stages/runs.py
+      - umdepth/stages/sections.py
+      - umdepth/tracking.py
       - artifacts/evaluate
       - artifacts/train_teacher/train_log.jsonl
       - artifacts/train_student

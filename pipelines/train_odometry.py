@@ -1,4 +1,4 @@
-"""DVC stage `train_odometry` (pose net + trajectories of the test sequences): see :mod:`umdepth.stages.train`."""
+"""DVC stage `train_odometry` (pose net + trajectories of the test sequences): see :mod:`umdepth.stages.train_odometry`."""
 
 from umdepth.stages.entry import run_stage
 
@@ -6,7 +6,7 @@ if __name__ == "__main__":
 
     def main() -> None:
         from umdepth.config import load_params
-        from umdepth.stages.train import run_train_odometry
+        from umdepth.stages.train_odometry import run_train_odometry
 
         run_train_odometry(load_params())
 

@@ -73,6 +73,7 @@ from typing import Literal
 import yaml
 
 from umdepth.config.report import ReportConfig, RowDecl
+from umdepth.stages.runs import EVALUATE_DIR, seed_artifact
 from umdepth.schema import ConfigError, from_dict, spec, to_dict
 
 __all__ = [
@@ -93,7 +94,6 @@ __all__ = [
     "EVALUATE_DIR",
 ]
 
-EVALUATE_DIR = "evaluate"
 TableId = Literal["I", "II", "III", "IV", "regions", "motion", "uncertainty"]
 
 
@@ -165,11 +165,6 @@ TABLES: dict[str, TableSpec] = {
                         "(the run's flow provider, its teacher depth and pose). 'Truly moving' is also the precision a random mask would reach."),
     "uncertainty": TableSpec("uncertainty", "Uncertainty calibration (sparsification: AUSE / AURG)", "metrics.json", _UNCERT, 4, False, ("ause_abs_rel", "ause_rmse")),
 }
-
-
-def seed_artifact(model: str, seed: int) -> str:
-    """Artifact name of one seed of a model: ``<model>@seed<k>``."""
-    return f"{model}@seed{seed}"
 
 
 @dataclass(frozen=True)

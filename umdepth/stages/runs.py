@@ -26,9 +26,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from umdepth.reporting.mapping import EVALUATE_DIR, seed_artifact
 from umdepth.schema import ConfigError
 from umdepth.stages.sections import parse_resolution
+
+#: Folder of ``artifacts/`` holding the evaluated models (the report reads it).
+EVALUATE_DIR = "evaluate"
+
+
+def seed_artifact(model: str, seed: int) -> str:
+    """Artifact name of one seed of a model: ``<model>@seed<k>``."""
+    return f"{model}@seed{seed}"
+
 
 __all__ = [
     "ARTIFACTS",

@@ -1,5 +1,5 @@
 """The training stages: ``train_teacher``, ``train_student``, ``train_baseline``, ``train_ablation``,
-``train_odometry``, ``train_cityscapes`` (+ ``train_cityscapes_baseline`` and the extra KITTI resolutions).
+``train_cityscapes`` (``train_odometry``: :mod:`umdepth.stages.train_odometry`) (+ ``train_cityscapes_baseline`` and the extra KITTI resolutions).
 
 Every stage builds its networks and step from the params sections, calls the one training loop
 (:func:`umdepth.training.train`) and leaves the run folder of :mod:`umdepth.stages.runs`. On top of
@@ -45,14 +45,13 @@ from umdepth.atomic import write_json
 from umdepth.config import Params
 from umdepth.schema import to_dict
 from umdepth.stages.common import TrainLog, hashable_train, kitti_split_dataset, train_dataset
-from umdepth.stages.runs import RunRef, cityscapes_run, flow_dir, odometry_run, prepare_dir, student_run, teacher_run
+from umdepth.stages.runs import RunRef, cityscapes_run, flow_dir, prepare_dir, student_run, teacher_run
 from umdepth.stages.sections import StudentRunConfig, TeacherRunConfig, VariantConfig, parse_resolution
 from umdepth.tracking import params_hash, start_run
 
 __all__ = [
     "run_train_teacher",
     "run_train_student",
-    "run_train_odometry",
     "run_train_cityscapes",
     "data_params",
     "file_digest",
@@ -368,25 +367,6 @@ def _kitti_student_weights(cfg: StudentRunConfig, baseline: str | None) -> Path 
         return None
     ref = student_run("student", "student", KITTI_INIT_SEED) if baseline is None else student_run("baseline", baseline, KITTI_INIT_SEED)
     return ref.weights
-
-
-def run_train_odometry(params: Params) -> Any:
-    """``train_odometry``: the student recipe on sequences 00-08; saves the pose net and the test trajectories."""
-    from umdepth.training.odometry_inference import write_trajectories
-    from umdepth.training.student_system import save_pose_net
-    from umdepth.stages.common import manifest_of
-    from umdepth.training.loop import resolve_device
-
-    cfg = params.training.odometry
-    run = odometry_run()
-    teacher = teacher_run().weights if cfg.init_from_teacher else None
-    result, system, _ = _student_common(params, run, cfg, "odometry", "odometry", None, teacher, model_name="odometry")
-    save_pose_net(system, run.directory / "pose_net.pt", params.models.pose, {"stage": run.stage, "params_hash": result.params_hash})
-    m = manifest_of("odometry")
-    paths = write_trajectories(system.pose, m["dataset_root"], m["test_sequences"], cfg.height, cfg.width, run.directory / "trajectories",
-                               device=resolve_device(cfg.train.device), img_ext=m.get("img_ext", "png"))
-    print(f"{run.stage}: trajectories {', '.join(str(p) for p in paths.values())}")
-    return result
 
 
 def run_train_cityscapes(params: Params, *, baseline: str | None = None) -> Any:
