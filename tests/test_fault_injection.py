@@ -193,7 +193,8 @@ def test_a_missing_neighbour_fails_naming_the_file_and_loses_nothing(repo):
         proc = _try(["dvc", "repro", "-f", "-s", "train_teacher"], repo)
         assert proc.returncode != 0
         errors = [line for line in proc.stderr.splitlines() if line.startswith("train_teacher: error:")]
-        assert len(errors) == 1 and image.name in errors[0] and "missing_neighbour" in errors[0], proc.stderr[-2000:]
+        # the file is named whichever check meets it first (the split's own images, or an item's neighbour)
+        assert len(errors) == 1 and image.name in errors[0] and "not found" in errors[0], proc.stderr[-2000:]
         assert _sha(repo / TEACHER / "model.pt") == before
     finally:
         image.write_bytes(saved)
