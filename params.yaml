@@ -182,7 +182,7 @@ models:
       uncertainty: true  # predict log sigma^2 per scale (Table IV 'w/o Uncertainty')
       uncertainty_init_var: 0.01  # sigma^2 at initialisation
       uncertainty_floor: 1.0e-06  # soft floor of sigma^2
-      uncertainty_detach: false  # true: the variance head reads the decoder feature without gradient (eq. (16) trains the head, not the shared features); false (paper): sigma^2 comes from the decoder's own feature, which eq. (16) also shapes
+      uncertainty_detach: true  # true: the variance head reads the decoder feature through a stop-gradient (eq. (16) still moves depth through its residual; embedded: val abs_rel 0.320 vs 0.423 attached, decisions.md); false (paper profile): eq. (16) also shapes the shared feature
       refine: true  # uncertainty-masked refinement, eqs. (20)-(22) (Table IV 'no refine')
       refine_mode: residual_logits  # p_post module (options C / B)
       refine_quantile: 0.8  # per-image variance quantile of M_u (paper: 0.8)

@@ -33,7 +33,7 @@ models:
     # net's translations, not metres: the bins span the cost volume's adaptive range, which tracks the
     # teacher's depth (over [0.1, 100] a teacher spanning 0.11-0.61 fell wholly in bin 0 and the student
     # collapsed to one depth; docs/decisions.md, "Bin widths, count and range").
-    pbu: {channels: [16, 32, 64, 128, 256, 256], bin_range: cost_volume, n_bins: 128, bin_width_hidden: 256, bin_logit_hidden: 64, refine_hidden: 32}
+    pbu: {channels: [16, 32, 64, 128, 256, 256], uncertainty_detach: false, bin_range: cost_volume, n_bins: 128, bin_width_hidden: 256, bin_logit_hidden: 64, refine_hidden: 32}
     plain_channels: [16, 32, 64, 128, 256]
   flow: {method: rpknet, rpknet_weights: data/weights/rpknet-kitti.ckpt, device: cuda}
 flow_cache: {workers: 8}

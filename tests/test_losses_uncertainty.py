@@ -137,7 +137,8 @@ def _depth_params(dec: PBUHRNet) -> dict[str, torch.nn.Parameter]:
 
 @pytest.mark.parametrize("mode", ["default", "paper", "detached"])
 def test_uncertainty_term_moves_depth_only_in_the_paper_form(mode):
-    """Paper form (residual with gradient, head on the shared feature; the default): L_u's gradient
+    """Residual with gradient (the default and the paper form, whether or not the head reads the feature
+    through a stop-gradient): L_u's gradient
     reaches the layers that produce depth. Detached form (both switches): the variance head only."""
     dec = _tiny_pbu(head_detached=None if mode == "default" else mode == "detached")
     feats, inputs = _scene()

@@ -152,8 +152,8 @@ class PBUHRNetConfig:
     uncertainty_init_var: float = spec(1e-2, min=0.0, min_exclusive=True, doc="sigma^2 at initialisation")
     uncertainty_floor: float = spec(1e-6, min=0.0, min_exclusive=True, doc="soft floor of sigma^2")
     uncertainty_detach: bool = spec(
-        False, doc="true: the variance head reads the decoder feature without gradient (eq. (16) trains the head, not the shared "
-        "features); false (paper): sigma^2 comes from the decoder's own feature, which eq. (16) also shapes"
+        True, doc="true: the variance head reads the decoder feature through a stop-gradient (eq. (16) still moves depth through "
+        "its residual; embedded: val abs_rel 0.320 vs 0.423 attached, decisions.md); false (paper profile): eq. (16) also shapes the shared feature"
     )
     refine: bool = spec(True, doc="uncertainty-masked refinement, eqs. (20)-(22) (Table IV 'no refine')")
     refine_mode: Literal["residual_logits", "neighbourhood"] = spec("residual_logits", doc="p_post module (options C / B)")

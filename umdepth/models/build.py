@@ -126,7 +126,8 @@ def paper_student_config(weights: str | None = None, n_bins: int = 128) -> Stude
     """The paper's student: GroupMamba-Tiny + cost volume (96) + PBU-HRNet at paper widths."""
     return StudentConfig(
         encoder=EncoderConfig(name="groupmamba_tiny", weights=weights),
-        pbu=PBUHRNetConfig(channels=PAPER_PBU_CHANNELS, n_bins=n_bins, bin_width_hidden=256, bin_logit_hidden=64, refine_hidden=32),
+        pbu=PBUHRNetConfig(channels=PAPER_PBU_CHANNELS, n_bins=n_bins, bin_width_hidden=256, bin_logit_hidden=64, refine_hidden=32,
+                           uncertainty_detach=False),
         plain_channels=MONODEPTH2_CHANNELS,
     )
 
