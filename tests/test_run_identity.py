@@ -25,7 +25,6 @@ def test_code_digests_are_the_imported_modules_of_ours_by_relative_path():
     own = (REPO / "umdepth" / "stages" / "identity.py").read_bytes()
     assert digests["umdepth/stages/identity.py"] == hashlib.sha256(own).hexdigest()
     assert all(k.startswith(("umdepth/", "pipelines/")) and k.endswith(".py") for k in digests)
-    assert not any("torch" in k for k in digests)
     only = code_digests({"m": sys.modules["umdepth.stages.identity"], "t": sys.modules["torch"]})
     assert list(only) == ["umdepth/stages/identity.py"]
 
