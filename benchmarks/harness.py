@@ -11,7 +11,6 @@ A benchmark module ``benchmarks/bench_<name>.py`` exposes ``cases(quick: bool) -
 from __future__ import annotations
 
 import gc
-import json
 import os
 import platform
 import statistics

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from umdepth.config import Params, load_params, profile_params
+from umdepth.config import Params
 from umdepth.data.depth_gt import load_depth_gt
 from umdepth.data.prepare import PrepareError, prepare_cityscapes, prepare_kitti_raw, prepare_odometry, read_manifest
 from umdepth.schema import from_dict

@@ -38,7 +38,7 @@ from umdepth.evaluation.depth_protocol import PROTOCOLS, EvaluationInputError, a
 from umdepth.evaluation.odometry import DEVKIT_SEGMENT_LENGTHS, OdometryEvalConfig, evaluate_odometry
 from umdepth.schema import ConfigError, from_dict
 
-__all__ = ["register", "main", "save_predictions", "load_predictions", "load_gt", "json_ready"]
+__all__ = ["register", "save_predictions", "load_predictions", "load_gt", "json_ready"]
 
 _USER_ERRORS = (EvaluationInputError, PoseFileError, DepthGTError, ConfigError, FileNotFoundError)
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-__all__ = ["register", "main"]
+__all__ = ["register"]
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-__all__ = ["register", "main", "resolve_mapping"]
+__all__ = ["register", "resolve_mapping"]
 
 
 def resolve_mapping(mapping_path: str | None, params_path: str, overrides: Sequence[str] = (), artifacts: str = "artifacts") -> tuple[object, str]:
