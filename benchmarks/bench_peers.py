@@ -41,7 +41,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from benchmarks.harness import Case, Variant
+from benchmarks.harness import Case, Variant, stop_worker
 
 REPO = Path(__file__).resolve().parents[1]
 OFFICIAL = "official ManyDepth"
@@ -145,14 +145,7 @@ class _Worker:
         return float(secs), float(loss), int(trained)
 
     def close(self) -> None:
-        if self.proc.poll() is None:
-            try:
-                assert self.proc.stdin is not None
-                self.proc.stdin.write("quit\n")
-                self.proc.stdin.close()
-                self.proc.wait(timeout=60)
-            except (OSError, subprocess.TimeoutExpired):
-                self.proc.kill()
+        stop_worker(self.proc, 60)
 
 
 def _quartiles(values: list[float]) -> tuple[float, float, float]:

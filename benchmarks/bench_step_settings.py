@@ -40,7 +40,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from benchmarks.harness import Case, Variant
+from benchmarks.harness import Case, Variant, stop_worker
 
 REPO = Path(__file__).resolve().parents[1]
 _PASSIVE = {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": None}
@@ -94,14 +94,7 @@ class Worker:
         return float(line.split()[1])
 
     def close(self) -> None:
-        if self.proc.poll() is None:
-            try:
-                assert self.proc.stdin is not None
-                self.proc.stdin.write("quit\n")
-                self.proc.stdin.close()
-                self.proc.wait(timeout=30)
-            except (OSError, subprocess.TimeoutExpired):
-                self.proc.kill()
+        stop_worker(self.proc, 30)
 
 
 def _variant(name: str, model: str, size: str, overrides: dict[str, str | None], before: bool, bf16_cl: bool, default_malloc: bool) -> Variant:

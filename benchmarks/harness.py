@@ -74,6 +74,21 @@ def _close(states: list[Any]) -> None:
             close()
 
 
+def stop_worker(proc: Any, timeout_s: float) -> None:
+    """End a line-protocol worker process: ``quit`` on its stdin, then a kill if it does not exit in time."""
+    import subprocess
+
+    if proc.poll() is not None:
+        return
+    try:
+        assert proc.stdin is not None
+        proc.stdin.write("quit\n")
+        proc.stdin.close()
+        proc.wait(timeout=timeout_s)
+    except (OSError, subprocess.TimeoutExpired):
+        proc.kill()
+
+
 def run_case(case: Case) -> dict[str, Any]:
     """Run ``case``; return a JSON-ready record with per-variant medians and ratios.
 
