@@ -63,10 +63,12 @@ def _hood_cached(key: tuple) -> HoodLayer:
     w, h, fx, fy, cx, cy = key
     rig_rays = _rays_cached((w, h, fx, fy, cx, cy, 0.0, 0.0, 0.0))
     x, y = rig_rays[0].astype(np.float64), rig_rays[1].astype(np.float64)
-    with np.errstate(divide="ignore"):
+    # Above the horizon t is inf; on the principal column (an integral cx, e.g. Cityscapes' 2048 width) x is 0
+    # and inf * 0 is NaN there, which fails every test of the mask below: the hood never reaches those rays.
+    with np.errstate(divide="ignore", invalid="ignore"):
         t = np.where(y > 0, _HOOD_DROP / y, np.inf)
-    hx = t * x
-    front = _HOOD_FAR - _HOOD_BULGE * (hx / _HOOD_HALF_WIDTH) ** 2
+        hx = t * x
+        front = _HOOD_FAR - _HOOD_BULGE * (hx / _HOOD_HALF_WIDTH) ** 2
     mask = (np.abs(hx) < _HOOD_HALF_WIDTH) & (t > _HOOD_NEAR) & (t < front)
     depth = np.where(mask, t, np.inf).astype(np.float32)
     # dark paint, brighter towards the front edge (a smooth, texture-less gradient)
