@@ -195,8 +195,6 @@ def _env(root: Path) -> dict[str, str]:
            "OMP_WAIT_POLICY": "PASSIVE"}
     env.pop("DVC_ROOT", None)
     env.pop("MLFLOW_TRACKING_URI", None)
-    # a private MLflow worker per stage: a per-user tracking daemon shared with other jobs on the box can exit mid-run
-    env["UMDEPTH_TRACKING_DAEMON"] = "0"
     return env
 
 
