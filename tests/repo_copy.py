@@ -26,11 +26,21 @@ def copy_repo(dst: Path) -> None:
             shutil.copy2(src, dst / rel)
 
 
+def stage_env(root: Path) -> dict[str, str]:
+    """The environment of a command in the copy: this venv first on PATH, the copy as the repo root."""
+    env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "UMDEPTH_REPO_ROOT": str(root), "OMP_WAIT_POLICY": "PASSIVE"}
+    for key in ("DVC_ROOT", "MLFLOW_TRACKING_URI", "UMDEPTH_DEBUG"):
+        env.pop(key, None)
+    return env
+
+
+def try_run(cmd: list[str], cwd: Path, *, timeout: float = 1500) -> subprocess.CompletedProcess:
+    """Run ``cmd`` in the copy (see :func:`stage_env`) and return the process, whatever its exit status."""
+    return subprocess.run(cmd, cwd=cwd, env=stage_env(cwd), capture_output=True, text=True, timeout=timeout)
+
+
 def run(cmd: list[str], cwd: Path, *, timeout: float = 600) -> str:
-    """Run ``cmd`` in the copy with this venv first on PATH and the copy as the repo root; assert success."""
-    env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "UMDEPTH_REPO_ROOT": str(cwd), "OMP_WAIT_POLICY": "PASSIVE"}
-    env.pop("DVC_ROOT", None)
-    env.pop("MLFLOW_TRACKING_URI", None)
-    proc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+    """:func:`try_run`, asserting success; returns stdout + stderr."""
+    proc = try_run(cmd, cwd, timeout=timeout)
     assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}"
     return proc.stdout + proc.stderr

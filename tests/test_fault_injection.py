@@ -26,7 +26,7 @@ import time
 
 import pytest
 
-from tests.repo_copy import BIN, copy_repo, run
+from tests.repo_copy import BIN, copy_repo, run, stage_env, try_run
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
 
@@ -37,22 +37,10 @@ def _sha(path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def _env(root) -> dict:
-    env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "UMDEPTH_REPO_ROOT": str(root), "OMP_WAIT_POLICY": "PASSIVE"}
-    env.pop("DVC_ROOT", None)
-    env.pop("MLFLOW_TRACKING_URI", None)
-    env.pop("UMDEPTH_DEBUG", None)
-    return env
-
-
-def _try(cmd: list[str], root) -> subprocess.CompletedProcess:
-    return subprocess.run(cmd, cwd=root, env=_env(root), capture_output=True, text=True, timeout=1500)
-
-
 def _commit(root, message: str) -> None:
     """Commit the lock (queued and --temp experiments start from the last commit, not the workspace)."""
     run(["git", "add", "-A"], root)
-    if _try(["git", "diff", "--cached", "--quiet"], root).returncode:
+    if try_run(["git", "diff", "--cached", "--quiet"], root).returncode:
         run(["git", "-c", "user.email=t@t", "-c", "user.name=t", "commit", "-qm", message], root)
 
 
@@ -108,7 +96,7 @@ def test_force_retrains_and_identical_weights_keep_their_bytes(repo):
 def test_a_killed_run_resumes_to_the_weights_of_an_uninterrupted_run(repo):
     before = _sha(repo / TEACHER / "model.pt")
     ckpts = repo / TEACHER / "checkpoints"
-    proc = subprocess.Popen(["dvc", "repro", "-f", "train_teacher"], cwd=repo, env=_env(repo), stdout=subprocess.DEVNULL,
+    proc = subprocess.Popen(["dvc", "repro", "-f", "train_teacher"], cwd=repo, env=stage_env(repo), stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.monotonic() + 600
@@ -136,7 +124,7 @@ def test_a_params_typo_fails_in_one_line_and_loses_nothing(repo):
     assert bad != text
     params.write_text(bad)
     try:
-        proc = _try(["dvc", "repro", "train_teacher"], repo)
+        proc = try_run(["dvc", "repro", "train_teacher"], repo)
         assert proc.returncode != 0
         errors = [line for line in proc.stderr.splitlines() if line.startswith("train_teacher: error:")]
         assert len(errors) == 1 and "max_steps" in errors[0] and "Traceback" not in proc.stderr
@@ -190,7 +178,7 @@ def test_a_missing_neighbour_fails_naming_the_file_and_loses_nothing(repo):
     params.write_text(whole_epoch)
     try:
         # -s: this stage alone (DVC would otherwise re-run prepare_kitti_raw, whose output changed)
-        proc = _try(["dvc", "repro", "-f", "-s", "train_teacher"], repo)
+        proc = try_run(["dvc", "repro", "-f", "-s", "train_teacher"], repo)
         assert proc.returncode != 0
         errors = [line for line in proc.stderr.splitlines() if line.startswith("train_teacher: error:")]
         # the file is named whichever check meets it first (the split's own images, or an item's neighbour)

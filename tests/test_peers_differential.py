@@ -113,15 +113,21 @@ def _warp_inputs(g: torch.Generator, b: int = 2, h: int = 32, w: int = 64) -> tu
     return inputs, outputs
 
 
+def _warping_trainer(b: int, h: int, w: int):
+    """A trainer with ManyDepth's scale-0 backprojection and projection layers (what generate_images_pred reads)."""
+    trainer = _trainer(height=h, width=w)
+    trainer.backproject_depth = {0: MD_LAYERS.BackprojectDepth(b, h, w)}
+    trainer.project_3d = {0: MD_LAYERS.Project3D(b, h, w)}
+    return trainer
+
+
 def test_warp_equals_generate_images_pred():
     # ManyDepth samples with align_corners=True on its /(W-1) grid, we with align_corners=False on (2u+1)/W - 1:
     # the same pixel positions (docs/decisions.md G1), so the warped images agree to float round-off
     g = torch.Generator().manual_seed(2)
     b, h, w = 2, 32, 64
     inputs, outputs = _warp_inputs(g, b, h, w)
-    trainer = _trainer(height=h, width=w)
-    trainer.backproject_depth = {0: MD_LAYERS.BackprojectDepth(b, h, w)}
-    trainer.project_3d = {0: MD_LAYERS.Project3D(b, h, w)}
+    trainer = _warping_trainer(b, h, w)
     trainer.generate_images_pred(inputs, outputs)
     _, depth = disp_to_depth(outputs[("disp", 0)], 0.1, 100.0)
     torch.testing.assert_close(outputs[("depth", 0, 0)], depth, rtol=0, atol=0)
@@ -137,9 +143,7 @@ def test_automasked_photometric_loss_equals_the_teacher_reprojection_term():
     g = torch.Generator().manual_seed(3)
     b, h, w = 2, 32, 64
     inputs, outputs = _warp_inputs(g, b, h, w)
-    trainer = _trainer(height=h, width=w)
-    trainer.backproject_depth = {0: MD_LAYERS.BackprojectDepth(b, h, w)}
-    trainer.project_3d = {0: MD_LAYERS.Project3D(b, h, w)}
+    trainer = _warping_trainer(b, h, w)
     trainer.generate_images_pred(inputs, outputs)
     torch.manual_seed(123)
     losses = trainer.compute_losses(inputs, outputs, is_multi=False)
@@ -157,9 +161,7 @@ def test_student_photometric_and_consistency_terms_equal_the_multi_frame_path():
     g = torch.Generator().manual_seed(4)
     b, h, w = 2, 32, 64
     inputs, outputs = _warp_inputs(g, b, h, w)
-    trainer = _trainer(height=h, width=w)
-    trainer.backproject_depth = {0: MD_LAYERS.BackprojectDepth(b, h, w)}
-    trainer.project_3d = {0: MD_LAYERS.Project3D(b, h, w)}
+    trainer = _warping_trainer(b, h, w)
     trainer.generate_images_pred(inputs, outputs, is_multi=True)
     trusted = (torch.rand(b, h, w, generator=g) > 0.3).float()
     augmented = torch.tensor([0.0, 1.0]).view(b, 1, 1, 1)

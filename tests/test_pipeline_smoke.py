@@ -165,10 +165,8 @@ def test_compare_prints_the_ablation_rows(smoke_repo):
 @pytest.mark.slow
 def test_a_failing_report_stage_leaves_every_report_file_in_place(smoke_repo):
     import hashlib
-    import os
-    import subprocess
 
-    from tests.repo_copy import BIN
+    from tests.repo_copy import try_run
 
     root, _ = smoke_repo
     files = sorted(p for p in (root / "reports").rglob("*") if p.is_file() and ".gitignore" not in p.name)
@@ -180,8 +178,7 @@ def test_a_failing_report_stage_leaves_every_report_file_in_place(smoke_repo):
     assert bad != text
     params.write_text(bad)
     try:
-        env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}", "UMDEPTH_REPO_ROOT": str(root)}
-        proc = subprocess.run(["dvc", "repro"], cwd=root, env=env, capture_output=True, text=True, timeout=1500)
+        proc = try_run(["dvc", "repro"], root)
         assert proc.returncode != 0 and "error_max" in proc.stderr
         assert {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in files if p.exists()} == before
         assert all(p.exists() for p in files)
