@@ -24,8 +24,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", action="append", default=[], help="module name without bench_ (repeatable)")
     parser.add_argument("--json", default="reports/benchmarks.json", help="where to write the JSON record")
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads before running")
-    parser.add_argument("--default-malloc", action="store_true",
-                        help="keep glibc's default allocator (default: freed memory kept for reuse, as training and predict run)")
+    parser.add_argument(
+        "--default-malloc",
+        action="store_true",
+        help="keep glibc's default allocator (default: freed memory kept for reuse, as training and predict run)",
+    )
     args = parser.parse_args(argv)
     import torch
 
@@ -36,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.default_malloc:  # as umdepth's training loop and `umdepth predict` run (train.retain_freed_memory)
         retain_freed_memory()
     pkg_dir = Path(__file__).parent
-    names = sorted(m.name[len("bench_"):] for m in pkgutil.iter_modules([str(pkg_dir)]) if m.name.startswith("bench_"))
+    names = sorted(m.name[len("bench_") :] for m in pkgutil.iter_modules([str(pkg_dir)]) if m.name.startswith("bench_"))
     if args.only:
         unknown = sorted(set(args.only) - set(names))
         if unknown:
@@ -55,7 +58,15 @@ def main(argv: list[str] | None = None) -> int:
             except Exception as exc:  # one failed case (a worker killed for memory, ...) must not lose the others
                 traceback.print_exc()
                 failed.append(case.name)
-                records.append({"case": case.name, "error": f"{type(exc).__name__}: {exc}", "target": case.target, "info": case.info, "variants": []})
+                records.append(
+                    {
+                        "case": case.name,
+                        "error": f"{type(exc).__name__}: {exc}",
+                        "target": case.target,
+                        "info": case.info,
+                        "variants": [],
+                    }
+                )
             write_json(args.json, records)  # after every case: a crash later keeps what was measured
     print_table(records)
     print(f"[bench] wrote {args.json}", file=sys.stderr)

@@ -16,7 +16,15 @@ import torch
 from benchmarks.harness import Case, Variant
 
 
-def _variant(name: str, cfg_kwargs: dict, shape: tuple[int, ...], *, bf16: bool = False, channels_last: bool = False, threads: int | None = None) -> Variant:
+def _variant(
+    name: str,
+    cfg_kwargs: dict,
+    shape: tuple[int, ...],
+    *,
+    bf16: bool = False,
+    channels_last: bool = False,
+    threads: int | None = None,
+) -> Variant:
     def setup():
         from umdepth.models.encoders import EncoderConfig, build_encoder
 
@@ -43,7 +51,12 @@ def _variant(name: str, cfg_kwargs: dict, shape: tuple[int, ...], *, bf16: bool 
         finally:
             torch.set_num_threads(before)
 
-    info = {"encoder": cfg_kwargs, "input": list(shape), "dtype": "bf16 autocast" if bf16 else "float32", "channels_last": channels_last}
+    info = {
+        "encoder": cfg_kwargs,
+        "input": list(shape),
+        "dtype": "bf16 autocast" if bf16 else "float32",
+        "channels_last": channels_last,
+    }
     if threads is not None:
         info["threads"] = threads
     return Variant(name, run, setup, info)

@@ -23,7 +23,13 @@ from benchmarks.harness import Case, Variant
 from umdepth.data.depth_gt import DepthGT
 from umdepth.evaluation.depth_metrics import compute_errors
 from umdepth.evaluation.depth_protocol import evaluate_depth
-from umdepth.evaluation.odometry import chain_relative_poses, evaluate_odometry, rebase_to_first, segment_errors, trajectory_distances
+from umdepth.evaluation.odometry import (
+    chain_relative_poses,
+    evaluate_odometry,
+    rebase_to_first,
+    segment_errors,
+    trajectory_distances,
+)
 
 
 def _kitti_like_gt(n: int, h: int = 375, w: int = 1242, frac: float = 0.05, seed: int = 0) -> DepthGT:

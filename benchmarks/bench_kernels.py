@@ -49,14 +49,25 @@ def _variant(name: str, conv: Conv, shape: tuple[int, int, int, int], dilation: 
 
 
 def dilated_case(shape: tuple[int, int, int, int], dilation: int, repeats: int) -> Case:
-    variants = [_variant("conv2d dilated (before)", dilated_conv_before, shape, dilation),
-                _variant("sub-grid", dilated_depthwise_conv3x3, shape, dilation)]
-    return Case(name=f"dilated depthwise 3x3 d={dilation} {'x'.join(map(str, shape))}", variants=variants, repeats=repeats, warmup=1,
-                info={"input": list(shape), "dtype": "float32", "pass": "forward + backward (input, weight, bias grads)"},
-                target="ratios only (shared machine)")
+    variants = [
+        _variant("conv2d dilated (before)", dilated_conv_before, shape, dilation),
+        _variant("sub-grid", dilated_depthwise_conv3x3, shape, dilation),
+    ]
+    return Case(
+        name=f"dilated depthwise 3x3 d={dilation} {'x'.join(map(str, shape))}",
+        variants=variants,
+        repeats=repeats,
+        warmup=1,
+        info={"input": list(shape), "dtype": "float32", "pass": "forward + backward (input, weight, bias grads)"},
+        target="ratios only (shared machine)",
+    )
 
 
 def cases(quick: bool) -> list[Case]:
     if quick:
         return [dilated_case((1, 4, 8, 16), 2, repeats=1)]
-    return [dilated_case(shape, d, repeats=7) for shape in ((4, 32, 64, 192), (4, 32, 32, 96), (1, 32, 192, 640)) for d in (2, 4)]
+    return [
+        dilated_case(shape, d, repeats=7)
+        for shape in ((4, 32, 64, 192), (4, 32, 32, 96), (1, 32, 192, 640))
+        for d in (2, 4)
+    ]

@@ -62,8 +62,9 @@ def _cwd(path: Path) -> Iterator[None]:
         os.chdir(old)
 
 
-def synthetic_kitti_world(params: Params, *, frames_per_drive: int = 10, drives: int = 3, height: int | None = None,
-                          width: int | None = None) -> Path:
+def synthetic_kitti_world(
+    params: Params, *, frames_per_drive: int = 10, drives: int = 3, height: int | None = None, width: int | None = None
+) -> Path:
     """Render a small synthetic KITTI raw set with the real prepare stage into a temp folder (cached).
 
     Returns:
@@ -82,8 +83,11 @@ def synthetic_kitti_world(params: Params, *, frames_per_drive: int = 10, drives:
 
     base = Path(tempfile.mkdtemp(prefix="umdepth_bench_loader_"))
     atexit.register(shutil.rmtree, base, True)
-    data = dataclasses.replace(params.data, kitti_raw=dataclasses.replace(params.data.kitti_raw, source="synthetic"),
-                               synthetic=dataclasses.replace(syn, kitti_raw=raw, workers=0))
+    data = dataclasses.replace(
+        params.data,
+        kitti_raw=dataclasses.replace(params.data.kitti_raw, source="synthetic"),
+        synthetic=dataclasses.replace(syn, kitti_raw=raw, workers=0),
+    )
     with _cwd(base):
         prepare_kitti_raw(data, prepare_dir("kitti_raw"), progress=False)
     _WORLD[key] = base
@@ -106,9 +110,18 @@ def training_items(params: Params, run: str, world: Path, *, height: int, width:
         cache = None
         if "triplet" in cfg.objective.terms:
             cache = (world / flow_dir("kitti", width, height)).resolve()
-            raw = train_dataset("kitti_raw", cfg, height=height, width=width, is_train=False, seed=None,
-                                frame_ids=frame_ids_of(cfg, extra=params.flow_cache.source_ids))
-            compute_flow_cache(raw, build_flow_provider(params.models.flow), cache, config=params.flow_cache, progress=False)
+            raw = train_dataset(
+                "kitti_raw",
+                cfg,
+                height=height,
+                width=width,
+                is_train=False,
+                seed=None,
+                frame_ids=frame_ids_of(cfg, extra=params.flow_cache.source_ids),
+            )
+            compute_flow_cache(
+                raw, build_flow_provider(params.models.flow), cache, config=params.flow_cache, progress=False
+            )
         return StudentItems(items, cache, seed=cfg.train.seed, matching=cfg.matching)
 
 
@@ -127,8 +140,15 @@ def _loader_variant(items: Any, batch: int, workers: int, seed: int, name: str) 
         start = (calls[0] * STEPS_PER_CALL) % (per_epoch * 4)
         calls[0] += 1
         t0 = time.perf_counter()
-        loader = make_train_loader(items, batch_size=batch, samples_per_epoch=per_epoch * batch, seed=seed, start_step=start,
-                                   total_steps=start + STEPS_PER_CALL, num_workers=workers)
+        loader = make_train_loader(
+            items,
+            batch_size=batch,
+            samples_per_epoch=per_epoch * batch,
+            seed=seed,
+            start_step=start,
+            total_steps=start + STEPS_PER_CALL,
+            num_workers=workers,
+        )
         got = 0
         t_first = t0
         for i, b in enumerate(loader):
@@ -148,14 +168,30 @@ def _loader_variant(items: Any, batch: int, workers: int, seed: int, name: str) 
     return Variant(name=name, fn=run, info=info)
 
 
-def _step_variant(params: Params, run: str, height: int, width: int, batch: int, precision: str, channels_last: bool, name: str,
-                  tiny: bool) -> Variant:
-    info: dict[str, Any] = {"precision": precision, "channels_last": channels_last, "images_per_call": batch * STEPS_PER_CALL}
+def _step_variant(
+    params: Params,
+    run: str,
+    height: int,
+    width: int,
+    batch: int,
+    precision: str,
+    channels_last: bool,
+    name: str,
+    tiny: bool,
+) -> Variant:
+    info: dict[str, Any] = {
+        "precision": precision,
+        "channels_last": channels_last,
+        "images_per_call": batch * STEPS_PER_CALL,
+    }
     times: list[float] = []
 
     def setup() -> LoopStep:
-        return LoopStep(build_setup(params, run, height=height, width=width, batch_size=batch, tiny=tiny),
-                        precision=precision, channels_last=channels_last)
+        return LoopStep(
+            build_setup(params, run, height=height, width=width, batch_size=batch, tiny=tiny),
+            precision=precision,
+            channels_last=channels_last,
+        )
 
     def call(step: LoopStep) -> None:
         for _ in range(STEPS_PER_CALL):
@@ -172,27 +208,57 @@ def _step_variant(params: Params, run: str, height: int, width: int, batch: int,
     return Variant(name=name, fn=call, setup=setup, info=info)
 
 
-def loader_case(params: Params, run: str, *, world: Path, height: int, width: int, batch: int, tiny: bool = False, repeats: int = 3,
-                workers: tuple[int, ...] = (0, 2)) -> Case:
+def loader_case(
+    params: Params,
+    run: str,
+    *,
+    world: Path,
+    height: int,
+    width: int,
+    batch: int,
+    tiny: bool = False,
+    repeats: int = 3,
+    workers: tuple[int, ...] = (0, 2),
+) -> Case:
     items = training_items(params, run, world, height=height, width=width)
     seed = (params.training.teacher if run == "teacher" else params.training.student).train.seed
     variants = [_loader_variant(items, batch, w, seed, f"loader nw={w}") for w in workers]
-    variants += [_step_variant(params, run, height, width, batch, "fp32", False, "step fp32", tiny),
-                 _step_variant(params, run, height, width, batch, "bf16", True, "step bf16+cl", tiny)]
-    info = {"input": [batch, 3, height, width], "items": len(items), "steps_per_call": STEPS_PER_CALL, "profile": params.profile,
-            "note": "x baseline of a step variant = its images/s / the nw=0 loader's (equal images per call)"}
-    return Case(name=f"loader {run} {params.profile} {batch}x{height}x{width}", variants=variants, repeats=repeats, warmup=1, info=info,
-                target="loader images/s >= 3x step images/s")
+    variants += [
+        _step_variant(params, run, height, width, batch, "fp32", False, "step fp32", tiny),
+        _step_variant(params, run, height, width, batch, "bf16", True, "step bf16+cl", tiny),
+    ]
+    info = {
+        "input": [batch, 3, height, width],
+        "items": len(items),
+        "steps_per_call": STEPS_PER_CALL,
+        "profile": params.profile,
+        "note": "x baseline of a step variant = its images/s / the nw=0 loader's (equal images per call)",
+    }
+    return Case(
+        name=f"loader {run} {params.profile} {batch}x{height}x{width}",
+        variants=variants,
+        repeats=repeats,
+        warmup=1,
+        info=info,
+        target="loader images/s >= 3x step images/s",
+    )
 
 
 def cases(quick: bool) -> list[Case]:
     params = embedded_params()
     if quick:
         world = synthetic_kitti_world(params, frames_per_drive=4, drives=2, height=64, width=64)
-        return [loader_case(params, run, world=world, height=64, width=64, batch=1, tiny=True, repeats=1) for run in ("teacher", "student")]
+        return [
+            loader_case(params, run, world=world, height=64, width=64, batch=1, tiny=True, repeats=1)
+            for run in ("teacher", "student")
+        ]
     world = synthetic_kitti_world(params)
     out = []
     for run in ("teacher", "student"):
         cfg = params.training.teacher if run == "teacher" else params.training.student
-        out.append(loader_case(params, run, world=world, height=cfg.height, width=cfg.width, batch=cfg.train.batch_size, repeats=3))
+        out.append(
+            loader_case(
+                params, run, world=world, height=cfg.height, width=cfg.width, batch=cfg.train.batch_size, repeats=3
+            )
+        )
     return out

@@ -41,7 +41,10 @@ def make_inputs(b: int, h: int, w: int, seed: int = 0) -> dict[str, Any]:
     return {
         "target": torch.rand(b, 3, h, w, generator=g),
         "sources": {f: torch.rand(b, 3, h, w, generator=g) for f in (-1, 1)},
-        "poses": {f: pose_vec_to_mat(0.01 * torch.randn(b, 3, generator=g), 0.1 * torch.randn(b, 3, generator=g)) for f in (-1, 1)},
+        "poses": {
+            f: pose_vec_to_mat(0.01 * torch.randn(b, 3, generator=g), 0.1 * torch.randn(b, 3, generator=g))
+            for f in (-1, 1)
+        },
         "K": K,
         "inv_K": torch.linalg.inv(K),
         "depth": {s: (torch.rand(b, 1, h >> s, w >> s, generator=g) * 20 + 1).requires_grad_() for s in range(4)},
@@ -49,7 +52,9 @@ def make_inputs(b: int, h: int, w: int, seed: int = 0) -> dict[str, Any]:
         "cost_volume_depth": torch.rand(b, 1, h // 4, w // 4, generator=g) * 20 + 1,
         "augmented": torch.rand(b, generator=g) < 0.5,
         "motion_mask": motion,
-        "triplet_features": {s: torch.randn(b, c, h >> s, w >> s, generator=g).requires_grad_() for s, c in DEC_CHANNELS.items()},
+        "triplet_features": {
+            s: torch.randn(b, c, h >> s, w >> s, generator=g).requires_grad_() for s, c in DEC_CHANNELS.items()
+        },
         "log_variance": {s: torch.zeros(b, 1, h >> s, w >> s).requires_grad_() for s in range(4)},
     }
 
@@ -89,7 +94,11 @@ def _objective_case(name: str, b: int, h: int, w: int, repeats: int) -> Case:
 
     return Case(
         name=name,
-        variants=[variant("fp32 box3-SSIM", "box3", False), variant("bf16-autocast box3-SSIM", "box3", True), variant("fp32 kornia-gauss11-SSIM", "gaussian11", False)],
+        variants=[
+            variant("fp32 box3-SSIM", "box3", False),
+            variant("bf16-autocast box3-SSIM", "box3", True),
+            variant("fp32 kornia-gauss11-SSIM", "gaussian11", False),
+        ],
         repeats=repeats,
         info={"batch": b, "height": h, "width": w, "terms": "all five", "scales": 4, "sources": 2},
         target="fp32 box3 is the reference; bf16 / kornia columns are ratios",
@@ -119,7 +128,10 @@ def _pe_case(b: int, h: int, w: int, repeats: int) -> Case:
             Variant("kornia gauss11", lambda s: step(s, "gaussian11"), setup),
         ],
         repeats=repeats,
-        info={"shape": [b, 3, h, w], "note": "shared stats: the target's E[y], E[y^2] are filtered once outside the timed call"},
+        info={
+            "shape": [b, 3, h, w],
+            "note": "shared stats: the target's E[y], E[y^2] are filtered once outside the timed call",
+        },
     )
 
 
@@ -155,12 +167,17 @@ def _triplet_case(b: int, h: int, w: int, repeats: int) -> Case:
     def step(x: dict[str, Any], recompute: bool) -> None:
         for f in x["triplet_features"].values():
             f.grad = None
-        loss = sum(isolated_triplet_loss(f, x["motion_mask"], recompute=recompute) for f in x["triplet_features"].values())
+        loss = sum(
+            isolated_triplet_loss(f, x["motion_mask"], recompute=recompute) for f in x["triplet_features"].values()
+        )
         loss.backward()  # type: ignore[union-attr]
 
     return Case(
         name=f"triplet L1-3 fwd+bwd b{b} {h}x{w}",
-        variants=[Variant("recompute (default)", lambda x: step(x, True), setup), Variant("no recompute", lambda x: step(x, False), setup)],
+        variants=[
+            Variant("recompute (default)", lambda x: step(x, True), setup),
+            Variant("no recompute", lambda x: step(x, False), setup),
+        ],
         repeats=repeats,
         info={"levels": DEC_CHANNELS},
     )

@@ -51,14 +51,19 @@ def _loss(out: Any) -> torch.Tensor:
     return total
 
 
-def _variant(name: str, make: Callable[[], tuple[torch.nn.Module, tuple[Any, ...]]], bf16: bool, channels_last: bool) -> Variant:
+def _variant(
+    name: str, make: Callable[[], tuple[torch.nn.Module, tuple[Any, ...]]], bf16: bool, channels_last: bool
+) -> Variant:
     def setup() -> tuple[torch.nn.Module, tuple[Any, ...]]:
         torch.manual_seed(0)
         model, inputs = make()
         model.train()
         if channels_last:
             model = model.to(memory_format=torch.channels_last)
-            inputs = tuple(x.contiguous(memory_format=torch.channels_last) if isinstance(x, torch.Tensor) and x.dim() == 4 else x for x in inputs)
+            inputs = tuple(
+                x.contiguous(memory_format=torch.channels_last) if isinstance(x, torch.Tensor) and x.dim() == 4 else x
+                for x in inputs
+            )
         return model, inputs
 
     def run(state: tuple[torch.nn.Module, tuple[Any, ...]]) -> None:
@@ -74,7 +79,11 @@ def _variant(name: str, make: Callable[[], tuple[torch.nn.Module, tuple[Any, ...
 
 
 def _variants(make: Callable[[], tuple[torch.nn.Module, tuple[Any, ...]]]) -> list[Variant]:
-    return [_variant("fp32", make, False, False), _variant("bf16", make, True, False), _variant("bf16+cl", make, True, True)]
+    return [
+        _variant("fp32", make, False, False),
+        _variant("bf16", make, True, False),
+        _variant("bf16+cl", make, True, True),
+    ]
 
 
 def _teacher_maker(cfg: TeacherConfig, b: int, h: int, w: int) -> Callable[[], tuple[torch.nn.Module, tuple[Any, ...]]]:
@@ -95,15 +104,21 @@ def _student_maker(cfg: StudentConfig, b: int, h: int, w: int) -> Callable[[], t
     return make
 
 
-def _case(name: str, make: Callable[[], tuple[torch.nn.Module, tuple[Any, ...]]], shape: tuple[int, ...], repeats: int) -> Case:
+def _case(
+    name: str, make: Callable[[], tuple[torch.nn.Module, tuple[Any, ...]]], shape: tuple[int, ...], repeats: int
+) -> Case:
     model, _ = make()
     info = {"input": list(shape), "parameters": count_parameters(model), "pass": "forward+backward"}
-    return Case(name=name, variants=_variants(make), repeats=repeats, warmup=1, info=info, target="ratios only (shared machine)")
+    return Case(
+        name=name, variants=_variants(make), repeats=repeats, warmup=1, info=info, target="ratios only (shared machine)"
+    )
 
 
 def cases(quick: bool) -> list[Case]:
     # the ManyDepth-like student as the paper profile's ``baselines.manydepth`` defines it (own init: no weights file)
-    baseline = {k: v for k, v in profile_params("paper").baselines.manydepth.overrides().items() if k != "encoder.weights"}
+    baseline = {
+        k: v for k, v in profile_params("paper").baselines.manydepth.overrides().items() if k != "encoder.weights"
+    }
     if quick:
         b, h, w = 1, 64, 128
         return [
@@ -113,7 +128,14 @@ def cases(quick: bool) -> list[Case]:
     out = []
     b, h, w = 1, 192, 640
     out.append(_case("teacher paper 1x192x640", _teacher_maker(paper_teacher_config(), b, h, w), (b, 3, h, w), 3))
-    out.append(_case("student groupmamba_tiny+pbu paper 1x192x640", _student_maker(paper_student_config(), b, h, w), (b, 3, h, w), 3))
+    out.append(
+        _case(
+            "student groupmamba_tiny+pbu paper 1x192x640",
+            _student_maker(paper_student_config(), b, h, w),
+            (b, 3, h, w),
+            3,
+        )
+    )
     out.append(
         _case(
             "student resnet18+plain paper 1x192x640",
@@ -124,7 +146,9 @@ def cases(quick: bool) -> list[Case]:
     )
     b, h, w = 4, 96, 320
     out.append(_case("teacher embedded 4x96x320", _teacher_maker(TeacherConfig(), b, h, w), (b, 3, h, w), 5))
-    out.append(_case("student groupmamba+pbu embedded 4x96x320", _student_maker(StudentConfig(), b, h, w), (b, 3, h, w), 5))
+    out.append(
+        _case("student groupmamba+pbu embedded 4x96x320", _student_maker(StudentConfig(), b, h, w), (b, 3, h, w), 5)
+    )
     out.append(
         _case(
             "student resnet18+plain embedded 4x96x320",

@@ -60,10 +60,18 @@ def _official_step(batch_size: int, height: int, width: int, workdir: str) -> tu
     retain_freed_memory()
     trainer = build_manydepth_trainer(height, width, batch_size, workdir, options=OFFICIAL_OPTIONS)
     batch = synthetic_batch(batch_size, height, width, FRAME_IDS)
-    inputs = manydepth_inputs({f: batch[("color", f, 0)] for f in FRAME_IDS}, {f: batch[("color_aug", f, 0)] for f in FRAME_IDS}, batch[("K", 0)],
-                              scales=tuple(trainer.opt.scales))
+    inputs = manydepth_inputs(
+        {f: batch[("color", f, 0)] for f in FRAME_IDS},
+        {f: batch[("color_aug", f, 0)] for f in FRAME_IDS},
+        batch[("K", 0)],
+        scales=tuple(trainer.opt.scales),
+    )
     modules = list(trainer.models.values())
-    info = {"options": list(OFFICIAL_OPTIONS), "weights_init": trainer.opt.weights_init, "num_depth_bins": trainer.opt.num_depth_bins}
+    info = {
+        "options": list(OFFICIAL_OPTIONS),
+        "weights_init": trainer.opt.weights_init,
+        "num_depth_bins": trainer.opt.num_depth_bins,
+    }
     return (lambda: manydepth_train_step(trainer, inputs)), {"modules": modules, **info}
 
 
@@ -73,7 +81,11 @@ def _our_step(model: str, profile: str, batch_size: int, height: int, width: int
     params = paper_params() if profile == "paper" else embedded_params()
     setup = build_setup(params, model, height=height, width=width, batch_size=batch_size, tiny=profile == "tiny")
     step = LoopStep(setup, precision="fp32", channels_last=False)
-    return step, {"modules": [setup.system], "profile": params.profile if profile != "tiny" else "tiny", "deterministic": setup.train.deterministic}
+    return step, {
+        "modules": [setup.system],
+        "profile": params.profile if profile != "tiny" else "tiny",
+        "deterministic": setup.train.deterministic,
+    }
 
 
 def _trained_parameters(modules: list[Any]) -> int:
@@ -100,7 +112,10 @@ def worker_main(argv: list[str]) -> int:
     torch.set_num_threads(args.threads)  # after the peer's import, which sets OMP_NUM_THREADS=1 for its loaders
     modules = info.pop("modules")
     # requires_grad: ManyDepth's geometry layers hold their pixel grids as frozen nn.Parameters
-    info.update(parameters=sum(p.numel() for m in modules for p in m.parameters() if p.requires_grad), threads=torch.get_num_threads())
+    info.update(
+        parameters=sum(p.numel() for m in modules for p in m.parameters() if p.requires_grad),
+        threads=torch.get_num_threads(),
+    )
     print("ready " + json.dumps(info), flush=True)
     trained = 0
     for line in sys.stdin:
@@ -120,7 +135,9 @@ class _Worker:
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
         self.name, self.cmd = name, cmd
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env, cwd=str(REPO))
+        self.proc = subprocess.Popen(
+            cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env, cwd=str(REPO)
+        )
         atexit.register(self.close)
         self.info: dict[str, Any] = {}
 
@@ -131,8 +148,10 @@ class _Worker:
     def wait_ready(self) -> None:
         line = self._read()
         if not line.startswith("ready "):
-            raise RuntimeError(f"bench_peers: worker {self.name!r} ({' '.join(self.cmd)}) did not start (said {line!r}; its stderr is above)")
-        self.info.update(json.loads(line[len("ready "):]))
+            raise RuntimeError(
+                f"bench_peers: worker {self.name!r} ({' '.join(self.cmd)}) did not start (said {line!r}; its stderr is above)"
+            )
+        self.info.update(json.loads(line[len("ready ") :]))
 
     def step(self) -> tuple[float, float, int]:
         assert self.proc.stdin is not None
@@ -199,8 +218,12 @@ class _Pool:
         for name, times in self.times.items():
             timed = times[-repeats:]
             info = self.workers[name].info
-            row: dict[str, Any] = {"variant": name, "parameters": info.get("parameters"), "trained_parameters": info.get("trained_parameters"),
-                                   "median_step_s": statistics.median(timed) if timed else None}
+            row: dict[str, Any] = {
+                "variant": name,
+                "parameters": info.get("parameters"),
+                "trained_parameters": info.get("trained_parameters"),
+                "median_step_s": statistics.median(timed) if timed else None,
+            }
             if name != OFFICIAL and timed:
                 ratios = [b / t for b, t in zip(base, timed)]
                 med, q25, q75 = _quartiles(ratios)
@@ -211,8 +234,10 @@ class _Pool:
         for r in rows:
             ratio = r.get("paired_ratio_official_over_ours")
             text = f"{ratio['median']:.2f} [{ratio['q25']:.2f}-{ratio['q75']:.2f}]" if ratio else "baseline"
-            print(f"  {r['variant']:<42} params {r['parameters'] or 0:>11,} (trained {r['trained_parameters'] or 0:>11,})  "
-                  f"step {r['median_step_s'] or float('nan'):8.3f} s  ratio {text}")
+            print(
+                f"  {r['variant']:<42} params {r['parameters'] or 0:>11,} (trained {r['trained_parameters'] or 0:>11,})  "
+                f"step {r['median_step_s'] or float('nan'):8.3f} s  ratio {text}"
+            )
 
 
 class _Handle:
@@ -239,15 +264,23 @@ def cpu_bf16_support() -> dict[str, Any]:
     except OSError:
         pass
     checks = {}
-    for name, fn in (("torch_avx512_bf16", "_is_avx512_bf16_supported"), ("torch_amx_tile", "_is_amx_tile_supported"), ("torch_avx512", "_is_avx512_supported")):
+    for name, fn in (
+        ("torch_avx512_bf16", "_is_avx512_bf16_supported"),
+        ("torch_amx_tile", "_is_amx_tile_supported"),
+        ("torch_avx512", "_is_avx512_supported"),
+    ):
         probe = getattr(torch.cpu, fn, None)
         checks[name] = bool(probe()) if callable(probe) else None
     try:
         checks["mkldnn_bf16"] = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
     except (AttributeError, RuntimeError):
         checks["mkldnn_bf16"] = None
-    return {"cpu_flags": {f: f in flags for f in ("avx512_bf16", "amx_bf16", "amx_tile", "avx512f", "avx2")}, "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-            "mkldnn": torch.backends.mkldnn.is_available(), **checks}
+    return {
+        "cpu_flags": {f: f in flags for f in ("avx512_bf16", "amx_bf16", "amx_tile", "avx512f", "avx2")},
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "mkldnn": torch.backends.mkldnn.is_available(),
+        **checks,
+    }
 
 
 def peers_case(size: tuple[int, int, int], ours: list[tuple[str, str, str]], *, repeats: int, warmup: int) -> Case:
@@ -261,11 +294,24 @@ def peers_case(size: tuple[int, int, int], ours: list[tuple[str, str, str]], *, 
     workdir = tempfile.mkdtemp(prefix="bench_peers_")
     common = ["--size", f"{b}x{h}x{w}", "--threads", str(threads), "--workdir", workdir]
     specs = [(OFFICIAL, [sys.executable, "-m", "benchmarks.bench_peers", "--worker", "official", *common])]
-    specs += [(name, [sys.executable, "-m", "benchmarks.bench_peers", "--worker", model, "--profile", profile, *common]) for name, model, profile in ours]
-    case = Case(name=f"peers train step {b}x{h}x{w}", variants=[], repeats=repeats, warmup=warmup,
-                info={"input": [b, 3, h, w], "threads": threads, "pass": "training step: forward + losses + backward + Adam, a worker process per variant",
-                      "official_options": list(OFFICIAL_OPTIONS), "cpu_bf16": cpu_bf16_support()},
-                target="ratios only (shared machine); paired ratio official / ours > 1 means ours is faster")
+    specs += [
+        (name, [sys.executable, "-m", "benchmarks.bench_peers", "--worker", model, "--profile", profile, *common])
+        for name, model, profile in ours
+    ]
+    case = Case(
+        name=f"peers train step {b}x{h}x{w}",
+        variants=[],
+        repeats=repeats,
+        warmup=warmup,
+        info={
+            "input": [b, 3, h, w],
+            "threads": threads,
+            "pass": "training step: forward + losses + backward + Adam, a worker process per variant",
+            "official_options": list(OFFICIAL_OPTIONS),
+            "cpu_bf16": cpu_bf16_support(),
+        },
+        target="ratios only (shared machine); paired ratio official / ours > 1 means ours is faster",
+    )
     pool = _Pool(case, specs, workdir)
 
     def variant(name: str) -> Variant:
@@ -290,13 +336,33 @@ def cases(quick: bool) -> list[Case]:
 
     missing = peers_missing()
     if missing:
-        raise RuntimeError(f"bench_peers: the official {', '.join(missing)} not installed; `make setup` installs the peers extra")
+        raise RuntimeError(
+            f"bench_peers: the official {', '.join(missing)} not installed; `make setup` installs the peers extra"
+        )
     if quick:
-        return [peers_case((1, 64, 64), [("ours ManyDepth-like (tiny)", "manydepth", "tiny"), ("ours UM-Depth student (tiny)", "student", "tiny")],
-                           repeats=1, warmup=0)]
-    paper = [("ours ManyDepth-like (paper widths)", "manydepth", "paper"), ("ours UM-Depth student (paper widths)", "student", "paper")]
-    embedded = [("ours ManyDepth-like (embedded profile)", "manydepth", "embedded"), ("ours UM-Depth student (embedded profile)", "student", "embedded")]
-    return [peers_case((4, 64, 192), paper + embedded, repeats=3, warmup=1), peers_case((1, 192, 640), paper, repeats=3, warmup=1)]
+        return [
+            peers_case(
+                (1, 64, 64),
+                [
+                    ("ours ManyDepth-like (tiny)", "manydepth", "tiny"),
+                    ("ours UM-Depth student (tiny)", "student", "tiny"),
+                ],
+                repeats=1,
+                warmup=0,
+            )
+        ]
+    paper = [
+        ("ours ManyDepth-like (paper widths)", "manydepth", "paper"),
+        ("ours UM-Depth student (paper widths)", "student", "paper"),
+    ]
+    embedded = [
+        ("ours ManyDepth-like (embedded profile)", "manydepth", "embedded"),
+        ("ours UM-Depth student (embedded profile)", "student", "embedded"),
+    ]
+    return [
+        peers_case((4, 64, 192), paper + embedded, repeats=3, warmup=1),
+        peers_case((1, 192, 640), paper, repeats=3, warmup=1),
+    ]
 
 
 if __name__ == "__main__":

@@ -49,31 +49,66 @@ def frame_pair(height: int, width: int, seed: int = 0) -> tuple[np.ndarray, np.n
     return np.ascontiguousarray(tex[:, 4 : 4 + width]), np.ascontiguousarray(tex[:, :width])
 
 
-def make_predictor(params: Params, height: int, width: int, *, precision: str = "fp32", channels_last: bool = False,
-                   tiny: bool = False, seed: int = 0) -> DepthPredictor:
+def make_predictor(
+    params: Params,
+    height: int,
+    width: int,
+    *,
+    precision: str = "fp32",
+    channels_last: bool = False,
+    tiny: bool = False,
+    seed: int = 0,
+) -> DepthPredictor:
     """A student :class:`DepthPredictor` of ``params.models`` (random init) at ``height x width``."""
     from umdepth.training.student_system import build_student_system, model_description
 
     models = _tiny_models(params) if tiny else params.models
     torch.manual_seed(seed)
     system = build_student_system(models.teacher, models.pose, models.student)
-    description = model_description("student", teacher=models.teacher, pose=models.pose, student=models.student, height=height, width=width)
+    description = model_description(
+        "student", teacher=models.teacher, pose=models.pose, student=models.student, height=height, width=width
+    )
     return DepthPredictor(system, description, "student", precision=precision, channels_last=channels_last)  # type: ignore[arg-type]
 
 
-def _predict_case(params: Params, label: str, height: int, width: int, frames: tuple[np.ndarray, np.ndarray], *, tiny: bool, repeats: int) -> Case:
+def _predict_case(
+    params: Params,
+    label: str,
+    height: int,
+    width: int,
+    frames: tuple[np.ndarray, np.ndarray],
+    *,
+    tiny: bool,
+    repeats: int,
+) -> Case:
     image, previous = frames
 
     def variant(name: str, precision: str, channels_last: bool) -> Variant:
-        return Variant(name=name, fn=lambda p: p(image, previous),
-                       setup=lambda: make_predictor(params, height, width, precision=precision, channels_last=channels_last, tiny=tiny),
-                       info={"precision": precision, "channels_last": channels_last})
+        return Variant(
+            name=name,
+            fn=lambda p: p(image, previous),
+            setup=lambda: make_predictor(
+                params, height, width, precision=precision, channels_last=channels_last, tiny=tiny
+            ),
+            info={"precision": precision, "channels_last": channels_last},
+        )
 
     probe = make_predictor(params, height, width, tiny=tiny)
-    info = {"network_input": [1, 3, height, width], "frame": list(image.shape), "parameters": count_parameters(probe.system),
-            "pass": "DepthPredictor(image, previous): resize, pose, student, resize back", "profile": params.profile}
-    return Case(name=f"predict student {label} 1x3x{height}x{width}", variants=[variant(*v) for v in PREDICT_VARIANTS], repeats=repeats,
-                warmup=1, info=info, target="bf16 >= 2x fp32; ratios only (shared machine)")
+    info = {
+        "network_input": [1, 3, height, width],
+        "frame": list(image.shape),
+        "parameters": count_parameters(probe.system),
+        "pass": "DepthPredictor(image, previous): resize, pose, student, resize back",
+        "profile": params.profile,
+    }
+    return Case(
+        name=f"predict student {label} 1x3x{height}x{width}",
+        variants=[variant(*v) for v in PREDICT_VARIANTS],
+        repeats=repeats,
+        warmup=1,
+        info=info,
+        target="bf16 >= 2x fp32; ratios only (shared machine)",
+    )
 
 
 class _WithFlowTeacher:
@@ -107,24 +142,45 @@ class _WithFlowTeacher:
         return result, motion_mask(flow, rigid)  # eq. (12)
 
 
-def _flow_case(params: Params, height: int, width: int, frames: tuple[np.ndarray, np.ndarray], *, tiny: bool, repeats: int) -> Case:
+def _flow_case(
+    params: Params, height: int, width: int, frames: tuple[np.ndarray, np.ndarray], *, tiny: bool, repeats: int
+) -> Case:
     image, previous = frames
     flow_params = embedded_params()
-    student = Variant(name="student", fn=lambda p: p(image, previous), setup=lambda: make_predictor(params, height, width, tiny=tiny))
-    full = Variant(name="student+teacher+flow+rigid", fn=lambda f: f(image, previous),
-                   setup=lambda: _WithFlowTeacher(make_predictor(params, height, width, tiny=tiny), flow_params),
-                   info={"flow": flow_params.models.flow.method, "dis_preset": flow_params.models.flow.dis_preset})
-    info = {"network_input": [1, 3, height, width], "frame": list(image.shape), "profile": params.profile, "precision": "fp32",
-            "note": "x baseline < 1: the flow teacher + rigid flow would make inference that much slower"}
-    return Case(name=f"flow teacher at inference {params.profile} 1x3x{height}x{width}", variants=[student, full], repeats=repeats, warmup=1,
-                info=info, target="a number for the claim 'the flow teacher costs nothing at inference'")
+    student = Variant(
+        name="student", fn=lambda p: p(image, previous), setup=lambda: make_predictor(params, height, width, tiny=tiny)
+    )
+    full = Variant(
+        name="student+teacher+flow+rigid",
+        fn=lambda f: f(image, previous),
+        setup=lambda: _WithFlowTeacher(make_predictor(params, height, width, tiny=tiny), flow_params),
+        info={"flow": flow_params.models.flow.method, "dis_preset": flow_params.models.flow.dis_preset},
+    )
+    info = {
+        "network_input": [1, 3, height, width],
+        "frame": list(image.shape),
+        "profile": params.profile,
+        "precision": "fp32",
+        "note": "x baseline < 1: the flow teacher + rigid flow would make inference that much slower",
+    }
+    return Case(
+        name=f"flow teacher at inference {params.profile} 1x3x{height}x{width}",
+        variants=[student, full],
+        repeats=repeats,
+        warmup=1,
+        info=info,
+        target="a number for the claim 'the flow teacher costs nothing at inference'",
+    )
 
 
 def cases(quick: bool) -> list[Case]:
     if quick:
         emb = embedded_params()
         frames = frame_pair(48, 80)
-        return [_predict_case(emb, "tiny", 64, 64, frames, tiny=True, repeats=1), _flow_case(emb, 64, 64, frames, tiny=True, repeats=1)]
+        return [
+            _predict_case(emb, "tiny", 64, 64, frames, tiny=True, repeats=1),
+            _flow_case(emb, 64, 64, frames, tiny=True, repeats=1),
+        ]
     frames = frame_pair(*FRAME_SIZE)
     paper, emb = paper_params(), embedded_params()
     run = emb.training.student

@@ -31,6 +31,7 @@ def _state(width: int, height: int, supersample: int = 1):
     def setup():
         drive = _drive(width, height, supersample)
         return drive, itertools.cycle(range(0, _FRAMES, 3))
+
     return setup
 
 
@@ -83,10 +84,12 @@ def _agreement(width: int, height: int) -> dict[str, float]:
     interp = 1.0 / np.maximum(bilinear(inv, u[ok], v[ok]), 1e-12)
     rel_n = np.abs(nearest - z[ok]) / z[ok]
     rel_i = np.abs(interp - z[ok]) / z[ok]
-    return {"lidar_points_in_view": int(ok.sum()),
-            "median_abs_dz_nearest_pixel_m": round(float(np.median(np.abs(nearest - z[ok]))), 4),
-            "pct_within_1pct_nearest_pixel": round(100 * float(np.mean(rel_n < 0.01)), 2),
-            "pct_within_1pct_bilinear_inverse_depth": round(100 * float(np.mean(rel_i < 0.01)), 2)}
+    return {
+        "lidar_points_in_view": int(ok.sum()),
+        "median_abs_dz_nearest_pixel_m": round(float(np.median(np.abs(nearest - z[ok]))), 4),
+        "pct_within_1pct_nearest_pixel": round(100 * float(np.mean(rel_n < 0.01)), 2),
+        "pct_within_1pct_bilinear_inverse_depth": round(100 * float(np.mean(rel_i < 0.01)), 2),
+    }
 
 
 def cases(quick: bool) -> list[Case]:
@@ -97,10 +100,22 @@ def cases(quick: bool) -> list[Case]:
         if k == 0:
             variants.append(_variant("render supersample=2", _render, w, h, 2))
         variants += [_variant("lidar scan", _lidar, w, h), _variant("render + lidar", _render_lidar, w, h)]
-        info = {"size": f"{w}x{h}", "unit": "one frame per call: fps = 1 / median", "scene": "SceneConfig() defaults",
-                "lidar_azimuth_step_deg": SceneConfig().lidar_azimuth_step_deg}
+        info = {
+            "size": f"{w}x{h}",
+            "unit": "one frame per call: fps = 1 / median",
+            "scene": "SceneConfig() defaults",
+            "lidar_azimuth_step_deg": SceneConfig().lidar_azimuth_step_deg,
+        }
         if k == 0 and not quick:
             info["lidar_vs_render"] = _agreement(w, h)
-        out.append(Case(name=f"synthetic_world {w}x{h}", variants=variants, repeats=3 if quick else 21, warmup=2,
-                        info=info, target=">= 30 frames/s per core at 416x128 (render), a LiDAR scan similar"))
+        out.append(
+            Case(
+                name=f"synthetic_world {w}x{h}",
+                variants=variants,
+                repeats=3 if quick else 21,
+                warmup=2,
+                info=info,
+                target=">= 30 frames/s per core at 416x128 (render), a LiDAR scan similar",
+            )
+        )
     return out

@@ -65,7 +65,16 @@ def _variant(name: str, fn, inputs: dict[str, torch.Tensor], channels: bool) -> 
     def setup():
         x = dict(inputs)
         if channels:
-            x = {k: (v.transpose(1, 2).contiguous() if k in ("u", "delta") else v.permute(0, 2, 3, 1).contiguous() if k in ("B", "C") else v) for k, v in x.items()}
+            x = {
+                k: (
+                    v.transpose(1, 2).contiguous()
+                    if k in ("u", "delta")
+                    else v.permute(0, 2, 3, 1).contiguous()
+                    if k in ("B", "C")
+                    else v
+                )
+                for k, v in x.items()
+            }
         leaves = [x[k].clone().requires_grad_() for k in ARGS]
         gy_shape = leaves[0].shape
         gy = torch.randn(gy_shape, generator=torch.Generator().manual_seed(1))

@@ -59,11 +59,19 @@ SETTINGS: tuple[tuple[str, dict[str, str | None], bool, bool, bool], ...] = (
     (_DEFAULT_MALLOC, _SPIN, False, True, True),
 )
 
+
 class Worker:
     """One :mod:`benchmarks.step_worker` process; :meth:`step` runs one loop step in it."""
 
-    def __init__(self, model: str, size: str, env_overrides: dict[str, str | None], before: bool, bf16_cl: bool = False,
-                 default_malloc: bool = False) -> None:
+    def __init__(
+        self,
+        model: str,
+        size: str,
+        env_overrides: dict[str, str | None],
+        before: bool,
+        bf16_cl: bool = False,
+        default_malloc: bool = False,
+    ) -> None:
         env = dict(os.environ)
         for key, value in env_overrides.items():
             if value is None:
@@ -71,14 +79,27 @@ class Worker:
             else:
                 env[key] = value
         env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-        cmd = [sys.executable, "-m", "benchmarks.step_worker", model, "--size", size, *(["--before"] if before else []), *(["--bf16-cl"] if bf16_cl else []),
-               *(["--default-malloc"] if default_malloc else [])]
+        cmd = [
+            sys.executable,
+            "-m",
+            "benchmarks.step_worker",
+            model,
+            "--size",
+            size,
+            *(["--before"] if before else []),
+            *(["--bf16-cl"] if bf16_cl else []),
+            *(["--default-malloc"] if default_malloc else []),
+        ]
         self.cmd = cmd
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env, cwd=str(REPO))
+        self.proc = subprocess.Popen(
+            cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env, cwd=str(REPO)
+        )
         atexit.register(self.close)
         line = self._read()
         if line != "ready":
-            raise RuntimeError(f"bench_step_settings: worker {' '.join(cmd)} did not start (said {line!r}; its stderr is above)")
+            raise RuntimeError(
+                f"bench_step_settings: worker {' '.join(cmd)} did not start (said {line!r}; its stderr is above)"
+            )
 
     def _read(self) -> str:
         assert self.proc.stdout is not None
@@ -90,21 +111,39 @@ class Worker:
         self.proc.stdin.flush()
         line = self._read()
         if not line.startswith("done "):
-            raise RuntimeError(f"bench_step_settings: worker {' '.join(self.cmd)} failed a step (said {line!r}; its stderr is above)")
+            raise RuntimeError(
+                f"bench_step_settings: worker {' '.join(self.cmd)} failed a step (said {line!r}; its stderr is above)"
+            )
         return float(line.split()[1])
 
     def close(self) -> None:
         stop_worker(self.proc, 30)
 
 
-def _variant(name: str, model: str, size: str, overrides: dict[str, str | None], before: bool, bf16_cl: bool, default_malloc: bool) -> Variant:
-    info: dict[str, Any] = {"environment": dict(overrides), "earlier_kernels": before, "precision": "bf16" if bf16_cl else "fp32",
-                            "channels_last": bf16_cl, "retain_freed_memory": not default_malloc, "worker_step_s": []}
+def _variant(
+    name: str,
+    model: str,
+    size: str,
+    overrides: dict[str, str | None],
+    before: bool,
+    bf16_cl: bool,
+    default_malloc: bool,
+) -> Variant:
+    info: dict[str, Any] = {
+        "environment": dict(overrides),
+        "earlier_kernels": before,
+        "precision": "bf16" if bf16_cl else "fp32",
+        "channels_last": bf16_cl,
+        "retain_freed_memory": not default_malloc,
+        "worker_step_s": [],
+    }
 
     def run(worker: Worker) -> None:
         info["worker_step_s"].append(round(worker.step(), 6))  # the step as timed inside the worker
 
-    return Variant(name=name, fn=run, setup=lambda: Worker(model, size, overrides, before, bf16_cl, default_malloc), info=info)
+    return Variant(
+        name=name, fn=run, setup=lambda: Worker(model, size, overrides, before, bf16_cl, default_malloc), info=info
+    )
 
 
 #: the variants of the 192 x 640 cases: a worker holding the paper-size student needs ~4 GB, five of them
@@ -116,12 +155,20 @@ EMBEDDED_SETTINGS = tuple(s[0] for s in SETTINGS if s[0] != _DEFAULT_MALLOC)
 
 def settings_case(model: str, size: str, *, repeats: int, warmup: int = 1, only: tuple[str, ...] | None = None) -> Case:
     chosen = [s for s in SETTINGS if only is None or s[0] in only]
-    return Case(name=f"step settings {model} {size}", variants=[_variant(n, model, size, o, b, bf, dm) for n, o, b, bf, dm in chosen],
-                repeats=repeats, warmup=warmup, info={"pass": "loop step, a worker process per variant", "model": model, "size": size},
-                target="best >= 2.5x the baseline's plain fp32; a crowded box favours no spin")
+    return Case(
+        name=f"step settings {model} {size}",
+        variants=[_variant(n, model, size, o, b, bf, dm) for n, o, b, bf, dm in chosen],
+        repeats=repeats,
+        warmup=warmup,
+        info={"pass": "loop step, a worker process per variant", "model": model, "size": size},
+        target="best >= 2.5x the baseline's plain fp32; a crowded box favours no spin",
+    )
 
 
 def cases(quick: bool) -> list[Case]:
     if quick:
         return [settings_case("teacher", "tiny", repeats=1)]
-    return [*(settings_case(m, "embedded", repeats=5, only=EMBEDDED_SETTINGS) for m in ("teacher", "student", "manydepth")), *(settings_case(m, "paper", repeats=3, warmup=2, only=PAPER_SETTINGS) for m in ("teacher", "student"))]
+    return [
+        *(settings_case(m, "embedded", repeats=5, only=EMBEDDED_SETTINGS) for m in ("teacher", "student", "manydepth")),
+        *(settings_case(m, "paper", repeats=3, warmup=2, only=PAPER_SETTINGS) for m in ("teacher", "student")),
+    ]

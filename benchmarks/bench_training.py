@@ -86,7 +86,16 @@ from umdepth.training.student_step import make_student_step
 from umdepth.training.student_system import build_student_system
 from umdepth.training.teacher_step import TeacherSystem, make_teacher_step
 
-__all__ = ["PARAMS_PATH", "MODELS", "PRECISION_VARIANTS", "TrainingSetup", "build_setup", "synthetic_batch", "LoopStep", "cases"]
+__all__ = [
+    "PARAMS_PATH",
+    "MODELS",
+    "PRECISION_VARIANTS",
+    "TrainingSetup",
+    "build_setup",
+    "synthetic_batch",
+    "LoopStep",
+    "cases",
+]
 
 #: the committed params file the embedded cases follow
 PARAMS_PATH = Path(__file__).resolve().parents[1] / "params.yaml"
@@ -137,7 +146,9 @@ def intrinsics(b: int, h: int, w: int) -> tuple[torch.Tensor, torch.Tensor]:
     return K, torch.linalg.inv(K)
 
 
-def synthetic_batch(b: int, h: int, w: int, frame_ids: tuple[int, ...], *, flow_source: int | None = None, seed: int = 0) -> dict[Any, Any]:
+def synthetic_batch(
+    b: int, h: int, w: int, frame_ids: tuple[int, ...], *, flow_source: int | None = None, seed: int = 0
+) -> dict[Any, Any]:
     """A collated monodepth2-style training batch (CPU) of ``b`` items at ``h x w``.
 
     Frames are one smooth texture panned by 2 pixels per frame offset; ``color_aug`` is a brightness
@@ -187,8 +198,16 @@ def _run_config(params: Params, model: str) -> TeacherRunConfig | StudentRunConf
     return params.training.teacher if model == "teacher" else params.training.student
 
 
-def build_setup(params: Params, model: str, *, height: int | None = None, width: int | None = None, batch_size: int | None = None,
-                tiny: bool = False, seed: int = 0) -> TrainingSetup:
+def build_setup(
+    params: Params,
+    model: str,
+    *,
+    height: int | None = None,
+    width: int | None = None,
+    batch_size: int | None = None,
+    tiny: bool = False,
+    seed: int = 0,
+) -> TrainingSetup:
     """Build ``model`` (one of :data:`MODELS`) as its stage does (``umdepth/stages/train.py``).
 
     Args:
@@ -215,7 +234,11 @@ def build_setup(params: Params, model: str, *, height: int | None = None, width:
         terms = tuple(run.objective.terms)
     else:
         assert isinstance(run, StudentRunConfig)
-        variant = {"student": None, "manydepth": params.baselines.manydepth, "resnet34": params.ablations.get("resnet34")}[model]
+        variant = {
+            "student": None,
+            "manydepth": params.baselines.manydepth,
+            "resnet34": params.ablations.get("resnet34"),
+        }[model]
         if model == "resnet34" and variant is None:
             raise KeyError("ablations: the params have no row 'resnet34'")
         student_cfg = models.student if variant is None else variant.student_config(models.student)
@@ -227,7 +250,9 @@ def build_setup(params: Params, model: str, *, height: int | None = None, width:
         ids = tuple(sorted({0, *run.step.source_ids, run.step.lookup_id, run.step.flow_source}))
         flow = run.step.flow_source if "triplet" in objective_cfg.terms else None
         batch = synthetic_batch(b, h, w, ids, flow_source=flow, seed=seed)
-        terms = tuple(objective_cfg.terms) + (("teacher/photometric", "teacher/smoothness") if run.step.teacher_loss else ())
+        terms = tuple(objective_cfg.terms) + (
+            ("teacher/photometric", "teacher/smoothness") if run.step.teacher_loss else ()
+        )
     return TrainingSetup(model, system, step, batch, dataclasses.replace(run.train, threads=HOST_THREADS), terms)
 
 
@@ -261,8 +286,15 @@ class LoopStep:
             :attr:`grads_sanitized` counts the steps where it changed something.
     """
 
-    def __init__(self, setup: TrainingSetup, *, precision: str, channels_last: bool, sanitize_grads: bool = False,
-                 nan_fill: bool = False) -> None:
+    def __init__(
+        self,
+        setup: TrainingSetup,
+        *,
+        precision: str,
+        channels_last: bool,
+        sanitize_grads: bool = False,
+        nan_fill: bool = False,
+    ) -> None:
         self.cfg = dataclasses.replace(setup.train, precision=precision, channels_last=channels_last)  # type: ignore[arg-type]
         self.cfg.validate()
         self.setup = setup
@@ -293,22 +325,35 @@ class LoopStep:
         have stopped.
         """
         cfg, device = self.cfg, self.device
-        before = configure(threads=cfg.threads, deterministic=cfg.deterministic, device=device, retain_freed_memory=cfg.retain_freed_memory)
+        before = configure(
+            threads=cfg.threads,
+            deterministic=cfg.deterministic,
+            device=device,
+            retain_freed_memory=cfg.retain_freed_memory,
+        )
         if self.nan_fill:
             torch.utils.deterministic.fill_uninitialized_memory = True  # restored by restore_settings
         try:
             ctx = StepContext(self.step, 0, _TOTAL_STEPS, False, device)
-            batch = to_device(self.setup.batch, device, channels_last=cfg.channels_last, non_blocking=device.type == "cuda")
+            batch = to_device(
+                self.setup.batch, device, channels_last=cfg.channels_last, non_blocking=device.type == "cuda"
+            )
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.precision == "bf16"):
                 loss, terms = self.setup.step_fn(batch, ctx)
             try:
-                value, self.terms = _finite_values(loss, terms, step=self.step + 1, epoch=0, stage=f"bench_{self.setup.name}", last_checkpoint=None)
+                value, self.terms = _finite_values(
+                    loss, terms, step=self.step + 1, epoch=0, stage=f"bench_{self.setup.name}", last_checkpoint=None
+                )
             except NonFiniteLossError as exc:
                 value = float("nan")
                 if self.non_finite is None:
                     self.non_finite = str(exc)
-                    print(f"[bench] WARNING {self.setup.name} precision={cfg.precision} channels_last={cfg.channels_last}: {exc} "
-                          "(the loop would stop here; timing goes on)", file=sys.stderr, flush=True)
+                    print(
+                        f"[bench] WARNING {self.setup.name} precision={cfg.precision} channels_last={cfg.channels_last}: {exc} "
+                        "(the loop would stop here; timing goes on)",
+                        file=sys.stderr,
+                        flush=True,
+                    )
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             if self.sanitize_grads:
@@ -325,8 +370,20 @@ class LoopStep:
             restore_settings(before)
 
 
-def _variant(make: Callable[[], TrainingSetup], name: str, precision: str, channels_last: bool, images: int, nan_fill: bool = False) -> Variant:
-    info: dict[str, Any] = {"precision": precision, "channels_last": channels_last, "images_per_step": images, "nan_fill": nan_fill}
+def _variant(
+    make: Callable[[], TrainingSetup],
+    name: str,
+    precision: str,
+    channels_last: bool,
+    images: int,
+    nan_fill: bool = False,
+) -> Variant:
+    info: dict[str, Any] = {
+        "precision": precision,
+        "channels_last": channels_last,
+        "images_per_step": images,
+        "nan_fill": nan_fill,
+    }
     times: list[float] = []
 
     def run(step: LoopStep) -> None:
@@ -340,7 +397,12 @@ def _variant(make: Callable[[], TrainingSetup], name: str, precision: str, chann
         if step.grads_sanitized:
             info["steps_with_non_finite_grads"] = step.grads_sanitized
 
-    return Variant(name=name, fn=run, setup=lambda: LoopStep(make(), precision=precision, channels_last=channels_last, nan_fill=nan_fill), info=info)
+    return Variant(
+        name=name,
+        fn=run,
+        setup=lambda: LoopStep(make(), precision=precision, channels_last=channels_last, nan_fill=nan_fill),
+        info=info,
+    )
 
 
 def _check_terms(setup: TrainingSetup) -> dict[str, float]:
@@ -349,12 +411,23 @@ def _check_terms(setup: TrainingSetup) -> dict[str, float]:
     step()
     missing = [t for t in setup.terms if t not in step.terms]
     if missing:
-        raise RuntimeError(f"bench_training {setup.name}: the step did not compute the term(s) {missing} (got {sorted(step.terms)})")
+        raise RuntimeError(
+            f"bench_training {setup.name}: the step did not compute the term(s) {missing} (got {sorted(step.terms)})"
+        )
     return step.terms
 
 
-def training_case(params: Params, model: str, label: str, *, height: int | None = None, width: int | None = None, batch_size: int | None = None,
-                  tiny: bool = False, repeats: int = 3) -> Case:
+def training_case(
+    params: Params,
+    model: str,
+    label: str,
+    *,
+    height: int | None = None,
+    width: int | None = None,
+    batch_size: int | None = None,
+    tiny: bool = False,
+    repeats: int = 3,
+) -> Case:
     """The three precision variants of one model's training step (``fp32`` first: the baseline), and the fp32
     step with torch's NaN fill of uninitialised memory back on (how every step ran earlier)."""
 
@@ -364,19 +437,33 @@ def training_case(params: Params, model: str, label: str, *, height: int | None 
     probe = make()
     terms = _check_terms(probe)
     b, _, h, w = probe.batch[("color", 0, 0)].shape
-    info = {"input": [int(b), 3, int(h), int(w)], "parameters": count_parameters(probe.system), "terms": {k: round(v, 5) for k, v in terms.items()},
-            "pass": "loop step: forward + objective + backward + Adam + lr schedule", "deterministic": probe.train.deterministic,
-            "threads": probe.train.threads, "profile": params.profile}
+    info = {
+        "input": [int(b), 3, int(h), int(w)],
+        "parameters": count_parameters(probe.system),
+        "terms": {k: round(v, 5) for k, v in terms.items()},
+        "pass": "loop step: forward + objective + backward + Adam + lr schedule",
+        "deterministic": probe.train.deterministic,
+        "threads": probe.train.threads,
+        "profile": params.profile,
+    }
     variants = [_variant(make, n, p, cl, int(b)) for n, p, cl in PRECISION_VARIANTS]
     variants.append(_variant(make, NAN_FILL_VARIANT, "fp32", False, int(b), nan_fill=True))
-    return Case(name=f"train {model} {label} {b}x{h}x{w}", variants=variants, repeats=repeats, warmup=1, info=info,
-                target="best >= 2.5x fp32; ratios only (shared machine)")
+    return Case(
+        name=f"train {model} {label} {b}x{h}x{w}",
+        variants=variants,
+        repeats=repeats,
+        warmup=1,
+        info=info,
+        target="best >= 2.5x fp32; ratios only (shared machine)",
+    )
 
 
 def cases(quick: bool) -> list[Case]:
     if quick:
         params = embedded_params()
-        return [training_case(params, m, "tiny", height=64, width=64, batch_size=1, tiny=True, repeats=1) for m in MODELS]
+        return [
+            training_case(params, m, "tiny", height=64, width=64, batch_size=1, tiny=True, repeats=1) for m in MODELS
+        ]
     out = []
     emb = embedded_params()
     for m in MODELS:
@@ -385,4 +472,3 @@ def cases(quick: bool) -> list[Case]:
     for m in MODELS:
         out.append(training_case(paper, m, "paper", height=192, width=640, batch_size=1, repeats=3))
     return out
-

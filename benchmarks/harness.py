@@ -131,7 +131,13 @@ def _timed(case: Case, states: list[Any]) -> dict[str, Any]:
                 **({"info": v.info} if v.info else {}),
             }
         )
-    return {"case": case.name, "target": case.target, "info": case.info, "baseline": case.variants[0].name, "variants": rows}
+    return {
+        "case": case.name,
+        "target": case.target,
+        "info": case.info,
+        "baseline": case.variants[0].name,
+        "variants": rows,
+    }
 
 
 def print_table(records: list[dict[str, Any]]) -> str:
@@ -142,7 +148,9 @@ def print_table(records: list[dict[str, Any]]) -> str:
             lines.append(f"{rec['case']:<44} FAILED: {rec['error']}")
             continue
         for row in rec["variants"]:
-            lines.append(f"{rec['case']:<44} {row['variant']:<28} {row['median_s'] * 1e3:>10.2f} {row['speedup_vs_baseline']:>10.2f}")
+            lines.append(
+                f"{rec['case']:<44} {row['variant']:<28} {row['median_s'] * 1e3:>10.2f} {row['speedup_vs_baseline']:>10.2f}"
+            )
         if rec.get("target"):
             lines.append(f"{'':<44} target: {rec['target']}")
     text = "\n".join(lines)

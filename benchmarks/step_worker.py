@@ -64,7 +64,9 @@ def main(argv: list[str]) -> int:
         setup = dataclasses.replace(setup, train=dataclasses.replace(setup.train, adam_impl="for_loop"))
     if args.before or args.default_malloc:
         setup = dataclasses.replace(setup, train=dataclasses.replace(setup.train, retain_freed_memory=False))
-    step = LoopStep(setup, precision="bf16" if args.bf16_cl else "fp32", channels_last=args.bf16_cl, nan_fill=args.before)
+    step = LoopStep(
+        setup, precision="bf16" if args.bf16_cl else "fp32", channels_last=args.bf16_cl, nan_fill=args.before
+    )
     print("ready", flush=True)
     for line in sys.stdin:
         if line.strip() != "step":

@@ -19,4 +19,8 @@ if __name__ == "__main__":
 
         run_train_student(load_params(), kind=a.kind, name=a.name, seed=a.seed, resolution=a.resolution)
 
-    run_stage((f"train_student@{a.seed}" if a.kind == "student" else f"train_{a.kind}@{a.name}-{a.seed}") + (f" ({a.resolution})" if a.resolution else ""), main)
+    run_stage(
+        (f"train_student@{a.seed}" if a.kind == "student" else f"train_{a.kind}@{a.name}-{a.seed}")
+        + (f" ({a.resolution})" if a.resolution else ""),
+        main,
+    )

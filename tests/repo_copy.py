@@ -28,7 +28,12 @@ def copy_repo(dst: Path) -> None:
 
 def stage_env(root: Path) -> dict[str, str]:
     """The environment of a command in the copy: this venv first on PATH, the copy as the repo root."""
-    env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "UMDEPTH_REPO_ROOT": str(root), "OMP_WAIT_POLICY": "PASSIVE"}
+    env = {
+        **os.environ,
+        "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}",
+        "UMDEPTH_REPO_ROOT": str(root),
+        "OMP_WAIT_POLICY": "PASSIVE",
+    }
     for key in ("DVC_ROOT", "MLFLOW_TRACKING_URI", "UMDEPTH_DEBUG"):
         env.pop(key, None)
     return env

@@ -15,7 +15,9 @@ import pytest
 import benchmarks
 from benchmarks.__main__ import main
 
-MODULES = sorted(m.name[len("bench_"):] for m in pkgutil.iter_modules(benchmarks.__path__) if m.name.startswith("bench_"))
+MODULES = sorted(
+    m.name[len("bench_") :] for m in pkgutil.iter_modules(benchmarks.__path__) if m.name.startswith("bench_")
+)
 #: quick runs too long for the default test run (peers: the official ManyDepth's full-size ResNet18s, ~50 s)
 SLOW_MODULES = {"training", "loader", "encoders", "losses", "models", "peers"}
 #: the modules of the training / loader / inference cases and what each quick record must hold
@@ -51,12 +53,17 @@ def test_quick_mode_runs_every_case(name, tmp_path, capsys):
         assert set(student["info"]["terms"]) >= {"photometric", "smoothness", "consistency", "triplet", "uncertainty"}
     if name == "step_settings":  # one worker process per variant; each reports the step it timed itself
         rows = record["cases"][0]["variants"]
-        assert [r["variant"] for r in rows][0] == "baseline (PASSIVE, earlier kernels, per-tensor Adam)" and rows[0]["info"]["earlier_kernels"] is True
+        assert [r["variant"] for r in rows][0] == "baseline (PASSIVE, earlier kernels, per-tensor Adam)" and rows[0][
+            "info"
+        ]["earlier_kernels"] is True
         assert all(r["info"]["worker_step_s"] and min(r["info"]["worker_step_s"]) > 0 for r in rows)
     if name == "peers":  # the official step is the baseline; every row has its parameters and paired ratio
         case = record["cases"][0]
         assert case["baseline"] == "official ManyDepth" and "avx512_bf16" in case["info"]["cpu_bf16"]["cpu_flags"]
-        assert all(r["parameters"] > 0 and ("paired_ratio_official_over_ours" in r) == (i > 0) for i, r in enumerate(case["info"]["summary"]))
+        assert all(
+            r["parameters"] > 0 and ("paired_ratio_official_over_ours" in r) == (i > 0)
+            for i, r in enumerate(case["info"]["summary"])
+        )
     if name == "predict":
         names = [[r["variant"] for r in c["variants"]] for c in record["cases"]]
         assert ["fp32", "bf16", "bf16+cl"] in names and ["student", "student+teacher+flow+rigid"] in names

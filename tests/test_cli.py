@@ -51,7 +51,9 @@ def test_internal_errors_are_not_swallowed(monkeypatch):
 
 
 def test_console_script_runs():
-    proc = subprocess.run([sys.executable, "-m", "umdepth.cli", "config", "profiles"], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "umdepth.cli", "config", "profiles"], capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 0 and "embedded" in proc.stdout.split()
 
 
@@ -68,7 +70,11 @@ def test_a_stage_started_by_a_python_without_the_packages_names_the_venv():
     repo = Path(__file__).resolve().parents[1]
     proc = subprocess.run(
         [sys.executable, "-S", "-m", "pipelines.report"],
-        cwd=repo, env=_foreign_python_env(), capture_output=True, text=True, timeout=60,
+        cwd=repo,
+        env=_foreign_python_env(),
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
@@ -84,7 +90,11 @@ def test_the_venv_check_is_silent_when_the_packages_are_there():
     repo = Path(__file__).resolve().parents[1]
     proc = subprocess.run(
         [sys.executable, "-c", "import pipelines, sys; print(sys.modules.get('torch') is None)"],
-        cwd=repo, env=_foreign_python_env(), capture_output=True, text=True, timeout=60,
+        cwd=repo,
+        env=_foreign_python_env(),
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     # the check looks for the packages without importing them (a stage that needs no torch stays fast)
     assert proc.returncode == 0 and proc.stdout.strip() == "True" and proc.stderr == ""
@@ -95,7 +105,9 @@ def _evaluated(root, artifact: str, **metrics) -> None:
 
     d = root / "evaluate" / artifact
     d.mkdir(parents=True)
-    (d / "metrics.json").write_text(json.dumps({"profile": "embedded", "dataset": "kitti", "resolution": [640, 192], **metrics}))
+    (d / "metrics.json").write_text(
+        json.dumps({"profile": "embedded", "dataset": "kitti", "resolution": [640, 192], **metrics})
+    )
 
 
 def test_compare_refuses_an_unknown_metric_and_lists_the_available_ones(tmp_path, capsys):

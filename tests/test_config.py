@@ -48,24 +48,43 @@ def test_paper_profile_uses_real_data():
 def test_paper_fp32_is_paper_with_every_run_in_exact_fp32():
     paper, exact = profile_params("paper", REPO / "params.yaml"), profile_params("paper-fp32", REPO / "params.yaml")
     runs = ("teacher", "student", "odometry", "cityscapes")
-    assert all(getattr(paper.training, r).train.precision == "bf16" and getattr(paper.training, r).train.channels_last for r in runs)
-    assert all(getattr(exact.training, r).train.precision == "fp32" and not getattr(exact.training, r).train.channels_last for r in runs)
+    assert all(
+        getattr(paper.training, r).train.precision == "bf16" and getattr(paper.training, r).train.channels_last
+        for r in runs
+    )
+    assert all(
+        getattr(exact.training, r).train.precision == "fp32" and not getattr(exact.training, r).train.channels_last
+        for r in runs
+    )
     as_fp32 = {r: dataclasses.replace(getattr(paper.training, r), train=getattr(exact.training, r).train) for r in runs}
-    assert dataclasses.replace(paper, profile="paper-fp32", training=dataclasses.replace(paper.training, **as_fp32)) == exact
+    assert (
+        dataclasses.replace(paper, profile="paper-fp32", training=dataclasses.replace(paper.training, **as_fp32))
+        == exact
+    )
 
 
 def test_embedded_bf16_is_embedded_with_every_run_in_bf16_channels_last():
     base, fast = profile_params("embedded", REPO / "params.yaml"), profile_params("embedded-bf16", REPO / "params.yaml")
     runs = ("teacher", "student", "odometry", "cityscapes")
-    assert all(getattr(fast.training, r).train.precision == "bf16" and getattr(fast.training, r).train.channels_last for r in runs)
+    assert all(
+        getattr(fast.training, r).train.precision == "bf16" and getattr(fast.training, r).train.channels_last
+        for r in runs
+    )
     as_bf16 = {r: dataclasses.replace(getattr(base.training, r), train=getattr(fast.training, r).train) for r in runs}
-    assert dataclasses.replace(base, profile="embedded-bf16", training=dataclasses.replace(base.training, **as_bf16)) == fast
+    assert (
+        dataclasses.replace(base, profile="embedded-bf16", training=dataclasses.replace(base.training, **as_bf16))
+        == fast
+    )
 
 
 def test_profile_extends_merges_mappings_and_replaces_lists(tmp_path):
     (tmp_path / "profiles").mkdir()
-    (tmp_path / "profiles" / "base.yaml").write_text("data: {synthetic: {seed: 3, kitti_raw: {dates: [\"2011_09_26\", \"2011_09_28\"]}}}\n")
-    (tmp_path / "profiles" / "child.yaml").write_text("extends: base\ndata: {synthetic: {kitti_raw: {dates: [\"2011_09_29\"]}}}\n")
+    (tmp_path / "profiles" / "base.yaml").write_text(
+        'data: {synthetic: {seed: 3, kitti_raw: {dates: ["2011_09_26", "2011_09_28"]}}}\n'
+    )
+    (tmp_path / "profiles" / "child.yaml").write_text(
+        'extends: base\ndata: {synthetic: {kitti_raw: {dates: ["2011_09_29"]}}}\n'
+    )
     (tmp_path / "profiles" / "grandchild.yaml").write_text("extends: child\ntracking: {enabled: false}\n")
     params = profile_params("grandchild", tmp_path / "params.yaml")
     assert params.profile == "grandchild" and params.tracking.enabled is False
@@ -102,7 +121,9 @@ def test_wrong_type_error_names_dotted_key(tmp_path):
 
 
 def test_out_of_range_and_unknown_key(tmp_path):
-    with pytest.raises(ConfigError, match=r"data.synthetic.kitti_raw.frames_per_drive: expected int >= 3 and <= 10000, got 2"):
+    with pytest.raises(
+        ConfigError, match=r"data.synthetic.kitti_raw.frames_per_drive: expected int >= 3 and <= 10000, got 2"
+    ):
         load_params(_write(tmp_path, {"data": {"synthetic": {"kitti_raw": {"frames_per_drive": 2}}}}))
     with pytest.raises(ConfigError, match=r"data.kitti_raw.sorce: unknown key"):
         load_params(_write(tmp_path, {"data": {"kitti_raw": {"sorce": "real"}}}))

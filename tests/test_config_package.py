@@ -20,10 +20,13 @@ def _loaded_after(body: str) -> list[str]:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-@pytest.mark.parametrize("body", [
-    "import umdepth.config; umdepth.config.load_params('params.yaml')",
-    "from umdepth.cli import main; assert main(['config', 'check']) == 0",
-])
+@pytest.mark.parametrize(
+    "body",
+    [
+        "import umdepth.config; umdepth.config.load_params('params.yaml')",
+        "from umdepth.cli import main; assert main(['config', 'check']) == 0",
+    ],
+)
 def test_loading_params_imports_no_heavy_module(body):
     assert _loaded_after(body) == []
 
@@ -83,7 +86,11 @@ def test_old_names_are_the_config_package_classes():
     from umdepth.training.config import TrainConfig
     from umdepth.training.validation import ValidationConfig
 
-    assert AugmentConfig is training.AugmentConfig and TrainConfig is training.TrainConfig and ValidationConfig is training.ValidationConfig
+    assert (
+        AugmentConfig is training.AugmentConfig
+        and TrainConfig is training.TrainConfig
+        and ValidationConfig is training.ValidationConfig
+    )
     assert DepthEvalConfig is evaluation.DepthEvalConfig
     assert ObjectiveConfig is objective.ObjectiveConfig and TripletConfig is objective.TripletConfig
     assert StudentConfig is models.StudentConfig and EncoderConfig is models.EncoderConfig

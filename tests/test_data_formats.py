@@ -46,7 +46,9 @@ def real_date_dir(tmp_path):
     d.mkdir()
     (d / kitti_calib.CAM_TO_CAM).write_text(_real_cam_to_cam_text())
     (d / kitti_calib.VELO_TO_CAM).write_text(REAL_VELO_TO_CAM)
-    (d / kitti_calib.IMU_TO_VELO).write_text("calib_time: 25-May-2012 16:47:16\nR: 1 0 0 0 1 0 0 0 1\nT: -8.086759e-01 3.195559e-01 -7.997231e-01\n")
+    (d / kitti_calib.IMU_TO_VELO).write_text(
+        "calib_time: 25-May-2012 16:47:16\nR: 1 0 0 0 1 0 0 0 1\nT: -8.086759e-01 3.195559e-01 -7.997231e-01\n"
+    )
     return d
 
 
@@ -67,8 +69,14 @@ def test_real_calib_files_parse_with_calib_time_text(real_date_dir):
 def _random_cam_to_cam(rng) -> kitti_calib.CamToCamCalib:
     cams = tuple(
         kitti_calib.CameraCalib(
-            S=rng.uniform(100, 2000, 2), K=rng.normal(size=(3, 3)), D=rng.normal(size=5), R=rng.normal(size=(3, 3)),
-            T=rng.normal(size=3), S_rect=np.array([416.0, 128.0]), R_rect=rng.normal(size=(3, 3)), P_rect=rng.normal(size=(3, 4)),
+            S=rng.uniform(100, 2000, 2),
+            K=rng.normal(size=(3, 3)),
+            D=rng.normal(size=5),
+            R=rng.normal(size=(3, 3)),
+            T=rng.normal(size=3),
+            S_rect=np.array([416.0, 128.0]),
+            R_rect=rng.normal(size=(3, 3)),
+            P_rect=rng.normal(size=(3, 4)),
         )  # fmt: skip
         for _ in range(4)
     )
@@ -111,7 +119,10 @@ def test_odometry_calib_round_trip(tmp_path):
     "edit, message",
     [
         (lambda t: t.replace("P_rect_02:", "P_rect_2:"), "missing key 'P_rect_02'"),
-        (lambda t: t.replace("S_rect_02: 1.242000e+03 3.750000e+02", "S_rect_02: 1.242000e+03"), "'S_rect_02' must hold 2 numbers, got 1"),
+        (
+            lambda t: t.replace("S_rect_02: 1.242000e+03 3.750000e+02", "S_rect_02: 1.242000e+03"),
+            "'S_rect_02' must hold 2 numbers, got 1",
+        ),
         (lambda t: t.replace("D_01: -3.728755e-01", "D_01: abc"), "'D_01' (line"),
         (lambda t: t + "no colon here\n", "expected 'key: values'"),
     ],
@@ -155,7 +166,9 @@ def test_velodyne_bin_round_trip_and_truncation(tmp_path):
 def _simple_projection(f=100.0, cx=50.0, cy=20.0) -> np.ndarray:
     """P · R_rect · velo2cam for an ideal rig: camera x = -velo y, camera y = -velo z, camera z = velo x."""
     P = np.array([[f, 0, cx, 0], [0, f, cy, 0], [0, 0, 1, 0.0]])
-    velo2cam = np.array([[0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0.3], [0, 0, 0, 1.0]])  # camera 0.3 m behind the velodyne
+    velo2cam = np.array(
+        [[0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0.3], [0, 0, 0, 1.0]]
+    )  # camera 0.3 m behind the velodyne
     return P @ velo2cam
 
 
@@ -180,8 +193,11 @@ def test_duplicates_keep_minimum_and_monodepth2_sub2ind_quirk():
     P, w = _simple_projection(), 100
     pts = np.array(
         [
-            _point_at(11, 6, 7.0), _point_at(11, 6, 5.0), _point_at(11, 6, 9.0),  # same pixel (5, 10)
-            _point_at(w, 4, 20.0), _point_at(1, 5, 30.0),  # pixels (3, 99) and (4, 0): one sub2ind key
+            _point_at(11, 6, 7.0),
+            _point_at(11, 6, 5.0),
+            _point_at(11, 6, 9.0),  # same pixel (5, 10)
+            _point_at(w, 4, 20.0),
+            _point_at(1, 5, 30.0),  # pixels (3, 99) and (4, 0): one sub2ind key
         ]  # fmt: skip
     )
     for rule in ("monodepth2", "min"):
@@ -223,7 +239,9 @@ def test_vectorised_export_matches_the_reference_algorithm_on_dense_random_scans
     rng = np.random.default_rng(3)
     P = _simple_projection(f=30.0, cx=12.0, cy=6.0)
     # a dense cloud on a 24x12 image forces many duplicates and edge-column collisions
-    pts = np.c_[rng.uniform(-2, 30, 4000), rng.uniform(-15, 15, 4000), rng.uniform(-6, 6, 4000), rng.uniform(0, 1, 4000)]
+    pts = np.c_[
+        rng.uniform(-2, 30, 4000), rng.uniform(-15, 15, 4000), rng.uniform(-6, 6, 4000), rng.uniform(0, 1, 4000)
+    ]
     got = velodyne.project_velodyne(pts.astype(np.float32), P, (12, 24))
     ref = _monodepth2_reference(pts.astype(np.float32), P, (12, 24))
     np.testing.assert_array_equal(got, ref.astype(np.float32))
@@ -231,7 +249,9 @@ def test_vectorised_export_matches_the_reference_algorithm_on_dense_random_scans
 
 def test_generate_depth_map_reads_calib_and_scan(real_date_dir, tmp_path):
     rng = np.random.default_rng(4)
-    pts = np.c_[rng.uniform(2, 60, 3000), rng.uniform(-20, 20, 3000), rng.uniform(-2, 1, 3000), np.ones(3000)].astype(np.float32)
+    pts = np.c_[rng.uniform(2, 60, 3000), rng.uniform(-20, 20, 3000), rng.uniform(-2, 1, 3000), np.ones(3000)].astype(
+        np.float32
+    )
     velodyne.write_velodyne_bin(tmp_path / "scan.bin", pts)
     m = velodyne.generate_depth_map(real_date_dir, tmp_path / "scan.bin", cam=2)
     assert m.shape == (375, 1242) and m.dtype == np.float32
@@ -271,7 +291,9 @@ def test_poses_to_oxts_inverts_the_devkit():
     yaw = np.cumsum(rng.normal(0, 0.02, n))
     T = np.tile(np.eye(4), (n, 1, 1))
     T[:, :3, :3] = oxts.rotation_rpy(rng.normal(0, 0.01, n), rng.normal(0, 0.01, n), yaw + 1.0)
-    T[:, :3, 3] = np.c_[np.cumsum(10 * np.cos(yaw + 1.0)), np.cumsum(10 * np.sin(yaw + 1.0)), rng.normal(0, 0.05, n)] / 10
+    T[:, :3, 3] = (
+        np.c_[np.cumsum(10 * np.cos(yaw + 1.0)), np.cumsum(10 * np.sin(yaw + 1.0)), rng.normal(0, 0.05, n)] / 10
+    )
     packets = oxts.poses_to_oxts(T, t, lat0=49.011, lon0=8.4237, alt0=115.0)
     back = oxts.oxts_to_poses(packets, origin="first_pose")
     np.testing.assert_allclose(back, np.linalg.inv(T[0]) @ T, atol=1e-6)
@@ -294,9 +316,14 @@ def test_timestamps_round_trip_and_errors(tmp_path):
 
 
 def test_split_round_trip_in_both_frame_formats(tmp_path):
-    lines = [splits.SplitLine("2011_09_26/2011_09_26_drive_0002_sync", 69, "l"), splits.SplitLine("2011_09_26/2011_09_26_drive_0002_sync", 70, "r")]
+    lines = [
+        splits.SplitLine("2011_09_26/2011_09_26_drive_0002_sync", 69, "l"),
+        splits.SplitLine("2011_09_26/2011_09_26_drive_0002_sync", 70, "r"),
+    ]
     splits.write_split(tmp_path / "test_files.txt", lines, frame_digits=10)
-    assert (tmp_path / "test_files.txt").read_text().splitlines()[0] == "2011_09_26/2011_09_26_drive_0002_sync 0000000069 l"
+    assert (tmp_path / "test_files.txt").read_text().splitlines()[
+        0
+    ] == "2011_09_26/2011_09_26_drive_0002_sync 0000000069 l"
     assert splits.read_split(tmp_path / "test_files.txt") == lines
     splits.write_split(tmp_path / "train_files.txt", lines)
     assert (tmp_path / "train_files.txt").read_text().splitlines()[1] == "2011_09_26/2011_09_26_drive_0002_sync 70 r"
@@ -305,7 +332,11 @@ def test_split_round_trip_in_both_frame_formats(tmp_path):
 
 @pytest.mark.parametrize(
     "bad, message",
-    [("2011_09_26/x 12", "expected '<folder> <frame> <l|r>', got 2 fields"), ("2011_09_26/x 12 c", "side must be 'l' or 'r'"), ("2011_09_26/x -3 l", "frame must be a non-negative integer")],
+    [
+        ("2011_09_26/x 12", "expected '<folder> <frame> <l|r>', got 2 fields"),
+        ("2011_09_26/x 12 c", "side must be 'l' or 'r'"),
+        ("2011_09_26/x -3 l", "frame must be a non-negative integer"),
+    ],
 )
 def test_malformed_split_line_names_file_and_line(tmp_path, bad, message):
     path = tmp_path / "train_files.txt"
@@ -334,7 +365,11 @@ def test_png_round_trip_is_rgb_and_atomic(tmp_path):
     img[..., 0] = 255  # pure red
     images.write_image(tmp_path / "a.png", img)
     np.testing.assert_array_equal(images.read_rgb(tmp_path / "a.png"), img)
-    assert tuple(cv2.imread(str(tmp_path / "a.png"))[0, 0]) == (0, 0, 255)  # stored as a real red PNG (BGR on disk for cv2)
+    assert tuple(cv2.imread(str(tmp_path / "a.png"))[0, 0]) == (
+        0,
+        0,
+        255,
+    )  # stored as a real red PNG (BGR on disk for cv2)
     assert [p.name for p in tmp_path.iterdir()] == ["a.png"]  # no temporary left behind
     disp = np.arange(24, dtype=np.uint16).reshape(4, 6) * 2000
     images.write_image(tmp_path / "d.png", disp)
@@ -371,7 +406,9 @@ def test_cityscapes_disparity_encoding_and_depth():
 
 
 def test_cityscapes_camera_json_round_trip_and_errors(tmp_path):
-    cam = cityscapes.CityscapesCamera(fx=2262.52, fy=2265.30, u0=1096.98, v0=513.137, baseline=0.209313, extrinsic={"pitch": 0.038, "x": 1.7})
+    cam = cityscapes.CityscapesCamera(
+        fx=2262.52, fy=2265.30, u0=1096.98, v0=513.137, baseline=0.209313, extrinsic={"pitch": 0.038, "x": 1.7}
+    )
     cityscapes.write_camera(tmp_path / "c.json", cam)
     import json
 
@@ -410,7 +447,9 @@ def test_sampled_augmentation_is_deterministic_and_in_range():
     assert 0.8 <= a.colour.brightness <= 1.2 and -0.1 <= a.colour.hue <= 0.1
     flips = [augment.sample_augmentation(cfg, torch.Generator().manual_seed(s)).flip for s in range(200)]
     assert 70 < sum(flips) < 130
-    none = augment.sample_augmentation(augment.AugmentConfig(colour_prob=0.0, flip_prob=0.0), torch.Generator().manual_seed(1))
+    none = augment.sample_augmentation(
+        augment.AugmentConfig(colour_prob=0.0, flip_prob=0.0), torch.Generator().manual_seed(1)
+    )
     assert none == augment.NO_AUGMENTATION
 
 
@@ -418,7 +457,9 @@ def test_build_item_applies_one_jitter_and_one_flip_to_every_frame():
     rng = np.random.default_rng(6)
     frames = {f: rng.integers(0, 256, (16, 32, 3), dtype=np.uint8) for f in (0, -1, 1)}
     jitter = augment.ColourJitter(order=(3, 0, 2, 1), brightness=1.15, contrast=0.85, saturation=1.1, hue=0.05)
-    item = augment.build_item(frames, kitti_calib.KITTI_NORMALISED_K, 16, 32, 2, augment.ItemAugmentation(flip=True, colour=jitter))
+    item = augment.build_item(
+        frames, kitti_calib.KITTI_NORMALISED_K, 16, 32, 2, augment.ItemAugmentation(flip=True, colour=jitter)
+    )
     for f, raw in frames.items():
         expected = torch.from_numpy(raw[:, ::-1].copy()).permute(2, 0, 1).float() / 255
         torch.testing.assert_close(item[("color", f, 0)], expected)

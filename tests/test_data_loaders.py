@@ -19,12 +19,21 @@ from umdepth.data.kitti_raw import KittiRawDataset, image_path
 from umdepth.data.synthetic.config import SyntheticCityscapesConfig, SyntheticKittiRawConfig, SyntheticOdometryConfig
 from umdepth.data.synthetic.scene_config import SceneConfig
 from umdepth.data.synthetic.write_cityscapes import write_cityscapes
-from umdepth.data.synthetic.write_kitti_raw import derive_seed
-from umdepth.data.synthetic.write_kitti_raw import write_kitti_raw
+from umdepth.data.synthetic.write_kitti_raw import derive_seed, write_kitti_raw
 from umdepth.data.synthetic.write_odometry import write_odometry
 
 H, W = 64, 128
-RAW = SyntheticKittiRawConfig(dates=("2011_09_26",), drives_per_date=2, frames_per_drive=4, width=W, height=H, test_drives=1, val_fraction=0.0, lidar="test", truth_flow=False)
+RAW = SyntheticKittiRawConfig(
+    dates=("2011_09_26",),
+    drives_per_date=2,
+    frames_per_drive=4,
+    width=W,
+    height=H,
+    test_drives=1,
+    val_fraction=0.0,
+    lidar="test",
+    truth_flow=False,
+)
 ODOM = SyntheticOdometryConfig(train_frames=3, test_frames=4, min_test_path_m=0.0, width=W, height=H)
 CITY = SyntheticCityscapesConfig(
     train_cities=("aachen",), val_cities=("frankfurt",), test_cities=("berlin",),
@@ -51,16 +60,25 @@ def test_lines(world):
 
 
 def test_kitti_raw_item_keys_and_shapes(world, test_lines):
-    ds = KittiRawDataset(world / "kitti", test_lines, 32, 64, frame_ids=(0, -1, 1, "s"), num_scales=4, depth_gt="velodyne")
+    ds = KittiRawDataset(
+        world / "kitti", test_lines, 32, 64, frame_ids=(0, -1, 1, "s"), num_scales=4, depth_gt="velodyne"
+    )
     item = ds[0]
     for f in (0, -1, 1, "s"):
         for s in range(4):
-            assert item[("color", f, s)].shape == (3, 32 // 2**s, 64 // 2**s) and item[("color", f, s)].dtype == torch.float32
+            assert (
+                item[("color", f, s)].shape == (3, 32 // 2**s, 64 // 2**s)
+                and item[("color", f, s)].dtype == torch.float32
+            )
             assert item[("color_aug", f, s)].shape == item[("color", f, s)].shape
         assert bool(item[("valid", f)])
     for s in range(4):
         K = item[("K", s)]
-        assert K.shape == (4, 4) and K[0, 0] == pytest.approx(0.58 * 64 / 2**s) and K[1, 2] == pytest.approx(0.5 * 32 / 2**s)
+        assert (
+            K.shape == (4, 4)
+            and K[0, 0] == pytest.approx(0.58 * 64 / 2**s)
+            and K[1, 2] == pytest.approx(0.5 * 32 / 2**s)
+        )
         torch.testing.assert_close(K @ item[("inv_K", s)], torch.eye(4), atol=1e-5, rtol=0)
     assert item["depth_gt"].shape == (1, H, W) and float(item["depth_gt"].max()) > 0
     assert item["truth_depth"].shape == (1, H, W) and item["truth_dynamic"].dtype == torch.bool
@@ -90,7 +108,9 @@ def test_gt_artifact_equals_on_the_fly_projection(world, test_lines, tmp_path):
 
 
 def test_augmentation_is_one_per_item_and_reproducible(world, test_lines):
-    ds = KittiRawDataset(world / "kitti", test_lines, 32, 64, is_train=True, augment=ALWAYS, seed=11, depth_gt="velodyne")
+    ds = KittiRawDataset(
+        world / "kitti", test_lines, 32, 64, is_train=True, augment=ALWAYS, seed=11, depth_gt="velodyne"
+    )
     plain = KittiRawDataset(world / "kitti", test_lines, 32, 64, depth_gt="velodyne")
     item, ref = ds[1], plain[1]
     aug = ds.augmentation(1)
@@ -98,7 +118,9 @@ def test_augmentation_is_one_per_item_and_reproducible(world, test_lines):
     for f in (0, -1, 1):
         for s in (0, 2):
             torch.testing.assert_close(item[("color", f, s)], ref[("color", f, s)].flip(-1))  # flip hits "color" too
-            torch.testing.assert_close(item[("color_aug", f, s)], augment.apply_colour_jitter(item[("color", f, s)][None], aug.colour)[0])
+            torch.testing.assert_close(
+                item[("color_aug", f, s)], augment.apply_colour_jitter(item[("color", f, s)][None], aug.colour)[0]
+            )
     torch.testing.assert_close(item["depth_gt"], ref["depth_gt"].flip(-1))
     torch.testing.assert_close(item["truth_sky"], ref["truth_sky"].flip(-1))
     again = ds[1]
@@ -113,9 +135,13 @@ def test_missing_neighbour_policies(world):
     first = [splits.SplitLine(folder, 0, "l")]
     blank = KittiRawDataset(world / "kitti", first, 32, 64, missing_neighbour="blank")
     gone = re.escape(str(image_path(world / "kitti", folder, -1, "l")))
-    with pytest.warns(UserWarning, match=rf"{gone}: image of frame -1 of item 0 \({folder} 0000000000 l\) not found; using a blank"):
+    with pytest.warns(
+        UserWarning, match=rf"{gone}: image of frame -1 of item 0 \({folder} 0000000000 l\) not found; using a blank"
+    ):
         item = blank[0]
-    assert not bool(item[("valid", -1)]) and float(item[("color", -1, 0)].abs().sum()) == 0.0 and bool(item[("valid", 1)])
+    assert (
+        not bool(item[("valid", -1)]) and float(item[("color", -1, 0)].abs().sum()) == 0.0 and bool(item[("valid", 1)])
+    )
     current = KittiRawDataset(world / "kitti", first, 32, 64, missing_neighbour="current")
     with pytest.warns(UserWarning, match="using a copy of frame 0"):
         item = current[0]
@@ -138,12 +164,16 @@ def test_a_missing_neighbour_is_an_error_by_default_naming_path_item_and_the_opt
         odom[0]
     # the pipeline's own lists (split files without drive edges, edge_frames="skip") never miss one
     train = splits.read_split(world / "splits" / "train_files.txt")
-    assert all(bool(KittiRawDataset(world / "kitti", train, 32, 64, num_scales=1)[i][("valid", -1)]) for i in range(len(train)))
+    assert all(
+        bool(KittiRawDataset(world / "kitti", train, 32, 64, num_scales=1)[i][("valid", -1)]) for i in range(len(train))
+    )
     assert bool(kitti_odometry.KittiOdometryDataset(world / "odom", [9], 32, 64, num_scales=1)[0][("valid", -1)])
 
 
 def test_a_blank_neighbour_warns_once_per_missing_file(world, recwarn):
-    folder = splits.read_split(world / "splits" / "train_files.txt")[0].folder  # a drive no other test reads at its edges
+    folder = splits.read_split(world / "splits" / "train_files.txt")[
+        0
+    ].folder  # a drive no other test reads at its edges
     last = RAW.frames_per_drive - 1
     lines = [splits.SplitLine(folder, 0, "l"), splits.SplitLine(folder, last, "l")]
     for _ in range(2):  # a second copy of the dataset (e.g. one per evaluated model) does not repeat it
@@ -199,13 +229,17 @@ def test_odometry_items_carry_gt_relative_poses(world):
     i = ODOM.test_frames - 2
     expected = np.linalg.inv(drive.poses[i]) @ drive.poses[i - 1]  # T_0_from_-1
     np.testing.assert_allclose(item[("pose_gt", -1)].numpy(), expected, atol=1e-5)
-    flipped = kitti_odometry.KittiOdometryDataset(world / "odom", [9], 32, 64, num_scales=1, is_train=True, augment=ALWAYS, seed=0)[0]
+    flipped = kitti_odometry.KittiOdometryDataset(
+        world / "odom", [9], 32, 64, num_scales=1, is_train=True, augment=ALWAYS, seed=0
+    )[0]
     plain = kitti_odometry.KittiOdometryDataset(world / "odom", [9], 32, 64, num_scales=1)[0]
     F = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0]))
     torch.testing.assert_close(flipped[("pose_gt", 1)], F @ plain[("pose_gt", 1)] @ F)
     with pytest.raises(FileNotFoundError, match=r"sequences/11: odometry sequence folder not found"):
         kitti_odometry.KittiOdometryDataset(world / "odom", [11], 32, 64)
-    assert kitti_odometry.KittiOdometryDataset(world / "odom", [9], 32, 64, intrinsics="calib")[0][("K", 0)][0, 0] == pytest.approx(0.58 * 64)
+    assert kitti_odometry.KittiOdometryDataset(world / "odom", [9], 32, 64, intrinsics="calib")[0][("K", 0)][
+        0, 0
+    ] == pytest.approx(0.58 * 64)
 
 
 # ------------------------------------------------------------------ Cityscapes
@@ -222,7 +256,9 @@ def test_cityscapes_items_crop_k_lookup_and_gt(world):
     assert item[("K", 0)][1, 1] == pytest.approx(cam.fy / crop_h * 48, rel=1e-5)  # normalised by the cropped height
     lookup = splits.CityscapesSplitLine("berlin", 0, CITY.annotated_frame - 2)  # ManyDepth: frame - 2
     raw = read_rgb(cityscapes.image_path(world / "cs", "test", lookup))[:crop_h]
-    np.testing.assert_allclose(item[("color", -1, 0)].permute(1, 2, 0).numpy(), resize_image(raw, 48, 128) / 255.0, atol=1e-6)
+    np.testing.assert_allclose(
+        item[("color", -1, 0)].permute(1, 2, 0).numpy(), resize_image(raw, 48, 128) / 255.0, atol=1e-6
+    )
     dense = item["truth_depth"][0].numpy()
     gt = item["depth_gt"][0].numpy()
     ok = (dense > 0) & (dense < 80)
@@ -231,7 +267,9 @@ def test_cityscapes_items_crop_k_lookup_and_gt(world):
     assert len(train) == CITY.frames_per_sequence - 4  # frames with f - 2 and f + 2 in the snippet
     assert "depth_gt" not in train[1] and bool(train[0][("valid", 1)])  # enumerated frames: no GT by default
     with pytest.raises(cityscapes.CityscapesError, match=r"aachen_000000_000002_disparity\.png"):
-        cityscapes.CityscapesDataset(world / "cs", "train", 48, 128, num_scales=1, load_gt=True)[0]  # only annotated frames have one
+        cityscapes.CityscapesDataset(world / "cs", "train", 48, 128, num_scales=1, load_gt=True)[
+            0
+        ]  # only annotated frames have one
 
 
 def test_cityscapes_gt_export_and_errors(world, tmp_path):
@@ -241,5 +279,10 @@ def test_cityscapes_gt_export_and_errors(world, tmp_path):
     assert gt.names == ("berlin_000000_000003",) and gt[0].shape == (H, W)  # full size, as ManyDepth's files
     with pytest.raises(FileNotFoundError, match="Cityscapes root folder not found"):
         cityscapes.CityscapesDataset(tmp_path / "none", "test", 48, 128)
-    with pytest.raises(FileNotFoundError, match=r"leftImg8bit_sequence/test/berlin/berlin_000007_000003_leftImg8bit\.png: image named by the split"):
-        cityscapes.CityscapesDataset(world / "cs", "test", 48, 128, split_lines=[splits.CityscapesSplitLine("berlin", 7, 3)])
+    with pytest.raises(
+        FileNotFoundError,
+        match=r"leftImg8bit_sequence/test/berlin/berlin_000007_000003_leftImg8bit\.png: image named by the split",
+    ):
+        cityscapes.CityscapesDataset(
+            world / "cs", "test", 48, 128, split_lines=[splits.CityscapesSplitLine("berlin", 7, 3)]
+        )

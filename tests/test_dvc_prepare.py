@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-
 import pytest
 import yaml
 
-from umdepth.config import Params, render_params_yaml
-from umdepth.schema import from_dict
-
 from tests.repo_copy import copy_repo as _copy_repo
 from tests.repo_copy import run as _run
+from umdepth.config import Params, render_params_yaml
+from umdepth.schema import from_dict
 
 
 def test_dvc_repro_prepare_then_noop(tmp_path):

@@ -6,9 +6,19 @@ import pytest
 import torch
 
 from umdepth.models.encoders import EncoderConfig, build_encoder
+from umdepth.models.encoders.groupmamba import (
+    DropPath,
+    GroupMambaEncoder,
+    GroupMambaLayer,
+    from_direction,
+    to_direction,
+)  # noqa: E402
 from umdepth.models.encoders.resnet import ResNetEncoder
+from umdepth.models.scan import selective_scan_reference
 from umdepth.models.weights import WeightsError, load_weights, read_state_dict
 from umdepth.schema import ConfigError, from_dict
+
+SMALL_GM = dict(name="groupmamba", stem_channels=8, dims=(16, 32, 32, 48), depths=(1, 1, 1, 1), mlp_ratios=(2, 2, 2, 2))
 
 torch.manual_seed(0)
 
@@ -72,7 +82,9 @@ def test_resnet_state_dict_keys_are_torchvision_names():
     expected = [k for k in torchvision_resnet_keys((2, 2, 2, 2)) if not k.startswith("fc.")]
     assert list(enc.state_dict()) == expected
     enc34 = ResNetEncoder(34)
-    assert sorted(enc34.state_dict()) == sorted(k for k in torchvision_resnet_keys((3, 4, 6, 3)) if not k.startswith("fc."))
+    assert sorted(enc34.state_dict()) == sorted(
+        k for k in torchvision_resnet_keys((3, 4, 6, 3)) if not k.startswith("fc.")
+    )
 
 
 @pytest.mark.parametrize("name,width", [("resnet18", 1.0), ("resnet18", 0.25), ("resnet34", 0.125)])
@@ -161,7 +173,9 @@ def test_resnet_loads_torchvision_checkpoint_by_path_reporting_only_fc(tmp_path)
 
 
 def test_checkpoint_wrappers_and_module_prefix(tmp_path):
-    path, sd = _fake_torchvision_checkpoint(tmp_path, wrap=lambda d: {"epoch": 3, "state_dict": {f"module.{k}": v for k, v in d.items()}})
+    path, sd = _fake_torchvision_checkpoint(
+        tmp_path, wrap=lambda d: {"epoch": 3, "state_dict": {f"module.{k}": v for k, v in d.items()}}
+    )
     loaded = read_state_dict(path)
     assert set(loaded) == set(sd)
 
@@ -187,22 +201,21 @@ def test_weight_loading_errors(tmp_path):
     with pytest.raises(WeightsError, match="junk.pth"):
         load_weights(enc, junk)
     path, sd = _fake_torchvision_checkpoint(tmp_path)
-    with pytest.raises(WeightsError, match=r"shape mismatch.*conv1.weight \(module \(16, 3, 7, 7\), checkpoint \(64, 3, 7, 7\)\)"):
+    with pytest.raises(
+        WeightsError, match=r"shape mismatch.*conv1.weight \(module \(16, 3, 7, 7\), checkpoint \(64, 3, 7, 7\)\)"
+    ):
         load_weights(enc, path)
     full = ResNetEncoder(18)
     partial = {k: v for k, v in sd.items() if not k.startswith("layer4.")}
     partial["extra.head.weight"] = torch.zeros(3)
     torch.save(partial, tmp_path / "partial.pth")
-    with pytest.raises(WeightsError, match=r"missing key\(s\): layer4\.0\.conv1\.weight.*unexpected key\(s\): extra\.head\.weight"):
+    with pytest.raises(
+        WeightsError, match=r"missing key\(s\): layer4\.0\.conv1\.weight.*unexpected key\(s\): extra\.head\.weight"
+    ):
         load_weights(full, tmp_path / "partial.pth")
 
 
 # ---------------------------------------------------------------- GroupMamba ----------------------
-
-from umdepth.models.encoders.groupmamba import DropPath, GroupMambaEncoder, GroupMambaLayer, from_direction, to_direction  # noqa: E402
-from umdepth.models.scan import selective_scan_reference  # noqa: E402
-
-SMALL_GM = dict(name="groupmamba", stem_channels=8, dims=(16, 32, 32, 48), depths=(1, 1, 1, 1), mlp_ratios=(2, 2, 2, 2))
 
 
 def test_groupmamba_tiny_parameter_count_and_official_names():
@@ -245,7 +258,11 @@ def test_groupmamba_tiny_parameter_count_and_official_names():
     }
     for key, shape in expected.items():
         assert shapes.get(key) == shape, key
-    assert "block1.3.norm2.weight" not in shapes and "block3.8.norm2.weight" in shapes and "block4.2.norm2.weight" in shapes
+    assert (
+        "block1.3.norm2.weight" not in shapes
+        and "block3.8.norm2.weight" in shapes
+        and "block4.2.norm2.weight" in shapes
+    )
     assert not any(k.startswith(("head", "dist_head", "post_network")) for k in shapes)
 
 
@@ -281,7 +298,9 @@ def test_scan_directions_explicit_order_and_roundtrip():
     for k, order in orders.items():
         assert to_direction(x, k)[0, :, 0].tolist() == order
         feat = torch.randn(2, 5, h, w)
-        torch.testing.assert_close(from_direction(to_direction(feat, k), k, h, w), feat.permute(0, 2, 3, 1), rtol=0, atol=0)
+        torch.testing.assert_close(
+            from_direction(to_direction(feat, k), k, h, w), feat.permute(0, 2, 3, 1), rtol=0, atol=0
+        )
 
 
 def _layer_by_hand(layer: GroupMambaLayer, x: torch.Tensor) -> torch.Tensor:
@@ -300,7 +319,9 @@ def _layer_by_hand(layer: GroupMambaLayer, x: torch.Tensor) -> torch.Tensor:
         dbl = torch.einsum("cd,bdl->bcl", br.x_proj_weight[0], u)
         dt, Bs, Cs = torch.split(dbl, [br.dt_rank, br.d_state, br.d_state], dim=1)
         dt = torch.einsum("dr,brl->bdl", br.dt_projs_weight[0], dt)
-        ys = selective_scan_reference(u, dt, -torch.exp(br.A_logs), Bs[:, None], Cs[:, None], br.Ds, br.dt_projs_bias[0])
+        ys = selective_scan_reference(
+            u, dt, -torch.exp(br.A_logs), Bs[:, None], Cs[:, None], br.Ds, br.dt_projs_bias[0]
+        )
         row = torch.empty_like(ys)
         row[:, :, orders[k]] = ys  # back to row-major
         row = row.transpose(1, 2).reshape(b, h, w, d)
@@ -468,6 +489,8 @@ def test_replacement_is_unchanged_for_resnet_and_stage_normalised_for_groupmamba
         gm.norm1.weight.uniform_(0.5, 2.0)
         gm.norm1.bias.uniform_(-1.0, 1.0)
     f = torch.relu(torch.randn(1, gm.channels[0], 8, 8))
-    torch.testing.assert_close(gm.normalize_replacement(0, f), _official_stage_input(f, gm.norm1.weight, gm.norm1.bias), rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(
+        gm.normalize_replacement(0, f), _official_stage_input(f, gm.norm1.weight, gm.norm1.bias), rtol=1e-5, atol=1e-5
+    )
     with pytest.raises(ValueError, match="feature"):
         gm.normalize_replacement(0, torch.rand(1, 7, 8, 8))

@@ -59,7 +59,9 @@ def _reference_protocol(gt_maps, pred_disps, split, median_scaling=True, scale_f
             pred_depth = pred_depth[r0:, c0:c1]
         if split == "eigen":
             mask = np.logical_and(gt_depth > 1e-3, gt_depth < 80)
-            crop = np.array([0.40810811 * gt_height, 0.99189189 * gt_height, 0.03594771 * gt_width, 0.96405229 * gt_width]).astype(np.int32)
+            crop = np.array(
+                [0.40810811 * gt_height, 0.99189189 * gt_height, 0.03594771 * gt_width, 0.96405229 * gt_width]
+            ).astype(np.int32)
             crop_mask = np.zeros(mask.shape)
             crop_mask[crop[0] : crop[1], crop[2] : crop[3]] = 1
             mask = np.logical_and(mask, crop_mask)
@@ -110,7 +112,9 @@ def test_hand_computed_metrics_on_tiny_array():
     assert e["abs_rel"] == pytest.approx((1 / 1 + 0 + 1 / 4 + 1 / 10) / 4)
     assert e["sq_rel"] == pytest.approx((1 / 1 + 0 + 1 / 4 + 1 / 10) / 4)
     assert e["rmse"] == pytest.approx(math.sqrt((1 + 0 + 1 + 1) / 4))
-    assert e["rmse_log"] == pytest.approx(math.sqrt((math.log(2) ** 2 + 0 + math.log(4 / 3) ** 2 + math.log(1.1) ** 2) / 4))
+    assert e["rmse_log"] == pytest.approx(
+        math.sqrt((math.log(2) ** 2 + 0 + math.log(4 / 3) ** 2 + math.log(1.1) ** 2) / 4)
+    )
     assert (e["a1"], e["a2"], e["a3"]) == (0.5, 0.75, 0.75)  # 4/3 < 1.5625; 2 > 1.953125
 
 
@@ -149,7 +153,10 @@ def test_cityscapes_crop_indices_and_proportional_scaling():
 def test_prediction_equal_to_gt_through_protocol_gives_zero_errors():
     rng = np.random.default_rng(2)
     # GT of powers of two: 1/x is exact in float32, so the protocol must give exactly 0 and 1.
-    maps = [np.where(rng.random((60, 200)) < 0.3, 2.0 ** rng.integers(-2, 6, (60, 200)), 0).astype(np.float32) for _ in range(3)]
+    maps = [
+        np.where(rng.random((60, 200)) < 0.3, 2.0 ** rng.integers(-2, 6, (60, 200)), 0).astype(np.float32)
+        for _ in range(3)
+    ]
     disp = np.stack([np.where(m > 0, 1.0 / np.where(m > 0, m, 1), 1.0) for m in maps]).astype(np.float32)
     for median_scaling in (False, True):
         res = evaluate_depth(maps, disp, depth_eval_config("eigen", median_scaling=median_scaling))
@@ -288,7 +295,21 @@ def test_cli_depth_writes_metrics_json_and_prints_one_line(tmp_path, capsys):
     disp = rng.uniform(0.02, 0.3, (3, 48, 160)).astype(np.float32)
     save_predictions(tmp_path / "pred.npz", disp, names=names)
     out = tmp_path / "m" / "metrics.json"
-    args = _parser().parse_args(["evaluate", "depth", "--gt", str(tmp_path / "gt.npz"), "--pred", str(tmp_path / "pred.npz"), "--json", "--out", str(out), "--per-image", str(tmp_path / "per.csv")])
+    args = _parser().parse_args(
+        [
+            "evaluate",
+            "depth",
+            "--gt",
+            str(tmp_path / "gt.npz"),
+            "--pred",
+            str(tmp_path / "pred.npz"),
+            "--json",
+            "--out",
+            str(out),
+            "--per-image",
+            str(tmp_path / "per.csv"),
+        ]
+    )
     assert args.func(args) == 0
     printed = capsys.readouterr().out.strip().splitlines()
     assert len(printed) == 1
@@ -299,7 +320,20 @@ def test_cli_depth_writes_metrics_json_and_prints_one_line(tmp_path, capsys):
     assert (tmp_path / "per.csv").read_text().count("\n") == 4
     # .npy predictions, no median scaling
     np.save(tmp_path / "pred.npy", disp)
-    args = _parser().parse_args(["evaluate", "depth", "--gt", str(tmp_path / "gt.npz"), "--pred", str(tmp_path / "pred.npy"), "--no-median-scaling", "--scale-factor", "5.4", "--json"])
+    args = _parser().parse_args(
+        [
+            "evaluate",
+            "depth",
+            "--gt",
+            str(tmp_path / "gt.npz"),
+            "--pred",
+            str(tmp_path / "pred.npy"),
+            "--no-median-scaling",
+            "--scale-factor",
+            "5.4",
+            "--json",
+        ]
+    )
     assert args.func(args) == 0
     m2 = json.loads(capsys.readouterr().out)
     assert m2["median_scaling"] is False and m2["ratio_median"] is None  # NaN -> null
@@ -310,16 +344,22 @@ def test_cli_depth_count_and_name_mismatch_fail_clearly(tmp_path, capsys):
     maps = _sparse_maps(rng, 2, 60, 100)
     save_depth_gt(tmp_path / "gt.npz", maps, ["a l", "b l"])
     np.save(tmp_path / "p3.npy", np.ones((3, 8, 8), np.float32))
-    args = _parser().parse_args(["evaluate", "depth", "--gt", str(tmp_path / "gt.npz"), "--pred", str(tmp_path / "p3.npy")])
+    args = _parser().parse_args(
+        ["evaluate", "depth", "--gt", str(tmp_path / "gt.npz"), "--pred", str(tmp_path / "p3.npy")]
+    )
     assert args.func(args) == 2
     err = capsys.readouterr().err
     assert "p3.npy holds 3 predictions" in err and "gt.npz holds 2" in err
     save_predictions(tmp_path / "pn.npz", np.ones((2, 8, 8), np.float32), names=["a l", "c l"])
-    args = _parser().parse_args(["evaluate", "depth", "--gt", str(tmp_path / "gt.npz"), "--pred", str(tmp_path / "pn.npz")])
+    args = _parser().parse_args(
+        ["evaluate", "depth", "--gt", str(tmp_path / "gt.npz"), "--pred", str(tmp_path / "pn.npz")]
+    )
     assert args.func(args) == 2
     assert "index 1" in capsys.readouterr().err
     np.savez(tmp_path / "bad.npz", foo=np.ones(3))
-    args = _parser().parse_args(["evaluate", "depth", "--gt", str(tmp_path / "gt.npz"), "--pred", str(tmp_path / "bad.npz")])
+    args = _parser().parse_args(
+        ["evaluate", "depth", "--gt", str(tmp_path / "gt.npz"), "--pred", str(tmp_path / "bad.npz")]
+    )
     assert args.func(args) == 2
     assert "'disp'" in capsys.readouterr().err
 
@@ -328,15 +368,27 @@ def test_cli_depth_count_and_name_mismatch_fail_clearly(tmp_path, capsys):
 def test_other_aspect_ratio_is_refused_unless_a_resize_is_asked_for():
     rng = np.random.default_rng(11)
     maps = _sparse_maps(rng, 2, 375, 1242)
-    evaluate_depth(maps, rng.uniform(0.02, 0.3, (2, 192, 640)).astype(np.float32), allow_resize=False)  # 0.6 % off: KITTI's own spread
-    evaluate_depth(_sparse_maps(rng, 2, 376, 1241), rng.uniform(0.02, 0.3, (2, 192, 640)).astype(np.float32), allow_resize=False)  # 2011_10_03: 0.99 %
+    evaluate_depth(
+        maps, rng.uniform(0.02, 0.3, (2, 192, 640)).astype(np.float32), allow_resize=False
+    )  # 0.6 % off: KITTI's own spread
+    evaluate_depth(
+        _sparse_maps(rng, 2, 376, 1241), rng.uniform(0.02, 0.3, (2, 192, 640)).astype(np.float32), allow_resize=False
+    )  # 2011_10_03: 0.99 %
     wide = rng.uniform(0.02, 0.3, (2, 192, 512)).astype(np.float32)
-    with pytest.raises(EvaluationInputError, match=r"preds\.npz: prediction 0 has \(h, w\) = \(192, 512\) \(array \(2, 192, 512\)\) but its ground truth has \(H, W\) = \(375, 1242\); .*aspect ratios .* differ by 19\.5 % .*allow_resize"):
+    with pytest.raises(
+        EvaluationInputError,
+        match=r"preds\.npz: prediction 0 has \(h, w\) = \(192, 512\) \(array \(2, 192, 512\)\) but its ground truth has \(H, W\) = \(375, 1242\); .*aspect ratios .* differ by 19\.5 % .*allow_resize",
+    ):
         evaluate_depth(maps, wide, allow_resize=False, name="preds.npz")
     assert math.isfinite(evaluate_depth(maps, wide, allow_resize=True).metrics["abs_rel"])
     # Cityscapes: the truth is the evaluated top 3/4 of the GT (1024x2048 -> 768x2048, as the network's 2.67:1 input)
     city = _sparse_maps(rng, 1, 256, 512)
-    evaluate_depth(city, rng.uniform(0.02, 0.3, (1, 48, 128)).astype(np.float32), depth_eval_config("cityscapes"), allow_resize=False)
+    evaluate_depth(
+        city,
+        rng.uniform(0.02, 0.3, (1, 48, 128)).astype(np.float32),
+        depth_eval_config("cityscapes"),
+        allow_resize=False,
+    )
 
 
 def test_a_transposed_prediction_is_refused_even_with_resize():
@@ -344,7 +396,10 @@ def test_a_transposed_prediction_is_refused_even_with_resize():
     maps = _sparse_maps(rng, 2, 375, 1242)
     transposed = rng.uniform(0.02, 0.3, (2, 640, 192)).astype(np.float32)  # (N, W, H)
     for allow in (False, True):
-        with pytest.raises(EvaluationInputError, match=r"prediction 0 has \(h, w\) = \(640, 192\) .* ground truth has \(H, W\) = \(375, 1242\); .*transposed"):
+        with pytest.raises(
+            EvaluationInputError,
+            match=r"prediction 0 has \(h, w\) = \(640, 192\) .* ground truth has \(H, W\) = \(375, 1242\); .*transposed",
+        ):
             evaluate_depth(maps, transposed, allow_resize=allow)
 
 
@@ -362,7 +417,11 @@ def test_cli_depth_refuses_other_aspect_and_transposed_predictions(tmp_path, cap
     args = _parser().parse_args([*base, "--pred", str(tmp_path / "square.npy")])
     assert args.func(args) == 2
     err = capsys.readouterr().err
-    assert "square.npy: prediction 0 has (h, w) = (64, 64) (array (2, 64, 64))" in err and "(H, W) = (375, 1242)" in err and "--allow-resize" in err
+    assert (
+        "square.npy: prediction 0 has (h, w) = (64, 64) (array (2, 64, 64))" in err
+        and "(H, W) = (375, 1242)" in err
+        and "--allow-resize" in err
+    )
     args = _parser().parse_args([*base, "--pred", str(tmp_path / "square.npy"), "--allow-resize"])
     assert args.func(args) == 0
     assert json.loads(capsys.readouterr().out)["n_images"] == 2

@@ -84,7 +84,10 @@ def test_pose_file_accepts_any_whitespace(tmp_path):
         ("1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 x 0 1 0 0 0 0 1 0\n", r"bad\.txt:2: .*non-numeric"),
         ("1 0 0 nan 0 1 0 0 0 0 1 0\n", r"bad\.txt:1: .*non-finite"),
         ("\n\n", r"bad\.txt: pose file holds no poses"),
-        ("1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1 0\n2 0 0 0 0 1 0 0 0 0 1 0\n", r"bad\.txt:3: .*rotation block is not orthonormal \(max \|R\^T R - I\| = 3 > 0\.001\)"),
+        (
+            "1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1 0\n2 0 0 0 0 1 0 0 0 0 1 0\n",
+            r"bad\.txt:3: .*rotation block is not orthonormal \(max \|R\^T R - I\| = 3 > 0\.001\)",
+        ),
         ("0 1 0 0 1 0 0 0 0 0 1 0\n", r"bad\.txt:1: .*rotation block is a reflection \(det -1\.0+\)"),
     ],
 )
@@ -96,7 +99,9 @@ def test_bad_pose_lines_name_file_and_line(tmp_path, content, match):
 
 def test_pose_rotation_rounded_as_the_devkit_prints_is_accepted(tmp_path):
     poses = _drive(20)
-    (tmp_path / "rounded.txt").write_text("".join(" ".join(f"{v:e}" for v in p[:3].reshape(-1)) + "\n" for p in poses))  # 7 digits, as poses/XX.txt
+    (tmp_path / "rounded.txt").write_text(
+        "".join(" ".join(f"{v:e}" for v in p[:3].reshape(-1)) + "\n" for p in poses)
+    )  # 7 digits, as poses/XX.txt
     np.testing.assert_allclose(read_kitti_poses(tmp_path / "rounded.txt"), poses, atol=1e-5)
 
 
@@ -141,7 +146,9 @@ def test_alignment_keeps_rotations_rigid():
     pred = gt.copy()
     pred[:, :3, 3] *= 0.3
     out, info = align_trajectory(gt, pred, "7dof")
-    np.testing.assert_allclose(out[:, :3, :3] @ np.transpose(out[:, :3, :3], (0, 2, 1)), np.broadcast_to(np.eye(3), (120, 3, 3)), atol=1e-12)
+    np.testing.assert_allclose(
+        out[:, :3, :3] @ np.transpose(out[:, :3, :3], (0, 2, 1)), np.broadcast_to(np.eye(3), (120, 3, 3)), atol=1e-12
+    )
     assert info["scale"] == pytest.approx(1 / 0.3)
     with pytest.raises(EvaluationInputError, match="align"):
         align_trajectory(gt, pred, "sim3")
@@ -203,7 +210,12 @@ def test_constant_step_scale_drift_gives_hand_computed_t_err():
     n = 250
     gt, pred = _straight(n, 1.0), _straight(n, 1.1)
     lengths = (10.0, 30.0)
-    expected = [0.1 * (int(length) + 1) / length for first in range(0, n, 10) for length in lengths if first + int(length) + 1 < n]
+    expected = [
+        0.1 * (int(length) + 1) / length
+        for first in range(0, n, 10)
+        for length in lengths
+        if first + int(length) + 1 < n
+    ]
     m = evaluate_odometry(gt, pred, OdometryEvalConfig(align="none", segment_lengths=lengths))
     assert m["t_err"] == pytest.approx(100.0 * np.mean(expected), rel=1e-9)
     assert m["r_err"] == pytest.approx(0.0, abs=1e-9)
@@ -238,7 +250,9 @@ def test_unequal_lengths_and_bad_shapes_fail_clearly():
     gt = _straight(20)
     scaled = gt.copy()
     scaled[4, :3, :3] *= 1.01
-    with pytest.raises(EvaluationInputError, match=r"pred\[4\]: rotation block is not a rotation \(max \|R\^T R - I\| = 0\.0201"):
+    with pytest.raises(
+        EvaluationInputError, match=r"pred\[4\]: rotation block is not a rotation \(max \|R\^T R - I\| = 0\.0201"
+    ):
         evaluate_odometry(gt, scaled)
     with pytest.raises(EvaluationInputError, match="gt has 20 poses but pred has 19"):
         evaluate_odometry(gt, gt[:19])
@@ -336,14 +350,41 @@ def test_cli_odometry_prints_one_json_line_and_writes_metrics(tmp_path, capsys):
     write_kitti_poses(tmp_path / "gt.txt", gt)
     write_kitti_poses(tmp_path / "est.txt", pred)
     out = tmp_path / "metrics" / "odom.json"
-    args = _parser().parse_args(["evaluate", "odometry", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "est.txt"), "--json", "--out", str(out)])
+    args = _parser().parse_args(
+        [
+            "evaluate",
+            "odometry",
+            "--gt",
+            str(tmp_path / "gt.txt"),
+            "--pred",
+            str(tmp_path / "est.txt"),
+            "--json",
+            "--out",
+            str(out),
+        ]
+    )
     assert args.func(args) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 1
     m = json.loads(lines[0])
     assert {"t_err", "r_err", "ate"} <= set(m) and m == json.loads(out.read_text())
     assert m["t_err"] is None and m["warnings"]  # < 100 m: no devkit segment; NaN is written as null
-    args = _parser().parse_args(["evaluate", "odometry", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "est.txt"), "--lengths", "20", "40", "--align", "scale", "--json"])
+    args = _parser().parse_args(
+        [
+            "evaluate",
+            "odometry",
+            "--gt",
+            str(tmp_path / "gt.txt"),
+            "--pred",
+            str(tmp_path / "est.txt"),
+            "--lengths",
+            "20",
+            "40",
+            "--align",
+            "scale",
+            "--json",
+        ]
+    )
     assert args.func(args) == 0
     m2 = json.loads(capsys.readouterr().out)
     assert m2["t_err"] == pytest.approx(0.0, abs=1e-6) and m2["align"] == "scale"
@@ -353,22 +394,39 @@ def test_cli_odometry_unequal_lengths_and_bad_line_name_the_files(tmp_path, caps
     gt = _drive(30)
     write_kitti_poses(tmp_path / "gt.txt", gt)
     write_kitti_poses(tmp_path / "short.txt", gt[:25])
-    args = _parser().parse_args(["evaluate", "odometry", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "short.txt")])
+    args = _parser().parse_args(
+        ["evaluate", "odometry", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "short.txt")]
+    )
     assert args.func(args) == 2
     err = capsys.readouterr().err
     assert "short.txt has 25 poses" in err and "gt.txt has 30" in err
     (tmp_path / "broken.txt").write_text("1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0\n")
-    args = _parser().parse_args(["evaluate", "odometry", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "broken.txt")])
+    args = _parser().parse_args(
+        ["evaluate", "odometry", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "broken.txt")]
+    )
     assert args.func(args) == 2
     assert "broken.txt:2:" in capsys.readouterr().err
     sheared = gt.copy()
     sheared[7, 0, 1] += 0.01  # a rotation block that is no rotation
     write_kitti_poses(tmp_path / "sheared.txt", sheared)
-    args = _parser().parse_args(["evaluate", "odometry", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "sheared.txt")])
+    args = _parser().parse_args(
+        ["evaluate", "odometry", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "sheared.txt")]
+    )
     assert args.func(args) == 2
     err = capsys.readouterr().err
     assert "sheared.txt:8:" in err and "not orthonormal" in err
-    args = _parser().parse_args(["evaluate", "odometry", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "gt.txt"), "--lengths", "-5"])
+    args = _parser().parse_args(
+        [
+            "evaluate",
+            "odometry",
+            "--gt",
+            str(tmp_path / "gt.txt"),
+            "--pred",
+            str(tmp_path / "gt.txt"),
+            "--lengths",
+            "-5",
+        ]
+    )
     assert args.func(args) == 2
     assert "odometry.segment_lengths" in capsys.readouterr().err
 
@@ -398,7 +456,9 @@ def test_frame_index_pose_file_round_trips_and_reads_a_hand_made_one(tmp_path):
     np.testing.assert_array_equal(back.frames, FRAMES)
     np.testing.assert_array_equal(back.poses, poses)
     # as kitti-odom-eval's readers write them: the index as a float, any whitespace
-    (tmp_path / "hand.txt").write_text("0 1 0 0 0 0 1 0 0 0 0 1 0\n5.0  1 0 0 0.5 0 1 0 0 0 0 1 4\n\n7\t1 0 0 1 0 1 0 0 0 0 1 6\n")
+    (tmp_path / "hand.txt").write_text(
+        "0 1 0 0 0 0 1 0 0 0 0 1 0\n5.0  1 0 0 0.5 0 1 0 0 0 0 1 4\n\n7\t1 0 0 1 0 1 0 0 0 0 1 6\n"
+    )
     hand = read_pose_file(tmp_path / "hand.txt")
     assert hand.frames.tolist() == [0, 5, 7] and hand.poses[1, 0, 3] == 0.5 and hand.poses[2, 2, 3] == 6.0
     write_kitti_poses(tmp_path / "p12.txt", poses[:4])
@@ -414,11 +474,20 @@ def test_frame_index_pose_file_round_trips_and_reads_a_hand_made_one(tmp_path):
 @pytest.mark.parametrize(
     "content, match",
     [
-        ("0 1 0 0 0 0 1 0 0 0 0 1 0\n1 1 0 0 0 0 1 0 0 0 0 1\n", r"bad\.txt:2: expected 13 numbers \(a frame index and a 3x4 pose, as line 1\), got 12"),
-        ("1 0 0 0 0 1 0 0 0 0 1 0\n1 1 0 0 0 0 1 0 0 0 0 1 0\n", r"bad\.txt:2: expected 12 numbers \(a 3x4 pose, as line 1\), got 13"),
+        (
+            "0 1 0 0 0 0 1 0 0 0 0 1 0\n1 1 0 0 0 0 1 0 0 0 0 1\n",
+            r"bad\.txt:2: expected 13 numbers \(a frame index and a 3x4 pose, as line 1\), got 12",
+        ),
+        (
+            "1 0 0 0 0 1 0 0 0 0 1 0\n1 1 0 0 0 0 1 0 0 0 0 1 0\n",
+            r"bad\.txt:2: expected 12 numbers \(a 3x4 pose, as line 1\), got 13",
+        ),
         ("2.5 1 0 0 0 0 1 0 0 0 0 1 0\n", r"bad\.txt:1: the frame index 2\.5 is not a non-negative integer"),
         ("-1 1 0 0 0 0 1 0 0 0 0 1 0\n", r"bad\.txt:1: the frame index -1 is not a non-negative integer"),
-        ("4 1 0 0 0 0 1 0 0 0 0 1 0\n4 1 0 0 0 0 1 0 0 0 0 1 0\n", r"bad\.txt:2: frame 4 after frame 4: frame indices must increase"),
+        (
+            "4 1 0 0 0 0 1 0 0 0 0 1 0\n4 1 0 0 0 0 1 0 0 0 0 1 0\n",
+            r"bad\.txt:2: frame 4 after frame 4: frame indices must increase",
+        ),
         ("0 1 0 0 0 0 1 0 0 0 0 1 0\n1 0 1 0 0 1 0 0 0 0 0 1 0\n", r"bad\.txt:2: .*reflection"),
     ],
 )
@@ -450,7 +519,9 @@ def test_held_frames_score_as_the_12_column_poses_restricted_to_them(align):
     assert held["t_err"] == pytest.approx(100.0 * np.mean(every["t"][keep]), rel=1e-12)
     assert held["r_err"] == pytest.approx(np.degrees(np.mean(every["r"][keep])) * 100.0, rel=1e-12)
     assert held["per_length"]["50"]["n_segments"] == int(np.sum(keep & (every["length"] == 50.0)))
-    assert math.isnan(held["ate_5frame"]) and any("consecutive" in w for w in held["warnings"])  # snippets need every frame
+    assert math.isnan(held["ate_5frame"]) and any(
+        "consecutive" in w for w in held["warnings"]
+    )  # snippets need every frame
 
 
 def test_a_frame_index_file_holding_every_frame_scores_as_the_12_column_file(tmp_path):
@@ -482,16 +553,50 @@ def test_cli_odometry_reads_the_frame_index_format(tmp_path, capsys):
     pred = _noisy(gt)
     write_kitti_poses(tmp_path / "gt.txt", gt)
     write_kitti_poses(tmp_path / "vo.txt", pred[FRAMES], frames=FRAMES)
-    args = _parser().parse_args(["evaluate", "odometry", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "vo.txt"), "--lengths", "50", "100", "--json"])
+    args = _parser().parse_args(
+        [
+            "evaluate",
+            "odometry",
+            "--gt",
+            str(tmp_path / "gt.txt"),
+            "--pred",
+            str(tmp_path / "vo.txt"),
+            "--lengths",
+            "50",
+            "100",
+            "--json",
+        ]
+    )
     assert args.func(args) == 0
     m = json.loads(capsys.readouterr().out)
-    expected = evaluate_odometry(read_kitti_poses(tmp_path / "gt.txt"), read_pose_file(tmp_path / "vo.txt").poses,
-                                 OdometryEvalConfig(segment_lengths=(50.0, 100.0)), frames=FRAMES)
-    assert m["n_frames"] == len(FRAMES) and m["t_err"] == pytest.approx(expected["t_err"]) and m["ate"] == pytest.approx(expected["ate"])
-    args = _parser().parse_args(["evaluate", "odometry", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "vo.txt"), "--lengths", "50"])
+    expected = evaluate_odometry(
+        read_kitti_poses(tmp_path / "gt.txt"),
+        read_pose_file(tmp_path / "vo.txt").poses,
+        OdometryEvalConfig(segment_lengths=(50.0, 100.0)),
+        frames=FRAMES,
+    )
+    assert (
+        m["n_frames"] == len(FRAMES)
+        and m["t_err"] == pytest.approx(expected["t_err"])
+        and m["ate"] == pytest.approx(expected["ate"])
+    )
+    args = _parser().parse_args(
+        [
+            "evaluate",
+            "odometry",
+            "--gt",
+            str(tmp_path / "gt.txt"),
+            "--pred",
+            str(tmp_path / "vo.txt"),
+            "--lengths",
+            "50",
+        ]
+    )
     assert args.func(args) == 0
     assert f"{len(FRAMES)} of 300 frames" in capsys.readouterr().out
     write_kitti_poses(tmp_path / "past.txt", pred[:3], frames=np.array([0, 1, 400]))
-    args = _parser().parse_args(["evaluate", "odometry", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "past.txt")])
+    args = _parser().parse_args(
+        ["evaluate", "odometry", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "past.txt")]
+    )
     assert args.func(args) == 2
     assert "past.txt holds frame 400" in capsys.readouterr().err

@@ -84,7 +84,15 @@ def test_per_image_vs_pooled_aggregation():
     dyn2 = np.concatenate([dyn, np.zeros_like(dyn)])
     dyn2[1, 8:10, 10:12] = True  # a 4 px object in image 2, predicted exactly
     per = region_depth_metrics(gt2, disp2, dyn2, np.concatenate([sky, sky]), np.concatenate([tex, tex]), _NO_SCALE)
-    pooled = region_depth_metrics(gt2, disp2, dyn2, np.concatenate([sky, sky]), np.concatenate([tex, tex]), _NO_SCALE, RegionEvalConfig(aggregate="pooled"))
+    pooled = region_depth_metrics(
+        gt2,
+        disp2,
+        dyn2,
+        np.concatenate([sky, sky]),
+        np.concatenate([tex, tex]),
+        _NO_SCALE,
+        RegionEvalConfig(aggregate="pooled"),
+    )
     assert per["dynamic"]["abs_rel"] == pytest.approx(0.5)  # mean of 1.0 and 0.0
     assert pooled["dynamic"]["abs_rel"] == pytest.approx(48 / 52)
     assert per["dynamic"]["count"] == pooled["dynamic"]["count"] == 52 and per["dynamic"]["n_images"] == 2
@@ -162,14 +170,20 @@ def test_evaluate_uncertainty_averages_per_image():
     unc = np.abs(depth - gt) / gt
     unc[1] = rng.uniform(size=unc[1].shape)  # image 2: uninformative uncertainty
     out = evaluate_uncertainty(gt, 1.0 / depth, unc, _NO_SCALE)
-    per = [sparsification(gt[i].ravel().astype(np.float64), np.clip(depth[i].ravel(), 1e-3, 80), unc[i].ravel()) for i in range(2)]
+    per = [
+        sparsification(gt[i].ravel().astype(np.float64), np.clip(depth[i].ravel(), 1e-3, 80), unc[i].ravel())
+        for i in range(2)
+    ]
     assert out["n_images"] == 2
     assert out["ause_abs_rel"] == pytest.approx(np.mean([p["ause_abs_rel"] for p in per]), rel=1e-5)
     assert per[0]["ause_abs_rel"] < 1e-4 < 1e-2 < per[1]["ause_abs_rel"]  # image 1: calibrated up to float32 1/(1/d)
     assert len(out["curve_rmse"]) == len(out["fractions"]) == 51
     with pytest.raises(EvaluationInputError, match="aux: 1 maps but 2"):
         evaluate_uncertainty(gt, 1.0 / depth, unc[:1], _NO_SCALE)
-    assert len(evaluate_uncertainty(gt, 1.0 / depth, unc, _NO_SCALE, UncertaintyEvalConfig(n_intervals=10))["fractions"]) == 11
+    assert (
+        len(evaluate_uncertainty(gt, 1.0 / depth, unc, _NO_SCALE, UncertaintyEvalConfig(n_intervals=10))["fractions"])
+        == 11
+    )
 
 
 def test_sparsification_input_errors():

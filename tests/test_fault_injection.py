@@ -54,7 +54,11 @@ def repo(tmp_path_factory):
     root = tmp_path_factory.mktemp("faults")
     copy_repo(root)
     run([str(BIN / "python"), "-m", "umdepth.cli", "config", "apply-profile", "smoke"], root)
-    for cmd in (["git", "init", "-q"], ["git", "add", "-A"], ["git", "-c", "user.email=t@t", "-c", "user.name=t", "commit", "-qm", "smoke"]):
+    for cmd in (
+        ["git", "init", "-q"],
+        ["git", "add", "-A"],
+        ["git", "-c", "user.email=t@t", "-c", "user.name=t", "commit", "-qm", "smoke"],
+    ):
         run(cmd, root)
     run(["dvc", "repro", "train_teacher"], root)
     return root
@@ -67,13 +71,18 @@ def test_a_code_change_retrains_from_step_0_and_says_why(repo):
     # the issue's own injection: the photometric error becomes the L1 term alone
     edited = text.replace("def photometric_error(", "def _unused_photometric_error(", 1)
     assert edited != text, "photometric.py no longer defines photometric_error: update this test"
-    edited += ("\n\ndef photometric_error(pred, target, *args, **kwargs):\n"
-               "    return (pred - target).abs().mean(1, keepdim=True)\n")
+    edited += (
+        "\n\ndef photometric_error(pred, target, *args, **kwargs):\n"
+        "    return (pred - target).abs().mean(1, keepdim=True)\n"
+    )
     loss.write_text(edited)
     try:
         out = run(["dvc", "repro", "train_teacher"], repo)
         assert "train_teacher" in _ran(out)
-        assert "code changed since the checkpoint: umdepth/losses (photometric.py)" in out and "starting from step 0" in out
+        assert (
+            "code changed since the checkpoint: umdepth/losses (photometric.py)" in out
+            and "starting from step 0" in out
+        )
         metrics = json.loads((repo / TEACHER / "metrics.json").read_text())
         assert metrics["resumed_from"] is None and metrics["steps_trained"] == metrics["step"]
         assert _sha(repo / TEACHER / "model.pt") != before
@@ -96,8 +105,14 @@ def test_force_retrains_and_identical_weights_keep_their_bytes(repo):
 def test_a_killed_run_resumes_to_the_weights_of_an_uninterrupted_run(repo):
     before = _sha(repo / TEACHER / "model.pt")
     ckpts = repo / TEACHER / "checkpoints"
-    proc = subprocess.Popen(["dvc", "repro", "-f", "train_teacher"], cwd=repo, env=stage_env(repo), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
+    proc = subprocess.Popen(
+        ["dvc", "repro", "-f", "train_teacher"],
+        cwd=repo,
+        env=stage_env(repo),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     try:
         deadline = time.monotonic() + 600
         # the fresh run deletes the old checkpoints first; wait for its first one (step 2 of 3)

@@ -54,7 +54,9 @@ def world(tmp_path_factory):
 
 
 def _dataset(world, lines=None, **kw) -> KittiRawDataset:
-    return KittiRawDataset(world / "kitti", lines or read_split(world / "splits" / "train_files.txt"), 32, 64, load_truth=False, **kw)
+    return KittiRawDataset(
+        world / "kitti", lines or read_split(world / "splits" / "train_files.txt"), 32, 64, load_truth=False, **kw
+    )
 
 
 def test_flip_flow_matches_the_flow_of_the_mirrored_pair():
@@ -148,10 +150,22 @@ def test_missing_neighbour_has_no_file_and_student_items_mirror_the_flow(world, 
     assert bool(plain[1][("flow_valid", 0, -1)]) and plain[1][("flow", 0, -1)].shape == (2, 32, 64)
     from umdepth.data.augment import AugmentConfig
 
-    flipped = StudentItems(_dataset(world, lines, is_train=True, seed=0, augment=AugmentConfig(flip_prob=1.0, colour_prob=0.0), missing_neighbour="blank"),
-                           cache, seed=0)
+    flipped = StudentItems(
+        _dataset(
+            world,
+            lines,
+            is_train=True,
+            seed=0,
+            augment=AugmentConfig(flip_prob=1.0, colour_prob=0.0),
+            missing_neighbour="blank",
+        ),
+        cache,
+        seed=0,
+    )
     item = flipped[1]
     assert bool(item["do_flip"])
-    assert torch.allclose(item[("flow", 0, -1)][0], torch.full((32, 64), -1.5)) and torch.allclose(item[("flow", 0, -1)][1], torch.full((32, 64), -0.5))
+    assert torch.allclose(item[("flow", 0, -1)][0], torch.full((32, 64), -1.5)) and torch.allclose(
+        item[("flow", 0, -1)][1], torch.full((32, 64), -0.5)
+    )
     with pytest.raises(ConfigError, match="32x64"):
         StudentItems(KittiRawDataset(world / "kitti", lines, 64, 64, load_truth=False), cache)

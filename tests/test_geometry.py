@@ -116,7 +116,14 @@ def test_inside_image_box_symmetric_by_default_and_far_margin_widens_the_far_sid
     pix[..., axis] = coord
     z = torch.ones(1, 1, 1, coord.numel(), dtype=torch.float64)
     assert inside_image(pix, z, h, w, margin=2).flatten().tolist() == [False, True, True, False, False, False]
-    assert inside_image(pix, z, h, w, margin=2, far_margin=1).flatten().tolist() == [False, True, True, True, True, False]
+    assert inside_image(pix, z, h, w, margin=2, far_margin=1).flatten().tolist() == [
+        False,
+        True,
+        True,
+        True,
+        True,
+        False,
+    ]
 
 
 def test_grid_sample_convention_reads_pixel_centres_exactly():
@@ -144,14 +151,20 @@ def test_scale_intrinsics_plain_and_exact_centres():
 @pytest.mark.parametrize(
     "call, match",
     [
-        (lambda: backproject(torch.ones(1, 2, 3, 3), torch.eye(3)[None]), r"backproject: depth: expected shape \(B, 1, H, W\)"),
+        (
+            lambda: backproject(torch.ones(1, 2, 3, 3), torch.eye(3)[None]),
+            r"backproject: depth: expected shape \(B, 1, H, W\)",
+        ),
         (lambda: backproject(torch.ones(2, 1, 3, 3), torch.eye(2)[None]), r"backproject: inv_K: expected shape"),
         (lambda: backproject(torch.ones(2, 1, 3, 3), torch.eye(3).expand(3, 3, 3)), r"inv_K: batch 3"),
         (lambda: project(torch.ones(1, 3, 2, 2), torch.eye(3)[None], torch.eye(3)[None]), r"project: T: expected"),
         (lambda: pixels_to_grid_sample(torch.ones(1, 2, 2, 3), 2, 2), r"pix: expected shape \(B, H, W, 2\)"),
         (lambda: scale_intrinsics(torch.eye(4)[None], 0.0, 1.0), r"sx and sy must be > 0"),
         (lambda: pixel_grid(0, 3), r"height and width must be >= 1"),
-        (lambda: sample_at_pixels(torch.ones(1, 1, 2, 2), torch.zeros(1, 2, 2, 2), padding_mode="edge"), r"padding_mode"),
+        (
+            lambda: sample_at_pixels(torch.ones(1, 1, 2, 2), torch.zeros(1, 2, 2, 2), padding_mode="edge"),
+            r"padding_mode",
+        ),
     ],
 )
 def test_bad_geometry_input_names_the_argument(call, match):

@@ -71,7 +71,9 @@ def test_consistency_mask_distils_pixels_the_cost_volume_did_not_fully_observe()
     # bool confidence, and a pixel both unconfident and inconsistent is counted once
     d_cv[0, 0, 1, 0] = 50.0
     torch.testing.assert_close(consistency_mask(d_cv, teacher, confidence=confidence > 0.5), m)
-    torch.testing.assert_close(consistency_mask(d_cv, teacher, confidence=torch.zeros(2, 1, 2, 2)), torch.ones(2, 1, 4, 4))
+    torch.testing.assert_close(
+        consistency_mask(d_cv, teacher, confidence=torch.zeros(2, 1, 2, 2)), torch.ones(2, 1, 4, 4)
+    )
     with pytest.raises(ValueError, match=r"consistency_mask: confidence: expected shape \(2, 1, h, w\)"):
         consistency_mask(d_cv, teacher, confidence=torch.ones(1, 1, 2, 2))
 

@@ -20,7 +20,9 @@ def make_inputs(b=2, h=16, w=24, dtype=torch.float32, seed=0, scales=(0, 1, 2, 3
     target = torch.rand(b, 3, h, w, generator=g, dtype=dtype)
     sources = {f: torch.rand(b, 3, h, w, generator=g, dtype=dtype) for f in (-1, 1)}
     poses = {
-        f: pose_vec_to_mat(0.01 * torch.randn(b, 3, generator=g, dtype=dtype), 0.1 * torch.randn(b, 3, generator=g, dtype=dtype))
+        f: pose_vec_to_mat(
+            0.01 * torch.randn(b, 3, generator=g, dtype=dtype), 0.1 * torch.randn(b, 3, generator=g, dtype=dtype)
+        )
         for f in (-1, 1)
     }
     depth = {s: (torch.rand(b, 1, h >> s, w >> s, generator=g, dtype=dtype) * 5 + 1).requires_grad_() for s in scales}
@@ -37,7 +39,9 @@ def make_inputs(b=2, h=16, w=24, dtype=torch.float32, seed=0, scales=(0, 1, 2, 3
         cost_volume_depth=torch.rand(b, 1, h // 4, w // 4, generator=g, dtype=dtype) * 5 + 1,
         augmented=torch.tensor([False, True][:b]),
         motion_mask=motion,
-        triplet_features={s: torch.randn(b, 8, h >> s, w >> s, generator=g, dtype=dtype).requires_grad_() for s in (1, 2)},
+        triplet_features={
+            s: torch.randn(b, 8, h >> s, w >> s, generator=g, dtype=dtype).requires_grad_() for s in (1, 2)
+        },
         log_variance={s: torch.zeros(b, 1, h >> s, w >> s, dtype=dtype).requires_grad_() for s in scales},
     )
 
@@ -60,7 +64,9 @@ def test_default_objective_has_every_term_and_sums_weighted_values():
 
 def test_teacher_objective_needs_no_student_inputs():
     x = make_inputs()
-    x = dataclasses.replace(x, teacher_depth=None, cost_volume_depth=None, motion_mask=None, triplet_features=None, log_variance=None)
+    x = dataclasses.replace(
+        x, teacher_depth=None, cost_volume_depth=None, motion_mask=None, triplet_features=None, log_variance=None
+    )
     total, terms = build_objective(ObjectiveConfig.teacher())(x, generator=torch.Generator().manual_seed(0))
     assert set(terms) == {"photometric", "smoothness"}
     torch.testing.assert_close(total, terms["photometric"] + 1e-3 * terms["smoothness"])
@@ -88,7 +94,9 @@ def test_all_augmented_items_leave_only_the_consistency_signal():
     x = dataclasses.replace(x, augmented=torch.tensor([True, True]))
     _, terms = build_objective(ObjectiveConfig(terms=("photometric", "consistency")))(x)
     assert terms["photometric"] == 0  # M = 1 everywhere: (1 - M) L_ph has nothing left, and no NaN
-    full = {s: 1.0 / torch.nn.functional.interpolate(1.0 / d, size=(16, 24), mode="bilinear") for s, d in x.depth.items()}
+    full = {
+        s: 1.0 / torch.nn.functional.interpolate(1.0 / d, size=(16, 24), mode="bilinear") for s, d in x.depth.items()
+    }
     expected = torch.stack([(full[s] - x.teacher_depth).abs().mean() for s in range(4)]).mean()
     torch.testing.assert_close(terms["consistency"], expected)
 
@@ -97,8 +105,12 @@ def test_unconfident_cost_volume_pixels_are_distilled_not_photometric():
     """ObjectiveInputs.cost_volume_confidence reaches M: pixels the cost volume did not fully observe
     leave the photometric term and enter the consistency term."""
     x = make_inputs()
-    x = dataclasses.replace(x, teacher_depth=torch.full((2, 1, 16, 24), 3.0), cost_volume_depth=torch.full((2, 1, 4, 6), 3.0),
-                            augmented=torch.tensor([False, False]))  # D_cv agrees with the teacher: M = 0 from eq. (7)
+    x = dataclasses.replace(
+        x,
+        teacher_depth=torch.full((2, 1, 16, 24), 3.0),
+        cost_volume_depth=torch.full((2, 1, 4, 6), 3.0),
+        augmented=torch.tensor([False, False]),
+    )  # D_cv agrees with the teacher: M = 0 from eq. (7)
     objective = build_objective(ObjectiveConfig(terms=("photometric", "consistency")))
     _, trusted = objective(x)
     assert trusted["consistency"] == 0 and trusted["photometric"] > 0
@@ -107,7 +119,9 @@ def test_unconfident_cost_volume_pixels_are_distilled_not_photometric():
     half = torch.ones(2, 1, 4, 6)
     half[:, :, :, :3] = 0.0  # the left half unobserved
     _, mixed = objective(dataclasses.replace(x, cost_volume_confidence=half))
-    full = {s: 1.0 / torch.nn.functional.interpolate(1.0 / d, size=(16, 24), mode="bilinear") for s, d in x.depth.items()}
+    full = {
+        s: 1.0 / torch.nn.functional.interpolate(1.0 / d, size=(16, 24), mode="bilinear") for s, d in x.depth.items()
+    }
     expected = torch.stack([((full[s] - 3.0).abs() * (torch.arange(24) < 12)).mean() for s in range(4)]).mean()
     torch.testing.assert_close(mixed["consistency"], expected)
 
@@ -125,17 +139,27 @@ def test_consistency_teacher_full_resolution_or_same_scale():
 
     student = {s: up(d) for s, d in x.depth.items()}
     _, scale0 = build_objective(ObjectiveConfig(terms=("consistency",)))(x)
-    torch.testing.assert_close(scale0["consistency"], torch.stack([(student[s] - teacher[0]).abs().mean() for s in range(4)]).mean())
+    torch.testing.assert_close(
+        scale0["consistency"], torch.stack([(student[s] - teacher[0]).abs().mean() for s in range(4)]).mean()
+    )
     _, same = build_objective(ObjectiveConfig(terms=("consistency",), consistency_teacher="same_scale"))(x)
-    torch.testing.assert_close(same["consistency"], torch.stack([(student[s] - up(teacher[s])).abs().mean() for s in range(4)]).mean())
-    with pytest.raises(ValueError, match="consistency_teacher 'same_scale' needs ObjectiveInputs.teacher_depth as scale -> depth"):
-        build_objective(ObjectiveConfig(terms=("consistency",), consistency_teacher="same_scale"))(dataclasses.replace(x, teacher_depth=teacher[0]))
+    torch.testing.assert_close(
+        same["consistency"], torch.stack([(student[s] - up(teacher[s])).abs().mean() for s in range(4)]).mean()
+    )
+    with pytest.raises(
+        ValueError, match="consistency_teacher 'same_scale' needs ObjectiveInputs.teacher_depth as scale -> depth"
+    ):
+        build_objective(ObjectiveConfig(terms=("consistency",), consistency_teacher="same_scale"))(
+            dataclasses.replace(x, teacher_depth=teacher[0])
+        )
 
 
 def test_static_scene_has_zero_photometric_error():
     x = make_inputs()
     eye = torch.eye(4).expand(2, 4, 4)
-    x = dataclasses.replace(x, sources={-1: x.target, 1: x.target}, poses={-1: eye, 1: eye}, consistency_mask=torch.zeros(2, 1, 16, 24))
+    x = dataclasses.replace(
+        x, sources={-1: x.target, 1: x.target}, poses={-1: eye, 1: eye}, consistency_mask=torch.zeros(2, 1, 16, 24)
+    )
     _, terms = build_objective(ObjectiveConfig(terms=("photometric",)))(x)
     assert terms["photometric"] < 1e-6
 
@@ -148,8 +172,13 @@ def test_smoothness_scale_decay_and_precomputed_colour():
     assert decayed["smoothness"] < flat["smoothness"]
     from umdepth.losses import smoothness_loss
 
-    per_scale = [smoothness_loss(1.0 / x.depth[s], torch.nn.functional.interpolate(x.target, size=x.depth[s].shape[-2:], mode="area")) for s in range(4)]
-    torch.testing.assert_close(decayed["smoothness"], torch.stack([l / 2**s for s, l in enumerate(per_scale)]).mean())
+    per_scale = [
+        smoothness_loss(
+            1.0 / x.depth[s], torch.nn.functional.interpolate(x.target, size=x.depth[s].shape[-2:], mode="area")
+        )
+        for s in range(4)
+    ]
+    torch.testing.assert_close(decayed["smoothness"], torch.stack([loss / 2**s for s, loss in enumerate(per_scale)]).mean())
 
 
 def test_missing_input_names_the_field():
@@ -180,7 +209,9 @@ def test_objective_gradcheck_float64():
     depth_terms = build_objective(ObjectiveConfig(terms=("photometric", "smoothness", "consistency"), scales=(0, 1)))
     # fast_mode: a random-projection check (one directional derivative) keeps this under a second
     assert torch.autograd.gradcheck(
-        lambda a, b: depth_terms(dataclasses.replace(x, depth={0: a, 1: b}))[0], (x.depth[0], x.depth[1]), fast_mode=True
+        lambda a, b: depth_terms(dataclasses.replace(x, depth={0: a, 1: b}))[0],
+        (x.depth[0], x.depth[1]),
+        fast_mode=True,
     )
     # the uncertainty term w.r.t. the log-variance (its depth gradient: tests/test_losses_uncertainty.py)
     fixed = {s: d.detach() for s, d in x.depth.items()}

@@ -6,11 +6,21 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from umdepth.losses import automask, masked_mean, min_over_sources, photometric_error, photometric_loss, ssim, ssim_stats
+from umdepth.losses import (
+    automask,
+    masked_mean,
+    min_over_sources,
+    photometric_error,
+    photometric_loss,
+    ssim,
+    ssim_stats,
+)
 from umdepth.losses.photometric import identity_errors
 
 
-def smooth_texture(b: int = 1, c: int = 3, h: int = 24, w: int = 32, seed: int = 0, dtype=torch.float32) -> torch.Tensor:
+def smooth_texture(
+    b: int = 1, c: int = 3, h: int = 24, w: int = 32, seed: int = 0, dtype=torch.float32
+) -> torch.Tensor:
     """A blurred-noise image in [0, 1]: structure at several scales, like a photograph patch."""
     g = torch.Generator().manual_seed(seed)
     x = torch.rand(b, c, h // 4, w // 4, generator=g, dtype=dtype)
@@ -143,8 +153,14 @@ def test_precomputed_identity_errors_give_the_same_loss_and_noise():
     ident = identity_errors([a, b], tgt)
     assert all(torch.equal(e, photometric_error(s, tgt)) and not e.requires_grad for e, s in zip(ident, (a, b)))
     here = photometric_loss(warped, tgt, identity_sources=[a, b], generator=torch.Generator().manual_seed(5))
-    given = photometric_loss(warped, tgt, identity_sources=[a, b], identity=ident, generator=torch.Generator().manual_seed(5))
-    assert torch.equal(here.loss, given.loss) and torch.equal(here.weight, given.weight) and torch.equal(here.residual, given.residual)
+    given = photometric_loss(
+        warped, tgt, identity_sources=[a, b], identity=ident, generator=torch.Generator().manual_seed(5)
+    )
+    assert (
+        torch.equal(here.loss, given.loss)
+        and torch.equal(here.weight, given.weight)
+        and torch.equal(here.residual, given.residual)
+    )
     with pytest.raises(ValueError, match=r"identity: expected one error per identity source \(2\), got 1"):
         photometric_loss(warped, tgt, identity_sources=[a, b], identity=ident[:1])
 
@@ -152,9 +168,15 @@ def test_precomputed_identity_errors_give_the_same_loss_and_noise():
 @pytest.mark.parametrize(
     "call, match",
     [
-        (lambda: ssim(torch.ones(1, 3, 4, 4), torch.ones(1, 3, 4, 5)), r"ssim: expected two \(B, C, H, W\) tensors of one shape"),
+        (
+            lambda: ssim(torch.ones(1, 3, 4, 4), torch.ones(1, 3, 4, 5)),
+            r"ssim: expected two \(B, C, H, W\) tensors of one shape",
+        ),
         (lambda: ssim(torch.ones(1, 3, 4, 4), torch.ones(1, 3, 4, 4), window="box5"), r"ssim: window"),
-        (lambda: photometric_error(torch.ones(1, 3, 4, 4), torch.ones(1, 3, 4, 4), alpha=1.5), r"alpha must be in \[0, 1\]"),
+        (
+            lambda: photometric_error(torch.ones(1, 3, 4, 4), torch.ones(1, 3, 4, 4), alpha=1.5),
+            r"alpha must be in \[0, 1\]",
+        ),
         (lambda: photometric_loss([], torch.ones(1, 3, 4, 4)), r"photometric_loss: warped: expected at least one"),
         (lambda: automask(torch.ones(1, 1, 4, 4), torch.ones(1, 1, 4, 5)), r"automask: identity errors"),
     ],

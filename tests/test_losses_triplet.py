@@ -25,8 +25,15 @@ def two_sided_example(static_feature=(0.0, 1.0)) -> tuple[torch.Tensor, torch.Te
 
 
 def reference_triplet(
-    feats, mask, k=5, margin=0.65, distance="squared", negative="mean", count_rule="greater_than_k",
-    anchor_in_positives=False, out_of_image="exclude",
+    feats,
+    mask,
+    k=5,
+    margin=0.65,
+    distance="squared",
+    negative="mean",
+    count_rule="greater_than_k",
+    anchor_in_positives=False,
+    out_of_image="exclude",
 ):
     """The definition via F.unfold (materialises k^2 copies: fine for tests only)."""
     b, c, h, w = feats.shape
@@ -101,7 +108,11 @@ def test_empty_anchor_set_gives_zero_and_finite_gradients(fill):
 VARIANTS = [
     dict(zip(("distance", "negative", "count_rule", "anchor_in_positives", "out_of_image"), combo))
     for combo in itertools.product(
-        ("squared", "euclidean"), ("mean", "hardest"), ("greater_than_k", "at_least_k_minus_1"), (False, True), ("exclude", "negative")
+        ("squared", "euclidean"),
+        ("mean", "hardest"),
+        ("greater_than_k", "at_least_k_minus_1"),
+        (False, True),
+        ("exclude", "negative"),
     )
 ]
 
@@ -128,7 +139,16 @@ def test_triplet_matches_the_unfold_reference(variant):
 
 @pytest.mark.parametrize(
     "variant",
-    [dict(), dict(distance="euclidean", negative="hardest", count_rule="at_least_k_minus_1", anchor_in_positives=True, out_of_image="negative")],
+    [
+        dict(),
+        dict(
+            distance="euclidean",
+            negative="hardest",
+            count_rule="at_least_k_minus_1",
+            anchor_in_positives=True,
+            out_of_image="negative",
+        ),
+    ],
     ids=["paper", "tridepth"],
 )
 def test_triplet_gradcheck(variant):
@@ -183,13 +203,20 @@ def test_mask_is_resized_to_the_feature_level_and_levels_combine():
     l0 = isolated_triplet_loss(f1, mask_full, kernel_size=3)
     l1 = isolated_triplet_loss(feats, mask_full, kernel_size=3)
     torch.testing.assert_close(multiscale_triplet_loss(levels, mask_full, kernel_size=3), (l0 + l1) / 2)
-    torch.testing.assert_close(multiscale_triplet_loss(levels, mask_full, scale_weighting="pow2", kernel_size=3), l0 + l1 / 2)
+    torch.testing.assert_close(
+        multiscale_triplet_loss(levels, mask_full, scale_weighting="pow2", kernel_size=3), l0 + l1 / 2
+    )
 
 
 def test_triplet_config_presets_and_validation():
     t = TripletConfig.tridepth()
     assert (t.distance, t.negative, t.count_rule, t.anchor_in_positives, t.out_of_image, t.scale_weighting) == (
-        "euclidean", "hardest", "at_least_k_minus_1", True, "negative", "pow2"
+        "euclidean",
+        "hardest",
+        "at_least_k_minus_1",
+        True,
+        "negative",
+        "pow2",
     )
     assert TripletConfig().margin == 0.65 and TripletConfig().kernel_size == 5
     with pytest.raises(ConfigError, match=r"loss\.triplet\.kernel_size: expected an odd int"):

@@ -10,7 +10,14 @@ import torch
 import torch.nn.functional as F
 
 from umdepth.geometry import pose_vec_to_mat
-from umdepth.losses import ObjectiveConfig, ObjectiveInputs, build_objective, soft_log_variance, uncertainty_loss, uncertainty_mask
+from umdepth.losses import (
+    ObjectiveConfig,
+    ObjectiveInputs,
+    build_objective,
+    soft_log_variance,
+    uncertainty_loss,
+    uncertainty_mask,
+)
 from umdepth.models.pbu_hrnet import PBUHRNet, PBUHRNetConfig
 
 
@@ -105,8 +112,18 @@ B, IMG_H, IMG_W = 1, 64, 96  # the stride-32 level must be 2 x 2 or more (reflec
 def _tiny_pbu(head_detached: bool | None, *, refine: bool = True) -> PBUHRNet:
     """None: the config's default for the head's detachment."""
     detach = {} if head_detached is None else {"uncertainty_detach": head_detached}
-    cfg = PBUHRNetConfig(channels=(4, 4, 8, 8, 8, 8), n_bins=8, bin_width_hidden=8, bin_logit_hidden=8, prompt_size=(2, 4),
-                         refine_hidden=4, min_depth=1.0, max_depth=10.0, refine=refine, **detach)
+    cfg = PBUHRNetConfig(
+        channels=(4, 4, 8, 8, 8, 8),
+        n_bins=8,
+        bin_width_hidden=8,
+        bin_logit_hidden=8,
+        prompt_size=(2, 4),
+        refine_hidden=4,
+        min_depth=1.0,
+        max_depth=10.0,
+        refine=refine,
+        **detach,
+    )
     torch.manual_seed(0)
     return PBUHRNet(*ENC, cfg)
 
@@ -127,7 +144,9 @@ def _scene(seed: int = 0) -> tuple[list[torch.Tensor], ObjectiveInputs]:
 
 def _with_outputs(inputs: ObjectiveInputs, out) -> ObjectiveInputs:
     scales = tuple(out.scales)
-    return dataclasses.replace(inputs, depth={s: out[s].depth for s in scales}, log_variance={s: out[s].log_var for s in scales})
+    return dataclasses.replace(
+        inputs, depth={s: out[s].depth for s in scales}, log_variance={s: out[s].log_var for s in scales}
+    )
 
 
 def _depth_params(dec: PBUHRNet) -> dict[str, torch.nn.Parameter]:
@@ -168,10 +187,17 @@ def test_objective_logs_log_variance_statistics_outside_the_total():
     cfg = ObjectiveConfig(terms=("photometric", "uncertainty"), photometric_mask="none")
     total, terms = build_objective(cfg)(x)
     stats = {k: v for k, v in terms.items() if k.startswith("uncertainty/")}
-    assert set(stats) == {"uncertainty/log_var_mean", "uncertainty/log_var_std", "uncertainty/log_var_min", "uncertainty/log_var_max"}
+    assert set(stats) == {
+        "uncertainty/log_var_mean",
+        "uncertainty/log_var_std",
+        "uncertainty/log_var_min",
+        "uncertainty/log_var_max",
+    }
     assert all(not v.requires_grad and v.ndim == 0 for v in stats.values())
     torch.testing.assert_close(total, terms["photometric"] + terms["uncertainty"])  # statistics never enter the loss
-    full = torch.cat([F.interpolate(v, size=(IMG_H, IMG_W), mode="bilinear", align_corners=False).flatten() for v in lv.values()])
+    full = torch.cat(
+        [F.interpolate(v, size=(IMG_H, IMG_W), mode="bilinear", align_corners=False).flatten() for v in lv.values()]
+    )
     torch.testing.assert_close(stats["uncertainty/log_var_mean"], full.mean())
     torch.testing.assert_close(stats["uncertainty/log_var_std"], full.std(correction=0))
     torch.testing.assert_close(stats["uncertainty/log_var_min"], full.min())
@@ -181,8 +207,11 @@ def test_objective_logs_log_variance_statistics_outside_the_total():
 def _train(mode: str, terms: tuple[str, ...], steps: int) -> tuple[list[dict[str, float]], torch.Tensor]:
     dec = _tiny_pbu(head_detached=mode == "detached", refine=False)
     feats, inputs = _scene()
-    objective = build_objective(ObjectiveConfig(terms=terms, photometric_mask="none",
-                                                uncertainty_residual="gradient" if mode == "paper" else "detached"))
+    objective = build_objective(
+        ObjectiveConfig(
+            terms=terms, photometric_mask="none", uncertainty_residual="gradient" if mode == "paper" else "detached"
+        )
+    )
     opt = torch.optim.Adam(dec.parameters(), lr=1e-3)
     logged = []
     for _ in range(steps):
@@ -224,11 +253,22 @@ def test_only_the_paper_form_separates_the_table_iv_no_refine_rows():
 def test_uncertainty_term_depth_gradient_is_the_derivative_of_its_value():
     """With the residual carrying gradient, L_u's depth gradient is its true derivative (float64 gradcheck)."""
     _, inputs = _scene()
-    x64 = dataclasses.replace(inputs, target=inputs.target.double(), sources={f: v.double() for f, v in inputs.sources.items()},
-                              poses={f: v.double() for f, v in inputs.poses.items()}, K=inputs.K.double(), inv_K=inputs.inv_K.double())
+    x64 = dataclasses.replace(
+        inputs,
+        target=inputs.target.double(),
+        sources={f: v.double() for f, v in inputs.sources.items()},
+        poses={f: v.double() for f, v in inputs.poses.items()},
+        K=inputs.K.double(),
+        inv_K=inputs.inv_K.double(),
+    )
     g = torch.Generator().manual_seed(1)
     depth = (2.0 + torch.rand(B, 1, IMG_H // 8, IMG_W // 8, generator=g, dtype=torch.float64)).requires_grad_()
-    log_var = (math.log(1e-2) + 0.5 * torch.randn(B, 1, IMG_H // 8, IMG_W // 8, generator=g, dtype=torch.float64)).requires_grad_()
+    log_var = (
+        math.log(1e-2) + 0.5 * torch.randn(B, 1, IMG_H // 8, IMG_W // 8, generator=g, dtype=torch.float64)
+    ).requires_grad_()
     unc = build_objective(ObjectiveConfig(terms=("uncertainty",), scales=(3,), photometric_mask="none"))
-    assert torch.autograd.gradcheck(lambda d, s: unc(dataclasses.replace(x64, depth={3: d}, log_variance={3: s}))[0], (depth, log_var),
-                                    fast_mode=True)
+    assert torch.autograd.gradcheck(
+        lambda d, s: unc(dataclasses.replace(x64, depth={3: d}, log_variance={3: s}))[0],
+        (depth, log_var),
+        fast_mode=True,
+    )

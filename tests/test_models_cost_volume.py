@@ -83,7 +83,9 @@ def test_static_camera_cost_volume_is_uninformative(tz):
     conf = static.confidence.bool()
     hit = ((static.lowest_cost_depth - true).abs() < 0.1)[conf].float().mean().item()
     corr = _corr(static.lowest_cost_depth[conf], true[conf])
-    print(f"static camera ({T[0, :3, 3].tolist()}): {hit:.1%} within a bin of the true depth (chance 3.1%), corr {corr:+.2f}")
+    print(
+        f"static camera ({T[0, :3, 3].tolist()}): {hit:.1%} within a bin of the true depth (chance 3.1%), corr {corr:+.2f}"
+    )
     assert hit < 0.1
     assert abs(corr) < (0.35 if tz else 0.15)
     if real is not None:  # the same pair with the real lookup frame is informative
@@ -209,7 +211,9 @@ def test_cost_volume_on_rendered_world_pair_beats_chance():
     ok = cv.confidence.bool() & textured & (depth > 1.0) & (depth < 40.0)
     spacing = (bins[1] - bins[0]).item()
     hit = ((cv.lowest_cost_depth - depth).abs() <= spacing)[ok].float().mean().item()
-    print(f"rendered pair: {hit:.1%} of {ok.float().mean():.0%} textured confident px within a bin (chance {3 / 96:.1%})")
+    print(
+        f"rendered pair: {hit:.1%} of {ok.float().mean():.0%} textured confident px within a bin (chance {3 / 96:.1%})"
+    )
     assert ok.float().mean() > 0.3
     assert hit > 3 * (3 / 96)
 

@@ -64,8 +64,10 @@ def test_dis_on_synthetic_world_pair():
     flow = DISFlow("medium")(cur.rgb, prev.rgb)
     err = np.sqrt(((flow - true) ** 2).sum(-1))
     epe, epe_textured = float(err[valid].mean()), float(err[valid & ~cur.textureless].mean())
-    print(f"DIS medium on a rendered pair: EPE {epe:.2f} px ({epe_textured:.2f} textured) over {valid.mean():.0%} valid px, "
-          f"true flow up to {np.abs(true[valid]).max():.1f} px")
+    print(
+        f"DIS medium on a rendered pair: EPE {epe:.2f} px ({epe_textured:.2f} textured) over {valid.mean():.0%} valid px, "
+        f"true flow up to {np.abs(true[valid]).max():.1f} px"
+    )
     assert epe < 2.5
     zero = float(np.sqrt((true**2).sum(-1))[valid].mean())
     assert epe < 0.5 * zero  # far better than predicting no motion
@@ -130,4 +132,7 @@ def test_flow_config_and_builder():
         from_dict(FlowConfig, {"dis_preset": "slow"})
     with pytest.raises(ValueError, match="truth"):
         build_flow_provider(FlowConfig(method="oracle"))
-    assert isinstance(build_flow_provider(FlowConfig(method="oracle"), truth=type("T", (), {"flow": lambda s, i, j: None})()), FlowProvider)
+    assert isinstance(
+        build_flow_provider(FlowConfig(method="oracle"), truth=type("T", (), {"flow": lambda s, i, j: None})()),
+        FlowProvider,
+    )

@@ -101,7 +101,11 @@ def test_expected_depth_on_channels_last_probabilities_matches_and_gradchecks():
     centres = torch.rand(2, 5, dtype=torch.float64, generator=g) * 50
     cl = probs.contiguous(memory_format=torch.channels_last)
     torch.testing.assert_close(expected_depth(cl, centres), expected_depth(probs, centres), rtol=1e-14, atol=0)
-    logits = torch.randn(2, 5, 3, 4, dtype=torch.float64, generator=g).contiguous(memory_format=torch.channels_last).requires_grad_()
+    logits = (
+        torch.randn(2, 5, 3, 4, dtype=torch.float64, generator=g)
+        .contiguous(memory_format=torch.channels_last)
+        .requires_grad_()
+    )
     t = torch.tensor(1.3, dtype=torch.float64, requires_grad=True)
     c = centres.clone().requires_grad_()
     assert torch.autograd.gradcheck(lambda x, tt, cc: expected_depth(bin_probabilities(x, tt), cc), (logits, t, c))
@@ -213,7 +217,13 @@ def test_prompt_shapes_and_gradient_to_bank():
 @pytest.mark.parametrize("layout", [RESNET, GROUPMAMBA], ids=["resnet", "groupmamba"])
 @pytest.mark.parametrize(
     "overrides",
-    [{}, {"prompt": False}, {"refine": False}, {"uncertainty": False, "refine": False}, {"refine_mode": "neighbourhood"}],
+    [
+        {},
+        {"prompt": False},
+        {"refine": False},
+        {"uncertainty": False, "refine": False},
+        {"refine_mode": "neighbourhood"},
+    ],
     ids=["full", "no_prompt", "no_refine", "no_uncertainty", "neighbourhood"],
 )
 def test_pbu_hrnet_shapes_and_fields(layout, overrides):
@@ -416,7 +426,15 @@ def _paper_profile_student(seed: int = 0):
     from umdepth.models.build import build_student, with_overrides
 
     paper = profile_params("paper", Path(__file__).resolve().parents[1] / "params.yaml").models.student
-    tiny = {"name": "resnet18", "width": 0.0625, "weights": None, "stem_channels": None, "dims": None, "depths": None, "mlp_ratios": None}
+    tiny = {
+        "name": "resnet18",
+        "width": 0.0625,
+        "weights": None,
+        "stem_channels": None,
+        "dims": None,
+        "depths": None,
+        "mlp_ratios": None,
+    }
     cfg = with_overrides(paper, {"encoder": tiny})
     assert cfg.pbu == paper.pbu and cfg.pbu.n_bins == 128
     torch.manual_seed(seed)
@@ -453,8 +471,10 @@ def test_paper_profile_bins_cover_a_self_supervised_teachers_depths():
     with torch.no_grad():
         out = student(image, lookup, T, K, scales=(0,))
     share = _largest_bin_share(teacher, out.decoder.bin_centres)
-    print(f"paper profile bins {out.decoder.bin_centres[0, 0]:.3f}..{out.decoder.bin_centres[0, -1]:.3f}: "
-          f"{share:.1%} of the teacher's pixels in the fullest bin")
+    print(
+        f"paper profile bins {out.decoder.bin_centres[0, 0]:.3f}..{out.decoder.bin_centres[0, -1]:.3f}: "
+        f"{share:.1%} of the teacher's pixels in the fullest bin"
+    )
     assert share <= 0.5
 
 

@@ -119,7 +119,10 @@ def _variant_overrides(params) -> dict[str, dict]:
 
 EMBEDDED_VARIANTS = _variant_overrides(Params())
 # the paper's ResNet rows load ImageNet weights from data/weights/: built here from their own init
-PAPER_VARIANTS = {k: {kk: vv for kk, vv in v.items() if kk != "encoder.weights"} for k, v in _variant_overrides(profile_params("paper")).items()}
+PAPER_VARIANTS = {
+    k: {kk: vv for kk, vv in v.items() if kk != "encoder.weights"}
+    for k, v in _variant_overrides(profile_params("paper")).items()
+}
 VARIANTS = sorted(EMBEDDED_VARIANTS)
 assert sorted(PAPER_VARIANTS) == VARIANTS
 
@@ -169,7 +172,9 @@ def test_student_and_teacher_compute_only_the_asked_scales(decoder):
         a, b = getattr(full.scales[0], field, None), getattr(only0.scales[0], field, None)
         assert (a is None) == (b is None) and (a is None or torch.equal(a, b)), field
     assert torch.equal(some.scales[2].depth, full.scales[2].depth)
-    with pytest.raises(ValueError, match=r"scales: expected a non-empty subset of the configured scales \[0, 1, 2, 3\], got \[4\]"):
+    with pytest.raises(
+        ValueError, match=r"scales: expected a non-empty subset of the configured scales \[0, 1, 2, 3\], got \[4\]"
+    ):
         student(image, lookup, T, K, scales=(4,))
     with pytest.raises(ValueError, match="non-empty subset"):
         student(image, lookup, T, K, scales=())
@@ -186,7 +191,11 @@ EMBEDDED_ENCODERS = {
 }
 # paper-size (encoder, decoder) pairs that test_student_paper_size_shapes already builds
 PAPER_COVERED_BY_TABLE_IV = {("groupmamba_tiny", "pbu_hrnet"), ("resnet34", "pbu_hrnet"), ("resnet18", "plain")}
-PAPER_ENCODERS = {"groupmamba_tiny": {"name": "groupmamba_tiny"}, "resnet18": {"name": "resnet18"}, "resnet34": {"name": "resnet34"}}
+PAPER_ENCODERS = {
+    "groupmamba_tiny": {"name": "groupmamba_tiny"},
+    "resnet18": {"name": "resnet18"},
+    "resnet34": {"name": "resnet34"},
+}
 
 
 GRID = [("embedded", e, d) for e in EMBEDDED_ENCODERS for d in ("pbu_hrnet", "plain")] + [
@@ -237,7 +246,9 @@ def test_student_augmentation_flags():
     student = build_student(from_dict(StudentConfig, RESNET_SMALL)).eval()
     image, lookup, T, K = _pair(2, 64, 128)
     with torch.no_grad():
-        out = student(image, lookup, T, K, static_camera=torch.tensor([True, False]), no_pose=torch.tensor([False, True]))
+        out = student(
+            image, lookup, T, K, static_camera=torch.tensor([True, False]), no_pose=torch.tensor([False, True])
+        )
         manual = student(image, torch.stack([image[0], lookup[1]]), T, K)
     cv = out.cost_volume
     assert cv.cost[1].abs().sum() == 0 and cv.confidence[1].sum() == 0  # no pose: zero cost volume

@@ -43,7 +43,11 @@ ODOM = SyntheticOdometryConfig(train_frames=3, test_frames=7, min_test_path_m=0.
 @pytest.fixture(autouse=True)
 def _restore_torch_settings():
     """train() sets threads and deterministic algorithms process-wide: put them back for other tests."""
-    threads, det, warn = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled()
+    threads, det, warn = (
+        torch.get_num_threads(),
+        torch.are_deterministic_algorithms_enabled(),
+        torch.is_deterministic_algorithms_warn_only_enabled(),
+    )
     yield
     torch.set_num_threads(threads)
     torch.use_deterministic_algorithms(det, warn_only=warn)
@@ -100,7 +104,9 @@ def test_yaw_motion_chains_to_the_closed_form_and_does_not_depend_on_batching(od
     poses = predict_trajectory(ConstantPose([0.0, theta, 0.0], [0.0, 0.0, 0.0]), ds, batch_size=1)
     for k, P in enumerate(poses):  # P_k = R_y(-k theta)
         c, s = math.cos(-k * theta), math.sin(-k * theta)
-        assert np.allclose(P[:3, :3], [[c, 0, s], [0, 1, 0], [-s, 0, c]], atol=1e-5) and np.allclose(P[:3, 3], 0, atol=1e-6)
+        assert np.allclose(P[:3, :3], [[c, 0, s], [0, 1, 0], [-s, 0, c]], atol=1e-5) and np.allclose(
+            P[:3, 3], 0, atol=1e-6
+        )
     stub = ConstantPose([0.0, theta, 0.0], [0.1, 0.0, -0.5])
     T = relative_poses(stub, ds, batch_size=3)
     assert np.allclose(T, relative_poses(stub, ds, batch_size=8)) and T.shape == (len(ds), 4, 4)
@@ -129,16 +135,34 @@ def test_odometry_run_trains_saves_the_pose_net_and_writes_09_10(odom, tmp_path)
     pose_cfg = PoseConfig(encoder=EncoderConfig(name="resnet18", width=0.0625, num_input_images=2), hidden_channels=8)
     student = StudentConfig(
         encoder=EncoderConfig(name="groupmamba", stem_channels=8, dims=(16, 16, 16, 16), depths=(1, 1, 1, 1)),
-        pbu=PBUHRNetConfig(channels=(4, 4, 8, 8, 8, 8), n_bins=8, bin_width_hidden=8, bin_logit_hidden=8, prompt_size=(2, 4), refine_hidden=4),
+        pbu=PBUHRNetConfig(
+            channels=(4, 4, 8, 8, 8, 8),
+            n_bins=8,
+            bin_width_hidden=8,
+            bin_logit_hidden=8,
+            prompt_size=(2, 4),
+            refine_hidden=4,
+        ),
         cost_volume=CostVolumeConfig(num_depth_bins=8),
     )
     seed_everything(0)
     system = build_student_system(teacher, pose_cfg, student)
     train_set = KittiOdometryDataset(odom, range(9), 64, 64, frame_ids=(0, -1, 1), is_train=True, seed=0)
     assert len(train_set) == 9  # one interior frame per 3-frame sequence
-    compute_flow_cache(KittiOdometryDataset(odom, range(9), 64, 64), DISFlow("ultrafast"), tmp_path / "flow", progress=False)
-    cfg = TrainConfig(epochs=1, steps_per_epoch=2, batch_size=2, lr=1e-3, freeze_at=None, threads=1, device="cpu", progress=False)
-    train(system, make_student_step(system), StudentItems(train_set, tmp_path / "flow", seed=0), cfg, tmp_path / "run", stage="train_odometry")
+    compute_flow_cache(
+        KittiOdometryDataset(odom, range(9), 64, 64), DISFlow("ultrafast"), tmp_path / "flow", progress=False
+    )
+    cfg = TrainConfig(
+        epochs=1, steps_per_epoch=2, batch_size=2, lr=1e-3, freeze_at=None, threads=1, device="cpu", progress=False
+    )
+    train(
+        system,
+        make_student_step(system),
+        StudentItems(train_set, tmp_path / "flow", seed=0),
+        cfg,
+        tmp_path / "run",
+        stage="train_odometry",
+    )
     save_pose_net(system, tmp_path / "pose.pt", pose_cfg, {"stage": "train_odometry"})
     net = load_pose_net(tmp_path / "pose.pt")
     assert all(torch.equal(a, b) for a, b in zip(net.state_dict().values(), system.pose.state_dict().values()))

@@ -26,6 +26,7 @@ Reported (printed, and written to ``paper_native_dryrun.json`` in the test's tmp
 wall time, the peak resident memory of its largest process, and for the training stages the time of
 the first and of the second (warm) step, from the loop's logged throughput.
 """
+
 from __future__ import annotations
 
 import json
@@ -44,7 +45,6 @@ import yaml
 
 from tests.repo_copy import BIN, copy_repo
 
-
 #: KITTI raw dates at their real calibration sizes (S_rect_02 of each date's calib_cam_to_cam.txt).
 KITTI_DATES: dict[str, tuple[int, int]] = {
     "2011_09_26": (1242, 375),
@@ -53,7 +53,11 @@ KITTI_DATES: dict[str, tuple[int, int]] = {
     "2011_10_03": (1241, 376),
 }
 #: KITTI Odometry image sizes of the sequences (width, height) -> sequences.
-ODOMETRY_SIZES: dict[tuple[int, int], tuple[int, ...]] = {(1241, 376): (0, 1, 2), (1242, 375): (3,), (1226, 370): (4, 5, 6, 7, 8, 9, 10)}
+ODOMETRY_SIZES: dict[tuple[int, int], tuple[int, ...]] = {
+    (1241, 376): (0, 1, 2),
+    (1242, 375): (3,),
+    (1226, 370): (4, 5, 6, 7, 8, 9, 10),
+}
 CITYSCAPES_SIZE = (2048, 1024)
 PROFILE = "paper-native-dryrun"
 STEPS = 2
@@ -75,8 +79,19 @@ def _render_kitti_raw(data: Path, scratch: Path, seed: int) -> dict[str, int]:
     splits: dict[str, list[str]] = {"train": [], "val": [], "test": []}
     for k, (date, (width, height)) in enumerate(KITTI_DATES.items()):
         # 2 drives of 5 frames: one trains (3 interior frames: 2 train, 1 val), one is tested (2 frames)
-        cfg = SyntheticKittiRawConfig(dates=(date,), drives_per_date=2, frames_per_drive=5, width=width, height=height, test_drives=1,
-                                      val_fraction=0.2, lidar="all", truth="test", truth_flow=False, test_frame_step=2)
+        cfg = SyntheticKittiRawConfig(
+            dates=(date,),
+            drives_per_date=2,
+            frames_per_drive=5,
+            width=width,
+            height=height,
+            test_drives=1,
+            val_fraction=0.2,
+            lidar="all",
+            truth="test",
+            truth_flow=False,
+            test_frame_step=2,
+        )
         src, src_splits = scratch / f"kitti_{date}", scratch / f"kitti_{date}_splits"
         write_kitti_raw(src, src_splits, cfg, SceneConfig(), seed=seed + k, workers=1, progress=False)
         for name in splits:
@@ -119,8 +134,16 @@ def _render_cityscapes(data: Path, scratch: Path, seed: int) -> int:
     from umdepth.data.synthetic.write_cityscapes import write_cityscapes
 
     width, height = CITYSCAPES_SIZE
-    cfg = SyntheticCityscapesConfig(train_cities=("aachen",), val_cities=(), test_cities=("berlin",), sequences_per_city=1,
-                                    frames_per_sequence=6, annotated_frame=2, width=width, height=height)
+    cfg = SyntheticCityscapesConfig(
+        train_cities=("aachen",),
+        val_cities=(),
+        test_cities=("berlin",),
+        sequences_per_city=1,
+        frames_per_sequence=6,
+        annotated_frame=2,
+        width=width,
+        height=height,
+    )
     src, src_splits = scratch / "cityscapes", scratch / "cityscapes_splits"
     write_cityscapes(src, src_splits, cfg, SceneConfig(), seed=seed, workers=1, progress=False)
     shutil.rmtree(src / "umdepth_truth")
@@ -166,14 +189,25 @@ def dryrun_overlay(with_hires: bool = True) -> dict:
     AVX2-only AMD EPYC, 2 threads), which would turn this dry run into hours.
     """
     cpus = max(1, len(os.sched_getaffinity(0)))
-    train = {"max_steps": STEPS, "batch_size": BATCH, "checkpoint_every": STEPS, "log_every": 1, "threads": cpus, "num_workers": 0,
-             "progress": False}
+    train = {
+        "max_steps": STEPS,
+        "batch_size": BATCH,
+        "checkpoint_every": STEPS,
+        "log_every": 1,
+        "threads": cpus,
+        "num_workers": 0,
+        "progress": False,
+    }
     validation = {"max_items": 4, "batch_size": BATCH}
     no_weights = {"encoder": {"weights": None}}
     return {
         "extends": "paper" if native_bf16() else "paper-fp32",
-        "models": {"teacher": no_weights, "pose": no_weights, "student": no_weights,
-                   "flow": {"method": "dis", "device": "cpu", "rpknet_weights": None}},
+        "models": {
+            "teacher": no_weights,
+            "pose": no_weights,
+            "student": no_weights,
+            "flow": {"method": "dis", "device": "cpu", "rpknet_weights": None},
+        },
         "flow_cache": {"workers": 0},
         "training": {
             "teacher": {"train": {**train, "val_every": None}, "validation": validation},
@@ -191,8 +225,13 @@ def dryrun_overlay(with_hires: bool = True) -> dict:
 # ----------------------------------------------------------------------------- running and measuring
 def _env(root: Path) -> dict[str, str]:
     # the Makefile's OpenMP settings, so that `pytest` alone times the steps as `make test-slow` does
-    env = {"GOMP_SPINCOUNT": "10000", **os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "UMDEPTH_REPO_ROOT": str(root),
-           "OMP_WAIT_POLICY": "PASSIVE"}
+    env = {
+        "GOMP_SPINCOUNT": "10000",
+        **os.environ,
+        "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}",
+        "UMDEPTH_REPO_ROOT": str(root),
+        "OMP_WAIT_POLICY": "PASSIVE",
+    }
     env.pop("DVC_ROOT", None)
     env.pop("MLFLOW_TRACKING_URI", None)
     return env
@@ -201,8 +240,10 @@ def _env(root: Path) -> dict[str, str]:
 #: Runs argv[2:] and writes the peak RSS (KiB) of its largest descendant to argv[1]. A child forked from this
 #: test process would start from the test's own high-water mark (~1.8 GB after rendering 2048x1024 frames)
 #: and report it for every small stage; the children of this small launcher start from ~10 MB.
-_MAXRSS = ("import resource, subprocess, sys; rc = subprocess.call(sys.argv[2:]); "
-           "open(sys.argv[1], 'w').write(str(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)); sys.exit(rc)")
+_MAXRSS = (
+    "import resource, subprocess, sys; rc = subprocess.call(sys.argv[2:]); "
+    "open(sys.argv[1], 'w').write(str(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)); sys.exit(rc)"
+)
 
 
 def _run(cmd: list[str], root: Path, *, timeout: float = 3600, log: Path | None = None) -> tuple[str, float, float]:
@@ -211,8 +252,14 @@ def _run(cmd: list[str], root: Path, *, timeout: float = 3600, log: Path | None 
     rss_file = log.with_suffix(".maxrss")
     t0 = time.perf_counter()
     with open(log, "w+") as fh:
-        proc = subprocess.Popen([str(BIN / "python"), "-c", _MAXRSS, str(rss_file), *cmd], cwd=root, env=_env(root), stdout=fh,
-                                stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen(
+            [str(BIN / "python"), "-c", _MAXRSS, str(rss_file), *cmd],
+            cwd=root,
+            env=_env(root),
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         try:
             proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
@@ -227,8 +274,10 @@ def _run(cmd: list[str], root: Path, *, timeout: float = 3600, log: Path | None 
 
 def _stage_order(root: Path) -> list[str]:
     """Every stage of the graph, each after the stages it depends on (`dvc repro --dry` stops at the first missing dep)."""
-    code = ("import networkx as nx; from dvc.repo import Repo; "
-            "print('\\n'.join(s.addressing for s in reversed(list(nx.topological_sort(Repo('.').index.graph)))))")
+    code = (
+        "import networkx as nx; from dvc.repo import Repo; "
+        "print('\\n'.join(s.addressing for s in reversed(list(nx.topological_sort(Repo('.').index.graph)))))"
+    )
     out, _, _ = _run([str(BIN / "python"), "-c", code], root)
     return [line.strip() for line in out.splitlines() if line.strip()]
 
@@ -277,14 +326,27 @@ def dryrun(tmp_path_factory):
         print(f"{stage}: {wall:.1f} s, peak RSS {rss:.0f} MiB", flush=True)
     for stage, rec in _step_times(root).items():
         stages.setdefault(stage, {}).update(rec)
-    cpu = next((ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text().splitlines() if ln.startswith("model name")),
-               platform.processor())
+    cpu = next(
+        (
+            ln.split(":", 1)[1].strip()
+            for ln in Path("/proc/cpuinfo").read_text().splitlines()
+            if ln.startswith("model name")
+        ),
+        platform.processor(),
+    )
     hires = "extra_resolutions" not in overlay["report"]
     report = {
-        "cpu": cpu, "cpus": len(os.sched_getaffinity(0)), "threads": overlay["training"]["teacher"]["train"]["threads"],
-        "base_profile": overlay["extends"], "steps": STEPS, "batch_size": BATCH, "available_gib_at_start": round(available, 1),
+        "cpu": cpu,
+        "cpus": len(os.sched_getaffinity(0)),
+        "threads": overlay["training"]["teacher"]["train"]["threads"],
+        "base_profile": overlay["extends"],
+        "steps": STEPS,
+        "batch_size": BATCH,
+        "available_gib_at_start": round(available, 1),
         "extra_resolutions": "paper's" if hires else f"none: {available:.1f} GiB available < {HIRES_MIN_GIB:g} GiB",
-        "render_s": round(render_s, 1), "counts": counts, "stages": stages,
+        "render_s": round(render_s, 1),
+        "counts": counts,
+        "stages": stages,
     }
     (base / REPORT_FILE).write_text(json.dumps(report, indent=2))
     print(f"{base / REPORT_FILE}:\n" + json.dumps(report, indent=2))
@@ -301,12 +363,32 @@ def test_every_stage_ran_and_a_second_repro_is_a_noop(dryrun):
     root, report = dryrun
     lock = yaml.safe_load((root / "dvc.lock").read_text())["stages"]
     assert set(lock) == {s for s, rec in report["stages"].items() if "wall_s" in rec}
-    expected = {"prepare_kitti_raw", "prepare_odometry", "prepare_cityscapes", "prepare_flow@kitti", "prepare_flow@odometry",
-                "prepare_flow@cityscapes", "train_teacher", "train_student@0", "train_baseline@manydepth-0", "train_odometry",
-                "train_cityscapes", "train_cityscapes_baseline@manydepth", "evaluate@teacher", "evaluate_student@0",
-                "evaluate@cityscapes_student", "evaluate@odometry", "report", *(f"train_ablation@{r}-0" for r in ABLATIONS)}
+    expected = {
+        "prepare_kitti_raw",
+        "prepare_odometry",
+        "prepare_cityscapes",
+        "prepare_flow@kitti",
+        "prepare_flow@odometry",
+        "prepare_flow@cityscapes",
+        "train_teacher",
+        "train_student@0",
+        "train_baseline@manydepth-0",
+        "train_odometry",
+        "train_cityscapes",
+        "train_cityscapes_baseline@manydepth",
+        "evaluate@teacher",
+        "evaluate_student@0",
+        "evaluate@cityscapes_student",
+        "evaluate@odometry",
+        "report",
+        *(f"train_ablation@{r}-0" for r in ABLATIONS),
+    }
     if report["extra_resolutions"] == "paper's":
-        expected |= {"train_teacher_hires@1024x320", "train_student_hires@1024x320-0", "evaluate_hires@student-1024x320-0"}
+        expected |= {
+            "train_teacher_hires@1024x320",
+            "train_student_hires@1024x320-0",
+            "evaluate_hires@student-1024x320-0",
+        }
     assert expected <= set(lock), expected - set(lock)
     out, _, _ = _run(["dvc", "status"], root)
     assert "up to date" in out, out
@@ -328,7 +410,9 @@ def test_gt_is_exported_at_each_dates_native_size(dryrun):
         for i, line in enumerate(gt.names):
             width, height = KITTI_DATES[line.split("/")[0]]
             assert tuple(gt.shapes[i]) == (height, width), line
-            assert gt.sparse(i)[0].size > 0.01 * width * height, line  # the scan projected into the image (~1.7 % of the pixels)
+            assert gt.sparse(i)[0].size > 0.01 * width * height, (
+                line
+            )  # the scan projected into the image (~1.7 % of the pixels)
     city = load_depth_gt(root / "artifacts" / "prepare_cityscapes" / "gt_depths.npz")
     assert [tuple(s) for s in city.shapes] == [CITYSCAPES_SIZE[::-1]] * report["counts"]["cityscapes_test"]
 
@@ -348,7 +432,16 @@ def test_evaluations_score_every_native_size_test_image(dryrun):
         idx, depth, (h, w) = gt.sparse(i)
         r0, r1, c0, c1 = crop_box(h, w, eigen)
         rows, cols = np.divmod(idx, w)
-        in_crop += int(np.sum((rows >= r0) & (rows < r1) & (cols >= c0) & (cols < c1) & (depth > eigen.min_depth) & (depth < eigen.max_depth)))
+        in_crop += int(
+            np.sum(
+                (rows >= r0)
+                & (rows < r1)
+                & (cols >= c0)
+                & (cols < c1)
+                & (depth > eigen.min_depth)
+                & (depth < eigen.max_depth)
+            )
+        )
     kitti = ["teacher", "student@seed0", "manydepth@seed0", *(f"ablation_{r}@seed0" for r in ABLATIONS)]
     if report["extra_resolutions"] == "paper's":
         kitti += ["teacher_1024x320", "student_1024x320@seed0", "manydepth_1024x320@seed0"]

@@ -10,7 +10,15 @@ import dataclasses
 import pytest
 import yaml
 
-from umdepth.config import Params, apply_profile, available_profiles, load_params, merge_onto_defaults, profile_params, render_params_yaml
+from umdepth.config import (
+    Params,
+    apply_profile,
+    available_profiles,
+    load_params,
+    merge_onto_defaults,
+    profile_params,
+    render_params_yaml,
+)
 from umdepth.losses import ObjectiveConfig
 from umdepth.models.build import (
     paper_pose_config,
@@ -42,7 +50,10 @@ def test_every_profile_is_available_and_round_trips_through_params_yaml(profiles
 def test_every_ablation_and_baseline_builds_its_student_and_objective(profiles):
     for name, params in profiles.items():
         base = params.models.student
-        variants = {**{f"ablations.{k}": v for k, v in params.ablations.items()}, "baselines.manydepth": params.baselines.manydepth}
+        variants = {
+            **{f"ablations.{k}": v for k, v in params.ablations.items()},
+            "baselines.manydepth": params.baselines.manydepth,
+        }
         for where, variant in variants.items():
             student = variant.student_config(base)
             objective = variant.objective_config(params.training.student.objective)
@@ -60,11 +71,16 @@ def test_ablation_rows_are_the_papers_table_iv_rows(profiles):
     """params.yaml's ``ablations`` is the one definition of a row: each switches off what Table IV's row removes."""
     emb = profiles["embedded"]
     full = ("photometric", "smoothness", "consistency", "triplet", "uncertainty")
-    assert sorted(emb.ablations) == sorted(["no_flow", "no_uncertainty", "uncertainty_no_refine", "no_prompt", "resnet34"])
+    assert sorted(emb.ablations) == sorted(
+        ["no_flow", "no_uncertainty", "uncertainty_no_refine", "no_prompt", "resnet34"]
+    )
     for name, params in profiles.items():
         rows = {row: (v.overrides(), v.terms) for row, v in params.ablations.items()}
         assert rows["no_flow"] == ({}, tuple(t for t in full if t != "triplet")), name
-        assert rows["no_uncertainty"] == ({"pbu.uncertainty": False, "pbu.refine": False}, tuple(t for t in full if t != "uncertainty")), name
+        assert rows["no_uncertainty"] == (
+            {"pbu.uncertainty": False, "pbu.refine": False},
+            tuple(t for t in full if t != "uncertainty"),
+        ), name
         assert rows["uncertainty_no_refine"] == ({"pbu.refine": False}, full), name
         assert rows["no_prompt"] == ({"pbu.prompt": False}, full), name
         assert rows["resnet34"][0]["encoder.name"] == "resnet34" and rows["resnet34"][1] == full, name
@@ -77,15 +93,29 @@ def test_paper_profile_holds_the_papers_values(profiles):
     p = profiles["paper"]
     # the one departure: bins over the adaptive matching range, the paper's fixed [0.1, 100] has no
     # meaning on a self-supervised depth scale (docs/decisions.md, "Bin widths, count and range")
-    student = with_overrides(paper_student_config("data/weights/groupmamba_tiny_imagenet.pth"), {"pbu.bin_range": "cost_volume"})
+    student = with_overrides(
+        paper_student_config("data/weights/groupmamba_tiny_imagenet.pth"), {"pbu.bin_range": "cost_volume"}
+    )
     assert p.models.student == student
     assert p.models.teacher == paper_teacher_config("data/weights/resnet18_imagenet.pth")
     assert p.models.pose == paper_pose_config("data/weights/resnet18_imagenet.pth")
     assert p.models.flow.method == "rpknet" and p.models.flow.rpknet_weights
     kitti = p.training.student
-    assert (kitti.width, kitti.height, p.training.cityscapes.width, p.training.cityscapes.height) == (640, 192, 416, 128)
-    assert (kitti.train.batch_size, kitti.train.lr, kitti.train.epochs, p.training.cityscapes.train.epochs) == (12, 1e-4, 20, 5)
-    assert kitti.train.lr_decay_at == 0.75 and kitti.train.freeze_at == 0.75 and p.training.teacher.train.freeze_at is None
+    assert (kitti.width, kitti.height, p.training.cityscapes.width, p.training.cityscapes.height) == (
+        640,
+        192,
+        416,
+        128,
+    )
+    assert (kitti.train.batch_size, kitti.train.lr, kitti.train.epochs, p.training.cityscapes.train.epochs) == (
+        12,
+        1e-4,
+        20,
+        5,
+    )
+    assert (
+        kitti.train.lr_decay_at == 0.75 and kitti.train.freeze_at == 0.75 and p.training.teacher.train.freeze_at is None
+    )
     assert p.report.extra_resolutions == ("1024x320",) and p.data.kitti_raw.source == "real"
     resnet34 = p.ablations["resnet34"].student_config(p.models.student)
     assert resnet34.encoder.name == "resnet34" and resnet34.encoder.width == 1.0
@@ -98,7 +128,9 @@ def test_smoke_networks_of_every_variant_are_built_and_accept_their_objective(pr
     s = profiles["smoke"]
     for variant in (*s.ablations.values(), s.baselines.manydepth, VariantConfig()):
         system = build_student_system(s.models.teacher, s.models.pose, variant.student_config(s.models.student))
-        make_student_step(system, variant.objective_config(s.training.student.objective), step_cfg=s.training.student.step)
+        make_student_step(
+            system, variant.objective_config(s.training.student.objective), step_cfg=s.training.student.step
+        )
 
 
 def test_a_partial_section_keeps_that_sections_defaults_and_mappings_are_replaced():
@@ -116,7 +148,9 @@ def test_overrides_nested_and_dotted_are_the_same():
     dotted = {"pbu.prompt": False, "encoder.name": "resnet18", "decoder": "plain"}
     assert flatten_overrides(nest_overrides(dotted)) == dotted
     base = Params().models.student
-    assert VariantConfig(model=nest_overrides(dotted)).student_config(base) == VariantConfig(model=dotted).student_config(base)
+    assert VariantConfig(model=nest_overrides(dotted)).student_config(base) == VariantConfig(
+        model=dotted
+    ).student_config(base)
     with pytest.raises(ConfigError, match="pbu.prompt: given twice"):
         VariantConfig(model={"pbu.prompt": False, "pbu": {"prompt": True}}).overrides()
 
@@ -124,19 +158,34 @@ def test_overrides_nested_and_dotted_are_the_same():
 @pytest.mark.parametrize(
     ("change", "match"),
     [
-        ({"ablations": {"bad": {"model": {"pbu": {"no_such": 1}}, "terms": ["photometric"]}}}, r"ablations\.bad\.model: .*no_such: unknown key"),
-        ({"ablations": {"no_prompt": {"model": {"pbu": {"uncertainty": False, "refine": False}}}}}, r"ablations\.no_prompt\.terms: 'uncertainty' needs"),
+        (
+            {"ablations": {"bad": {"model": {"pbu": {"no_such": 1}}, "terms": ["photometric"]}}},
+            r"ablations\.bad\.model: .*no_such: unknown key",
+        ),
+        (
+            {"ablations": {"no_prompt": {"model": {"pbu": {"uncertainty": False, "refine": False}}}}},
+            r"ablations\.no_prompt\.terms: 'uncertainty' needs",
+        ),
         ({"ablations": {"no_prompt": {"colour": 1}}}, r"ablations\.no_prompt\.colour: unknown key"),
         ({"ablations": {"x": {"terms": ["photometric", "photometric"]}}}, r"ablations\.x\.terms: expected distinct"),
         ({"report": {"seeds": []}}, r"report\.seeds: .*at least one seed"),
         ({"report": {"seeded_models": ["student"]}}, r"report\.seeded_models"),
         ({"report": {"extra_resolutions": ["1000x300"]}}, r"report\.extra_resolutions\[0\]: .*multiples of 32"),
         ({"report": {"kitti_rows": [{"model": "nope", "label": "x"}]}}, r"report\.kitti_rows: .*not \['nope'\]"),
-        ({"training": {"teacher": {"train": {"freeze_at": 0.5}}}}, r"training\.teacher\.train\.freeze_at: .*expected null"),
+        (
+            {"training": {"teacher": {"train": {"freeze_at": 0.5}}}},
+            r"training\.teacher\.train\.freeze_at: .*expected null",
+        ),
         ({"training": {"student": {"height": 100}}}, r"training\.student\.height: expected a multiple of 32"),
         ({"evaluation": {"kitti": {"protocol": "nyu"}}}, r"evaluation\.kitti\.protocol: expected one of"),
-        ({"training": {"student": {"init_student_from_kitti": True}}}, r"training\.student\.init_student_from_kitti: .*expected false"),
-        ({"training": {"odometry": {"init_student_from_kitti": True}}}, r"training\.odometry\.init_student_from_kitti: not wired"),
+        (
+            {"training": {"student": {"init_student_from_kitti": True}}},
+            r"training\.student\.init_student_from_kitti: .*expected false",
+        ),
+        (
+            {"training": {"odometry": {"init_student_from_kitti": True}}},
+            r"training\.odometry\.init_student_from_kitti: not wired",
+        ),
         ({"report": {"seeds": [1]}}, r"training\.cityscapes\.init_student_from_kitti: .*seed 0"),
     ],
 )

@@ -36,9 +36,13 @@ MD_TRAINER = import_manydepth("trainer").Trainer
 M2_LAYERS = monodepth2_module("layers")
 
 
-def _images(g: torch.Generator, b: int = 2, h: int = 24, w: int = 40, dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
+def _images(
+    g: torch.Generator, b: int = 2, h: int = 24, w: int = 40, dtype: torch.dtype = torch.float32
+) -> tuple[torch.Tensor, torch.Tensor]:
     """A smooth random image and a noisy copy of it, both in [0, 1]."""
-    x = F.interpolate(torch.rand(b, 3, h // 4, w // 4, generator=g, dtype=dtype), size=(h, w), mode="bilinear", align_corners=False)
+    x = F.interpolate(
+        torch.rand(b, 3, h // 4, w // 4, generator=g, dtype=dtype), size=(h, w), mode="bilinear", align_corners=False
+    )
     y = (x + 0.05 * torch.randn(b, 3, h, w, generator=g, dtype=dtype)).clamp(0, 1)
     return x, y
 
@@ -59,8 +63,19 @@ def _pose(g: torch.Generator, b: int, rot: float = 0.02, trans: float = 0.1) -> 
 
 def _trainer(**opt: object) -> object:
     """ManyDepth's Trainer without its constructor: the attributes its loss and warp methods read."""
-    defaults = dict(scales=[0], frame_ids=[0, -1, 1], v1_multiscale=False, no_ssim=False, disable_automasking=False, avg_reprojection=False,
-                    disable_motion_masking=False, no_matching_augmentation=False, disparity_smoothness=1e-3, min_depth=0.1, max_depth=100.0)
+    defaults = dict(
+        scales=[0],
+        frame_ids=[0, -1, 1],
+        v1_multiscale=False,
+        no_ssim=False,
+        disable_automasking=False,
+        avg_reprojection=False,
+        disable_motion_masking=False,
+        no_matching_augmentation=False,
+        disparity_smoothness=1e-3,
+        min_depth=0.1,
+        max_depth=100.0,
+    )
     defaults.update(opt)
     t = MD_TRAINER.__new__(MD_TRAINER)
     t.opt = types.SimpleNamespace(**defaults)
@@ -132,7 +147,14 @@ def test_warp_equals_generate_images_pred():
     _, depth = disp_to_depth(outputs[("disp", 0)], 0.1, 100.0)
     torch.testing.assert_close(outputs[("depth", 0, 0)], depth, rtol=0, atol=0)
     for f in (-1, 1):
-        ours, valid = warp_image(inputs[("color", f, 0)], depth, inputs[("K", 0)], inputs[("inv_K", 0)], outputs[("cam_T_cam", 0, f)], padding_mode="border")
+        ours, valid = warp_image(
+            inputs[("color", f, 0)],
+            depth,
+            inputs[("K", 0)],
+            inputs[("inv_K", 0)],
+            outputs[("cam_T_cam", 0, f)],
+            padding_mode="border",
+        )
         assert valid.float().mean() > 0.5  # the check covers in-image samples, not only the border padding
         torch.testing.assert_close(ours, outputs[("color", f, 0)], rtol=0, atol=1e-5)
 
@@ -148,8 +170,12 @@ def test_automasked_photometric_loss_equals_the_teacher_reprojection_term():
     torch.manual_seed(123)
     losses = trainer.compute_losses(inputs, outputs, is_multi=False)
     target = inputs[("color", 0, 0)]
-    ours = photometric_loss([outputs[("color", f, 0)] for f in (-1, 1)], target, identity_sources=[inputs[("color", f, 0)] for f in (-1, 1)],
-                            generator=torch.Generator().manual_seed(123))
+    ours = photometric_loss(
+        [outputs[("color", f, 0)] for f in (-1, 1)],
+        target,
+        identity_sources=[inputs[("color", f, 0)] for f in (-1, 1)],
+        generator=torch.Generator().manual_seed(123),
+    )
     assert 0.05 < float(ours.weight.mean()) < 0.95  # the automask keeps some pixels and drops others
     torch.testing.assert_close(ours.loss, losses["reproj_loss/0"], rtol=1e-5, atol=0)
     smooth = smoothness_loss(outputs[("disp", 0)], target)
@@ -171,7 +197,9 @@ def test_student_photometric_and_consistency_terms_equal_the_multi_frame_path():
     M = 1 - trusted.unsqueeze(1) * (1 - augmented)
     ours = photometric_loss([outputs[("color", f, 0)] for f in (-1, 1)], inputs[("color", 0, 0)], weight=1 - M)
     torch.testing.assert_close(ours.loss, losses["reproj_loss/0"], rtol=1e-5, atol=0)
-    torch.testing.assert_close(consistency_loss(outputs[("depth", 0, 0)], teacher, M), losses["consistency_loss/0"], rtol=1e-6, atol=0)
+    torch.testing.assert_close(
+        consistency_loss(outputs[("depth", 0, 0)], teacher, M), losses["consistency_loss/0"], rtol=1e-6, atol=0
+    )
 
 
 # ------------------------------------------------------------------------------ smoothness ----
@@ -226,8 +254,9 @@ def test_backproject_project_equal_backprojectdepth_project3d():
 def _matching_setup(seed: int = 9) -> tuple:
     g = torch.Generator().manual_seed(seed)
     b, c, h, w = 2, 16, 16, 24  # features at H/4 of a 64 x 96 input
-    encoder = import_manydepth("networks").ResnetEncoderMatching(18, False, input_height=4 * h, input_width=4 * w, adaptive_bins=True,
-                                                                depth_binning="linear", num_depth_bins=32)
+    encoder = import_manydepth("networks").ResnetEncoderMatching(
+        18, False, input_height=4 * h, input_width=4 * w, adaptive_bins=True, depth_binning="linear", num_depth_bins=32
+    )
     encoder.compute_depth_bins(0.5, 20.0)
     current = torch.rand(b, c, h, w, generator=g)
     lookup = torch.rand(b, c, h, w, generator=g)
@@ -264,7 +293,9 @@ def test_consistency_mask_equals_manydepth_trusted_mask_complement():
     confidence = (torch.rand(b, h // 4, w // 4, generator=g) > 0.2).float()
     augmented = torch.tensor([False, True])
     outputs = {("mono_depth", 0, 0): teacher, "lowest_cost": F.interpolate((1 / d_cv), [h, w], mode="nearest")[:, 0]}
-    trusted = F.interpolate(confidence.unsqueeze(1), [h, w], mode="nearest")[:, 0] * _trainer().compute_matching_mask(outputs)
+    trusted = F.interpolate(confidence.unsqueeze(1), [h, w], mode="nearest")[:, 0] * _trainer().compute_matching_mask(
+        outputs
+    )
     theirs = 1 - trusted.unsqueeze(1) * (1 - augmented.float().view(b, 1, 1, 1))
     ours = consistency_mask(d_cv, teacher, augmented, confidence=confidence.unsqueeze(1))
     assert 0.1 < float(ours[0].mean()) < 0.9

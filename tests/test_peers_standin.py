@@ -44,9 +44,20 @@ def nets():
 def test_resnet18_state_dict_has_torchvision_names_and_counts(nets):
     net = nets[18]
     sd = net.state_dict()
-    for key in ("conv1.weight", "bn1.weight", "bn1.running_mean", "bn1.running_var", "bn1.num_batches_tracked", "layer1.0.conv1.weight",
-                "layer1.1.bn2.bias", "layer2.0.downsample.0.weight", "layer2.0.downsample.1.running_var", "layer4.1.conv2.weight",
-                "fc.weight", "fc.bias"):
+    for key in (
+        "conv1.weight",
+        "bn1.weight",
+        "bn1.running_mean",
+        "bn1.running_var",
+        "bn1.num_batches_tracked",
+        "layer1.0.conv1.weight",
+        "layer1.1.bn2.bias",
+        "layer2.0.downsample.0.weight",
+        "layer2.0.downsample.1.running_var",
+        "layer4.1.conv2.weight",
+        "fc.weight",
+        "fc.bias",
+    ):
         assert key in sd, key
     assert not any(k.startswith("layer1.0.downsample") for k in sd)  # layer1 keeps 64 channels at stride 1
     assert len(sd) == 122  # 62 parameters + 3 buffers for each of 20 BatchNorms
@@ -60,7 +71,12 @@ def test_resnet18_state_dict_has_torchvision_names_and_counts(nets):
 
 def test_resnet50_has_bottleneck_names(nets):
     sd = nets[50].state_dict()
-    for key in ("layer1.0.conv3.weight", "layer1.0.bn3.running_mean", "layer1.0.downsample.0.weight", "layer4.2.conv3.weight"):
+    for key in (
+        "layer1.0.conv3.weight",
+        "layer1.0.bn3.running_mean",
+        "layer1.0.downsample.0.weight",
+        "layer4.2.conv3.weight",
+    ):
         assert key in sd, key
     assert tuple(sd["layer1.0.conv3.weight"].shape) == (256, 64, 1, 1)
     assert tuple(sd["fc.weight"].shape) == (1000, 2048)

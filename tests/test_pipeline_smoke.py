@@ -20,8 +20,8 @@ import math
 import pytest
 import yaml
 
-from tests.repo_copy import BIN, copy_repo as _copy_repo
-from tests.repo_copy import run
+from tests.repo_copy import BIN, run
+from tests.repo_copy import copy_repo as _copy_repo
 
 
 def _run(cmd: list[str], cwd) -> str:
@@ -56,8 +56,16 @@ def test_every_stage_ran_and_the_report_has_every_table_and_row(smoke_repo):
 
     params = load_params(root / "params.yaml")
     stages = set(yaml.safe_load((root / "dvc.lock").read_text())["stages"])
-    expected = {"train_teacher", "train_student@0", "train_baseline@manydepth-0", "train_odometry", "train_cityscapes", "report",
-                *(f"train_ablation@{r}-0" for r in params.ablations), *(f"evaluate_ablation@{r}-0" for r in params.ablations)}
+    expected = {
+        "train_teacher",
+        "train_student@0",
+        "train_baseline@manydepth-0",
+        "train_odometry",
+        "train_cityscapes",
+        "report",
+        *(f"train_ablation@{r}-0" for r in params.ablations),
+        *(f"evaluate_ablation@{r}-0" for r in params.ablations),
+    }
     assert expected <= stages, expected - stages
     md = (root / "reports" / "tables.md").read_text()
     for table in ("I", "II", "III", "IV"):
@@ -98,7 +106,11 @@ def test_measured_numbers_equal_their_artifacts_and_paper_rows_the_published_dat
         values = [v for v in values if v is not None]
         if not values or r["value"] == "":
             continue
-        assert math.isclose(float(r["value"]), sum(values) / len(values), rel_tol=1e-12, abs_tol=1e-12), (r["table"], r["row"], r["column"])
+        assert math.isclose(float(r["value"]), sum(values) / len(values), rel_tol=1e-12, abs_tol=1e-12), (
+            r["table"],
+            r["row"],
+            r["column"],
+        )
         checked += 1
     assert checked >= len(measured) * 0.9  # a few cells may be NaN (e.g. an empty region)
     published = load_published()
@@ -106,7 +118,11 @@ def test_measured_numbers_equal_their_artifacts_and_paper_rows_the_published_dat
     assert paper_rows
     for r in paper_rows:
         table = published[r["table"]]
-        match = [row for row in table.rows if (row.display or row.method) == r["row"] and (row.resolution or "") == r["resolution"]]
+        match = [
+            row
+            for row in table.rows
+            if (row.display or row.method) == r["row"] and (row.resolution or "") == r["resolution"]
+        ]
         assert len(match) == 1, (r["table"], r["row"], r["resolution"])
         printed = match[0].values[list(table.columns).index(r["column"])]
         assert r["display"] == ("-" if printed is None else printed), (r["table"], r["row"], r["column"])
@@ -134,7 +150,10 @@ def test_second_repro_is_a_noop_and_one_ablation_change_reruns_only_its_row(smok
     assert "Running stage" not in again
     params_path = root / "params.yaml"
     text = params_path.read_text()
-    new = text.replace("  no_prompt:\n    model: {pbu: {prompt: false}}", "  no_prompt:\n    model: {pbu: {prompt: false, refine_hidden: 6}}")
+    new = text.replace(
+        "  no_prompt:\n    model: {pbu: {prompt: false}}",
+        "  no_prompt:\n    model: {pbu: {prompt: false, refine_hidden: 6}}",
+    )
     assert new != text
     params_path.write_text(new)
     # `dvc repro --dry` lists only the first changed stage (it cannot know that its outputs will
@@ -152,14 +171,24 @@ def test_compare_prints_the_ablation_rows(smoke_repo):
     root, _ = smoke_repo
     table = _run([str(BIN / "python"), "-m", "umdepth.cli", "compare"], root)
     assert "ablation_no_prompt" in table and "student" in table and "abs_rel" in table
-    as_csv = _run([str(BIN / "python"), "-m", "umdepth.cli", "compare", "--csv", "--profile", "smoke", "--seed", "0"], root)
+    as_csv = _run(
+        [str(BIN / "python"), "-m", "umdepth.cli", "compare", "--csv", "--profile", "smoke", "--seed", "0"], root
+    )
     rows = list(csv.DictReader(io.StringIO(as_csv)))
-    assert {r["model"] for r in rows} == {"ablation_no_flow", "ablation_no_uncertainty", "ablation_uncertainty_no_refine", "ablation_no_prompt",
-                                          "ablation_resnet34", "student"}
+    assert {r["model"] for r in rows} == {
+        "ablation_no_flow",
+        "ablation_no_uncertainty",
+        "ablation_uncertainty_no_refine",
+        "ablation_no_prompt",
+        "ablation_resnet34",
+        "student",
+    }
     metrics = json.loads((root / "artifacts" / "evaluate" / "student@seed0" / "metrics.json").read_text())
     assert float(next(r for r in rows if r["model"] == "student")["abs_rel"]) == metrics["abs_rel"]
     from_mlflow = _run([str(BIN / "python"), "-m", "umdepth.cli", "compare", "--source", "mlflow", "--csv"], root)
-    assert float(next(r for r in csv.DictReader(io.StringIO(from_mlflow)) if r["model"] == "student")["abs_rel"]) == pytest.approx(metrics["abs_rel"])
+    assert float(
+        next(r for r in csv.DictReader(io.StringIO(from_mlflow)) if r["model"] == "student")["abs_rel"]
+    ) == pytest.approx(metrics["abs_rel"])
 
 
 @pytest.mark.slow

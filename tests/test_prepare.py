@@ -19,10 +19,26 @@ TINY = {
     "data": {
         "synthetic": {
             "workers": 1,
-            "kitti_raw": {"dates": ["2011_09_26"], "drives_per_date": 2, "frames_per_drive": 5, "test_drives": 1, "width": 128, "height": 48},
+            "kitti_raw": {
+                "dates": ["2011_09_26"],
+                "drives_per_date": 2,
+                "frames_per_drive": 5,
+                "test_drives": 1,
+                "width": 128,
+                "height": 48,
+            },
             "odometry": {"train_frames": 4, "test_frames": 30, "min_test_path_m": 0.0, "width": 128, "height": 48},
-            "cityscapes": {"train_cities": ["aachen"], "val_cities": [], "test_cities": ["berlin"], "sequences_per_city": 1,
-                           "frames_per_sequence": 21, "annotated_frame": 19, "width": 128, "height": 64, "truth": "annotated"},
+            "cityscapes": {
+                "train_cities": ["aachen"],
+                "val_cities": [],
+                "test_cities": ["berlin"],
+                "sequences_per_city": 1,
+                "frames_per_sequence": 21,
+                "annotated_frame": 19,
+                "width": 128,
+                "height": 64,
+                "truth": "annotated",
+            },
         }
     },
     "tracking": {"enabled": False},
@@ -78,14 +94,34 @@ def test_other_config_is_refused_and_nothing_deleted(kitti_out, tiny):
 
 def test_real_source_errors_name_the_path(tmp_path, kitti_out):
     out, _ = kitti_out
-    missing = {"data": {"kitti_raw": {"source": "real", "root": str(tmp_path / "nope"), "train_split": "a", "val_split": "b", "test_split": "c"}}}
+    missing = {
+        "data": {
+            "kitti_raw": {
+                "source": "real",
+                "root": str(tmp_path / "nope"),
+                "train_split": "a",
+                "val_split": "b",
+                "test_split": "c",
+            }
+        }
+    }
     with pytest.raises(PrepareError, match=r"data.kitti_raw.root: KITTI raw root .*nope not found"):
         prepare_kitti_raw(from_dict(Params, missing).data, tmp_path / "o1", progress=False)
     # a real-layout root (our synthetic one) whose split names a frame that does not exist
     root = read_manifest(out)["dataset_root"]
     split = tmp_path / "test_files.txt"
     split.write_text("2011_09_26/2011_09_26_drive_0001_sync 0000000099 l\n")
-    real = {"data": {"kitti_raw": {"source": "real", "root": root, "train_split": str(split), "val_split": str(split), "test_split": str(split)}}}
+    real = {
+        "data": {
+            "kitti_raw": {
+                "source": "real",
+                "root": root,
+                "train_split": str(split),
+                "val_split": str(split),
+                "test_split": str(split),
+            }
+        }
+    }
     with pytest.raises(PrepareError, match=r"test_files.txt: line .*0000000099.png, which does not exist"):
         prepare_kitti_raw(from_dict(Params, real).data, tmp_path / "o2", progress=False)
     assert not (tmp_path / "o2").exists()
@@ -95,8 +131,17 @@ def test_real_source_reads_a_kitti_layout(tmp_path, kitti_out):
     """The real-data path on a KITTI-layout root: splits copied, GT exported from its velodyne files."""
     out, _ = kitti_out
     root = read_manifest(out)["dataset_root"]
-    real = {"data": {"kitti_raw": {"source": "real", "root": root, "train_split": str(out / "splits/train_files.txt"),
-                                   "val_split": str(out / "splits/val_files.txt"), "test_split": str(out / "splits/test_files.txt")}}}
+    real = {
+        "data": {
+            "kitti_raw": {
+                "source": "real",
+                "root": root,
+                "train_split": str(out / "splits/train_files.txt"),
+                "val_split": str(out / "splits/val_files.txt"),
+                "test_split": str(out / "splits/test_files.txt"),
+            }
+        }
+    }
     m = prepare_kitti_raw(from_dict(Params, real).data, tmp_path / "real", progress=False)
     assert m["source"] == "real" and "truth" not in m
     a, b = load_depth_gt(tmp_path / "real/gt_depths.npz"), load_depth_gt(out / "gt_depths.npz")

@@ -108,11 +108,14 @@ def equation_table() -> dict[int, str]:
 
 # ---- the checker itself -----------------------------------------------------------------------------------
 
+
 def test_the_vocabulary_check_flags_process_words_and_keeps_api_names():
     flagged = "as session 4 measured\nthe lead's stage names\nissue 8, case 3\nper the brief\nthe data helper's job"
     assert [n for n, _ in process_vocabulary(flagged)] == [1, 2, 3, 4, 5]
-    allowed = ('with distributed.session("cuda") as world:\ndef session(device):\n    "session",\n'
-               "a large step leads to divergence\nmonodepth2 issue #303\nthreads spin briefly")
+    allowed = (
+        'with distributed.session("cuda") as world:\ndef session(device):\n    "session",\n'
+        "a large step leads to divergence\nmonodepth2 issue #303\nthreads spin briefly"
+    )
     assert process_vocabulary(allowed) == []
     # an allowed name on a line does not excuse another word on it
     assert process_vocabulary("distributed.session, as the lead said") != []
@@ -128,6 +131,7 @@ def test_citations_expand_ranges_and_lists():
 
 
 # ---- the repository ---------------------------------------------------------------------------------------
+
 
 def test_no_tracked_file_speaks_of_the_process():
     hits = []
@@ -148,7 +152,8 @@ def test_readme_maps_every_equation_to_a_row():
     assert sorted(rows) == list(range(1, N_EQUATIONS + 1)), f"README.md equation table has rows for {sorted(rows)}"
     for number, row in rows.items():
         assert FUNCTION_NAME.search(row) or NO_IMPLEMENTATION in row.lower(), (
-            f"README.md equation ({number}): name its function (`umdepth.module.function`) or say '{NO_IMPLEMENTATION}'")
+            f"README.md equation ({number}): name its function (`umdepth.module.function`) or say '{NO_IMPLEMENTATION}'"
+        )
 
 
 @pytest.mark.parametrize("number", range(1, N_EQUATIONS + 1))
@@ -162,13 +167,17 @@ def test_each_function_of_the_equation_table_exists_and_cites_its_equation(numbe
         doc = inspect.getdoc(obj) or ""
         assert number in cited_equations(doc), (
             f"README.md equation ({number}): the docstring of {name} does not cite eq. ({number}) "
-            f"(it cites {sorted(cited_equations(doc)) or 'nothing'})")
+            f"(it cites {sorted(cited_equations(doc)) or 'nothing'})"
+        )
 
 
 def test_references_to_doc_entries_name_existing_headings():
     headings = {
-        doc: [line.lstrip("#").strip() for line in (REPO / "docs" / f"{doc}.md").read_text(encoding="utf-8").splitlines()
-              if line.startswith("#")]
+        doc: [
+            line.lstrip("#").strip()
+            for line in (REPO / "docs" / f"{doc}.md").read_text(encoding="utf-8").splitlines()
+            if line.startswith("#")
+        ]
         for doc in ("decisions", "performance")
     }
     missing = []

@@ -14,17 +14,27 @@ import numpy as np
 import pytest
 import torch
 
+from tests.test_reporting import PNG_MAGIC, _metrics
 from umdepth.atomic import save_npz, write_json
 from umdepth.reporting.artifacts import ArtifactStore
 from umdepth.reporting.build import build_report
-from umdepth.reporting.mapping import TABLES, FigureSpec, MeasuredRow, QualitativeSpec, ReportConfig, ReportMapping, default_mapping, load_mapping, mapping_to_yaml
 from umdepth.reporting.map_figures import image_iou
+from umdepth.reporting.mapping import (
+    TABLES,
+    FigureSpec,
+    MeasuredRow,
+    QualitativeSpec,
+    ReportConfig,
+    ReportMapping,
+    default_mapping,
+    load_mapping,
+    mapping_to_yaml,
+)
 from umdepth.reporting.paper_tex import brace_balance_errors, find_tables, strip_comments
 from umdepth.reporting.published import PublishedRow, PublishedTable
 from umdepth.reporting.resolve import PAPER_ROW, resolve_tables
 from umdepth.reporting.tables import best_cells, latex_escape, render_latex
 from umdepth.stages.evaluate import mask_agreement, motion_maps, resize_mask
-from tests.test_reporting import PNG_MAGIC, _metrics
 
 # ---- best per column, within comparable blocks ------------------------------------------------------
 
@@ -32,8 +42,15 @@ _COLS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 
 
 def _pub_row(method: str, abs_rel: str, a1: str, display: str | None = None, res: str = "640x192") -> PublishedRow:
-    return PublishedRow(method=method, train="", data="KITTI Eigen", resolution=res, values=(abs_rel, "1.0", "4.0", "0.2", a1, "0.9", "0.98"),
-                        source=f"Table I, row '{method}'", display=display)
+    return PublishedRow(
+        method=method,
+        train="",
+        data="KITTI Eigen",
+        resolution=res,
+        values=(abs_rel, "1.0", "4.0", "0.2", a1, "0.9", "0.98"),
+        source=f"Table I, row '{method}'",
+        display=display,
+    )
 
 
 def _published_I() -> dict[str, PublishedTable]:
@@ -55,8 +72,10 @@ def bold_tree(tmp_path):
     _metrics(root, "manydepth", 0.2001)  # ties the teacher at 0.200 (displayed): both bold
     _metrics(root, "student", 0.3)
     _metrics(root, "real_student", 0.01, dataset="KITTI Eigen", resolution=[640, 192])  # alone in its block: no bold
-    rows = tuple(MeasuredRow("I", label, model, "synthetic-KITTI") for label, model in
-                 (("T", "teacher"), ("M", "manydepth"), ("S", "student"), ("R", "real_student")))
+    rows = tuple(
+        MeasuredRow("I", label, model, "synthetic-KITTI")
+        for label, model in (("T", "teacher"), ("M", "manydepth"), ("S", "student"), ("R", "real_student"))
+    )
     warnings: list[str] = []
     (t1,) = resolve_tables(ReportMapping(rows), ArtifactStore(root / "artifacts"), _published_I(), warnings)
     return t1
@@ -66,7 +85,9 @@ def test_best_cells_per_block_with_ties_and_direction(bold_tree):
     t = bold_tree
     labels = [r.label for r in t.rows]
     assert labels == ["A", "B", PAPER_ROW, "C", PAPER_ROW, "T", "M", "S", "R"]
-    assert [r.block for r in t.rows] == ["published:0"] * 3 + ["published:1"] * 2 + ["measured:synthetic-KITTI@40x12"] * 3 + ["measured:KITTI Eigen@640x192"]
+    assert [r.block for r in t.rows] == ["published:0"] * 3 + ["published:1"] * 2 + [
+        "measured:synthetic-KITTI@40x12"
+    ] * 3 + ["measured:KITTI Eigen@640x192"]
     best = best_cells(t)
     col = {c.id: k for k, c in enumerate(t.spec.columns)}
 
@@ -82,10 +103,22 @@ def test_best_cells_per_block_with_ties_and_direction(bold_tree):
 
 
 def test_unranked_columns_and_lone_rows_are_never_bold(tmp_path):
-    write_json(tmp_path / "evaluate/a/metrics.json", {"motion_mask": {"iou": 0.5, "precision": 0.6, "recall": 0.7, "pred_fraction": 0.1, "truth_fraction": 0.02},
-                                                      "dataset": "d", "resolution": [4, 2]})
-    write_json(tmp_path / "evaluate/b/metrics.json", {"motion_mask": {"iou": 0.4, "precision": 0.9, "recall": 0.7, "pred_fraction": 0.3, "truth_fraction": 0.02},
-                                                      "dataset": "d", "resolution": [4, 2]})
+    write_json(
+        tmp_path / "evaluate/a/metrics.json",
+        {
+            "motion_mask": {"iou": 0.5, "precision": 0.6, "recall": 0.7, "pred_fraction": 0.1, "truth_fraction": 0.02},
+            "dataset": "d",
+            "resolution": [4, 2],
+        },
+    )
+    write_json(
+        tmp_path / "evaluate/b/metrics.json",
+        {
+            "motion_mask": {"iou": 0.4, "precision": 0.9, "recall": 0.7, "pred_fraction": 0.3, "truth_fraction": 0.02},
+            "dataset": "d",
+            "resolution": [4, 2],
+        },
+    )
     rows = (MeasuredRow("motion", "A", "a", "d"), MeasuredRow("motion", "B", "b", "d"))
     (t,) = resolve_tables(ReportMapping(rows), ArtifactStore(tmp_path), {}, [])
     assert t.spec.id == "motion"
@@ -96,6 +129,7 @@ def test_unranked_columns_and_lone_rows_are_never_bold(tmp_path):
 
 
 # ---- LaTeX structure (pdflatex is not available here) ---------------------------------------------
+
 
 def _math_delimiters_balanced(tex: str) -> list[int]:
     """Line numbers with an odd number of unescaped ``$`` (an unclosed inline formula)."""
@@ -130,7 +164,7 @@ def test_latex_structure_booktabs_and_bold(bold_tree):
         for k in range(len(t.spec.columns)):
             if cells[4 + k].strip().startswith(r"\textbf{"):
                 found.add((i, k))
-        assert not any(r"\textbf" in c for c in cells[:4] + cells[4 + len(t.spec.columns):])
+        assert not any(r"\textbf" in c for c in cells[:4] + cells[4 + len(t.spec.columns) :])
     assert found == best_cells(t)
     assert lines[1].split("&")[4].strip() == r"\textbf{0.100}"  # printed value kept, as printed
 
@@ -162,6 +196,7 @@ def test_report_tables_tex_is_structurally_sound(fig_tree):
 
 # ---- evaluate-side functions ---------------------------------------------------------------------
 
+
 def test_mask_agreement_closed_form():
     pred = np.zeros((1, 2, 4), bool)
     truth = np.zeros((1, 2, 4), bool)
@@ -171,7 +206,11 @@ def test_mask_agreement_closed_form():
     valid[0, 1, 3] = False
     a = mask_agreement(pred, truth, valid)
     assert (a["tp"], a["fp"], a["fn"], a["pixels"]) == (2, 1, 1, 7)
-    assert a["iou"] == pytest.approx(2 / 4) and a["precision"] == pytest.approx(2 / 3) and a["recall"] == pytest.approx(2 / 3)
+    assert (
+        a["iou"] == pytest.approx(2 / 4)
+        and a["precision"] == pytest.approx(2 / 3)
+        and a["recall"] == pytest.approx(2 / 3)
+    )
     assert a["pred_fraction"] == pytest.approx(3 / 7) and a["truth_fraction"] == pytest.approx(3 / 7)
     valid[0, 0, 1:3] = False  # the overlap is outside the valid pixels
     assert mask_agreement(pred, truth, valid)["tp"] == 0
@@ -219,8 +258,13 @@ class _System:
 def _batch(b, h, w, valid=True):
     K = torch.eye(4).expand(b, 4, 4).clone()
     K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2] = 10.0, 10.0, w / 2, h / 2
-    return {("color", 0, 0): torch.zeros(b, 3, h, w), ("color", -1, 0): torch.zeros(b, 3, h, w), ("K", 0): K, ("inv_K", 0): torch.linalg.inv(K),
-            ("valid", -1): torch.tensor([valid] * b)}
+    return {
+        ("color", 0, 0): torch.zeros(b, 3, h, w),
+        ("color", -1, 0): torch.zeros(b, 3, h, w),
+        ("K", 0): K,
+        ("inv_K", 0): torch.linalg.inv(K),
+        ("valid", -1): torch.tensor([valid] * b),
+    }
 
 
 def test_motion_maps_marks_the_moving_patch():
@@ -247,6 +291,7 @@ def test_motion_maps_marks_the_moving_patch():
 
 # ---- figures and README ---------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def fig_tree(tmp_path_factory):
     """The student with sigma^2, M_u, sparsification curves and motion arrays; an ablation without an uncertainty head."""
@@ -268,13 +313,28 @@ def fig_tree(tmp_path_factory):
     agreement = mask_agreement(motion, truth)
     _metrics(root, "student@seed0", 0.1, motion_mask={**agreement, "flow_provider": "dis"})
     _metrics(root, "ablation_no_uncertainty@seed0", 0.12)
-    common = {"disp": np.full((n, h, w), 0.1, np.float32), "names": np.array(["img a", "img b"]), "image_paths": np.array(["data/img0.png", "data/img1.png"])}
+    common = {
+        "disp": np.full((n, h, w), 0.1, np.float32),
+        "names": np.array(["img a", "img b"]),
+        "image_paths": np.array(["data/img0.png", "data/img1.png"]),
+    }
     fr = np.linspace(0, 1, 11, dtype=np.float32)
-    save_npz(a / "evaluate/student@seed0/predictions.npz", **common, uncert=rng.random((n, h, w)).astype(np.float32) + 0.01,
-             refine_mask=rng.random((n, h, w)) > 0.8, sparse_fractions=fr, sparse_curve_abs_rel=0.1 * (1 - fr), sparse_oracle_abs_rel=0.1 * (1 - fr) ** 2,
-             sparse_curve_rmse=4 * (1 - fr), sparse_oracle_rmse=4 * (1 - fr) ** 2,
-             motion_mask=motion, motion_valid=np.ones_like(motion), flow_residual=(motion * 3.0).astype(np.float16), motion_tau=np.array([0.5, 0.5], np.float32),
-             truth_dynamic=truth)
+    save_npz(
+        a / "evaluate/student@seed0/predictions.npz",
+        **common,
+        uncert=rng.random((n, h, w)).astype(np.float32) + 0.01,
+        refine_mask=rng.random((n, h, w)) > 0.8,
+        sparse_fractions=fr,
+        sparse_curve_abs_rel=0.1 * (1 - fr),
+        sparse_oracle_abs_rel=0.1 * (1 - fr) ** 2,
+        sparse_curve_rmse=4 * (1 - fr),
+        sparse_oracle_rmse=4 * (1 - fr) ** 2,
+        motion_mask=motion,
+        motion_valid=np.ones_like(motion),
+        flow_residual=(motion * 3.0).astype(np.float16),
+        motion_tau=np.array([0.5, 0.5], np.float32),
+        truth_dynamic=truth,
+    )
     save_npz(a / "evaluate/ablation_no_uncertainty@seed0/predictions.npz", **common)
     cfg = ReportConfig(seeds=(0,), qualitative_images=(0, 1))
     result = build_report(default_mapping(cfg), a, root / "reports")
@@ -289,13 +349,20 @@ def test_uncertainty_and_motion_figures_are_drawn(fig_tree):
         assert data[:8] == PNG_MAGIC and len(data) > 5000
     readme = (root / "reports/README.md").read_text()
     section = readme.split("### `figures/uncertainty_kitti.png`", 1)[1].split("###", 1)[0]
-    assert "UM-Depth (ours)" in section and "w/o Uncertainty (no refine) (no uncertainty head)" in section  # skipped, and said so
-    assert "`evaluate/student@seed0/predictions.npz`" in section and "with the test split's sparsification curves" in section
+    assert (
+        "UM-Depth (ours)" in section and "w/o Uncertainty (no refine) (no uncertainty head)" in section
+    )  # skipped, and said so
+    assert (
+        "`evaluate/student@seed0/predictions.npz`" in section
+        and "with the test split's sparsification curves" in section
+    )
     # the agreement numbers in the caption are the artifact's (IoU 20/60, precision 20/40, recall 20/40)
     motion = readme.split("### `figures/motion_kitti.png`", 1)[1].split("###", 1)[0]
     assert "IoU 0.333, precision 0.500, recall 0.500" in motion and "`evaluate/student@seed0/metrics.json`" in motion
     md = (root / "reports/tables.md").read_text()
-    row = next(ln for ln in md.split("## " + TABLES["motion"].title, 1)[1].splitlines() if ln.startswith("| UM-Depth (ours)"))
+    row = next(
+        ln for ln in md.split("## " + TABLES["motion"].title, 1)[1].splitlines() if ln.startswith("| UM-Depth (ours)")
+    )
     assert [c.strip() for c in row.strip("|").split("|")][4:9] == ["0.333", "0.500", "0.500", "0.083", "0.083"]
 
 
@@ -307,13 +374,17 @@ def test_readme_embeds_every_figure_with_a_caption(fig_tree):
     for name in pngs:
         m = re.search(rf"### `figures/{re.escape(name)}`\n\n(.+)\n\n!\[([^\]]+)\]\(figures/{re.escape(name)}\)", readme)
         assert m, name
-        assert "evaluate/" in m.group(1) or "artifacts/" in m.group(1) or "metrics.json" in m.group(1), name  # names its artifact
+        assert "evaluate/" in m.group(1) or "artifacts/" in m.group(1) or "metrics.json" in m.group(1), (
+            name
+        )  # names its artifact
 
 
 def test_figures_not_drawn_without_their_arrays(tmp_path):
     root = tmp_path
     _metrics(root, "m", 0.1)
-    save_npz(root / "artifacts/evaluate/m/predictions.npz", disp=np.full((1, 4, 8), 0.1, np.float32), names=np.array(["x"]))
+    save_npz(
+        root / "artifacts/evaluate/m/predictions.npz", disp=np.full((1, 4, 8), 0.1, np.float32), names=np.array(["x"])
+    )
     q = QualitativeSpec("k", ("m", "absent"), ("M", "A"), (0,))
     mapping = ReportMapping((), FigureSpec(uncertainty_maps=(q,), motion_masks=(q,), bars=False))
     result = build_report(mapping, root / "artifacts", root / "reports")
@@ -328,8 +399,14 @@ def test_default_mapping_declares_motion_rows_and_map_figures(tmp_path):
     motion = [r for r in m.rows if r.table == "motion"]
     assert [(r.model, r.seeds) for r in motion] == [("student", (0, 1))]
     (unc,) = m.figures.uncertainty_maps
-    assert unc.models == ("student@seed0", "ablation_no_flow@seed0", "ablation_no_uncertainty@seed0", "ablation_uncertainty_no_refine@seed0",
-                          "ablation_no_prompt@seed0", "ablation_resnet34@seed0")
+    assert unc.models == (
+        "student@seed0",
+        "ablation_no_flow@seed0",
+        "ablation_no_uncertainty@seed0",
+        "ablation_uncertainty_no_refine@seed0",
+        "ablation_no_prompt@seed0",
+        "ablation_resnet34@seed0",
+    )
     assert unc.labels[0] == "UM-Depth (ours)"
     assert m.figures.motion_masks[0].models == ("student@seed0",)
     (tmp_path / "m.yaml").write_text(mapping_to_yaml(m))

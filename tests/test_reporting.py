@@ -16,19 +16,38 @@ from umdepth.atomic import write_json, write_text
 from umdepth.reporting.artifacts import ArtifactStore, normalise_resolution
 from umdepth.reporting.build import build_report
 from umdepth.reporting.figures import error_map, read_training_log
-from umdepth.reporting.mapping import TABLES, MeasuredRow, QualitativeSpec, FigureSpec, ReportConfig, ReportMapping, default_mapping, load_mapping, mapping_to_yaml
-from umdepth.reporting.paper_tex import brace_balance_errors, column_count, find_tables, parse_tabular_rows, table_by_label
+from umdepth.reporting.mapping import (
+    TABLES,
+    FigureSpec,
+    MeasuredRow,
+    QualitativeSpec,
+    ReportConfig,
+    ReportMapping,
+    default_mapping,
+    load_mapping,
+    mapping_to_yaml,
+)
+from umdepth.reporting.paper_tex import (
+    brace_balance_errors,
+    column_count,
+    find_tables,
+    parse_tabular_rows,
+    table_by_label,
+)
 from umdepth.reporting.published import PublishedError, check_against_paper, load_published
 from umdepth.reporting.resolve import resolve_tables
 from umdepth.reporting.seeds import aggregate, compare
 from umdepth.schema import ConfigError
 
 PAPER = Path(__file__).resolve().parents[2] / "shared/paper/um-depth.tex"
-needs_paper = pytest.mark.skipif(not PAPER.is_file(), reason=f"paper source {PAPER} absent (CI keeps a copy of shared/ beside the clone)")
+needs_paper = pytest.mark.skipif(
+    not PAPER.is_file(), reason=f"paper source {PAPER} absent (CI keeps a copy of shared/ beside the clone)"
+)
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 # ---- published numbers vs the paper -------------------------------------------------------------
+
 
 @needs_paper
 def test_published_yaml_equals_the_paper_tables():
@@ -67,10 +86,14 @@ def test_published_yaml_is_package_data_and_matches_the_table_columns():
 
 def test_published_yaml_rejects_unquoted_numbers(tmp_path):
     p = tmp_path / "pub.yaml"
-    p.write_text("tables:\n  - {id: I, label: x, title: t, columns: [abs_rel], rows: [{method: A, data: K, source: s, values: [0.10]}]}\n")
+    p.write_text(
+        "tables:\n  - {id: I, label: x, title: t, columns: [abs_rel], rows: [{method: A, data: K, source: s, values: [0.10]}]}\n"
+    )
     with pytest.raises(PublishedError, match=r"rows\[0\]\.values: expected numbers as printed"):
         load_published(p)
-    p.write_text("tables:\n  - {id: I, label: x, title: t, columns: [abs_rel, rmse], rows: [{method: A, data: K, source: s, values: ['0.1']}]}\n")
+    p.write_text(
+        "tables:\n  - {id: I, label: x, title: t, columns: [abs_rel, rmse], rows: [{method: A, data: K, source: s, values: ['0.1']}]}\n"
+    )
     with pytest.raises(PublishedError, match="1 values for 2 columns"):
         load_published(p)
 
@@ -100,7 +123,12 @@ def test_parser_strips_markup_and_counts_spans():
     (t,) = find_tables(_MINI)
     assert t.label == "tab:mini" and t.caption == "A mini table" and t.n_columns == 3
     cells = [r.cells for r in t.rows]
-    assert cells == [("Method", "Errors"), ("", "Abs Rel", "50%"), ("Foo", "0.089", "4.90"), ("Bar (Ours)", "0.091", "-")]
+    assert cells == [
+        ("Method", "Errors"),
+        ("", "Abs Rel", "50%"),
+        ("Foo", "0.089", "4.90"),
+        ("Bar (Ours)", "0.091", "-"),
+    ]
     assert [r.width for r in t.rows] == [3, 3, 3, 3]
     assert table_by_label(_MINI, "tab:mini") == t
     with pytest.raises(ValueError, match="no table labelled 'tab:nope'"):
@@ -122,6 +150,7 @@ def test_brace_balance_errors():
 
 
 # ---- seeds --------------------------------------------------------------------------------------
+
 
 def test_aggregate_mean_and_sample_std_by_hand():
     s = aggregate([0.1, 0.2, 0.3])  # deviations -0.1, 0, 0.1: sum of squares 0.02, / (n-1) = 0.01
@@ -145,10 +174,18 @@ def test_gap_against_seed_spread():
 
 # ---- mapping -------------------------------------------------------------------------------------
 
+
 def test_default_mapping_rows_seeds_and_resolutions(tmp_path):
     m = default_mapping(ReportConfig(seeds=(0, 1), extra_resolutions=("1024x320",)))
     t1 = [r for r in m.rows if r.table == "I"]
-    assert [r.model for r in t1] == ["teacher", "manydepth", "student", "teacher_1024x320", "manydepth_1024x320", "student_1024x320"]
+    assert [r.model for r in t1] == [
+        "teacher",
+        "manydepth",
+        "student",
+        "teacher_1024x320",
+        "manydepth_1024x320",
+        "student_1024x320",
+    ]
     assert t1[2].artifacts == ("student@seed0", "student@seed1") and t1[0].artifacts == ("teacher",)
     assert t1[5].resolution == "1024x320" and t1[5].artifacts == ("student_1024x320@seed0", "student_1024x320@seed1")
     t4 = [r for r in m.rows if r.table == "IV"]
@@ -191,12 +228,28 @@ _DEPTH_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 
 
 def _metrics(root: Path, model: str, abs_rel: float, seed: int = 0, **extra) -> dict:
-    d = {"abs_rel": abs_rel, "sq_rel": abs_rel * 5, "rmse": abs_rel * 40, "rmse_log": abs_rel * 1.5, "a1": 1 - abs_rel,
-         "a2": 1 - abs_rel / 2, "a3": 1 - abs_rel / 4, "dataset": "synthetic-KITTI", "resolution": [40, 12], "profile": "embedded",
-         "seed": seed, "params_hash": f"ph-{model.split('@')[0]}", "git_commit": "c0ffee", "protocol": "dense",
-         "gt_path": "artifacts/prepare_data/gt_depth.npy",
-         "regions": {r: {"abs_rel": abs_rel + 0.01 * k, "count": 100 * k} for k, r in enumerate(("all", "dynamic", "boundary", "static", "textureless"))},
-         "uncertainty": {"ause_abs_rel": abs_rel / 10, "aurg_abs_rel": abs_rel / 5, "ause_rmse": 0.25, "aurg_rmse": 0.5}}
+    d = {
+        "abs_rel": abs_rel,
+        "sq_rel": abs_rel * 5,
+        "rmse": abs_rel * 40,
+        "rmse_log": abs_rel * 1.5,
+        "a1": 1 - abs_rel,
+        "a2": 1 - abs_rel / 2,
+        "a3": 1 - abs_rel / 4,
+        "dataset": "synthetic-KITTI",
+        "resolution": [40, 12],
+        "profile": "embedded",
+        "seed": seed,
+        "params_hash": f"ph-{model.split('@')[0]}",
+        "git_commit": "c0ffee",
+        "protocol": "dense",
+        "gt_path": "artifacts/prepare_data/gt_depth.npy",
+        "regions": {
+            r: {"abs_rel": abs_rel + 0.01 * k, "count": 100 * k}
+            for k, r in enumerate(("all", "dynamic", "boundary", "static", "textureless"))
+        },
+        "uncertainty": {"ause_abs_rel": abs_rel / 10, "aurg_abs_rel": abs_rel / 5, "ause_rmse": 0.25, "aurg_rmse": 0.5},
+    }
     d.update(extra)
     write_json(root / "artifacts/evaluate" / model / "metrics.json", d)
     return d
@@ -230,8 +283,17 @@ def tree(tmp_path_factory):
         _metrics(root, f"ablation_uncertainty_no_refine@seed{k}", v, seed=k)
     _metrics(root, "cityscapes_student", 0.2, dataset="synthetic-Cityscapes", resolution="64x32", rmse=None)
     write_text(a / "evaluate/cityscapes_teacher/metrics.json", "{not json")
-    write_json(a / "evaluate/odometry/odometry.json", {"09": {"t_err": 4.9012, "r_err": 1.75, "ate": 12.4}, "10": {"t_err": 7.5, "r_err": 2.333, "ate": 11.925},
-                                                       "dataset": "synthetic-KITTI-Odometry", "resolution": [40, 12], "profile": "embedded", "seed": 0})
+    write_json(
+        a / "evaluate/odometry/odometry.json",
+        {
+            "09": {"t_err": 4.9012, "r_err": 1.75, "ate": 12.4},
+            "10": {"t_err": 7.5, "r_err": 2.333, "ate": 11.925},
+            "dataset": "synthetic-KITTI-Odometry",
+            "resolution": [40, 12],
+            "profile": "embedded",
+            "seed": 0,
+        },
+    )
     # Trajectories of sequence 09: a straight line, the prediction at half scale (7-DoF aligns it).
     t = np.arange(20, dtype=np.float64)
     poses = np.tile(np.eye(4), (20, 1, 1))
@@ -254,9 +316,14 @@ def tree(tmp_path_factory):
     _predictions(root, "teacher", exact, with_images=True)
     _predictions(root, "student@seed0", off, with_images=False)
     # Training curves: one stage with a per-step log, one with only the loop's final metrics.
-    lines = [json.dumps({"step": s, "loss/total": 1.0 / s, "loss/photometric": 0.5 / s, "lr": 1e-4}) for s in range(1, 11)]
+    lines = [
+        json.dumps({"step": s, "loss/total": 1.0 / s, "loss/photometric": 0.5 / s, "lr": 1e-4}) for s in range(1, 11)
+    ]
     write_text(a / "train_teacher/train_log.jsonl", "\n".join(lines) + "\n")
-    write_json(a / "train_student/metrics.json", {"stage": "train_student", "step": 300, "val": {}, "train": {"loss/total": 0.2, "loss/triplet": 0.05}})
+    write_json(
+        a / "train_student/metrics.json",
+        {"stage": "train_student", "step": 300, "val": {}, "train": {"loss/total": 0.2, "loss/triplet": 0.05}},
+    )
     cfg = ReportConfig(seeds=(0, 1, 2), seeded_models=("student",), qualitative_images=(0, 1))
     mapping = default_mapping(cfg)
     result = build_report(mapping, a, root / "reports")
@@ -281,19 +348,37 @@ def test_measured_cells_are_the_artifact_numbers_at_three_decimals(tree):
     assert teacher[2] == "synthetic-KITTI" and teacher[3] == "40×12"  # the dataset named on the row
     assert teacher[-1] == "measured: evaluate/teacher/metrics.json"
     odo = _md_row(md, TABLES["III"].title, "UM-Depth (ours)")
-    assert odo[2] == "synthetic-KITTI-Odometry" and odo[4:10] == ["4.90", "1.75", "12.40", "7.50", "2.33", "11.93"]  # 2 decimals as Table III
+    assert odo[2] == "synthetic-KITTI-Odometry" and odo[4:10] == [
+        "4.90",
+        "1.75",
+        "12.40",
+        "7.50",
+        "2.33",
+        "11.93",
+    ]  # 2 decimals as Table III
     rows = list(csv.DictReader(io.StringIO((root / "reports/tables.csv").read_text())))
-    cell = next(r for r in rows if r["table"] == "I" and r["row"] == "Monodepth2-like (teacher)" and r["column"] == "rmse")
-    assert float(cell["value"]) == v * 40 and cell["display"] == "4.938" and cell["status"] == "ok"  # full precision in the CSV
+    cell = next(
+        r for r in rows if r["table"] == "I" and r["row"] == "Monodepth2-like (teacher)" and r["column"] == "rmse"
+    )
+    assert (
+        float(cell["value"]) == v * 40 and cell["display"] == "4.938" and cell["status"] == "ok"
+    )  # full precision in the CSV
 
 
 def test_published_rows_carry_their_source(tree):
     root, _, _ = tree
     md = (root / "reports/tables.md").read_text()
     ranjan = _md_row(md, TABLES["I"].title, "Ranjan", "published")
-    assert ranjan[4] == "0.148" and ranjan[-1] == "published: Table I, row 'Ranjan' (832x256)" and ranjan[2] == "KITTI Eigen"
+    assert (
+        ranjan[4] == "0.148"
+        and ranjan[-1] == "published: Table I, row 'Ranjan' (832x256)"
+        and ranjan[2] == "KITTI Eigen"
+    )
     ours = _md_row(md, TABLES["III"].title, "UM-Depth (paper)", "published")
-    assert ours[4:10] == ["4.90", "1.75", "12.47", "7.49", "2.33", "11.93"] and ours[-1] == "published: Table III, row 'UM-Depth (Ours)'"
+    assert (
+        ours[4:10] == ["4.90", "1.75", "12.47", "7.49", "2.33", "11.93"]
+        and ours[-1] == "published: Table III, row 'UM-Depth (Ours)'"
+    )
     feat = _md_row(md, TABLES["III"].title, "FeatDepth", "published")
     assert feat[6] == "-"  # the paper prints "-"
     tex = (root / "reports/tables.tex").read_text()
@@ -311,8 +396,19 @@ def test_seed_rows_show_mean_std_and_the_spread_marker(tree):
     assert partial.startswith("0.132 ± 0.003 (n=2/3)")  # std of (0.130, 0.134) = 0.00283
     assert "within the seed spread" in md.split(f"## {t4}")[1].split("\n## ")[0]
     rows = list(csv.DictReader(io.StringIO((root / "reports/tables.csv").read_text())))
-    nf = next(r for r in rows if r["table"] == "IV" and r["row"] == "w/o Optical Flow" and r["column"] == "abs_rel" and r["kind"] == "measured")
-    assert nf["within_seed_spread"] == "within" and float(nf["gap_to_reference"]) == pytest.approx(0.008) and float(nf["seed_spread"]) == pytest.approx(0.016)
+    nf = next(
+        r
+        for r in rows
+        if r["table"] == "IV"
+        and r["row"] == "w/o Optical Flow"
+        and r["column"] == "abs_rel"
+        and r["kind"] == "measured"
+    )
+    assert (
+        nf["within_seed_spread"] == "within"
+        and float(nf["gap_to_reference"]) == pytest.approx(0.008)
+        and float(nf["seed_spread"]) == pytest.approx(0.016)
+    )
     assert nf["n_seeds"] == "3" and float(nf["std"]) == pytest.approx(0.006)
 
 
@@ -327,7 +423,9 @@ def test_missing_and_broken_artifacts_are_visible_not_fatal(tree):
     assert any("cityscapes_teacher/metrics.json: not valid JSON" in w for w in result.warnings)
     city = _md_row(md, TABLES["II"].title, "UM-Depth (ours)")
     assert city[2] == "synthetic-Cityscapes" and city[3] == "64×32" and city[6] == "NaN"  # rmse null in the artifact
-    assert not any("UM-Depth (ours)" in w and "dataset" in w for w in result.warnings if w.startswith("Table II"))  # declared == artifact
+    assert not any(
+        "UM-Depth (ours)" in w and "dataset" in w for w in result.warnings if w.startswith("Table II")
+    )  # declared == artifact
     assert "## Warnings" in md and "not run" in md.split("## Warnings")[1]
     assert result.not_run > 0
 
@@ -369,7 +467,10 @@ def test_readme_describes_the_run(tree):
     root, _, result = tree
     readme = (root / "reports/README.md").read_text()
     assert "`embedded`" in readme and "`c0ffee`" in readme and "`ph-student`" in readme
-    assert "| I | UM-Depth (ours) | synthetic-KITTI | 40×12 | student@seed0, student@seed1, student@seed2 (3/3) |" in readme
+    assert (
+        "| I | UM-Depth (ours) | synthetic-KITTI | 40×12 | student@seed0, student@seed1, student@seed2 (3/3) |"
+        in readme
+    )
     assert "| IV | w/ ResNet34 Encoder | synthetic-KITTI | ? | not run (0/3) |" in readme
     assert f"## Warnings ({len(result.warnings)})" in readme
     assert "`artifacts/evaluate/teacher/metrics.json`" in readme  # the artifacts read, with their hash
@@ -380,7 +481,14 @@ def test_figures_are_written_non_empty_pngs(tree):
     root, _, result = tree
     figs = root / "reports/figures"
     names = sorted(p.name for p in figs.glob("*.png"))
-    assert {"qualitative_kitti.png", "qualitative_ablation.png", "training_curves.png", "bars_I.png", "bars_IV.png", "trajectories.png"} <= set(names)
+    assert {
+        "qualitative_kitti.png",
+        "qualitative_ablation.png",
+        "training_curves.png",
+        "bars_I.png",
+        "bars_IV.png",
+        "trajectories.png",
+    } <= set(names)
     assert "qualitative_cityscapes.png" not in names  # no predictions at all: not drawn, warned
     assert any("qualitative_cityscapes: not drawn" in w for w in result.warnings)
     for p in figs.glob("*.png"):
@@ -391,7 +499,10 @@ def test_figures_are_written_non_empty_pngs(tree):
 
 def test_figures_are_deterministic_and_stale_ones_removed(tree, tmp_path):
     root, mapping, _ = tree
-    small = ReportMapping(tuple(r for r in mapping.rows if r.table == "IV"), FigureSpec(qualitative=(mapping.figures.qualitative[0],), curve_stages=("train_teacher",)))
+    small = ReportMapping(
+        tuple(r for r in mapping.rows if r.table == "IV"),
+        FigureSpec(qualitative=(mapping.figures.qualitative[0],), curve_stages=("train_teacher",)),
+    )
     out = tmp_path / "r"
     (out / "figures").mkdir(parents=True)
     (out / "figures/old_figure.png").write_bytes(PNG_MAGIC)
@@ -410,12 +521,16 @@ def test_a_killed_builds_temporaries_are_removed_by_the_next_build(tree, tmp_pat
 
     root, mapping, _ = tree
     out = tmp_path / "r"
-    code = ("import os, signal, sys\nfrom umdepth.atomic import atomic_open\n"
-            "with atomic_open(sys.argv[1], 'wb') as fh:\n    fh.write(b'half')\n    os.kill(os.getpid(), signal.SIGKILL)\n")
+    code = (
+        "import os, signal, sys\nfrom umdepth.atomic import atomic_open\n"
+        "with atomic_open(sys.argv[1], 'wb') as fh:\n    fh.write(b'half')\n    os.kill(os.getpid(), signal.SIGKILL)\n"
+    )
     for target in (out / "figures/training_curves.png", out / "tables.md", out / "plots/rows.json"):
         assert subprocess.run([sys.executable, "-c", code, str(target)], check=False).returncode == -9
     assert len(list(out.rglob("*.tmp"))) == 3
-    small = ReportMapping(tuple(r for r in mapping.rows if r.table == "IV"), FigureSpec(curve_stages=("train_teacher",)))
+    small = ReportMapping(
+        tuple(r for r in mapping.rows if r.table == "IV"), FigureSpec(curve_stages=("train_teacher",))
+    )
     result = build_report(small, root / "artifacts", out)
     assert list(out.rglob("*.tmp")) == []
     assert not any(".tmp" in str(f) for f in result.files) and ".tmp" not in (out / "README.md").read_text()
@@ -455,7 +570,9 @@ def test_cli_build_and_the_report_stage_write_the_same_report(tree, tmp_path):
     from umdepth.stages.report import run_report
 
     a, params = _seeded_student_log(tree[0], tmp_path)
-    assert main(["report", "build", "--artifacts", str(a), "--out", str(tmp_path / "cli"), "--params", str(params)]) == 0
+    assert (
+        main(["report", "build", "--artifacts", str(a), "--out", str(tmp_path / "cli"), "--params", str(params)]) == 0
+    )
     stage = run_report(load_params(params), artifacts=a, out=tmp_path / "stage")
     assert not any("train_student" in w for w in stage.warnings)
     names = sorted(p.relative_to(tmp_path / "stage") for p in (tmp_path / "stage").rglob("*") if p.is_file())
@@ -476,7 +593,10 @@ def test_error_map_closed_form():
 
 
 def test_read_training_log(tmp_path):
-    write_text(tmp_path / "train_log.jsonl", '{"step": 2, "loss/total": 0.5}\nnot json\n{"step": 1, "loss/total": 1.0, "lr": 1e-4}\n')
+    write_text(
+        tmp_path / "train_log.jsonl",
+        '{"step": 2, "loss/total": 0.5}\nnot json\n{"step": 1, "loss/total": 1.0, "lr": 1e-4}\n',
+    )
     curves, origin = read_training_log(tmp_path)
     assert curves == {"loss/total": [(1, 1.0), (2, 0.5)]} and origin.endswith("train_log.jsonl")
     (tmp_path / "train_log.jsonl").unlink()
@@ -501,7 +621,11 @@ def test_dataset_disagreement_is_warned_and_the_artifact_shown(tmp_path):
     _metrics(tmp_path, "teacher", 0.1, dataset="KITTI Eigen", resolution=[640, 192])
     rows = (MeasuredRow("I", "T", "teacher", "synthetic-KITTI", resolution="320x96"),)
     warnings: list[str] = []
-    (t,) = [x for x in resolve_tables(ReportMapping(rows), ArtifactStore(tmp_path / "artifacts"), {}, warnings) if x.spec.id == "I"]
+    (t,) = [
+        x
+        for x in resolve_tables(ReportMapping(rows), ArtifactStore(tmp_path / "artifacts"), {}, warnings)
+        if x.spec.id == "I"
+    ]
     assert t.rows[0].dataset == "KITTI Eigen" and t.rows[0].resolution == "640x192"
     assert any("differs from the declared 'synthetic-KITTI'" in w for w in warnings)
     assert any("resolution 640x192 differs from the declared 320x96" in w for w in warnings)
@@ -509,15 +633,27 @@ def test_dataset_disagreement_is_warned_and_the_artifact_shown(tmp_path):
 
 # ---- CLI ---------------------------------------------------------------------------------------
 
+
 def test_cli_build_strict_published_and_check(tree, tmp_path, capsys):
     from umdepth.cli import main
 
     root, _, _ = tree
-    args = ["report", "build", "--artifacts", str(root / "artifacts"), "--out", str(tmp_path / "out"), "--params", str(tmp_path / "absent.yaml")]
+    args = [
+        "report",
+        "build",
+        "--artifacts",
+        str(root / "artifacts"),
+        "--out",
+        str(tmp_path / "out"),
+        "--params",
+        str(tmp_path / "absent.yaml"),
+    ]
     mapping_file = tmp_path / "m.yaml"
     mapping_file.write_text("rows:\n  - {table: I, label: T, model: teacher, dataset: synthetic-KITTI}\n")
     assert main(args + ["--mapping", str(mapping_file)]) == 0
-    assert (tmp_path / "out/tables.md").is_file() and "not run" not in (tmp_path / "out/tables.md").read_text().split("## Warnings")[0]
+    assert (tmp_path / "out/tables.md").is_file() and "not run" not in (tmp_path / "out/tables.md").read_text().split(
+        "## Warnings"
+    )[0]
     assert main(args + ["--strict"]) == 1  # the default mapping: rows not run
     params = tmp_path / "params.yaml"
     params.write_text("report:\n  seeds: [0, 1, 2]\n  colour: red\n")

@@ -49,12 +49,17 @@ def test_identity_changes_name_the_changed_code_folder_and_data():
     assert identity_changes(old, {"code": dict(code), "data": {"prepare_kitti_raw": "aa"}}) == []
     edited = dict(code, **{"umdepth/stages/identity.py": "0" * 64})
     reasons = identity_changes(old, {"code": edited, "data": {"prepare_kitti_raw": "bb"}})
-    assert reasons == ["code changed since the checkpoint: umdepth/stages (identity.py)", "data changed since the checkpoint: prepare_kitti_raw"]
+    assert reasons == [
+        "code changed since the checkpoint: umdepth/stages (identity.py)",
+        "data changed since the checkpoint: prepare_kitti_raw",
+    ]
     # a file the old run imported but this one has not (yet): its file on disk decides
     lazily = {k: v for k, v in code.items() if k != "umdepth/stages/identity.py"}
     assert identity_changes(old, {"code": lazily, "data": {"prepare_kitti_raw": "aa"}}) == []
     stale = {"code": dict(code, **{"umdepth/stages/identity.py": "0" * 64}), "data": {"prepare_kitti_raw": "aa"}}
-    assert identity_changes(stale, {"code": lazily, "data": {"prepare_kitti_raw": "aa"}}) == ["code changed since the checkpoint: umdepth/stages (identity.py)"]
+    assert identity_changes(stale, {"code": lazily, "data": {"prepare_kitti_raw": "aa"}}) == [
+        "code changed since the checkpoint: umdepth/stages (identity.py)"
+    ]
     assert identity_changes(None, old) == ["the checkpoint records no code or data identity"]
 
 
@@ -66,7 +71,17 @@ def _interrupted_run(out: Path, identity) -> None:
     seed_everything(7)
     model = Tiny()
     with pytest.raises(KeyboardInterrupt):
-        train(model, make_step(model), TinySet(), cfg(), out, stage="train_test", validate=validate, callbacks=[crash], identity=identity)
+        train(
+            model,
+            make_step(model),
+            TinySet(),
+            cfg(),
+            out,
+            stage="train_test",
+            validate=validate,
+            callbacks=[crash],
+            identity=identity,
+        )
 
 
 def test_resume_only_an_interrupted_run_of_the_same_identity(tmp_path, capsys):
@@ -86,7 +101,10 @@ def test_resume_only_an_interrupted_run_of_the_same_identity(tmp_path, capsys):
 
     edited = {"code": dict(identity["code"], **{"umdepth/stages/identity.py": "0" * 64}), "data": identity["data"]}
     assert _resume_mode(run, phash, edited) == (False, None)
-    assert "code changed since the checkpoint: umdepth/stages (identity.py); starting from step 0" in capsys.readouterr().out
+    assert (
+        "code changed since the checkpoint: umdepth/stages (identity.py); starting from step 0"
+        in capsys.readouterr().out
+    )
 
     (data / "img.png").write_bytes(b"repaired frame")
     assert _resume_mode(run, phash, run_identity({"prepare": data})) == (False, None)
@@ -101,11 +119,23 @@ def test_a_finished_run_is_never_resumed(tmp_path, capsys):
     identity = run_identity({})
     seed_everything(7)
     model = Tiny()
-    res = train(model, make_step(model), TinySet(), cfg(), run.directory, stage="train_test", validate=validate, identity=lambda: identity)
+    res = train(
+        model,
+        make_step(model),
+        TinySet(),
+        cfg(),
+        run.directory,
+        stage="train_test",
+        validate=validate,
+        identity=lambda: identity,
+    )
     (run.directory / "checkpoints" / FINISHED_MARKER).write_text(json.dumps({"step": res.steps}))
     assert _resume_mode(run, res.params_hash, identity) == (False, None)
     out = capsys.readouterr().out
-    assert "finished at step 15 and the stage runs again: none of its params, code or data changed" in out and "starting from step 0" in out
+    assert (
+        "finished at step 15 and the stage runs again: none of its params, code or data changed" in out
+        and "starting from step 0" in out
+    )
     assert not (run.directory / "checkpoints" / FINISHED_MARKER).exists()  # the new run is not finished
 
 
@@ -114,12 +144,23 @@ def test_model_pt_bytes_depend_on_the_weights_only_and_provenance_goes_to_the_si
     for name, lr in (("a", 1e-2), ("b", 1e-2)):
         seed_everything(7)
         model = Tiny()
-        train(model, make_step(model), TinySet(), cfg(lr=lr), tmp_path / name, stage="train_test",
-              params={"model": {"network": "tiny"}, "train": {"lr": lr}, "note": name})
+        train(
+            model,
+            make_step(model),
+            TinySet(),
+            cfg(lr=lr),
+            tmp_path / name,
+            stage="train_test",
+            params={"model": {"network": "tiny"}, "train": {"lr": lr}, "note": name},
+        )
         outs.append(tmp_path / name)
     a, b = ((o / "model.pt").read_bytes() for o in outs)
     assert a == b  # other params (note), same weights and architecture: the same bytes
     side = json.loads((outs[1] / "model.json").read_text())
     assert side["config"]["note"] == "b" and side["step"] == 15 and "git_commit" in side and "params_hash" in side
     merged = ckpt.load_weights(outs[1] / "model.pt")
-    assert merged["config"]["note"] == "b" and merged["config"]["model"] == {"network": "tiny"} and merged["params_hash"] == side["params_hash"]
+    assert (
+        merged["config"]["note"] == "b"
+        and merged["config"]["model"] == {"network": "tiny"}
+        and merged["params_hash"] == side["params_hash"]
+    )

@@ -67,7 +67,16 @@ def test_constant_inputs_closed_form(impl):
     # N = D = 1, Δ = c (no softplus), A = -a, B = C = u = 1: h_t = c (1 - q^(t+1)) / (1 - q), q = e^(-a c).
     length, a, c = 50, 0.7, 0.3
     ones = torch.ones(1, 1, length, dtype=torch.float64)
-    y = selective_scan(ones, c * ones, torch.tensor([[-a]], dtype=torch.float64), ones[:, None], ones[:, None], delta_softplus=False, impl=impl, chunk=7)
+    y = selective_scan(
+        ones,
+        c * ones,
+        torch.tensor([[-a]], dtype=torch.float64),
+        ones[:, None],
+        ones[:, None],
+        delta_softplus=False,
+        impl=impl,
+        chunk=7,
+    )
     q = math.exp(-a * c)
     t = torch.arange(length, dtype=torch.float64)
     torch.testing.assert_close(y[0, 0], c * (1 - q ** (t + 1)) / (1 - q), rtol=1e-12, atol=1e-12)
@@ -87,7 +96,9 @@ def test_skip_softplus_and_groups_semantics(impl):
     # softplus is applied to delta + bias.
     x = make_inputs(1, 4, 12, 1, 1)
     manual = dict(x, delta=torch.nn.functional.softplus(x["delta"] + x["delta_bias"][:, None]), delta_bias=None)
-    torch.testing.assert_close(selective_scan(**x, impl=impl), selective_scan(**manual, delta_softplus=False, impl=impl))
+    torch.testing.assert_close(
+        selective_scan(**x, impl=impl), selective_scan(**manual, delta_softplus=False, impl=impl)
+    )
 
 
 # ---------------------------------------------------------------- fast vs reference ---------------
@@ -165,13 +176,26 @@ def test_tokens_layout_equals_channels_layout():
     x = make_inputs(2, 8, 40, 2, 4)
     y = selective_scan(**x)
     yt = selective_scan(
-        x["u"].transpose(1, 2), x["delta"].transpose(1, 2), x["A"], x["B"].permute(0, 3, 1, 2), x["C"].permute(0, 3, 1, 2),
-        x["D"], x["delta_bias"], layout="tokens",
+        x["u"].transpose(1, 2),
+        x["delta"].transpose(1, 2),
+        x["A"],
+        x["B"].permute(0, 3, 1, 2),
+        x["C"].permute(0, 3, 1, 2),
+        x["D"],
+        x["delta_bias"],
+        layout="tokens",
     )
     torch.testing.assert_close(yt.transpose(1, 2), y, rtol=1e-6, atol=1e-6)
     yr = selective_scan(
-        x["u"].transpose(1, 2), x["delta"].transpose(1, 2), x["A"], x["B"].permute(0, 3, 1, 2), x["C"].permute(0, 3, 1, 2),
-        x["D"], x["delta_bias"], layout="tokens", impl="reference",
+        x["u"].transpose(1, 2),
+        x["delta"].transpose(1, 2),
+        x["A"],
+        x["B"].permute(0, 3, 1, 2),
+        x["C"].permute(0, 3, 1, 2),
+        x["D"],
+        x["delta_bias"],
+        layout="tokens",
+        impl="reference",
     )
     torch.testing.assert_close(yr.transpose(1, 2), y, rtol=1e-5, atol=1e-5)
 
@@ -188,7 +212,10 @@ def test_bf16_autocast_scans_in_fp32(impl):
     with torch.autocast("cpu", dtype=torch.bfloat16):
         out = selective_scan(**leaves, impl=impl)
     out.float().sum().backward()
-    assert all(t.grad is not None and t.grad.dtype == torch.bfloat16 and torch.isfinite(t.grad.float()).all() for t in leaves.values())
+    assert all(
+        t.grad is not None and t.grad.dtype == torch.bfloat16 and torch.isfinite(t.grad.float()).all()
+        for t in leaves.values()
+    )
 
 
 # ---------------------------------------------------------------- chunking / errors ---------------

@@ -35,7 +35,9 @@ def _err(data):
 
 
 def test_defaults_and_conversion():
-    cfg = from_dict(Outer, {"inner": {"frames_per_drive": 5, "scale": 2, "sizes": [3, 4], "pair": [2, 3]}, "weights": {"a": 1}})
+    cfg = from_dict(
+        Outer, {"inner": {"frames_per_drive": 5, "scale": 2, "sizes": [3, 4], "pair": [2, 3]}, "weights": {"a": 1}}
+    )
     assert cfg.inner.frames_per_drive == 5
     assert cfg.inner.scale == 2.0 and isinstance(cfg.inner.scale, float)
     assert cfg.inner.sizes == (3, 4) and cfg.inner.pair == (2, 3.0)

@@ -45,7 +45,12 @@ def test_report_tables_touch_only_the_report_stage(stages):
 
 
 def test_report_lists_what_it_reads(stages):
-    for path in ("umdepth/tracking.py", "umdepth/stages/runs.py", "umdepth/stages/report.py", "umdepth/reporting/published_tables.yaml"):
+    for path in (
+        "umdepth/tracking.py",
+        "umdepth/stages/runs.py",
+        "umdepth/stages/report.py",
+        "umdepth/reporting/published_tables.yaml",
+    ):
         assert _lists(stages["report"]["deps"], path), path
 
 
@@ -89,12 +94,25 @@ def test_graph_follows_lazy_imports_and_lazy_exports(tmp_path):
     (pkg / "sub" / "light.py").write_text("")
     (pkg / "leaf.py").write_text("")
     (pkg / "main.py").write_text("def f():\n    from umdepth.sub import thing\n    from . import leaf\n")
-    assert graph.closure("umdepth.main", root=tmp_path) == {"umdepth", "umdepth.main", "umdepth.sub", "umdepth.sub.heavy", "umdepth.leaf"}
-    assert graph.closure("umdepth.main", excluded=["umdepth.sub.heavy"], root=tmp_path) == {"umdepth", "umdepth.main", "umdepth.sub", "umdepth.leaf"}
+    assert graph.closure("umdepth.main", root=tmp_path) == {
+        "umdepth",
+        "umdepth.main",
+        "umdepth.sub",
+        "umdepth.sub.heavy",
+        "umdepth.leaf",
+    }
+    assert graph.closure("umdepth.main", excluded=["umdepth.sub.heavy"], root=tmp_path) == {
+        "umdepth",
+        "umdepth.main",
+        "umdepth.sub",
+        "umdepth.leaf",
+    }
 
 
 def test_deriving_the_graph_imports_no_torch():
-    code = ("import sys, json; from umdepth.stages import graph; graph.code_deps('pipelines.train_student'); "
-            "print(json.dumps([m for m in ('torch', 'cv2', 'mlflow') if m in sys.modules]))")
+    code = (
+        "import sys, json; from umdepth.stages import graph; graph.code_deps('pipelines.train_student'); "
+        "print(json.dumps([m for m in ('torch', 'cv2', 'mlflow') if m in sys.modules]))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
     assert json.loads(out.stdout.strip().splitlines()[-1]) == []

@@ -15,6 +15,8 @@ from torch.utils.data import default_collate
 
 import umdepth.losses.objective as objective_module
 import umdepth.training.student_step as student_step
+from umdepth.config import load_params
+from umdepth.config.sections import VariantConfig
 from umdepth.data.augment import AugmentConfig
 from umdepth.data.cityscapes import CityscapesDataset
 from umdepth.data.kitti_raw import KittiRawDataset
@@ -26,13 +28,19 @@ from umdepth.data.synthetic.write_kitti_raw import write_kitti_raw
 from umdepth.evaluation import depth_eval_config, evaluate_depth
 from umdepth.inference.predict import DepthPredictor
 from umdepth.losses import ObjectiveConfig, ObjectiveInputs, build_objective
-from umdepth.models.build import CostVolumeConfig, PoseConfig, StudentConfig, TeacherConfig, build_pose, build_teacher, with_overrides
+from umdepth.models.build import (
+    CostVolumeConfig,
+    PoseConfig,
+    StudentConfig,
+    TeacherConfig,
+    build_pose,
+    build_teacher,
+    with_overrides,
+)
 from umdepth.models.encoders import EncoderConfig
 from umdepth.models.flow import FlowProvider
 from umdepth.models.pbu_hrnet import PBUHRNetConfig
 from umdepth.models.pose import pose_source_from_target
-from umdepth.config import load_params
-from umdepth.config.sections import VariantConfig
 from umdepth.schema import ConfigError, from_dict
 from umdepth.training import TrainConfig, seed_everything, train
 from umdepth.training.checkpoint import CheckpointError, save_weights
@@ -63,6 +71,7 @@ def run_variant(run: str) -> VariantConfig:
 def run_objective(run: str) -> ObjectiveConfig:
     return run_variant(run).objective_config(ObjectiveConfig())
 
+
 H, W = 64, 64  # the smallest size whose stride-32 level (2 x 2) the reflection padding accepts
 RAW = SyntheticKittiRawConfig(dates=("2011_09_26",), drives_per_date=2, frames_per_drive=5, width=128, height=64, test_drives=1,
                               val_fraction=0.0, stereo=False, lidar="none", truth="test", truth_flow=False)  # fmt: skip
@@ -74,7 +83,11 @@ NO_MATCHING = MatchingAugmentationConfig(static_camera_prob=0.0, zero_cost_volum
 @pytest.fixture(autouse=True)
 def _restore_torch_settings():
     """train() sets threads and deterministic algorithms process-wide: put them back for other tests."""
-    threads, det, warn = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled()
+    threads, det, warn = (
+        torch.get_num_threads(),
+        torch.are_deterministic_algorithms_enabled(),
+        torch.is_deterministic_algorithms_warn_only_enabled(),
+    )
     yield
     torch.set_num_threads(threads)
     torch.use_deterministic_algorithms(det, warn_only=warn)
@@ -85,7 +98,14 @@ def tiny_configs(decoder: str = "pbu_hrnet") -> tuple[TeacherConfig, PoseConfig,
     pose = PoseConfig(encoder=EncoderConfig(name="resnet18", width=0.0625, num_input_images=2), hidden_channels=8)
     student = StudentConfig(
         encoder=EncoderConfig(name="groupmamba", stem_channels=8, dims=(16, 16, 16, 16), depths=(1, 1, 1, 1)),
-        pbu=PBUHRNetConfig(channels=(4, 4, 8, 8, 8, 8), n_bins=8, bin_width_hidden=8, bin_logit_hidden=8, prompt_size=(2, 4), refine_hidden=4),
+        pbu=PBUHRNetConfig(
+            channels=(4, 4, 8, 8, 8, 8),
+            n_bins=8,
+            bin_width_hidden=8,
+            bin_logit_hidden=8,
+            prompt_size=(2, 4),
+            refine_hidden=4,
+        ),
         plain_channels=(4, 4, 8, 8, 16),
         cost_volume=CostVolumeConfig(num_depth_bins=8),
     )
@@ -125,14 +145,20 @@ def world(tmp_path_factory):
     return base, provider, train_lines
 
 
-def train_items(world, *, is_train: bool, matching: MatchingAugmentationConfig = MatchingAugmentationConfig(), lines=None) -> StudentItems:
+def train_items(
+    world, *, is_train: bool, matching: MatchingAugmentationConfig = MatchingAugmentationConfig(), lines=None
+) -> StudentItems:
     base, _, train_lines = world
-    ds = KittiRawDataset(base / "kitti", lines or train_lines, H, W, frame_ids=(0, -1, 1), is_train=is_train, seed=0, load_truth=False)
+    ds = KittiRawDataset(
+        base / "kitti", lines or train_lines, H, W, frame_ids=(0, -1, 1), is_train=is_train, seed=0, load_truth=False
+    )
     return StudentItems(ds, FlowCache(base / "flow", height=H, width=W), seed=0, matching=matching)
 
 
 def run_cfg(**kw) -> TrainConfig:
-    values = dict(epochs=1, batch_size=2, lr=1e-3, threads=1, device="cpu", progress=False, log_every=1, checkpoint_every=1000)
+    values = dict(
+        epochs=1, batch_size=2, lr=1e-3, threads=1, device="cpu", progress=False, log_every=1, checkpoint_every=1000
+    )
     values.update(kw)
     return TrainConfig(**values)
 
@@ -141,8 +167,20 @@ def test_fixed_batch_loss_goes_down_and_every_term_is_logged(world, tmp_path):
     system = tiny_system()
     items = train_items(world, is_train=False, matching=NO_MATCHING, lines=world[2][:2])  # one fixed batch of 2
     ends: list[StepEnd] = []
-    train(system, make_student_step(system), items, run_cfg(steps_per_epoch=12, freeze_at=None), tmp_path, stage="train_student", callbacks=[ends.append])
-    expected = set(run_variant("full").terms) | {"teacher/photometric", "teacher/smoothness"} | set(objective_module.UNCERTAINTY_STATISTICS)
+    train(
+        system,
+        make_student_step(system),
+        items,
+        run_cfg(steps_per_epoch=12, freeze_at=None),
+        tmp_path,
+        stage="train_student",
+        callbacks=[ends.append],
+    )
+    expected = (
+        set(run_variant("full").terms)
+        | {"teacher/photometric", "teacher/smoothness"}
+        | set(objective_module.UNCERTAINTY_STATISTICS)
+    )
     assert all(set(e.terms) == expected for e in ends)
     assert all(np.isfinite(v) for e in ends for v in e.terms.values())
     assert ends[-1].loss < 0.8 * ends[0].loss
@@ -174,18 +212,38 @@ def test_freeze_stops_teacher_pose_and_range_and_flow_is_read_from_the_cache(wor
     def at_freeze(end: StepEnd) -> None:
         ends.append(end)
         if end.step == 4:  # 4 steps done; freeze_at 0.5 of 8 freezes from the 5th step on
-            snapshot.update({n: {k: v.clone() for k, v in getattr(system, n).state_dict().items()} for n in ("teacher", "pose", "student")})
-            snapshot["range"] = {"min": system.student.depth_range.min_depth.clone(), "max": system.student.depth_range.max_depth.clone()}
+            snapshot.update(
+                {
+                    n: {k: v.clone() for k, v in getattr(system, n).state_dict().items()}
+                    for n in ("teacher", "pose", "student")
+                }
+            )
+            snapshot["range"] = {
+                "min": system.student.depth_range.min_depth.clone(),
+                "max": system.student.depth_range.max_depth.clone(),
+            }
 
-    train(system, make_student_step(system), items, run_cfg(steps_per_epoch=8, freeze_at=0.5), tmp_path, stage="train_student", callbacks=[at_freeze])
+    train(
+        system,
+        make_student_step(system),
+        items,
+        run_cfg(steps_per_epoch=8, freeze_at=0.5),
+        tmp_path,
+        stage="train_student",
+        callbacks=[at_freeze],
+    )
     for name in ("teacher", "pose"):
         now = getattr(system, name).state_dict()
         assert all(torch.equal(now[k], v) for k, v in snapshot[name].items()), name  # weights and BN statistics
     assert any(not torch.equal(system.student.state_dict()[k], v) for k, v in snapshot["student"].items())
-    assert system.teacher_frozen and not system.teacher.training and not system.pose.training and system.student.training
+    assert (
+        system.teacher_frozen and not system.teacher.training and not system.pose.training and system.student.training
+    )
     assert torch.equal(system.student.depth_range.min_depth, snapshot["range"]["min"])
     assert torch.equal(system.student.depth_range.max_depth, snapshot["range"]["max"])
-    assert all("teacher/photometric" in e.terms for e in ends[:4]) and all("teacher/photometric" not in e.terms for e in ends[4:])
+    assert all("teacher/photometric" in e.terms for e in ends[:4]) and all(
+        "teacher/photometric" not in e.terms for e in ends[4:]
+    )
     # the flow was read from the cache for every item, never recomputed
     assert items.cache.reads == 8 * 2 and world[1].calls == calls_before
 
@@ -204,7 +262,9 @@ def test_student_loss_never_trains_the_pose_net(world):
     system = tiny_system()
     batch = _one_batch(train_items(world, is_train=False, matching=NO_MATCHING))
     teacher_cfg = ObjectiveConfig.teacher(automask_noise=0.0)  # no RNG draw: the reference is bit-comparable
-    total, terms = make_student_step(system, teacher_objective_cfg=teacher_cfg)(batch, StepContext(0, 0, 10, False, torch.device("cpu")))
+    total, terms = make_student_step(system, teacher_objective_cfg=teacher_cfg)(
+        batch, StepContext(0, 0, 10, False, torch.device("cpu"))
+    )
     assert "teacher/photometric" in terms
     total.backward()
     got_pose, got_teacher = _grads(system.pose), _grads(system.teacher)
@@ -264,12 +324,18 @@ def test_static_camera_items_match_against_the_unaugmented_current_frame(world, 
     monkeypatch.setattr(system.student, "forward", recording_forward)
     base, _, lines = world
     jitter = AugmentConfig(colour_prob=1.0, flip_prob=0.0)
-    ds = KittiRawDataset(base / "kitti", lines, H, W, frame_ids=(0, -1, 1), is_train=True, augment=jitter, seed=0, load_truth=False)
-    batch = _one_batch(StudentItems(ds, None, matching=MatchingAugmentationConfig(static_camera_prob=1.0, zero_cost_volume_prob=0.0)))
+    ds = KittiRawDataset(
+        base / "kitti", lines, H, W, frame_ids=(0, -1, 1), is_train=True, augment=jitter, seed=0, load_truth=False
+    )
+    batch = _one_batch(
+        StudentItems(ds, None, matching=MatchingAugmentationConfig(static_camera_prob=1.0, zero_cost_volume_prob=0.0))
+    )
     assert not torch.equal(batch[("color", 0, 0)], batch[("color_aug", 0, 0)])  # the items are colour-jittered
     make_student_step(system, run_objective("no_flow"))(batch, StepContext(0, 0, 10, True, torch.device("cpu")))
     assert seen["kwargs"]["static_camera"].all()
-    assert torch.equal(seen["args"][0], batch[("color_aug", 0, 0)]) and torch.equal(seen["kwargs"]["static_lookup"], batch[("color", 0, 0)])
+    assert torch.equal(seen["args"][0], batch[("color_aug", 0, 0)]) and torch.equal(
+        seen["kwargs"]["static_lookup"], batch[("color", 0, 0)]
+    )
 
 
 def test_ablation_without_triplet_never_computes_it_or_the_motion_mask(world, monkeypatch):
@@ -291,7 +357,9 @@ def test_ablation_without_triplet_never_computes_it_or_the_motion_mask(world, mo
     base, _, lines = world
     no_flow = StudentItems(KittiRawDataset(base / "kitti", lines, H, W, load_truth=False), None, matching=NO_MATCHING)
     total, terms = make_student_step(system, run_objective("no_flow"))(_one_batch(no_flow), ctx)
-    assert set(terms) == set(run_variant("no_flow").terms) | {"teacher/photometric", "teacher/smoothness"} | set(objective_module.UNCERTAINTY_STATISTICS)
+    assert set(terms) == set(run_variant("no_flow").terms) | {"teacher/photometric", "teacher/smoothness"} | set(
+        objective_module.UNCERTAINTY_STATISTICS
+    )
     assert calls == {"triplet": 0, "motion": 0} and torch.isfinite(total)
     with pytest.raises(KeyError, match="cached optical flow"):  # the full objective needs the flow keys
         make_student_step(system)(_one_batch(no_flow), ctx)
@@ -302,7 +370,9 @@ def test_ablation_without_triplet_never_computes_it_or_the_motion_mask(world, mo
 def test_manydepth_baseline_step_and_model_objective_mismatch(world):
     system = tiny_system("plain")
     ctx = StepContext(0, 0, 10, True, torch.device("cpu"))  # after the freeze: no teacher terms
-    total, terms = make_student_step(system, run_objective("manydepth"))(_one_batch(train_items(world, is_train=False)), ctx)
+    total, terms = make_student_step(system, run_objective("manydepth"))(
+        _one_batch(train_items(world, is_train=False)), ctx
+    )
     assert set(terms) == {"photometric", "smoothness", "consistency"} and torch.isfinite(total) and total.requires_grad
     with pytest.raises(ConfigError, match="uncertainty head"):
         make_student_step(system, run_objective("full"))
@@ -330,7 +400,11 @@ def test_consistency_target_per_scale_follows_the_run(world, monkeypatch, run):
     assert len(seen) == 4
     for s, t in enumerate(seen):
         want = teacher[s if run == "manydepth" else 0].depth
-        want = 1.0 / torch.nn.functional.interpolate(1.0 / want, size=(H, W), mode="bilinear") if want.shape[-2:] != (H, W) else want
+        want = (
+            1.0 / torch.nn.functional.interpolate(1.0 / want, size=(H, W), mode="bilinear")
+            if want.shape[-2:] != (H, W)
+            else want
+        )
         torch.testing.assert_close(t, want, msg=f"scale {s}")
 
 
@@ -338,7 +412,9 @@ def test_pipeline_baseline_objective_is_manydepths():
     from umdepth.stages.sections import BaselinesSection, default_ablations
 
     assert BaselinesSection().manydepth.objective_config(ObjectiveConfig()).consistency_teacher == "same_scale"
-    assert all(v.objective_config(ObjectiveConfig()).consistency_teacher == "scale0" for v in default_ablations().values())
+    assert all(
+        v.objective_config(ObjectiveConfig()).consistency_teacher == "scale0" for v in default_ablations().values()
+    )
     variant = BaselinesSection().manydepth
     with pytest.raises(ConfigError, match="consistency_teacher"):
         dataclasses.replace(variant, objective={"consistency_teacher": "per_pixel"}).objective_config(ObjectiveConfig())
@@ -366,11 +442,17 @@ def test_teacher_and_pose_initialise_from_the_teacher_run(tmp_path):
     system = tiny_system()
     meta = init_from_teacher_run(system, tmp_path / "model.pt")
     assert meta["stage"] == "train_teacher"
-    assert all(torch.equal(a, b) for a, b in zip(system.teacher.state_dict().values(), teacher_run.depth.state_dict().values()))
-    assert all(torch.equal(a, b) for a, b in zip(system.pose.state_dict().values(), teacher_run.pose.state_dict().values()))
+    assert all(
+        torch.equal(a, b) for a, b in zip(system.teacher.state_dict().values(), teacher_run.depth.state_dict().values())
+    )
+    assert all(
+        torch.equal(a, b) for a, b in zip(system.pose.state_dict().values(), teacher_run.pose.state_dict().values())
+    )
     with pytest.raises(FileNotFoundError, match="train_teacher"):
         init_from_teacher_run(system, tmp_path / "missing.pt")
-    wider = TeacherSystem(build_teacher(dataclasses.replace(t_cfg, decoder_channels=(8, 8, 8, 8, 16))), build_pose(p_cfg))
+    wider = TeacherSystem(
+        build_teacher(dataclasses.replace(t_cfg, decoder_channels=(8, 8, 8, 8, 16))), build_pose(p_cfg)
+    )
     save_weights(tmp_path / "wider.pt", wider.state_dict(), {})
     with pytest.raises(CheckpointError, match="teacher weights do not fit"):
         init_from_teacher_run(system, tmp_path / "wider.pt")
@@ -379,13 +461,17 @@ def test_teacher_and_pose_initialise_from_the_teacher_run(tmp_path):
 def test_validation_is_the_evaluation_protocol(world):
     base, _, _ = world
     system = tiny_system().eval()
-    val = KittiRawDataset(base / "kitti", read_split(base / "splits" / "test_files.txt"), H, W, frame_ids=(0, -1), load_truth=True)
+    val = KittiRawDataset(
+        base / "kitti", read_split(base / "splits" / "test_files.txt"), H, W, frame_ids=(0, -1), load_truth=True
+    )
     cfg = ValidationConfig(protocol="dense", gt_key="truth_depth", batch_size=2)
     metrics = make_depth_validator(val, cfg)(system, 0)
     with torch.no_grad():
         batch = default_collate([{k: v for k, v in val[i].items() if k != "name"} for i in range(len(val))])
         disp = student_disparity(system, batch).numpy()[:, 0]
-    expected = evaluate_depth([val[i]["truth_depth"][0].numpy() for i in range(len(val))], disp, depth_eval_config("dense"))
+    expected = evaluate_depth(
+        [val[i]["truth_depth"][0].numpy() for i in range(len(val))], disp, depth_eval_config("dense")
+    )
     assert metrics["n_images"] == len(val) and np.isfinite(metrics["abs_rel"])
     for k, v in expected.metrics.items():
         assert metrics[k] == pytest.approx(v, rel=1e-6)
@@ -398,23 +484,42 @@ def test_cityscapes_wiring_lookup_is_frame_minus_two(tmp_path):
     ds = CityscapesDataset(tmp_path / "cs", "train", H, W, frame_ids=(0, -1, 1), frame_stride=2, is_train=True, seed=0)
     assert ds.frame_path(0, -1).name.split("_")[2] == f"{int(ds.frame_path(0, 0).name.split('_')[2]) - 2:06d}"
     provider = CountingDIS()
-    compute_flow_cache(CityscapesDataset(tmp_path / "cs", "train", H, W, frame_ids=(0, -1, 1), frame_stride=2), provider, tmp_path / "flow", progress=False)
+    compute_flow_cache(
+        CityscapesDataset(tmp_path / "cs", "train", H, W, frame_ids=(0, -1, 1), frame_stride=2),
+        provider,
+        tmp_path / "flow",
+        progress=False,
+    )
     assert provider.calls == len(ds)
     teacher, pose, student = tiny_configs()
-    val = CityscapesDataset(tmp_path / "cs", "test", H, W, frame_ids=(0, -1), split_lines=tmp_path / "cs_splits" / "test_files.txt")
+    val = CityscapesDataset(
+        tmp_path / "cs", "test", H, W, frame_ids=(0, -1), split_lines=tmp_path / "cs_splits" / "test_files.txt"
+    )
     result = run_student_training(
         train_set=ds, out_dir=tmp_path / "run", stage="train_cityscapes", train_cfg=run_cfg(steps_per_epoch=2, batch_size=1, freeze_at=None),
         teacher_cfg=teacher, pose_cfg=pose, student_cfg=student, flow_cache=tmp_path / "flow",
         val_set=val, val_cfg=ValidationConfig(protocol="cityscapes", batch_size=2),
     )  # fmt: skip
-    assert result.steps == 2 and np.isfinite(result.train_terms["loss/triplet"]) and np.isfinite(result.val_metrics["abs_rel"])
+    assert (
+        result.steps == 2
+        and np.isfinite(result.train_terms["loss/triplet"])
+        and np.isfinite(result.val_metrics["abs_rel"])
+    )
     assert result.val_metrics["n_images"] == len(val)
     # the stage's model.pt carries its model description: `umdepth predict` rebuilds the student from it
     predictor = DepthPredictor.from_checkpoint(result.weights)
     frame = (val[0][("color", 0, 0)].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
     assert predictor.network == "student" and predictor(frame, frame).depth.shape == frame.shape[:2]
     with pytest.raises(ConfigError, match="flow_cache"):
-        run_student_training(train_set=ds, out_dir=tmp_path / "x", stage="s", train_cfg=run_cfg(), teacher_cfg=teacher, pose_cfg=pose, student_cfg=student)
+        run_student_training(
+            train_set=ds,
+            out_dir=tmp_path / "x",
+            stage="s",
+            train_cfg=run_cfg(),
+            teacher_cfg=teacher,
+            pose_cfg=pose,
+            student_cfg=student,
+        )
 
 
 def test_depth_range_calibrates_to_the_teacher_before_a_step_zero_freeze(world):
@@ -471,7 +576,11 @@ def test_student_initialises_from_another_student_run_with_the_range_unfrozen(tm
     dst = tiny_system()
     meta = init_student_from_run(dst, tmp_path / "model.pt")
     assert meta["stage"] == "train_student@0"
-    assert all(torch.equal(a, b) for (k, a), b in zip(dst.student.state_dict().items(), src.student.state_dict().values()) if "frozen" not in k)
+    assert all(
+        torch.equal(a, b)
+        for (k, a), b in zip(dst.student.state_dict().items(), src.student.state_dict().values())
+        if "frozen" not in k
+    )
     assert not dst.student.depth_range.is_frozen  # the new run calibrates it from its own teacher
     with pytest.raises(FileNotFoundError, match="train_student"):
         init_student_from_run(dst, tmp_path / "missing.pt")

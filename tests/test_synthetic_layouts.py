@@ -15,7 +15,12 @@ from umdepth.data import cityscapes, kitti_calib, kitti_odometry, oxts, splits, 
 from umdepth.data.depth_gt import load_depth_gt
 from umdepth.data.kitti_poses import read_kitti_poses
 from umdepth.data.synthetic import truth as truth_mod
-from umdepth.data.synthetic.config import SyntheticCityscapesConfig, SyntheticConfig, SyntheticKittiRawConfig, SyntheticOdometryConfig
+from umdepth.data.synthetic.config import (
+    SyntheticCityscapesConfig,
+    SyntheticConfig,
+    SyntheticKittiRawConfig,
+    SyntheticOdometryConfig,
+)
 from umdepth.data.synthetic.scene_config import SceneConfig
 from umdepth.data.synthetic.write_cityscapes import write_cityscapes
 from umdepth.data.synthetic.write_kitti_raw import MANIFEST, LayoutError, derive_seed, kitti_raw_drives, write_kitti_raw
@@ -23,7 +28,16 @@ from umdepth.data.synthetic.write_odometry import write_odometry
 from umdepth.schema import ConfigError, from_dict
 
 SCENE = SceneConfig()
-RAW = SyntheticKittiRawConfig(dates=("2011_09_26",), drives_per_date=2, frames_per_drive=4, width=128, height=64, test_drives=1, val_fraction=0.25, truth="all")
+RAW = SyntheticKittiRawConfig(
+    dates=("2011_09_26",),
+    drives_per_date=2,
+    frames_per_drive=4,
+    width=128,
+    height=64,
+    test_drives=1,
+    val_fraction=0.25,
+    truth="all",
+)
 ODOM = SyntheticOdometryConfig(train_frames=3, test_frames=4, min_test_path_m=0.0, width=64, height=32)
 CITY = SyntheticCityscapesConfig(
     train_cities=("aachen",), val_cities=("frankfurt",), test_cities=("berlin",),
@@ -57,8 +71,13 @@ def test_kitti_raw_layout_and_splits(raw_world):
     for name in (kitti_calib.CAM_TO_CAM, kitti_calib.VELO_TO_CAM, kitti_calib.IMU_TO_VELO):
         assert (root / "2011_09_26" / name).is_file()
     train, val, test = (splits.read_split(base / "splits" / f"{s}_files.txt") for s in ("train", "val", "test"))
-    assert (base / "splits" / "test_files.txt").read_text().splitlines()[0] == "2011_09_26/2011_09_26_drive_0002_sync 0000000001 l"
-    assert {ln.frame for ln in train + val} <= {1, 2} and {ln.frame for ln in test} == {1, 2}  # first/last frames excluded
+    assert (base / "splits" / "test_files.txt").read_text().splitlines()[
+        0
+    ] == "2011_09_26/2011_09_26_drive_0002_sync 0000000001 l"
+    assert {ln.frame for ln in train + val} <= {1, 2} and {ln.frame for ln in test} == {
+        1,
+        2,
+    }  # first/last frames excluded
     assert {ln.folder for ln in test}.isdisjoint({ln.folder for ln in train + val})
     assert len(val) == 1 and len(train) == 1
 
@@ -77,7 +96,9 @@ def test_oxts_reconstructs_the_camera_trajectory(raw_world):
     root = raw_world[0] / "kitti"
     plan = kitti_raw_drives(RAW)[0]
     rig = synthetic.Rig.kitti_like(RAW.width, RAW.height)
-    drive = synthetic.make_drive(SCENE, rig, RAW.frames_per_drive, derive_seed(3, "kitti_raw", plan.folder), fps=RAW.fps)
+    drive = synthetic.make_drive(
+        SCENE, rig, RAW.frames_per_drive, derive_seed(3, "kitti_raw", plan.folder), fps=RAW.fps
+    )
     packets = oxts.read_oxts_dir(root / plan.folder / "oxts")
     T_w_imu = oxts.oxts_to_poses(packets, origin="first_pose")
     calib = kitti_calib.read_kitti_raw_calib(root / plan.date)
@@ -156,7 +177,9 @@ def test_rerun_is_a_no_op_and_partial_output_is_completed(raw_world, tmp_path):
     assert redo.frames_rendered == 1 and redo.images_written == 2
     assert image.read_bytes() == original  # deterministic
     after = _files(root)
-    assert set(after) == set(before) and all(after[p] == before[p] for p in before if p.name not in (image.name, "0000000000.txt", MANIFEST))
+    assert set(after) == set(before) and all(
+        after[p] == before[p] for p in before if p.name not in (image.name, "0000000000.txt", MANIFEST)
+    )
 
 
 def test_failing_rerun_deletes_nothing(raw_world, tmp_path, monkeypatch):
@@ -182,8 +205,18 @@ def test_another_config_or_a_foreign_folder_is_refused(raw_world, tmp_path):
     root = tmp_path / "kitti"
     shutil.copytree(base / "kitti", root)
     before = _files(root)
-    with pytest.raises(LayoutError, match=r"written with another config \(kitti_raw\.frames_per_drive: 4 \(on disk\) vs 5"):
-        write_kitti_raw(root, tmp_path / "s", SyntheticKittiRawConfig(**{**RAW.__dict__, "frames_per_drive": 5}), SCENE, seed=3, workers=0, progress=False)
+    with pytest.raises(
+        LayoutError, match=r"written with another config \(kitti_raw\.frames_per_drive: 4 \(on disk\) vs 5"
+    ):
+        write_kitti_raw(
+            root,
+            tmp_path / "s",
+            SyntheticKittiRawConfig(**{**RAW.__dict__, "frames_per_drive": 5}),
+            SCENE,
+            seed=3,
+            workers=0,
+            progress=False,
+        )
     with pytest.raises(LayoutError, match=r"seed: 3 \(on disk\) vs 4"):
         write_kitti_raw(root, tmp_path / "s", RAW, SCENE, seed=4, workers=0, progress=False)
     assert _files(root) == before
@@ -201,9 +234,14 @@ def test_another_config_or_a_foreign_folder_is_refused(raw_world, tmp_path):
 
 def test_process_pool_renders_the_same_bytes(raw_world, tmp_path):
     base = raw_world[0]
-    small = SyntheticKittiRawConfig(**{**RAW.__dict__, "stereo": False, "lidar": "none", "truth": "test", "truth_flow": False})
+    small = SyntheticKittiRawConfig(
+        **{**RAW.__dict__, "stereo": False, "lidar": "none", "truth": "test", "truth_flow": False}
+    )
     write_kitti_raw(tmp_path / "kitti", tmp_path / "splits", small, SCENE, seed=3, workers=2, progress=False)
-    for rel in ("2011_09_26/2011_09_26_drive_0001_sync/image_02/data/0000000003.png", "2011_09_26/2011_09_26_drive_0002_sync/image_02/data/0000000000.png"):
+    for rel in (
+        "2011_09_26/2011_09_26_drive_0001_sync/image_02/data/0000000003.png",
+        "2011_09_26/2011_09_26_drive_0002_sync/image_02/data/0000000000.png",
+    ):
         assert (tmp_path / "kitti" / rel).read_bytes() == (base / "kitti" / rel).read_bytes()
 
 
@@ -221,7 +259,9 @@ def test_odometry_layout_and_poses(tmp_path):
         poses = read_kitti_poses(kitti_odometry.poses_path(root, seq))
         assert poses.shape == (n, 4, 4)
         np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-12)
-    assert [ln.split(":")[0] for ln in (kitti_odometry.sequence_dir(root, 9) / "calib.txt").read_text().splitlines()] == ["P0", "P1", "P2", "P3", "Tr"]
+    assert [
+        ln.split(":")[0] for ln in (kitti_odometry.sequence_dir(root, 9) / "calib.txt").read_text().splitlines()
+    ] == ["P0", "P1", "P2", "P3", "Tr"]
     assert kitti_odometry.read_times(kitti_odometry.sequence_dir(root, 9) / "times.txt")[0] == 0.0
     # the devkit's poses are of camera 0; converted to image_2 they are the renderer's image_02 poses
     rig = synthetic.Rig.kitti_like(ODOM.width, ODOM.height)
@@ -233,7 +273,14 @@ def test_odometry_layout_and_poses(tmp_path):
 
 def test_short_test_sequences_are_refused_before_rendering(tmp_path):
     with pytest.raises(LayoutError, match=r"sequence 09 drives \d+ m in 4 frames, less than min_test_path_m = 100 m"):
-        write_odometry(tmp_path / "odom", SyntheticOdometryConfig(**{**ODOM.__dict__, "min_test_path_m": 100.0}), SCENE, seed=3, workers=0, progress=False)
+        write_odometry(
+            tmp_path / "odom",
+            SyntheticOdometryConfig(**{**ODOM.__dict__, "min_test_path_m": 100.0}),
+            SCENE,
+            seed=3,
+            workers=0,
+            progress=False,
+        )
     assert not (tmp_path / "odom").exists()
 
 
@@ -247,8 +294,12 @@ def test_cityscapes_layout_camera_and_disparity(tmp_path):
         frames = cityscapes.list_sequences(root, split)[(city, 0)]
         assert frames == list(range(CITY.frames_per_sequence))
         ann = splits.CityscapesSplitLine(city, 0, CITY.annotated_frame)
-        assert cityscapes.camera_path(root, split, ann).is_file() and cityscapes.disparity_path(root, split, ann).is_file()
-        assert not cityscapes.camera_path(root, split, splits.CityscapesSplitLine(city, 0, 0)).exists()  # like the real dataset
+        assert (
+            cityscapes.camera_path(root, split, ann).is_file() and cityscapes.disparity_path(root, split, ann).is_file()
+        )
+        assert not cityscapes.camera_path(
+            root, split, splits.CityscapesSplitLine(city, 0, 0)
+        ).exists()  # like the real dataset
     assert (tmp_path / "splits" / "test_files.txt").read_text() == "berlin berlin_000000_000004\n"
     line = splits.CityscapesSplitLine("berlin", 0, CITY.annotated_frame)
     cam = cityscapes.read_camera(cityscapes.camera_path(root, "test", line))
@@ -270,7 +321,9 @@ def test_cityscapes_layout_camera_and_disparity(tmp_path):
 
 
 def test_synthetic_config_validation():
-    cfg = from_dict(SyntheticConfig, {"seed": 1, "kitti_raw": {"frames_per_drive": 5}, "cityscapes": {"width": 256, "height": 128}})
+    cfg = from_dict(
+        SyntheticConfig, {"seed": 1, "kitti_raw": {"frames_per_drive": 5}, "cityscapes": {"width": 256, "height": 128}}
+    )
     assert cfg.kitti_raw.frames_per_drive == 5 and cfg.scene == SceneConfig()
     with pytest.raises(ConfigError, match=r"kitti_raw\.frames_per_drive: expected int >= 3 and <= 10000, got 2"):
         from_dict(SyntheticConfig, {"kitti_raw": {"frames_per_drive": 2}})
@@ -286,6 +339,12 @@ def test_embedded_default_budget():
     cfg = SyntheticConfig()
     raw, odo, cs = cfg.kitti_raw, cfg.odometry, cfg.cityscapes
     raw_frames = len(raw.dates) * raw.drives_per_date * raw.frames_per_drive
-    images = raw_frames * (2 if raw.stereo else 1) + (9 * odo.train_frames + 2 * odo.test_frames) * (2 if odo.stereo else 1)
-    images += (len(cs.train_cities) + len(cs.val_cities) + len(cs.test_cities)) * cs.sequences_per_city * cs.frames_per_sequence
+    images = raw_frames * (2 if raw.stereo else 1) + (9 * odo.train_frames + 2 * odo.test_frames) * (
+        2 if odo.stereo else 1
+    )
+    images += (
+        (len(cs.train_cities) + len(cs.val_cities) + len(cs.test_cities))
+        * cs.sequences_per_city
+        * cs.frames_per_sequence
+    )
     assert 1500 <= images <= 2500 and 250 <= raw_frames <= 400

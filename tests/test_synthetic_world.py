@@ -237,16 +237,22 @@ def lidar_vs_render(drive: Drive, i: int) -> dict[str, float]:
     quad = np.stack([inv[v0, u0], inv[v0 + 1, u0 + 1], inv[v0, u0 + 1], inv[v0 + 1, u0]])
     # one plane under the 2x2 neighbourhood: inverse depth is affine there, so its diagonals agree
     smooth = (quad.min(0) > 0) & (np.abs(quad[0] + quad[1] - quad[2] - quad[3]) <= 1e-3 * quad.max(0))
-    return {"points": float(ok.sum()), "median_abs_dz_nearest_m": float(np.median(np.abs(nearest - z))),
-            "within_1pct": float(np.mean(rel < 0.01)), "smooth_fraction": float(smooth.mean()),
-            "within_1pct_smooth": float(np.mean(rel[smooth] < 0.01))}
+    return {
+        "points": float(ok.sum()),
+        "median_abs_dz_nearest_m": float(np.median(np.abs(nearest - z))),
+        "within_1pct": float(np.mean(rel < 0.01)),
+        "smooth_fraction": float(smooth.mean()),
+        "within_1pct_smooth": float(np.mean(rel[smooth] < 0.01)),
+    }
 
 
 def test_lidar_lands_on_pixels_with_matching_rendered_depth(drive: Drive) -> None:
     r = lidar_vs_render(drive, 12)
-    print(f"LiDAR vs render depth ({W}x{H}): {r['points']:.0f} points in view; median |dz| at the nearest pixel "
-          f"{r['median_abs_dz_nearest_m']:.3f} m; within 1%: {100 * r['within_1pct']:.1f}% of all, "
-          f"{100 * r['within_1pct_smooth']:.2f}% of the {100 * r['smooth_fraction']:.0f}% on one plane (no depth edge)")
+    print(
+        f"LiDAR vs render depth ({W}x{H}): {r['points']:.0f} points in view; median |dz| at the nearest pixel "
+        f"{r['median_abs_dz_nearest_m']:.3f} m; within 1%: {100 * r['within_1pct']:.1f}% of all, "
+        f"{100 * r['within_1pct_smooth']:.2f}% of the {100 * r['smooth_fraction']:.0f}% on one plane (no depth edge)"
+    )
     assert r["points"] > 1000
     assert r["median_abs_dz_nearest_m"] < 0.25
     # what disagrees: points across depth edges (the LiDAR sits 0.27 m behind and 8 cm above the camera,
@@ -306,7 +312,9 @@ def test_static_flow_equals_depth_and_relative_pose(drive: Drive) -> None:
     # sky: rotation-only flow
     sky = f.sky
     rot = K @ T_ji[:3, :3] @ np.linalg.solve(K, np.stack([uu[sky], vv[sky], np.ones(sky.sum())]))
-    np.testing.assert_allclose(flow[sky], np.stack([rot[0] / rot[2] - uu[sky], rot[1] / rot[2] - vv[sky]], 1), atol=2e-3)
+    np.testing.assert_allclose(
+        flow[sky], np.stack([rot[0] / rot[2] - uu[sky], rot[1] / rot[2] - vv[sky]], 1), atol=2e-3
+    )
 
 
 # ---------------------------------------------------------------------------------------------- trajectory
@@ -351,16 +359,28 @@ def _grid(h: int = 24, w: int = 32, f: float = 20.0) -> tuple[RayGrid, np.ndarra
 def _prims(rows: list[tuple]) -> Primitives:
     a = np.array(rows, dtype=np.float64)
     n = len(rows)
-    return Primitives(a[:, 0].astype(np.int8), a[:, 1:4], a[:, 4], a[:, 5:8], np.zeros(n, np.int32),
-                      np.zeros(n, np.int32), np.zeros(n, bool))
+    return Primitives(
+        a[:, 0].astype(np.int8),
+        a[:, 1:4],
+        a[:, 4],
+        a[:, 5:8],
+        np.zeros(n, np.int32),
+        np.zeros(n, np.int32),
+        np.zeros(n, bool),
+    )
 
 
 def test_ray_caster_closed_form_depths() -> None:
     grid, _, _ = _grid()
     h, w = grid.shape
     # a wall facing the camera 10 m ahead, a sphere of radius 1 at 5 m, a cylinder of radius 0.5 at 7 m
-    prims = _prims([(SHAPE_BOX, 10.5, 0, 0, 0.0, 0.5, 50, 50), (SHAPE_SPHERE, 5, 2, 0, 0, 1, 1, 1),
-                    (SHAPE_CYLINDER, 7, -2, 0, 0, 0.5, 0.5, 3)])
+    prims = _prims(
+        [
+            (SHAPE_BOX, 10.5, 0, 0, 0.0, 0.5, 50, 50),
+            (SHAPE_SPHERE, 5, 2, 0, 0, 1, 1, 1),
+            (SHAPE_CYLINDER, 7, -2, 0, 0, 0.5, 0.5, 3),
+        ]
+    )
     full = [[(0, h, 0, w)]] * 3
     z = np.full((h, w), np.inf, np.float32)
     pid = np.full((h, w), -1, np.int32)
@@ -415,7 +435,9 @@ def test_screen_rectangles_are_conservative() -> None:
     el = np.radians(np.linspace(2, -24.8, 16))
     az0, step, n_az = -np.pi, 2 * np.pi / 90, 90
     az = az0 + step * np.arange(n_az)
-    dirs = np.stack([np.cos(el)[:, None] * np.cos(az), np.cos(el)[:, None] * np.sin(az), np.sin(el)[:, None] * np.ones(n_az)])
+    dirs = np.stack(
+        [np.cos(el)[:, None] * np.cos(az), np.cos(el)[:, None] * np.sin(az), np.sin(el)[:, None] * np.ones(n_az)]
+    )
     sgrid = RayGrid.from_directions(np.zeros(3), dirs)
     rects, tmin = spherical_rects(prims.center, prims.yaw, prims.half, np.eye(3), el, az0, step, n_az)
     res = []
@@ -440,8 +462,16 @@ def test_texture_lookup_is_exact_at_texels_and_the_mean_when_minified() -> None:
 
 def test_road_projection_round_trip_and_speed_integral() -> None:
     rng = np.random.default_rng(5)
-    road = build_curve(rng, 800.0, start_straight=50.0, straight_length=(30.0, 80.0), turn_angle_deg=(40.0, 80.0),
-                       min_turn_radius=40.0, cross_street_spacing=0.0, cross_half_width=4.0)
+    road = build_curve(
+        rng,
+        800.0,
+        start_straight=50.0,
+        straight_length=(30.0, 80.0),
+        turn_angle_deg=(40.0, 80.0),
+        min_turn_radius=40.0,
+        cross_street_spacing=0.0,
+        cross_half_width=4.0,
+    )
     assert np.abs(road.kappa).max() <= 1 / 40.0 + 1e-9
     s = rng.uniform(20.0, 780.0, 500)
     d = rng.uniform(-20.0, 20.0, 500)
@@ -451,8 +481,7 @@ def test_road_projection_round_trip_and_speed_integral() -> None:
     np.testing.assert_allclose(d_hat, d, atol=2e-3)
     prof = draw_speed_profile(rng, 0.0, 30.0, (5.0, 15.0), 4.0, 1.0)
     t = np.linspace(0.0, 30.0, 30001)
-    np.testing.assert_allclose(prof.distance(t[-1:]) - prof.distance(t[:1]),
-                               np.trapezoid(prof.speed(t), t), rtol=1e-6)
+    np.testing.assert_allclose(prof.distance(t[-1:]) - prof.distance(t[:1]), np.trapezoid(prof.speed(t), t), rtol=1e-6)
     assert np.abs(prof.accel(t)).max() <= 1.0 + 1e-9
 
 
@@ -460,8 +489,16 @@ def test_ground_height_field_sidewalk_kerb_and_road() -> None:
     from umdepth.data.synthetic.ground import GROUND_KERB, GROUND_ROAD, GROUND_TOP, trace_ground
     from umdepth.data.synthetic.road import CrossSection
 
-    road = build_curve(np.random.default_rng(0), 300.0, start_straight=300.0, straight_length=(300.0, 300.0),
-                       turn_angle_deg=(0.0, 0.0), min_turn_radius=60.0, cross_street_spacing=0.0, cross_half_width=4.0)
+    road = build_curve(
+        np.random.default_rng(0),
+        300.0,
+        start_straight=300.0,
+        straight_length=(300.0, 300.0),
+        turn_angle_deg=(0.0, 0.0),
+        min_turn_radius=60.0,
+        cross_street_spacing=0.0,
+        cross_half_width=4.0,
+    )
     xs = CrossSection(3.5, 2, 1, 2.2, 4.0, 0.15)
     # a fan of rays from 1.65 m above the ego lane, looking to the right (-y) and down
     az = np.radians(np.linspace(-80.0, -10.0, 300))
@@ -469,8 +506,17 @@ def test_ground_height_field_sidewalk_kerb_and_road() -> None:
     A, E = np.meshgrid(az, el)
     dx, dy, dz = (np.cos(E) * np.cos(A)).ravel(), (np.cos(E) * np.sin(A)).ravel(), np.sin(E).ravel()
     origin = np.array([100.0, 0.0, 1.65])
-    hits = trace_ground(origin, dx.astype(np.float32), dy.astype(np.float32), dz.astype(np.float32),
-                        np.full(dx.size, np.inf, np.float32), road, xs, 100.0, 150.0)
+    hits = trace_ground(
+        origin,
+        dx.astype(np.float32),
+        dy.astype(np.float32),
+        dz.astype(np.float32),
+        np.full(dx.size, np.inf, np.float32),
+        road,
+        xs,
+        100.0,
+        150.0,
+    )
     assert hits.index.size == dx.size  # every downward ray hits the ground
     road_px, top_px, kerb_px = (hits.kind == k for k in (GROUND_ROAD, GROUND_TOP, GROUND_KERB))
     assert road_px.any() and top_px.any() and kerb_px.any()

@@ -156,11 +156,15 @@ def test_reading_params_never_imports_mlflow(tmp_path):
     import subprocess
     import sys
 
-    code = ("import sys\nfrom umdepth.tracking import TrackingConfig, start_run\n"
-            "with start_run(TrackingConfig(enabled=False), stage='s', params={'a': 1}) as run:\n"
-            "    run.log_metrics({'m': 1.0})\n"
-            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('mlflow', 'sqlalchemy', 'alembic', 'torch')))\n")
-    out = subprocess.run([sys.executable, "-c", code], cwd=repo_root(), capture_output=True, text=True, timeout=120, check=True).stdout
+    code = (
+        "import sys\nfrom umdepth.tracking import TrackingConfig, start_run\n"
+        "with start_run(TrackingConfig(enabled=False), stage='s', params={'a': 1}) as run:\n"
+        "    run.log_metrics({'m': 1.0})\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('mlflow', 'sqlalchemy', 'alembic', 'torch')))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=repo_root(), capture_output=True, text=True, timeout=120, check=True
+    ).stdout
     assert out.strip() == "[]"
 
 
@@ -168,11 +172,15 @@ def test_no_tracking_process_outlives_its_run(tmp_path):
     import subprocess
     import sys
 
-    code = ("import os\nfrom umdepth.tracking import TrackingConfig, start_run\n"
-            f"with start_run(TrackingConfig(uri='sqlite:///{tmp_path}/mlflow.db'), stage='s') as run:\n"
-            "    run.log_metrics({'m': 1.0})\n"
-            "print(os.getpid())\n")
-    pid = subprocess.run([sys.executable, "-c", code], cwd=repo_root(), capture_output=True, text=True, timeout=120, check=True).stdout.strip()
+    code = (
+        "import os\nfrom umdepth.tracking import TrackingConfig, start_run\n"
+        f"with start_run(TrackingConfig(uri='sqlite:///{tmp_path}/mlflow.db'), stage='s') as run:\n"
+        "    run.log_metrics({'m': 1.0})\n"
+        "print(os.getpid())\n"
+    )
+    pid = subprocess.run(
+        [sys.executable, "-c", code], cwd=repo_root(), capture_output=True, text=True, timeout=120, check=True
+    ).stdout.strip()
     children = subprocess.run(["ps", "-o", "pid=", "--ppid", pid], capture_output=True, text=True).stdout.split()
     assert children == []
 
@@ -183,7 +191,9 @@ def test_git_commit_ignores_the_files_dvc_rewrites_during_a_repro(tmp_path):
     from umdepth.tracking import git_commit
 
     def git(*args):
-        subprocess.run(["git", "-c", "user.email=t@t", "-c", "user.name=t", *args], cwd=tmp_path, check=True, capture_output=True)
+        subprocess.run(
+            ["git", "-c", "user.email=t@t", "-c", "user.name=t", *args], cwd=tmp_path, check=True, capture_output=True
+        )
 
     (tmp_path / "code.py").write_text("a = 1\n")
     (tmp_path / "dvc.lock").write_text("schema: '2.0'\n")
@@ -208,9 +218,11 @@ def test_a_run_left_running_by_a_killed_stage_is_marked_killed_at_the_next_start
     import sys
 
     uri = f"sqlite:///{tmp_path}/mlflow.db"
-    code = ("import sys, time\nfrom umdepth.tracking import TrackingConfig, start_run\n"
-            f"with start_run(TrackingConfig(uri='{uri}'), stage='train_teacher') as run:\n"
-            "    print(run.run_id, flush=True)\n    time.sleep(300)\n")
+    code = (
+        "import sys, time\nfrom umdepth.tracking import TrackingConfig, start_run\n"
+        f"with start_run(TrackingConfig(uri='{uri}'), stage='train_teacher') as run:\n"
+        "    print(run.run_id, flush=True)\n    time.sleep(300)\n"
+    )
     env = dict(os.environ)
     proc = subprocess.Popen([sys.executable, "-c", code], cwd=repo_root(), stdout=subprocess.PIPE, text=True, env=env)
     try:

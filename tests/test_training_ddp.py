@@ -66,10 +66,16 @@ class Net(nn.Module):
         self.pose = nn.Linear(6, 6)
         if unused:
             self.pose.unused = nn.Linear(2, 2)  # nn.Linear.forward never calls it
-        self.student = nn.Sequential(nn.Conv2d(3, 4, 3, padding=1), *([nn.BatchNorm2d(4)] if bn else []), nn.Tanh(), nn.Conv2d(4, 1, 1))
+        self.student = nn.Sequential(
+            nn.Conv2d(3, 4, 3, padding=1), *([nn.BatchNorm2d(4)] if bn else []), nn.Tanh(), nn.Conv2d(4, 1, 1)
+        )
 
     def param_groups(self):
-        return {"teacher": list(self.teacher.parameters()), "pose": list(self.pose.parameters()), "student": list(self.student.parameters())}
+        return {
+            "teacher": list(self.teacher.parameters()),
+            "pose": list(self.pose.parameters()),
+            "student": list(self.student.parameters()),
+        }
 
     def freeze_teacher(self):
         self.teacher.eval()
@@ -97,8 +103,21 @@ def validate(model, step):
 
 def cfg(**kw) -> TrainConfig:
     # 16 items, global batch 4: 4 steps per epoch, 12 steps; freeze at 6, decay at 9.
-    base = dict(epochs=3, batch_size=2, lr=1e-2, lr_decay_at=0.75, freeze_at=0.5, checkpoint_every=4, keep_last=5,
-                seed=3, threads=1, device="cpu", log_every=2, val_every=3, progress=False)
+    base = dict(
+        epochs=3,
+        batch_size=2,
+        lr=1e-2,
+        lr_decay_at=0.75,
+        freeze_at=0.5,
+        checkpoint_every=4,
+        keep_last=5,
+        seed=3,
+        threads=1,
+        device="cpu",
+        log_every=2,
+        val_every=3,
+        progress=False,
+    )
     return TrainConfig(**{**base, **kw})
 
 
@@ -204,7 +223,16 @@ def launched(tmp_path_factory):
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": "PASSIVE", "PYTHONPATH": str(REPO)}
     for var in distributed.ENV_VARS:
         env.pop(var, None)
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--standalone", str(script), str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc_per_node",
+        "2",
+        "--standalone",
+        str(script),
+        str(out),
+    ]
     proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=150)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return out
@@ -265,10 +293,20 @@ def test_both_processes_end_with_identical_weights_and_buffers(launched):
 
 def test_only_process_zero_writes_logs_validates_and_shows_progress(launched):
     r0, r1 = reports(launched)
-    assert r1["writes"] == [] and r1["plain"]["logged_steps"] == [] and r1["plain"]["val_calls"] == [] and r1["plain"]["artifacts"] == []
+    assert (
+        r1["writes"] == []
+        and r1["plain"]["logged_steps"] == []
+        and r1["plain"]["val_calls"] == []
+        and r1["plain"]["artifacts"] == []
+    )
     plain = sorted(w for w in r0["writes"] if w.startswith("plain"))
-    assert plain == ["plain/checkpoints/step_000004.pt", "plain/checkpoints/step_000008.pt", "plain/checkpoints/step_000012.pt",
-                     "plain/metrics.json", "plain/model.pt"]
+    assert plain == [
+        "plain/checkpoints/step_000004.pt",
+        "plain/checkpoints/step_000008.pt",
+        "plain/checkpoints/step_000012.pt",
+        "plain/metrics.json",
+        "plain/model.pt",
+    ]
     assert r0["plain"]["val_calls"] == [3, 6, 9, 12] and r0["plain"]["logged_steps"][:3] == [2, 3, 4]
     assert r0["plain"]["artifacts"] == [str(launched / "plain" / "metrics.json")]
     assert r0["progress"][0] is True and r1["progress"][0] is False  # cfg.progress=True in the first run
@@ -307,11 +345,22 @@ def test_find_unused_parameters_lets_a_parameter_sit_out(launched):
 
 def test_errors_stop_every_process_at_the_same_point(launched):
     r0, r1 = reports(launched)
-    assert r0["mismatch_error"].startswith("ParamsMismatchError: ") and "cannot resume: its params hash is" in r0["mismatch_error"]
-    assert r1["mismatch_error"] == "DistributedError: the lookup of the checkpoint to resume from failed in process 0: " + r0["mismatch_error"]
+    assert (
+        r0["mismatch_error"].startswith("ParamsMismatchError: ")
+        and "cannot resume: its params hash is" in r0["mismatch_error"]
+    )
+    assert (
+        r1["mismatch_error"]
+        == "DistributedError: the lookup of the checkpoint to resume from failed in process 0: " + r0["mismatch_error"]
+    )
     for r in (r0, r1):
         step, terms, message = r["nan_error"]
-        assert step == 3 and terms == ["total", "student"] and "(means over 2 processes)" in message and "no checkpoint was written yet" in message
+        assert (
+            step == 3
+            and terms == ["total", "student"]
+            and "(means over 2 processes)" in message
+            and "no checkpoint was written yet" in message
+        )
 
 
 def test_sync_batchnorm_on_cpu_is_refused_in_every_process(launched):
@@ -325,7 +374,10 @@ def test_one_process_resume_of_a_two_process_checkpoint_is_refused(launched, tmp
     shutil.copytree(launched / "noisy", tmp_path / "run")
     seed_everything(7)
     model = Net(bn=True)
-    with pytest.raises(ckpt.ParamsMismatchError, match=r"step_000012\.pt: written by a run of 2 process\(es\) \(global batch 4\), this run has 1"):
+    with pytest.raises(
+        ckpt.ParamsMismatchError,
+        match=r"step_000012\.pt: written by a run of 2 process\(es\) \(global batch 4\), this run has 1",
+    ):
         train(model, make_step(model, True), PairSet(), cfg(), tmp_path / "run", stage="train_ddp")
 
 
@@ -333,11 +385,14 @@ def test_one_process_resume_of_a_two_process_checkpoint_is_refused(launched, tmp
 def test_sharded_sampler_gives_each_process_a_disjoint_slice_of_each_global_step():
     n, per_epoch, batch, world = 10, 12, 2, 3  # 2 global steps of 6 per epoch
     single = list(TrainSampler(n, per_epoch, seed=1, start=0, stop=36))
-    shards = [list(TrainSampler(n, per_epoch, seed=1, start=0, stop=36, rank=r, num_replicas=world, block=batch)) for r in range(world)]
+    shards = [
+        list(TrainSampler(n, per_epoch, seed=1, start=0, stop=36, rank=r, num_replicas=world, block=batch))
+        for r in range(world)
+    ]
     assert [len(s) for s in shards] == [12, 12, 12]
     for step in range(6):  # the union of the slices of a step is the single-process batch of that step, in rank order
-        union = [item for r in range(world) for item in shards[r][step * batch:(step + 1) * batch]]
-        assert union == single[step * 6:(step + 1) * 6]
+        union = [item for r in range(world) for item in shards[r][step * batch : (step + 1) * batch]]
+        assert union == single[step * 6 : (step + 1) * 6]
     # resuming at global step 4 keeps each process's order
     resumed = list(TrainSampler(n, per_epoch, seed=1, start=24, stop=36, rank=1, num_replicas=world, block=batch))
     assert resumed == shards[1][8:]
@@ -345,8 +400,12 @@ def test_sharded_sampler_gives_each_process_a_disjoint_slice_of_each_global_step
         TrainSampler(n, per_epoch, seed=1, start=2, stop=36, rank=0, num_replicas=world, block=batch)
     with pytest.raises(ValueError, match="0 <= rank < num_replicas"):
         TrainSampler(n, per_epoch, seed=1, start=0, stop=36, rank=3, num_replicas=world, block=batch)
-    loaders = [make_train_loader(PairSet(), batch_size=2, samples_per_epoch=16, seed=1, start_step=1, total_steps=4, rank=r, world_size=2)
-               for r in (0, 1)]
+    loaders = [
+        make_train_loader(
+            PairSet(), batch_size=2, samples_per_epoch=16, seed=1, start_step=1, total_steps=4, rank=r, world_size=2
+        )
+        for r in (0, 1)
+    ]
     one = make_train_loader(PairSet(), batch_size=4, samples_per_epoch=16, seed=1, start_step=1, total_steps=4)
     for a, b, u in zip(*loaders, one):
         assert torch.equal(torch.cat([a["image"], b["image"]]), u["image"])
@@ -356,10 +415,15 @@ def test_world_from_env_reads_torchrun_variables_and_names_bad_ones():
     env = {"RANK": "1", "WORLD_SIZE": "4", "LOCAL_RANK": "1", "MASTER_ADDR": "node0", "MASTER_PORT": "29500"}
     world = distributed.world_from_env(env)
     assert (world.rank, world.world_size, world.local_rank, world.is_main, world.distributed) == (1, 4, 1, False, True)
-    assert distributed.world_from_env({}) == distributed.World() and distributed.world_from_env({"WORLD_SIZE": "1"}).is_main
+    assert (
+        distributed.world_from_env({}) == distributed.World()
+        and distributed.world_from_env({"WORLD_SIZE": "1"}).is_main
+    )
     with pytest.raises(distributed.DistributedError, match=r"WORLD_SIZE: expected an integer, got 'four'"):
         distributed.world_from_env({**env, "WORLD_SIZE": "four"})
-    with pytest.raises(distributed.DistributedError, match=r"RANK: torchrun sets it in every worker, but it is missing"):
+    with pytest.raises(
+        distributed.DistributedError, match=r"RANK: torchrun sets it in every worker, but it is missing"
+    ):
         distributed.world_from_env({k: v for k, v in env.items() if k != "RANK"})
     with pytest.raises(distributed.DistributedError, match=r"RANK: expected an integer below WORLD_SIZE=4, got 4"):
         distributed.world_from_env({**env, "RANK": "4"})
@@ -412,13 +476,30 @@ def test_full_student_system_trains_under_torchrun(tmp_path):
 
     write_kitti_raw(tmp_path / "kitti", tmp_path / "splits", S.RAW, SceneConfig(), seed=3, workers=0, progress=False)
     lines = read_split(tmp_path / "splits" / "train_files.txt")
-    compute_flow_cache(KittiRawDataset(tmp_path / "kitti", lines, S.H, S.W, frame_ids=(0, -1, 1), load_truth=False), S.CountingDIS(),
-                       tmp_path / "flow", progress=False)
+    compute_flow_cache(
+        KittiRawDataset(tmp_path / "kitti", lines, S.H, S.W, frame_ids=(0, -1, 1), load_truth=False),
+        S.CountingDIS(),
+        tmp_path / "flow",
+        progress=False,
+    )
     script = tmp_path / "student_worker.py"
     script.write_text(STUDENT_WORKER.format(tests=str(REPO / "tests")))
-    env = {**{k: v for k, v in os.environ.items() if k not in distributed.ENV_VARS}, "OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": "PASSIVE",
-           "PYTHONPATH": str(REPO)}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--standalone", str(script), str(tmp_path)]
+    env = {
+        **{k: v for k, v in os.environ.items() if k not in distributed.ENV_VARS},
+        "OMP_NUM_THREADS": "1",
+        "OMP_WAIT_POLICY": "PASSIVE",
+        "PYTHONPATH": str(REPO),
+    }
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc_per_node",
+        "2",
+        "--standalone",
+        str(script),
+        str(tmp_path),
+    ]
     proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=280)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     a, b = (torch.load(tmp_path / f"final_rank{r}.pt", weights_only=True) for r in (0, 1))

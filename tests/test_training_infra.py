@@ -39,7 +39,14 @@ from umdepth.training.determinism import (
 )
 from umdepth.training.loop import NonFiniteLossError, StepEnd, train
 from umdepth.training.progress import Progress, Throughput
-from umdepth.training.schedule import Schedule, build_optimizer, build_scheduler, freeze_groups, run_length, step_boundary
+from umdepth.training.schedule import (
+    Schedule,
+    build_optimizer,
+    build_scheduler,
+    freeze_groups,
+    run_length,
+    step_boundary,
+)
 
 HERE = Path(__file__).resolve().parent
 
@@ -69,12 +76,18 @@ class Tiny(nn.Module):
         super().__init__()
         self.teacher = nn.Sequential(nn.Conv2d(3, 4, 3, padding=1), nn.ReLU(), nn.Conv2d(4, 1, 3, padding=1))
         self.pose = nn.Linear(6, 6)
-        self.student = nn.Sequential(nn.Conv2d(3, 4, 3, padding=1), nn.BatchNorm2d(4), nn.ReLU(), nn.Conv2d(4, 1, 3, padding=1))
+        self.student = nn.Sequential(
+            nn.Conv2d(3, 4, 3, padding=1), nn.BatchNorm2d(4), nn.ReLU(), nn.Conv2d(4, 1, 3, padding=1)
+        )
         self.drop = nn.Dropout(0.2)
         self.freeze_calls = 0
 
     def param_groups(self):
-        return {"teacher": list(self.teacher.parameters()), "pose": list(self.pose.parameters()), "student": list(self.student.parameters())}
+        return {
+            "teacher": list(self.teacher.parameters()),
+            "pose": list(self.pose.parameters()),
+            "student": list(self.student.parameters()),
+        }
 
     def freeze_teacher(self):
         self.teacher.eval()
@@ -102,8 +115,21 @@ def validate(model, step):
 
 def cfg(**kw) -> TrainConfig:
     # 10 items / batch 2 = 5 steps per epoch, 3 epochs = 15 steps; freeze at step 9, decay at 12.
-    base = dict(epochs=3, batch_size=2, lr=1e-2, lr_decay_at=0.8, freeze_at=0.6, checkpoint_every=4, keep_last=2,
-                seed=7, threads=1, device="cpu", log_every=2, val_every=5, progress=False)
+    base = dict(
+        epochs=3,
+        batch_size=2,
+        lr=1e-2,
+        lr_decay_at=0.8,
+        freeze_at=0.6,
+        checkpoint_every=4,
+        keep_last=2,
+        seed=7,
+        threads=1,
+        device="cpu",
+        log_every=2,
+        val_every=5,
+        progress=False,
+    )
     return TrainConfig(**{**base, **kw})
 
 
@@ -169,7 +195,17 @@ def reference(tmp_path_factory):
         seen_lr.append({"step": ctx.step, "frozen": ctx.teacher_frozen})
         return _inner(batch, ctx)
 
-    res = train(model, step_fn, TinySet(), cfg(), out, stage="train_test", validate=validate, tracker=tracker, callbacks=[record])
+    res = train(
+        model,
+        step_fn,
+        TinySet(),
+        cfg(),
+        out,
+        stage="train_test",
+        validate=validate,
+        tracker=tracker,
+        callbacks=[record],
+    )
     return {"out": out, "model": model, "res": res, "tracker": tracker, "lrs": lrs, "snaps": snaps, "ctx": seen_lr}
 
 
@@ -203,8 +239,10 @@ def test_lr_every_step_is_piecewise_and_decay_survives_the_freeze(reference):
     # Expected: student 1e-2 for steps 0..11, 1e-3 from 12 (decay AFTER the freeze at 9: the
     # ManyDepth bug would leave it at 1e-2); teacher/pose 1e-2 for 0..8 and 0 from 9 on.
     got = reference["lrs"]  # group lrs after each step = the lr of the NEXT step
-    expected = [{"teacher": 1e-2 if s < 9 else 0.0, "pose": 1e-2 if s < 9 else 0.0, "student": 1e-2 if s < 12 else 1e-2 * 0.1}
-                for s in range(1, 16)]
+    expected = [
+        {"teacher": 1e-2 if s < 9 else 0.0, "pose": 1e-2 if s < 9 else 0.0, "student": 1e-2 if s < 12 else 1e-2 * 0.1}
+        for s in range(1, 16)
+    ]
     assert got == expected
     logged = {step: m["lr"] for step, m in reference["tracker"].metrics if "lr" in m}
     assert logged[2] == 1e-2 and logged[12] == 1e-2 and logged[14] == pytest.approx(1e-3)
@@ -248,7 +286,9 @@ def test_teacher_lr_is_the_base_lr_of_the_freeze_groups_and_the_schedule_scales_
     assert lrs[2] == {"teacher": 1e-4, "pose": 1e-4, "student": 1e-3}
     assert lrs[4]["teacher"] == pytest.approx(1e-5) and lrs[4]["student"] == pytest.approx(1e-4)
     assert lrs[6]["teacher"] == 0.0 and lrs[6]["student"] == pytest.approx(1e-4)
-    assert {g["name"]: g["lr"] for g in build_optimizer({"teacher": [p], "student": [r]}, TrainConfig(lr=0.1)).param_groups} == {"teacher": 0.1, "student": 0.1}
+    assert {
+        g["name"]: g["lr"] for g in build_optimizer({"teacher": [p], "student": [r]}, TrainConfig(lr=0.1)).param_groups
+    } == {"teacher": 0.1, "student": 0.1}
 
 
 def test_frozen_params_do_not_change_after_freeze_in_the_loop(reference):
@@ -266,7 +306,9 @@ def test_fused_and_for_loop_adam_take_the_same_steps_and_skip_a_grad_of_none():
     for impl in ("fused", "for_loop"):
         ps = [nn.Parameter(t.clone()) for t in start]
         frozen = nn.Parameter(torch.ones(2))
-        opt = build_optimizer({"student": ps, "teacher": [frozen]}, TrainConfig(lr=1e-2, adam_impl=impl, weight_decay=1e-3))
+        opt = build_optimizer(
+            {"student": ps, "teacher": [frozen]}, TrainConfig(lr=1e-2, adam_impl=impl, weight_decay=1e-3)
+        )
         assert opt.defaults["fused"] is (True if impl == "fused" else None)
         for g in grads:
             for p, gi in zip(ps, g):
@@ -282,15 +324,24 @@ def test_fused_and_for_loop_adam_take_the_same_steps_and_skip_a_grad_of_none():
 def test_scheduler_refuses_unknown_freeze_group():
     p = nn.Parameter(torch.ones(1))
     opt = build_optimizer({"all": [p]}, TrainConfig())
-    with pytest.raises(ConfigError, match=r"train\.freeze_groups: \['teacher', 'pose'\] are not parameter groups.*\['all'\]"):
+    with pytest.raises(
+        ConfigError, match=r"train\.freeze_groups: \['teacher', 'pose'\] are not parameter groups.*\['all'\]"
+    ):
         build_scheduler(opt, Schedule.from_config(TrainConfig(), 10), ("teacher", "pose"))
 
 
 def test_param_groups_must_cover_the_model(tmp_path):
     model = Tiny()
     with pytest.raises(ValueError, match=r"trainable parameters in no group would never train: student\.0\.weight"):
-        train(model, make_step(model), TinySet(), cfg(), tmp_path, stage="s",
-              param_groups={"teacher": list(model.teacher.parameters()), "pose": list(model.pose.parameters())})
+        train(
+            model,
+            make_step(model),
+            TinySet(),
+            cfg(),
+            tmp_path,
+            stage="s",
+            param_groups={"teacher": list(model.teacher.parameters()), "pose": list(model.pose.parameters())},
+        )
 
 
 # ------------------------------------------------------------------------- determinism ----
@@ -333,7 +384,13 @@ def test_data_stream_resumes_exactly_and_is_worker_independent():
 
 # -------------------------------------------------------------------------- checkpoints ----
 def _payload(step: int) -> dict:
-    return {"stage": "s", "step": step, "model": {"w": torch.full((4,), step + 0.5123)}, "params_hash": "abc", "rng": capture_rng()}
+    return {
+        "stage": "s",
+        "step": step,
+        "model": {"w": torch.full((4,), step + 0.5123)},
+        "params_hash": "abc",
+        "rng": capture_rng(),
+    }
 
 
 def test_checkpoint_round_trip_keep_last_and_atomic_failure(tmp_path, monkeypatch):
@@ -369,7 +426,11 @@ def test_find_latest_skips_truncated_damaged_and_empty_files(tmp_path):
         latest = ckpt.find_latest(tmp_path)
     assert latest is not None and latest.path == good and latest.step == 5
     text = " ".join(str(w.message) for w in rec)
-    assert "step_000009.pt: unreadable" in text and "step_000008.pt: content digest mismatch" in text and "step_000007.pt" in text
+    assert (
+        "step_000009.pt: unreadable" in text
+        and "step_000008.pt: content digest mismatch" in text
+        and "step_000007.pt" in text
+    )
     # A later save never counts the damaged higher-step files among those it keeps.
     ckpt.save_checkpoint(tmp_path, _payload(6), keep_last=1)
     assert [s for s, _ in ckpt.list_checkpoints(tmp_path)] == [6, 7, 8, 9]
@@ -407,7 +468,11 @@ def test_outputs_logging_and_metrics_json(reference):
     out, res, tracker = reference["out"], reference["res"], reference["tracker"]
     assert [s for s, _ in ckpt.list_checkpoints(out / "checkpoints")] == [12, 15]  # 4, 8 pruned
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["step"] == 15 and metrics["val"] == res.val_metrics and set(metrics["val"]) == {"abs_rel", "teacher_out"}
+    assert (
+        metrics["step"] == 15
+        and metrics["val"] == res.val_metrics
+        and set(metrics["val"]) == {"abs_rel", "teacher_out"}
+    )
     assert metrics["val"] == validate(copy.deepcopy(reference["model"]).eval(), 15)
     train_logs = {s: m for s, m in tracker.metrics if "lr" in m}
     assert sorted(train_logs) == [2, 4, 6, 8, 10, 12, 14, 15]
@@ -444,10 +509,15 @@ def test_rerun_of_a_finished_stage_resumes_automatically_and_param_change_is_ref
     calls = []
     seed_everything(7)
     model = Tiny()
-    res = train(model, lambda b, c: calls.append(1), TinySet(), cfg(), tmp_path / "run", stage="train_test", validate=validate)
+    res = train(
+        model, lambda b, c: calls.append(1), TinySet(), cfg(), tmp_path / "run", stage="train_test", validate=validate
+    )
     assert calls == [] and res.resumed_from == 15 and res.val_metrics == reference["res"].val_metrics
     assert model.freeze_calls == 1 and not any(p.requires_grad for p in model.teacher.parameters())  # freeze re-applied
-    with pytest.raises(ckpt.ParamsMismatchError, match=r"step_000015\.pt: cannot resume: its params hash is \w+, the current params hash is \w+"):
+    with pytest.raises(
+        ckpt.ParamsMismatchError,
+        match=r"step_000015\.pt: cannot resume: its params hash is \w+, the current params hash is \w+",
+    ):
         run(tmp_path / "run", cfg(lr=5e-3))
     with pytest.warns(UserWarning, match="removing 2 existing checkpoint"):
         _, fresh = run(tmp_path / "run", cfg(lr=5e-3, max_steps=3), resume=False)
@@ -457,7 +527,10 @@ def test_rerun_of_a_finished_stage_resumes_automatically_and_param_change_is_ref
 
 
 def test_nan_loss_stops_with_step_and_term_and_keeps_last_checkpoint(tmp_path):
-    with pytest.raises(NonFiniteLossError, match=r"non-finite loss at step 7 \(epoch 1\) in term\(s\) total, photometric .*step_000004\.pt") as exc:
+    with pytest.raises(
+        NonFiniteLossError,
+        match=r"non-finite loss at step 7 \(epoch 1\) in term\(s\) total, photometric .*step_000004\.pt",
+    ) as exc:
         run(tmp_path, nan_at=7)
     assert exc.value.step == 7 and exc.value.terms == ("total", "photometric")
     assert [s for s, _ in ckpt.list_checkpoints(tmp_path / "checkpoints")] == [4]
@@ -475,7 +548,14 @@ def test_bf16_autocast_and_channels_last_reach_the_step(tmp_path):
         seen.append((torch.is_autocast_enabled("cpu"), batch["image"].is_contiguous(memory_format=torch.channels_last)))
         return inner(batch, ctx)
 
-    res = train(model, step_fn, TinySet(), cfg(precision="bf16", channels_last=True, max_steps=3, freeze_at=None), tmp_path, stage="s")
+    res = train(
+        model,
+        step_fn,
+        TinySet(),
+        cfg(precision="bf16", channels_last=True, max_steps=3, freeze_at=None),
+        tmp_path,
+        stage="s",
+    )
     assert seen == [(True, True)] * 3 and np.isfinite(res.train_terms["loss/total"])
     assert model.student[0].weight.dtype == torch.float32
 
@@ -527,7 +607,9 @@ def _child(tmp_path: Path, mode: str) -> subprocess.Popen:
     script = tmp_path / "child.py"
     script.write_text(CHILD.format(tests=str(HERE)))
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": "PASSIVE"}
-    return subprocess.Popen([sys.executable, str(script), mode, str(tmp_path / "run")], stdout=subprocess.PIPE, text=True, env=env)
+    return subprocess.Popen(
+        [sys.executable, str(script), mode, str(tmp_path / "run")], stdout=subprocess.PIPE, text=True, env=env
+    )
 
 
 @pytest.mark.timeout(180)
@@ -548,7 +630,9 @@ def test_sigkill_mid_run_then_resume_is_bit_identical(reference, tmp_path):
         model, res = run(tmp_path / "run")
     assert res.resumed_from in (4, 8)  # 8 only if the kill came after the step-8 save
     assert_same_state(model.state_dict(), reference["model"].state_dict())
-    assert json.loads((tmp_path / "run" / "metrics.json").read_text()) == json.loads((reference["out"] / "metrics.json").read_text())
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text()) == json.loads(
+        (reference["out"] / "metrics.json").read_text()
+    )
 
 
 @pytest.mark.timeout(180)
@@ -569,7 +653,9 @@ class ShiftedTexture(torch.utils.data.Dataset):
 
     def __init__(self, n: int = 2, h: int = 64, w: int = 128):
         g = torch.Generator().manual_seed(0)
-        self.tex = nn.functional.interpolate(torch.rand(1, 3, h // 4, w // 4 + 4, generator=g), size=(h, w + 16), mode="bilinear")[0]
+        self.tex = nn.functional.interpolate(
+            torch.rand(1, 3, h // 4, w // 4 + 4, generator=g), size=(h, w + 16), mode="bilinear"
+        )[0]
         self.n, self.w = n, w
         self.K = torch.tensor([[0.58 * w, 0, 0.5 * w, 0], [0, 1.92 * h, 0.5 * h, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
 
@@ -590,15 +676,36 @@ def test_teacher_step_lowers_the_loss_in_20_steps(tmp_path):
 
     seed_everything(0)
     system = TeacherSystem(
-        build_teacher(TeacherConfig(encoder=EncoderConfig(name="resnet18", width=0.0625), decoder_channels=(4, 4, 8, 8, 16))),
-        build_pose(PoseConfig(encoder=EncoderConfig(name="resnet18", width=0.0625, num_input_images=2), hidden_channels=8)),
+        build_teacher(
+            TeacherConfig(encoder=EncoderConfig(name="resnet18", width=0.0625), decoder_channels=(4, 4, 8, 8, 16))
+        ),
+        build_pose(
+            PoseConfig(encoder=EncoderConfig(name="resnet18", width=0.0625, num_input_images=2), hidden_channels=8)
+        ),
     )
     pose_before = [p.detach().clone() for p in system.pose.parameters()]
     with pytest.raises(ConfigError, match="nothing would train after the freeze"):  # the default freeze_at
-        train(system, make_teacher_step(system), ShiftedTexture(), cfg(max_steps=1), tmp_path / "refused", stage="train_teacher")
+        train(
+            system,
+            make_teacher_step(system),
+            ShiftedTexture(),
+            cfg(max_steps=1),
+            tmp_path / "refused",
+            stage="train_teacher",
+        )
     losses: list[StepEnd] = []
-    c = TrainConfig(epochs=20, batch_size=2, steps_per_epoch=1, lr=1e-3, freeze_at=None, threads=1, device="cpu", progress=False)
-    train(system, make_teacher_step(system), ShiftedTexture(), c, tmp_path / "run", stage="train_teacher", callbacks=[losses.append])
+    c = TrainConfig(
+        epochs=20, batch_size=2, steps_per_epoch=1, lr=1e-3, freeze_at=None, threads=1, device="cpu", progress=False
+    )
+    train(
+        system,
+        make_teacher_step(system),
+        ShiftedTexture(),
+        c,
+        tmp_path / "run",
+        stage="train_teacher",
+        callbacks=[losses.append],
+    )
     photometric = [e.terms["photometric"] for e in losses]
     assert len(losses) == 20 and set(losses[0].terms) == {"photometric", "smoothness"}
     assert losses[-1].loss < 0.8 * losses[0].loss and photometric[-1] < 0.8 * photometric[0]
@@ -609,13 +716,15 @@ def test_configure_sets_torchs_determinism_flag_without_importing_inductor():
     import subprocess
     import sys
 
-    code = ("import sys, torch\nfrom umdepth.training.determinism import configure, restore_settings\n"
-            "before = configure(threads=1, deterministic=True)\n"
-            "assert torch.are_deterministic_algorithms_enabled() and not torch.is_deterministic_algorithms_warn_only_enabled()\n"
-            "assert not torch.utils.deterministic.fill_uninitialized_memory\n"  # the NaN fill of every torch.empty: off
-            "restore_settings(before)\nassert not torch.are_deterministic_algorithms_enabled()\n"
-            "assert torch.utils.deterministic.fill_uninitialized_memory\n"
-            "print('torch._inductor.config' in sys.modules)\n")
+    code = (
+        "import sys, torch\nfrom umdepth.training.determinism import configure, restore_settings\n"
+        "before = configure(threads=1, deterministic=True)\n"
+        "assert torch.are_deterministic_algorithms_enabled() and not torch.is_deterministic_algorithms_warn_only_enabled()\n"
+        "assert not torch.utils.deterministic.fill_uninitialized_memory\n"  # the NaN fill of every torch.empty: off
+        "restore_settings(before)\nassert not torch.are_deterministic_algorithms_enabled()\n"
+        "assert torch.utils.deterministic.fill_uninitialized_memory\n"
+        "print('torch._inductor.config' in sys.modules)\n"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"  # 1.4 s per stage saved: nothing here compiles
@@ -626,7 +735,9 @@ def test_configure_advises_fewer_threads_than_cores_per_process(monkeypatch):
     cores = cores_per_process()
     before = configure(threads=cores + 1, deterministic=False)
     try:
-        assert any(f"train.threads is {cores + 1}" in line and f"set train.threads: {cores}" in line for line in before.advice)
+        assert any(
+            f"train.threads is {cores + 1}" in line and f"set train.threads: {cores}" in line for line in before.advice
+        )
         assert not any("train.threads" in line for line in configure(threads=cores, deterministic=False).advice)
         monkeypatch.setenv("LOCAL_WORLD_SIZE", str(cores + 1))  # torchrun: more processes than cores, each gets 1
         assert cores_per_process() == 1
@@ -727,7 +838,9 @@ def _lines_at(step_s: float, steps: int, **kw) -> tuple[list[float], list[str]]:
 def test_plain_lines_come_at_least_every_progress_every_s():
     times, lines = _lines_at(3.0, 100)  # 300 s of 3-s steps
     gaps = np.diff([0.0, *times])
-    assert gaps.max() <= 10.0 and gaps[:-1].min() >= 10.0 - 3.0  # never silent for 10 s, never a line per step (but the last)
+    assert (
+        gaps.max() <= 10.0 and gaps[:-1].min() >= 10.0 - 3.0
+    )  # never silent for 10 s, never a line per step (but the last)
     assert times[-1] == 300.0 and lines[-1].startswith("train_x step 100/100 | epoch 2 | loss 0.01 | ETA 0:00:00")
     # the latest logged scalars ride on each line, whichever step logged them
     assert lines[0] == "train_x step 3/100 | epoch 0 | ETA 0:04:51"
@@ -749,5 +862,7 @@ def test_progress_false_means_no_bar_but_lines_and_the_loop_prints_them(tmp_path
     # the loop passes train.progress and train.progress_every_s on
     run(tmp_path / "a", cfg(progress=False, progress_every_s=1e-9, max_steps=3, val_every=None))
     err = capsys.readouterr().err
-    assert [line.split(" | ")[0] for line in err.splitlines() if " | " in line] == [f"train_test step {k}/3" for k in (1, 2, 3)]
+    assert [line.split(" | ")[0] for line in err.splitlines() if " | " in line] == [
+        f"train_test step {k}/3" for k in (1, 2, 3)
+    ]
     assert TrainConfig().progress_every_s == 10.0

@@ -18,6 +18,7 @@ import tempfile
 from pathlib import Path
 from typing import IO, Any, Iterator
 
+
 def _read_umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
@@ -26,7 +27,15 @@ def _read_umask() -> int:
 
 _UMASK = _read_umask()
 
-__all__ = ["atomic_open", "write_text", "write_bytes", "write_json", "save_npz", "torch_save", "remove_stale_temporaries"]
+__all__ = [
+    "atomic_open",
+    "write_text",
+    "write_bytes",
+    "write_json",
+    "save_npz",
+    "torch_save",
+    "remove_stale_temporaries",
+]
 
 #: ``.<name>.<pid>.<random>.tmp`` (this module's temporaries) or ``.<name>.<random>.tmp`` (those of
 #: earlier versions, which named no process).

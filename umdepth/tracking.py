@@ -30,10 +30,20 @@ import urllib.request
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
-from umdepth.paths import repo_root
 from umdepth.config.tracking import TrackingConfig
+from umdepth.paths import repo_root
 
-__all__ = ["TrackingConfig", "TrackingError", "tracking_uri", "init_store", "Tracker", "start_run", "params_hash", "git_commit", "mlflow_client"]
+__all__ = [
+    "TrackingConfig",
+    "TrackingError",
+    "tracking_uri",
+    "init_store",
+    "Tracker",
+    "start_run",
+    "params_hash",
+    "git_commit",
+    "mlflow_client",
+]
 
 # Set before mlflow is imported anywhere in the process.
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
@@ -59,7 +69,7 @@ def tracking_uri(cfg: TrackingConfig | None = None, root: Path | None = None) ->
 
 def _artifact_root(uri: str) -> str | None:
     if uri.startswith("sqlite:///"):
-        return (Path(uri[len("sqlite:///"):]).parent / "mlartifacts").as_uri()
+        return (Path(uri[len("sqlite:///") :]).parent / "mlartifacts").as_uri()
     return None
 
 
@@ -87,7 +97,7 @@ def init_store(uri: str, *, timeout: float = 3.0) -> None:
         return
     if not uri.startswith("sqlite:///"):
         return  # file stores and others need no preparation
-    db = Path(uri[len("sqlite:///"):])
+    db = Path(uri[len("sqlite:///") :])
     db.parent.mkdir(parents=True, exist_ok=True)
     lock_path = db.with_name(db.name + ".lock")
     with open(lock_path, "w") as lock:
@@ -122,9 +132,16 @@ def git_commit(root: Path | None = None) -> str:
     """
     cwd = str(root or repo_root())
     try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", *_DVC_WRITTEN], cwd=cwd,
-                               capture_output=True, text=True, timeout=10).stdout.strip()
+        sha = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", *_DVC_WRITTEN],
+            cwd=cwd,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.strip()
         return sha + ("-dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -141,8 +158,10 @@ def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-_READ_ONLY_HINT = (" — the MLflow store is read-only for this user: make it (and its folder) writable, point "
-                   "MLFLOW_TRACKING_URI or tracking.uri at a writable store, or set tracking.enabled: false")
+_READ_ONLY_HINT = (
+    " — the MLflow store is read-only for this user: make it (and its folder) writable, point "
+    "MLFLOW_TRACKING_URI or tracking.uri at a writable store, or set tracking.enabled: false"
+)
 
 
 @contextlib.contextmanager
@@ -200,8 +219,11 @@ def _process_alive(host: str | None, pid: str | None) -> bool:
 def _close_killed(client: Any, experiment_id: str, stage: str) -> list[str]:
     """Mark KILLED the RUNNING runs of ``stage`` whose process is gone (a stage killed with -9 never ended its run)."""
     stage_tag = stage.replace("'", "")
-    runs = client.search_runs([experiment_id], filter_string=f"tags.`umdepth.stage` = '{stage_tag}' and attributes.status = 'RUNNING'",
-                              max_results=100)
+    runs = client.search_runs(
+        [experiment_id],
+        filter_string=f"tags.`umdepth.stage` = '{stage_tag}' and attributes.status = 'RUNNING'",
+        max_results=100,
+    )
     killed = []
     for r in runs:
         tags = r.data.tags
@@ -299,7 +321,10 @@ def start_run(
     with _mlflow_errors("search_runs"):
         killed = _close_killed(client, exp_id, stage)
     if killed:
-        print(f"{stage}: MLflow run(s) {', '.join(killed)} of this stage were left RUNNING by a killed process: marked KILLED", flush=True)
+        print(
+            f"{stage}: MLflow run(s) {', '.join(killed)} of this stage were left RUNNING by a killed process: marked KILLED",
+            flush=True,
+        )
     commit = git_commit()
     all_tags = {
         "umdepth.host": socket.gethostname(),

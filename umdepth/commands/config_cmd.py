@@ -11,13 +11,25 @@ import yaml
 def add_params_args(p: argparse.ArgumentParser) -> None:
     """The params options every params-reading command shares."""
     p.add_argument("--params", default="params.yaml", help="params file (default: params.yaml)")
-    p.add_argument("-S", "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="override a param for this call only (repeatable)")
+    p.add_argument(
+        "-S",
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a param for this call only (repeatable)",
+    )
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("config", help="show, check or switch the params (params.yaml is the single source of truth)")
     p.add_argument("action", choices=("show", "check", "profiles", "apply-profile"))
-    p.add_argument("profile", nargs="?", help="with apply-profile: the profile to write into params.yaml (see `umdepth config profiles`)")
+    p.add_argument(
+        "profile",
+        nargs="?",
+        help="with apply-profile: the profile to write into params.yaml (see `umdepth config profiles`)",
+    )
     p.add_argument("--json", action="store_true", help="show: print JSON instead of YAML")
     add_params_args(p)
     p.set_defaults(func=_run)
@@ -32,7 +44,9 @@ def _run(args: argparse.Namespace) -> int:
         return 0
     if args.action == "apply-profile":
         if not args.profile:
-            raise ConfigError(f"apply-profile needs a profile name (available: {', '.join(available_profiles(args.params))})")
+            raise ConfigError(
+                f"apply-profile needs a profile name (available: {', '.join(available_profiles(args.params))})"
+            )
         params = apply_profile(args.profile, args.params)
         print(f"{args.params}: now profile {params.profile} (review with `git diff {args.params}`; run `dvc repro`)")
         return 0

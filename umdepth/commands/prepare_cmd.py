@@ -28,7 +28,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run)
 
 
-def run_prepare(dataset: str, *, params_path: str = "params.yaml", overrides: Sequence[str] = (), out: str | Path | None = None, progress: bool = True) -> dict:
+def run_prepare(
+    dataset: str,
+    *,
+    params_path: str = "params.yaml",
+    overrides: Sequence[str] = (),
+    out: str | Path | None = None,
+    progress: bool = True,
+) -> dict:
     """Prepare one dataset and log the run (params of ``data``, manifest numbers) to MLflow."""
     from umdepth.config import load_params
     from umdepth.data.prepare import PREPARERS
@@ -51,7 +58,10 @@ def run_prepare(dataset: str, *, params_path: str = "params.yaml", overrides: Se
     render_txt = ""
     if render.get("frames_rendered"):
         render_txt = f", rendered {render['frames_rendered']} frames in {render['seconds']:.1f} s ({render['frames_per_s']:.1f} frames/s)"
-    print(f"prepare {dataset}: {manifest['source']} -> {out_dir}{render_txt}, total {manifest['seconds']:.1f} s", file=sys.stderr)
+    print(
+        f"prepare {dataset}: {manifest['source']} -> {out_dir}{render_txt}, total {manifest['seconds']:.1f} s",
+        file=sys.stderr,
+    )
     return manifest
 
 

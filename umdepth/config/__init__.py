@@ -89,18 +89,30 @@ SEEDED_MODELS = ("manydepth", "student")  # + every ablation row: the compared r
 
 @dataclass(frozen=True)
 class Params:
-    profile: str = spec(DEFAULT_PROFILE, doc="the profile this file was generated from (umdepth config apply-profile NAME)")
+    profile: str = spec(
+        DEFAULT_PROFILE, doc="the profile this file was generated from (umdepth config apply-profile NAME)"
+    )
     data: DataConfig = spec(default_factory=DataConfig)
     tracking: TrackingConfig = spec(default_factory=TrackingConfig)
     models: ModelsSection = spec(default_factory=ModelsSection, doc="architectures shared by every run")
-    flow_cache: FlowCacheConfig = spec(default_factory=FlowCacheConfig, doc="prepare_flow: the flow of every training pair, computed once by models.flow")
-    training: TrainingSection = spec(default_factory=TrainingSection, doc="one section per training run (resolution, schedule, objective, step, validation)")
+    flow_cache: FlowCacheConfig = spec(
+        default_factory=FlowCacheConfig,
+        doc="prepare_flow: the flow of every training pair, computed once by models.flow",
+    )
+    training: TrainingSection = spec(
+        default_factory=TrainingSection,
+        doc="one section per training run (resolution, schedule, objective, step, validation)",
+    )
     ablations: dict[str, VariantConfig] = spec(
         default_factory=default_ablations,
         doc="Table IV rows: stage train_ablation@<row>-<seed> = training.student with these overrides (report model ablation_<row>)",
     )
-    baselines: BaselinesSection = spec(default_factory=BaselinesSection, doc="baselines under the same conditions (Monodepth2-like = the teacher run)")
-    evaluation: EvaluationSection = spec(default_factory=EvaluationSection, doc="evaluate@<model>: protocols, per-region and uncertainty metrics")
+    baselines: BaselinesSection = spec(
+        default_factory=BaselinesSection, doc="baselines under the same conditions (Monodepth2-like = the teacher run)"
+    )
+    evaluation: EvaluationSection = spec(
+        default_factory=EvaluationSection, doc="evaluate@<model>: protocols, per-region and uncertainty metrics"
+    )
     report: ReportConfig = spec(
         default_factory=lambda: ReportConfig(seeds=(0,)),
         doc="report rows and figures; report.seeds are THE seeds of the compared runs (student, manydepth, ablations) and report.extra_resolutions the extra KITTI training sizes",
@@ -116,28 +128,47 @@ class Params:
         _check_variant("baselines.manydepth", self.baselines.manydepth, self)
         rep = self.report
         if not rep.seeds:
-            raise ConfigError("report.seeds: the pipeline runs every compared row once per seed, expected at least one seed (e.g. [0]), got []")
+            raise ConfigError(
+                "report.seeds: the pipeline runs every compared row once per seed, expected at least one seed (e.g. [0]), got []"
+            )
         if self.training.student.init_student_from_kitti:
-            raise ConfigError("training.student.init_student_from_kitti: the KITTI runs are what the other runs start from; expected false")
+            raise ConfigError(
+                "training.student.init_student_from_kitti: the KITTI runs are what the other runs start from; expected false"
+            )
         if self.training.odometry.init_student_from_kitti:
-            raise ConfigError("training.odometry.init_student_from_kitti: not wired in dvc.yaml (only the Cityscapes runs depend on the "
-                              "KITTI runs' weights); expected false")
+            raise ConfigError(
+                "training.odometry.init_student_from_kitti: not wired in dvc.yaml (only the Cityscapes runs depend on the "
+                "KITTI runs' weights); expected false"
+            )
         if self.training.cityscapes.init_student_from_kitti and 0 not in rep.seeds:
-            raise ConfigError(f"training.cityscapes.init_student_from_kitti: starts from the KITTI runs of seed 0 (dvc.yaml), "
-                              f"but report.seeds {list(rep.seeds)} does not run seed 0")
+            raise ConfigError(
+                f"training.cityscapes.init_student_from_kitti: starts from the KITTI runs of seed 0 (dvc.yaml), "
+                f"but report.seeds {list(rep.seeds)} does not run seed 0"
+            )
         if sorted(rep.seeded_models) != sorted(SEEDED_MODELS):
-            raise ConfigError(f"report.seeded_models: dvc.yaml seeds exactly {list(SEEDED_MODELS)} (and the ablations), got {list(rep.seeded_models)}")
+            raise ConfigError(
+                f"report.seeded_models: dvc.yaml seeds exactly {list(SEEDED_MODELS)} (and the ablations), got {list(rep.seeded_models)}"
+            )
         if rep.ablation_reference != "student":
-            raise ConfigError(f"report.ablation_reference: the Table IV reference is the student run, expected 'student', got {rep.ablation_reference!r}")
+            raise ConfigError(
+                f"report.ablation_reference: the Table IV reference is the student run, expected 'student', got {rep.ablation_reference!r}"
+            )
         declared = {r.model for r in rep.ablation_rows} - {rep.ablation_reference}
         produced = {f"ablation_{row}" for row in self.ablations}
         for model in sorted(produced - declared):
-            raise ConfigError(f"report.ablation_rows: no row for {model} (ablations.{model[len('ablation_'):]}); add {{model: {model}, label: ..., train: ''}}")
+            raise ConfigError(
+                f"report.ablation_rows: no row for {model} (ablations.{model[len('ablation_') :]}); add {{model: {model}, label: ..., train: ''}}"
+            )
         for model in sorted(declared - produced):
-            raise ConfigError(f"report.ablation_rows: row {model} has no ablations.{model.removeprefix('ablation_')} to train it")
+            raise ConfigError(
+                f"report.ablation_rows: row {model} has no ablations.{model.removeprefix('ablation_')} to train it"
+            )
         produced_all = set(KITTI_MODELS) | set(CITYSCAPES_MODELS) | set(ODOMETRY_MODELS) | produced
-        for key, rows, allowed in (("kitti_rows", rep.kitti_rows, KITTI_MODELS), ("cityscapes_rows", rep.cityscapes_rows, CITYSCAPES_MODELS),
-                                   ("odometry_rows", rep.odometry_rows, ODOMETRY_MODELS)):
+        for key, rows, allowed in (
+            ("kitti_rows", rep.kitti_rows, KITTI_MODELS),
+            ("cityscapes_rows", rep.cityscapes_rows, CITYSCAPES_MODELS),
+            ("odometry_rows", rep.odometry_rows, ODOMETRY_MODELS),
+        ):
             bad = [r.model for r in rows if r.model not in allowed]
             if bad:
                 raise ConfigError(f"report.{key}: the pipeline produces models {list(allowed)}, not {bad}")
@@ -157,7 +188,9 @@ def _check_variant(where: str, variant: VariantConfig, params: Params) -> None:
     except ConfigError as exc:
         raise ConfigError(f"{where}.{exc}") from None
     if "uncertainty" in variant.terms and not (student.decoder == "pbu_hrnet" and student.pbu.uncertainty):
-        raise ConfigError(f"{where}.terms: 'uncertainty' needs a student with an uncertainty head (decoder pbu_hrnet, pbu.uncertainty: true)")
+        raise ConfigError(
+            f"{where}.terms: 'uncertainty' needs a student with an uncertainty head (decoder pbu_hrnet, pbu.uncertainty: true)"
+        )
 
 
 def _section_type(tp: Any) -> Any:
@@ -266,7 +299,9 @@ def _merge_overlays(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]
     """``top`` over ``base``: mappings merge key by key, anything else (lists included) is replaced."""
     out = dict(base)
     for key, value in top.items():
-        out[key] = _merge_overlays(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+        out[key] = (
+            _merge_overlays(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+        )
     return out
 
 
@@ -274,14 +309,18 @@ def _profile_overlay(name: str, params_path: str | os.PathLike[str], chain: tupl
     """The overlay of profile ``name`` with the overlays it ``extends`` (transitively) merged under it."""
     overlay_path = profile_dir(params_path) / f"{name}.yaml"
     if name in chain:
-        raise ConfigError(f"{overlay_path}: {EXTENDS_KEY}: profiles extend each other in a circle ({' -> '.join((*chain, name))})")
+        raise ConfigError(
+            f"{overlay_path}: {EXTENDS_KEY}: profiles extend each other in a circle ({' -> '.join((*chain, name))})"
+        )
     if overlay_path.is_file():
         data = _read_yaml(overlay_path)
     elif name == DEFAULT_PROFILE:
         return {}
     else:
         where = f"{EXTENDS_KEY} of profile {chain[-1]!r}" if chain else "profile"
-        raise ConfigError(f"{where}: no overlay {overlay_path} (available: {', '.join(available_profiles(params_path))}), got \"{name}\"")
+        raise ConfigError(
+            f'{where}: no overlay {overlay_path} (available: {", ".join(available_profiles(params_path))}), got "{name}"'
+        )
     base_name = data.pop(EXTENDS_KEY, None)
     if base_name is None:
         return data
@@ -290,7 +329,9 @@ def _profile_overlay(name: str, params_path: str | os.PathLike[str], chain: tupl
     return _merge_overlays(_profile_overlay(base_name, params_path, (*chain, name)), data)
 
 
-def profile_params(name: str, params_path: str | os.PathLike[str] = "params.yaml", overrides: Sequence[str] = ()) -> Params:
+def profile_params(
+    name: str, params_path: str | os.PathLike[str] = "params.yaml", overrides: Sequence[str] = ()
+) -> Params:
     """The params of profile ``name``: the embedded defaults with ``profiles/<name>.yaml`` on top.
 
     An overlay may start with ``extends: <profile>``: it is then applied on top of that profile's

@@ -10,13 +10,16 @@ from umdepth.config.synthetic import SyntheticConfig
 
 __all__ = ["KittiRawSource", "OdometrySource", "CityscapesSource", "DataConfig"]
 
+
 @dataclass(frozen=True)
 class KittiRawSource:
     """Where KITTI raw comes from. ``synthetic``: rendered by the prepare stage into its output."""
 
     source: Literal["synthetic", "real"] = spec("synthetic")
     root: str | None = spec(None, doc="real: the KITTI raw root (holding <date>/ folders)")
-    train_split: str | None = spec(None, doc="real: monodepth2-format split file for training (e.g. eigen_zhou/train_files.txt)")
+    train_split: str | None = spec(
+        None, doc="real: monodepth2-format split file for training (e.g. eigen_zhou/train_files.txt)"
+    )
     val_split: str | None = spec(None, doc="real: split file for validation")
     test_split: str | None = spec(None, doc="real: split file for testing (e.g. eigen/test_files.txt)")
     img_ext: Literal["png", "jpg"] = spec("png")
@@ -25,7 +28,7 @@ class KittiRawSource:
         if self.source == "real":
             for key in ("root", "train_split", "val_split", "test_split"):
                 if not getattr(self, key):
-                    raise ConfigError(f"{key}: required when source is \"real\" (expected a path), got null")
+                    raise ConfigError(f'{key}: required when source is "real" (expected a path), got null')
 
 
 @dataclass(frozen=True)
@@ -50,7 +53,9 @@ class CityscapesSource:
     root: str | None = spec(None, doc="real: the Cityscapes root (holding leftImg8bit_sequence/, camera/, disparity/)")
     train_split: str = spec("train", doc="folder split of leftImg8bit_sequence/ used for training")
     test_split: str = spec("test", doc="folder split holding the evaluation images (camera/, disparity/)")
-    test_split_file: str | None = spec(None, doc="real: ManyDepth-format test list (<city> <city>_<seq>_<frame>), e.g. cityscapes/test_files.txt")
+    test_split_file: str | None = spec(
+        None, doc="real: ManyDepth-format test list (<city> <city>_<seq>_<frame>), e.g. cityscapes/test_files.txt"
+    )
 
     def validate(self) -> None:
         if self.source == "real":

@@ -28,13 +28,27 @@ class DepthEvalConfig:
     protocol: Literal["eigen", "eigen_benchmark", "cityscapes", "dense"] = spec(
         "eigen", doc="name recorded with the metrics; use depth_eval_config(name) for the preset values"
     )
-    min_depth: float = spec(1e-3, min=0.0, min_exclusive=True, doc="GT mask lower bound (exclusive) and prediction clamp")
-    max_depth: float = spec(80.0, min=0.0, min_exclusive=True, doc="GT mask upper bound (exclusive) and prediction clamp")
-    gt_range_mask: bool = spec(True, doc="mask min_depth < gt < max_depth; false: gt > 0 only (monodepth2's eigen_benchmark)")
+    min_depth: float = spec(
+        1e-3, min=0.0, min_exclusive=True, doc="GT mask lower bound (exclusive) and prediction clamp"
+    )
+    max_depth: float = spec(
+        80.0, min=0.0, min_exclusive=True, doc="GT mask upper bound (exclusive) and prediction clamp"
+    )
+    gt_range_mask: bool = spec(
+        True, doc="mask min_depth < gt < max_depth; false: gt > 0 only (monodepth2's eigen_benchmark)"
+    )
     crop: Literal["garg", "cityscapes", "none"] = spec("garg", doc="evaluation crop")
-    gt_keep_top: float = spec(1.0, min=0.0, max=1.0, min_exclusive=True, doc="fraction of GT rows kept from the top before anything else (Cityscapes 0.75)")
+    gt_keep_top: float = spec(
+        1.0,
+        min=0.0,
+        max=1.0,
+        min_exclusive=True,
+        doc="fraction of GT rows kept from the top before anything else (Cityscapes 0.75)",
+    )
     median_scaling: bool = spec(True, doc="per-image median(gt)/median(pred) scaling (monocular models)")
-    pred_depth_scale_factor: float = spec(1.0, min=0.0, min_exclusive=True, doc="fixed factor applied first (5.4 for stereo models)")
+    pred_depth_scale_factor: float = spec(
+        1.0, min=0.0, min_exclusive=True, doc="fixed factor applied first (5.4 for stereo models)"
+    )
     pred_kind: Literal["disparity", "depth"] = spec("disparity", doc="what the prediction arrays hold")
 
     def validate(self) -> None:
@@ -92,8 +106,12 @@ DEVKIT_SEGMENT_LENGTHS: tuple[float, ...] = (100.0, 200.0, 300.0, 400.0, 500.0, 
 class OdometryEvalConfig:
     """Constants of the odometry evaluation (defaults: the KITTI devkit, 7-DoF alignment)."""
 
-    align: Literal["7dof", "scale", "6dof", "none"] = spec("7dof", doc="alignment of the estimate to GT before the errors")
-    segment_lengths: tuple[float, ...] = spec(DEVKIT_SEGMENT_LENGTHS, min=0.0, min_exclusive=True, doc="segment lengths in metres (devkit: 100..800)")
+    align: Literal["7dof", "scale", "6dof", "none"] = spec(
+        "7dof", doc="alignment of the estimate to GT before the errors"
+    )
+    segment_lengths: tuple[float, ...] = spec(
+        DEVKIT_SEGMENT_LENGTHS, min=0.0, min_exclusive=True, doc="segment lengths in metres (devkit: 100..800)"
+    )
     step_frames: int = spec(10, min=1, doc="a segment starts every step_frames frames (devkit: 10)")
     snippet_frames: int = spec(5, min=2, doc="frames per snippet of the monodepth2 snippet ATE")
 
@@ -108,7 +126,8 @@ class RegionEvalConfig:
 
     boundary_px: int = spec(5, min=0, doc="half-width k of the boundary band (pixels each side of a dynamic-mask edge)")
     aggregate: Literal["per_image", "pooled"] = spec(
-        "per_image", doc="per_image: mean of per-image errors over images where the region is non-empty; pooled: one error over all region pixels"
+        "per_image",
+        doc="per_image: mean of per-image errors over images where the region is non-empty; pooled: one error over all region pixels",
     )
 
 

@@ -91,7 +91,9 @@ class EncoderConfig:
                 if value is not None:
                     raise ConfigError(f"{key}: only used by name 'groupmamba', got {value!r} with name {self.name!r}")
         if not self.is_resnet and self.width != 1.0:
-            raise ConfigError(f"width: only used by ResNet encoders, got {self.width} with name {self.name!r} (use dims)")
+            raise ConfigError(
+                f"width: only used by ResNet encoders, got {self.width} with name {self.name!r} (use dims)"
+            )
         if self.is_resnet and self.weights is not None and self.width != 1.0:
             raise ConfigError(f"weights: ImageNet weights need width 1.0, got width {self.width}")
         if self.name == "groupmamba":
@@ -101,7 +103,9 @@ class EncoderConfig:
                     raise ConfigError(f"{key}: expected 4 values (one per stage), got {list(value)}")
             for i, d in enumerate(self.groupmamba_shape()["dims"]):  # type: ignore[arg-type]
                 if d % 4 or d < 16:
-                    raise ConfigError(f"dims[{i}]: expected a multiple of 4 (four scan groups) and >= 16 (the C//16 affinity bottleneck), got {d}")
+                    raise ConfigError(
+                        f"dims[{i}]: expected a multiple of 4 (four scan groups) and >= 16 (the C//16 affinity bottleneck), got {d}"
+                    )
 
     def groupmamba_shape(self) -> dict[str, object]:
         """Stem/dims/depths/mlp_ratios of a GroupMamba variant (Tiny preset or CPU defaults + overrides)."""
@@ -133,14 +137,21 @@ class PBUHRNetConfig:
     """Every knob of PBU-HRNet (defaults: the embedded CPU profile; paper values in the docs)."""
 
     channels: tuple[int, ...] = spec(
-        (8, 16, 24, 32, 48, 64), min=4, doc="decoder widths at strides 1, 2, 4, 8, 16, 32 (paper: 16, 32, 64, 128, 256, 256)"
+        (8, 16, 24, 32, 48, 64),
+        min=4,
+        doc="decoder widths at strides 1, 2, 4, 8, 16, 32 (paper: 16, 32, 64, 128, 256, 256)",
     )
     scales: tuple[int, ...] = spec(DEFAULT_SCALES, min=0, max=3, doc="output scales (s -> H / 2**s)")
     bin_range: Literal["fixed", "cost_volume"] = spec(
-        "fixed", doc="fixed: bins over [min_depth, max_depth]; cost_volume: over the student's adaptive matching range (the teacher's scale)"
+        "fixed",
+        doc="fixed: bins over [min_depth, max_depth]; cost_volume: over the student's adaptive matching range (the teacher's scale)",
     )
-    min_depth: float = spec(0.1, min=0.0, min_exclusive=True, doc="d_min of the bins (ManyDepth range 0.1; bin_range fixed)")
-    max_depth: float = spec(100.0, min=0.0, min_exclusive=True, doc="d_max of the bins (ManyDepth range 100; bin_range fixed)")
+    min_depth: float = spec(
+        0.1, min=0.0, min_exclusive=True, doc="d_min of the bins (ManyDepth range 0.1; bin_range fixed)"
+    )
+    max_depth: float = spec(
+        100.0, min=0.0, min_exclusive=True, doc="d_max of the bins (ManyDepth range 100; bin_range fixed)"
+    )
     n_bins: int = spec(32, min=2, max=512, doc="number of adaptive bins (paper profile: 128, SQLdepth; AdaBins 256)")
     bin_width_hidden: int = spec(64, min=4, doc="hidden width of the bin-width MLP")
     bin_logit_hidden: int = spec(32, min=4, doc="hidden channels of the per-pixel bin-logit MLP (at least C_s)")
@@ -152,11 +163,14 @@ class PBUHRNetConfig:
     uncertainty_init_var: float = spec(1e-2, min=0.0, min_exclusive=True, doc="sigma^2 at initialisation")
     uncertainty_floor: float = spec(1e-6, min=0.0, min_exclusive=True, doc="soft floor of sigma^2")
     uncertainty_detach: bool = spec(
-        True, doc="true: the variance head reads the decoder feature through a stop-gradient (eq. (16) still moves depth through "
-        "its residual; embedded: val abs_rel 0.320 vs 0.423 attached, decisions.md); false (paper profile): eq. (16) also shapes the shared feature"
+        True,
+        doc="true: the variance head reads the decoder feature through a stop-gradient (eq. (16) still moves depth through "
+        "its residual; embedded: val abs_rel 0.320 vs 0.423 attached, decisions.md); false (paper profile): eq. (16) also shapes the shared feature",
     )
     refine: bool = spec(True, doc="uncertainty-masked refinement, eqs. (20)-(22) (Table IV 'no refine')")
-    refine_mode: Literal["residual_logits", "neighbourhood"] = spec("residual_logits", doc="p_post module (options C / B)")
+    refine_mode: Literal["residual_logits", "neighbourhood"] = spec(
+        "residual_logits", doc="p_post module (options C / B)"
+    )
     refine_quantile: float = spec(0.8, min=0.0, max=1.0, doc="per-image variance quantile of M_u (paper: 0.8)")
     refine_hidden: int = spec(32, min=4, doc="hidden channels of the residual-logit refiner")
     refine_dilations: tuple[int, ...] = spec((1, 2, 4), min=1, doc="dilations of the refiner's separable convs")
@@ -174,9 +188,13 @@ class PBUHRNetConfig:
         if self.refine_kernel % 2 == 0:
             raise ConfigError(f"refine_kernel: expected an odd window, got {self.refine_kernel}")
         if len(self.refine_dilations) < 2:
-            raise ConfigError(f"refine_dilations: expected 2 or more separable convs, got {list(self.refine_dilations)}")
+            raise ConfigError(
+                f"refine_dilations: expected 2 or more separable convs, got {list(self.refine_dilations)}"
+            )
         if self.uncertainty_floor >= self.uncertainty_init_var:
-            raise ConfigError(f"uncertainty_floor: expected < uncertainty_init_var ({self.uncertainty_init_var}), got {self.uncertainty_floor}")
+            raise ConfigError(
+                f"uncertainty_floor: expected < uncertainty_init_var ({self.uncertainty_init_var}), got {self.uncertainty_floor}"
+            )
         if len(set(self.scales)) != len(self.scales):
             raise ConfigError(f"scales: expected distinct scales, got {list(self.scales)}")
 
@@ -192,15 +210,21 @@ _SMALL_PLAIN_CHANNELS = (8, 16, 32, 64, 128)
 class TeacherConfig:
     """The single-frame teacher: encoder + monodepth2-style decoder."""
 
-    encoder: EncoderConfig = spec(default_factory=lambda: EncoderConfig(name="resnet18", width=0.25), doc="paper: resnet18, width 1")
-    decoder_channels: tuple[int, ...] = spec(_SMALL_PLAIN_CHANNELS, min=4, doc="widths at strides 1..16 (paper: 16, 32, 64, 128, 256)")
+    encoder: EncoderConfig = spec(
+        default_factory=lambda: EncoderConfig(name="resnet18", width=0.25), doc="paper: resnet18, width 1"
+    )
+    decoder_channels: tuple[int, ...] = spec(
+        _SMALL_PLAIN_CHANNELS, min=4, doc="widths at strides 1..16 (paper: 16, 32, 64, 128, 256)"
+    )
     scales: tuple[int, ...] = spec(DEFAULT_SCALES, min=0, max=3)
     min_depth: float = spec(0.1, min=0.0, min_exclusive=True, doc="disp_to_depth range (monodepth2: 0.1)")
     max_depth: float = spec(100.0, min=0.0, min_exclusive=True, doc="disp_to_depth range (monodepth2: 100)")
 
     def validate(self) -> None:
         if self.encoder.num_input_images != 1:
-            raise ConfigError(f"encoder.num_input_images: the teacher encodes one frame, expected 1, got {self.encoder.num_input_images}")
+            raise ConfigError(
+                f"encoder.num_input_images: the teacher encodes one frame, expected 1, got {self.encoder.num_input_images}"
+            )
         if not self.min_depth < self.max_depth:
             raise ConfigError(f"max_depth: expected > min_depth ({self.min_depth}), got {self.max_depth}")
 
@@ -210,14 +234,17 @@ class PoseConfig:
     """The two-frame pose network (shared by teacher, student and cost volume)."""
 
     encoder: EncoderConfig = spec(
-        default_factory=lambda: EncoderConfig(name="resnet18", width=0.25, num_input_images=2), doc="paper: resnet18, width 1, 2 images"
+        default_factory=lambda: EncoderConfig(name="resnet18", width=0.25, num_input_images=2),
+        doc="paper: resnet18, width 1, 2 images",
     )
     hidden_channels: int = spec(64, min=4, doc="pose decoder width (monodepth2: 256)")
     output_scale: float = spec(0.01, min=0.0, min_exclusive=True, doc="factor on the 6 outputs (monodepth2: 0.01)")
 
     def validate(self) -> None:
         if self.encoder.num_input_images != 2:
-            raise ConfigError(f"encoder.num_input_images: the pose net stacks two frames, expected 2, got {self.encoder.num_input_images}")
+            raise ConfigError(
+                f"encoder.num_input_images: the pose net stacks two frames, expected 2, got {self.encoder.num_input_images}"
+            )
 
 
 @dataclass(frozen=True)
@@ -238,26 +265,40 @@ class CostVolumeConfig:
 
     def validate(self) -> None:
         if not self.init_min_depth < self.init_max_depth:
-            raise ConfigError(f"init_max_depth: expected > init_min_depth ({self.init_min_depth}), got {self.init_max_depth}")
+            raise ConfigError(
+                f"init_max_depth: expected > init_min_depth ({self.init_min_depth}), got {self.init_max_depth}"
+            )
 
 
 @dataclass(frozen=True)
 class StudentConfig:
     """The multi-frame student (all Table IV switches live here or in ``pbu``)."""
 
-    encoder: EncoderConfig = spec(default_factory=EncoderConfig, doc="paper: groupmamba_tiny; Table IV: resnet34; baseline: resnet18")
-    decoder: Literal["pbu_hrnet", "plain"] = spec("pbu_hrnet", doc="'plain' = monodepth2 sigmoid-disparity decoder (ManyDepth-like baseline)")
-    pbu: PBUHRNetConfig = spec(default_factory=PBUHRNetConfig, doc="PBU-HRNet knobs (pbu.scales also sets the plain decoder's scales)")
-    plain_channels: tuple[int, ...] = spec(_SMALL_PLAIN_CHANNELS, min=4, doc="plain decoder widths at strides 1..16 (paper: 16..256)")
+    encoder: EncoderConfig = spec(
+        default_factory=EncoderConfig, doc="paper: groupmamba_tiny; Table IV: resnet34; baseline: resnet18"
+    )
+    decoder: Literal["pbu_hrnet", "plain"] = spec(
+        "pbu_hrnet", doc="'plain' = monodepth2 sigmoid-disparity decoder (ManyDepth-like baseline)"
+    )
+    pbu: PBUHRNetConfig = spec(
+        default_factory=PBUHRNetConfig, doc="PBU-HRNet knobs (pbu.scales also sets the plain decoder's scales)"
+    )
+    plain_channels: tuple[int, ...] = spec(
+        _SMALL_PLAIN_CHANNELS, min=4, doc="plain decoder widths at strides 1..16 (paper: 16..256)"
+    )
     plain_min_depth: float = spec(0.1, min=0.0, min_exclusive=True, doc="plain decoder disp_to_depth range")
     plain_max_depth: float = spec(100.0, min=0.0, min_exclusive=True, doc="plain decoder disp_to_depth range")
     cost_volume: CostVolumeConfig = spec(default_factory=CostVolumeConfig)
 
     def validate(self) -> None:
         if self.encoder.num_input_images != 1:
-            raise ConfigError(f"encoder.num_input_images: the student encodes one frame at a time, expected 1, got {self.encoder.num_input_images}")
+            raise ConfigError(
+                f"encoder.num_input_images: the student encodes one frame at a time, expected 1, got {self.encoder.num_input_images}"
+            )
         if not self.plain_min_depth < self.plain_max_depth:
-            raise ConfigError(f"plain_max_depth: expected > plain_min_depth ({self.plain_min_depth}), got {self.plain_max_depth}")
+            raise ConfigError(
+                f"plain_max_depth: expected > plain_min_depth ({self.plain_min_depth}), got {self.plain_max_depth}"
+            )
 
 
 def with_overrides(cfg: C, overrides: Mapping[str, Any]) -> C:
@@ -268,19 +309,23 @@ def with_overrides(cfg: C, overrides: Mapping[str, Any]) -> C:
     return from_dict(type(cfg), data)
 
 
-
-
 @dataclass(frozen=True)
 class FlowConfig:
     """Which flow teacher computes F_{t -> t-1} (eq. (10))."""
 
-    method: Literal["dis", "rpknet", "oracle"] = spec("dis", doc="dis: OpenCV DIS (no weights); rpknet: the paper's (ptlflow + weights); oracle: true flow")
+    method: Literal["dis", "rpknet", "oracle"] = spec(
+        "dis", doc="dis: OpenCV DIS (no weights); rpknet: the paper's (ptlflow + weights); oracle: true flow"
+    )
     dis_preset: Literal["ultrafast", "fast", "medium"] = spec("medium", doc="OpenCV DIS preset")
     rpknet_weights: str | None = spec(None, doc="rpknet: path of a ptlflow RPKNet checkpoint (e.g. rpknet-kitti)")
     rpknet_iters: int = spec(32, min=1, max=64, doc="rpknet: refinement iterations (32 with the released weights)")
-    rpknet_group_norm_groups: int = spec(4, min=1, doc="rpknet: group_norm_num_groups (4 for the released weights; class default 8 loads but is wrong)")
+    rpknet_group_norm_groups: int = spec(
+        4, min=1, doc="rpknet: group_norm_num_groups (4 for the released weights; class default 8 loads but is wrong)"
+    )
     device: str = spec("cpu", doc="rpknet: torch device")
 
     def validate(self) -> None:
         if self.method == "rpknet" and not self.rpknet_weights:
-            raise ConfigError('rpknet_weights: required when method is "rpknet" (expected the path of an RPKNet checkpoint), got null')
+            raise ConfigError(
+                'rpknet_weights: required when method is "rpknet" (expected the path of an RPKNet checkpoint), got null'
+            )

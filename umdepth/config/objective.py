@@ -29,15 +29,22 @@ class TripletConfig:
     """Knobs of the isolated triplet loss (eqs. (13)-(15)); defaults follow the paper's text."""
 
     kernel_size: int = spec(5, min=3, doc="k: window side (odd); the paper leaves it open, TriDepth uses 5")
-    margin: float = spec(0.65, min=0.0, doc="m0 of eq. (15), in the units of distance (TriDepth tuned 0.65 on the Euclidean one)")
+    margin: float = spec(
+        0.65, min=0.0, doc="m0 of eq. (15), in the units of distance (TriDepth tuned 0.65 on the Euclidean one)"
+    )
     distance: Distance = spec(
-        "squared", doc="squared: ||f_i - f_j||^2 of eqs. (13)-(14) (paper); euclidean: ||f_i - f_j|| = sqrt(2 - 2 cos) (TriDepth)"
+        "squared",
+        doc="squared: ||f_i - f_j||^2 of eqs. (13)-(14) (paper); euclidean: ||f_i - f_j|| = sqrt(2 - 2 cos) (TriDepth)",
     )
     negative: Negative = spec("mean", doc="mean negative distance (paper) or hardest negative (TriDepth)")
     count_rule: CountRule = spec("greater_than_k", doc="|P+| > k and |P-| > k (paper) or >= k - 1 (TriDepth)")
     anchor_in_positives: bool = spec(False, doc="count the anchor itself as a positive (TriDepth)")
-    out_of_image: OutOfImage = spec("exclude", doc="window pixels outside the image: excluded, or zero-feature negatives (TriDepth)")
-    scale_weighting: ScaleWeighting = spec("mean", doc="mean over feature levels (paper) or sum of L_s / 2^s (TriDepth)")
+    out_of_image: OutOfImage = spec(
+        "exclude", doc="window pixels outside the image: excluded, or zero-feature negatives (TriDepth)"
+    )
+    scale_weighting: ScaleWeighting = spec(
+        "mean", doc="mean over feature levels (paper) or sum of L_s / 2^s (TriDepth)"
+    )
     recompute: bool = spec(True, doc="recompute gathered windows in backward (memory O(k N C) instead of O(k^2 N C))")
 
     def validate(self) -> None:
@@ -100,22 +107,26 @@ class ObjectiveConfig:
     weights: LossWeights = spec(default_factory=LossWeights, doc="term weights")
     scales: tuple[int, ...] = spec((0, 1, 2, 3), min=0, doc="decoder scales s (resolution / 2^s); S = len(scales)")
     alpha: float = spec(0.85, min=0.0, max=1.0, doc="SSIM weight of eq. (4)")
-    ssim_window: SSIMWindow = spec("box3", doc="box3: monodepth2's 3x3 box SSIM; gaussian11: kornia's (comparison only)")
+    ssim_window: SSIMWindow = spec(
+        "box3", doc="box3: monodepth2's 3x3 box SSIM; gaussian11: kornia's (comparison only)"
+    )
     photometric_mask: Literal["none", "automask", "consistency"] = spec(
         "consistency", doc="automask: single-frame teacher; consistency: (1 - M) of eq. (9) for the student"
     )
     automask_noise: float = spec(1e-5, min=0.0, doc="tie-break noise of the identity error (0: deterministic)")
     consistency_threshold: float = spec(1.0, min=0.0, doc="threshold of eq. (7)")
     consistency_teacher: Literal["scale0", "same_scale"] = spec(
-        "scale0", doc="D_hat of eq. (8) at scale s: scale0 = the full-resolution teacher at every scale (the paper's one D_hat); "
-        "same_scale = the teacher's scale-s depth upsampled as the student's (ManyDepth)"
+        "scale0",
+        doc="D_hat of eq. (8) at scale s: scale0 = the full-resolution teacher at every scale (the paper's one D_hat); "
+        "same_scale = the teacher's scale-s depth upsampled as the student's (ManyDepth)",
     )
     smoothness_scale_decay: bool = spec(True, doc="weight the smoothness of scale s by 1 / 2^s (ManyDepth)")
     padding_mode: Literal["border", "zeros", "reflection"] = spec("border", doc="grid_sample padding of the warp")
     triplet: TripletConfig = spec(default_factory=TripletConfig, doc="isolated triplet loss switches")
     uncertainty_residual: Literal["gradient", "detached"] = spec(
-        "gradient", doc="gradient: eq. (16)'s residual carries gradient, so L_u re-weights the photometric error on depth by 1/sigma^2 "
-        "(paper); detached: L_u trains only sigma^2"
+        "gradient",
+        doc="gradient: eq. (16)'s residual carries gradient, so L_u re-weights the photometric error on depth by 1/sigma^2 "
+        "(paper); detached: L_u trains only sigma^2",
     )
 
     def validate(self) -> None:

@@ -25,11 +25,32 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from umdepth.config.evaluation import DepthEvalConfig, OdometryEvalConfig, RegionEvalConfig, UncertaintyEvalConfig, depth_config_from_dict
-from umdepth.config.models import MONODEPTH2_CHANNELS, EncoderConfig, FlowConfig, PBUHRNetConfig, PoseConfig, StudentConfig, TeacherConfig, with_overrides
+from umdepth.config.evaluation import (
+    DepthEvalConfig,
+    OdometryEvalConfig,
+    RegionEvalConfig,
+    UncertaintyEvalConfig,
+    depth_config_from_dict,
+)
+from umdepth.config.models import (
+    MONODEPTH2_CHANNELS,
+    EncoderConfig,
+    FlowConfig,
+    PBUHRNetConfig,
+    PoseConfig,
+    StudentConfig,
+    TeacherConfig,
+    with_overrides,
+)
 from umdepth.config.objective import TERM_NAMES, ObjectiveConfig, TermName
 from umdepth.config.schema import ConfigError, spec
-from umdepth.config.training import AugmentConfig, MatchingAugmentationConfig, StudentStepConfig, TrainConfig, ValidationConfig
+from umdepth.config.training import (
+    AugmentConfig,
+    MatchingAugmentationConfig,
+    StudentStepConfig,
+    TrainConfig,
+    ValidationConfig,
+)
 
 __all__ = [
     "ModelsSection",
@@ -133,14 +154,35 @@ def _embedded_student() -> StudentConfig:
 class ModelsSection:
     """The architectures, shared by every run (the student section is the base of ablations and baselines)."""
 
-    teacher: TeacherConfig = spec(default_factory=_embedded_teacher, doc="single-frame teacher theta_single (paper: ResNet18 + monodepth2 decoder)")
-    pose: PoseConfig = spec(default_factory=_embedded_pose, doc="pose net theta_pose shared by teacher, student and cost volume (paper: ResNet18)")
-    student: StudentConfig = spec(default_factory=_embedded_student, doc="multi-frame student theta_multi (paper: GroupMamba-Tiny + cost volume + PBU-HRNet)")
-    flow: FlowConfig = spec(default_factory=FlowConfig, doc="frozen optical-flow teacher of eq. (10) (paper: RPKNet); run once by prepare_flow")
+    teacher: TeacherConfig = spec(
+        default_factory=_embedded_teacher,
+        doc="single-frame teacher theta_single (paper: ResNet18 + monodepth2 decoder)",
+    )
+    pose: PoseConfig = spec(
+        default_factory=_embedded_pose,
+        doc="pose net theta_pose shared by teacher, student and cost volume (paper: ResNet18)",
+    )
+    student: StudentConfig = spec(
+        default_factory=_embedded_student,
+        doc="multi-frame student theta_multi (paper: GroupMamba-Tiny + cost volume + PBU-HRNet)",
+    )
+    flow: FlowConfig = spec(
+        default_factory=FlowConfig,
+        doc="frozen optical-flow teacher of eq. (10) (paper: RPKNet); run once by prepare_flow",
+    )
 
 
 def _teacher_train() -> TrainConfig:
-    return TrainConfig(epochs=6, batch_size=4, lr=1e-4, freeze_at=None, checkpoint_every=100, log_every=5, val_every=100, progress=False)
+    return TrainConfig(
+        epochs=6,
+        batch_size=4,
+        lr=1e-4,
+        freeze_at=None,
+        checkpoint_every=100,
+        log_every=5,
+        val_every=100,
+        progress=False,
+    )
 
 
 def _student_train() -> TrainConfig:
@@ -148,8 +190,18 @@ def _student_train() -> TrainConfig:
     # ManyDepth's joint phase (the paper profile keeps 0.75). lr 1e-3 for the student (measured to learn
     # in 100 steps), the teacher's own 1e-4 for teacher + pose where they train (teacher_lr): at 1e-3 a
     # trained teacher collapses to a constant depth within 30 steps.
-    return TrainConfig(epochs=2, max_steps=80, batch_size=4, lr=1e-3, teacher_lr=1e-4, freeze_at=0.0, checkpoint_every=40, log_every=5,
-                       val_every=40, progress=False)
+    return TrainConfig(
+        epochs=2,
+        max_steps=80,
+        batch_size=4,
+        lr=1e-3,
+        teacher_lr=1e-4,
+        freeze_at=0.0,
+        checkpoint_every=40,
+        log_every=5,
+        val_every=40,
+        progress=False,
+    )
 
 
 def _short_student_train() -> TrainConfig:
@@ -164,20 +216,30 @@ class TeacherRunConfig:
 
     height: int = spec(64, min=32, doc="training height (multiple of 32; paper: 192)")
     width: int = spec(192, min=32, doc="training width (multiple of 32; paper: 640)")
-    train: TrainConfig = spec(default_factory=_teacher_train, doc="length, Adam, schedule, checkpoints (freeze_at must be null: teacher and pose both train)")
-    objective: ObjectiveConfig = spec(default_factory=ObjectiveConfig.teacher, doc="automasked photometric (eqs. 4-5) + smoothness (eq. 6)")
+    train: TrainConfig = spec(
+        default_factory=_teacher_train,
+        doc="length, Adam, schedule, checkpoints (freeze_at must be null: teacher and pose both train)",
+    )
+    objective: ObjectiveConfig = spec(
+        default_factory=ObjectiveConfig.teacher, doc="automasked photometric (eqs. 4-5) + smoothness (eq. 6)"
+    )
     source_ids: tuple[int, ...] = spec((-1, 1), doc="source frames of the photometric loss (monodepth2: -1, +1)")
     augment: AugmentConfig = spec(default_factory=AugmentConfig, doc="flip + colour jitter of the training items")
     validation: ValidationConfig | None = spec(
-        default_factory=lambda: ValidationConfig(network="teacher"), doc="val-split scoring during training (null: none)"
+        default_factory=lambda: ValidationConfig(network="teacher"),
+        doc="val-split scoring during training (null: none)",
     )
 
     def validate(self) -> None:
         _check_size(self.height, self.width)
         if self.train.freeze_at is not None:
-            raise ConfigError(f"train.freeze_at: the teacher run trains teacher and pose together, expected null, got {self.train.freeze_at}")
+            raise ConfigError(
+                f"train.freeze_at: the teacher run trains teacher and pose together, expected null, got {self.train.freeze_at}"
+            )
         if self.validation is not None and self.validation.network != "teacher":
-            raise ConfigError(f"validation.network: the teacher run has no student, expected 'teacher', got {self.validation.network!r}")
+            raise ConfigError(
+                f"validation.network: the teacher run has no student, expected 'teacher', got {self.validation.network!r}"
+            )
         if not self.source_ids or 0 in self.source_ids:
             raise ConfigError(f"source_ids: expected non-zero frame offsets, got {list(self.source_ids)}")
 
@@ -188,23 +250,44 @@ class StudentRunConfig:
 
     height: int = spec(64, min=32, doc="training height (multiple of 32; paper: 192 KITTI, 128 Cityscapes)")
     width: int = spec(192, min=32, doc="training width (multiple of 32; paper: 640 KITTI, 416 Cityscapes)")
-    train: TrainConfig = spec(default_factory=_student_train, doc="length, Adam, schedule, teacher freeze (ManyDepth: freeze_at 0.75), checkpoints")
-    objective: ObjectiveConfig = spec(default_factory=ObjectiveConfig, doc="the student objective, eq. (17) (its terms: the full model; ablations replace them)")
-    step: StudentStepConfig = spec(default_factory=StudentStepConfig, doc="source / lookup / flow frames, motion-mask floor, triplet scales, teacher loss")
-    matching: MatchingAugmentationConfig = spec(default_factory=MatchingAugmentationConfig, doc="ManyDepth's matching augmentation")
+    train: TrainConfig = spec(
+        default_factory=_student_train,
+        doc="length, Adam, schedule, teacher freeze (ManyDepth: freeze_at 0.75), checkpoints",
+    )
+    objective: ObjectiveConfig = spec(
+        default_factory=ObjectiveConfig,
+        doc="the student objective, eq. (17) (its terms: the full model; ablations replace them)",
+    )
+    step: StudentStepConfig = spec(
+        default_factory=StudentStepConfig,
+        doc="source / lookup / flow frames, motion-mask floor, triplet scales, teacher loss",
+    )
+    matching: MatchingAugmentationConfig = spec(
+        default_factory=MatchingAugmentationConfig, doc="ManyDepth's matching augmentation"
+    )
     augment: AugmentConfig = spec(default_factory=AugmentConfig, doc="flip + colour jitter of the training items")
-    validation: ValidationConfig | None = spec(default_factory=ValidationConfig, doc="val-split scoring during training (null: none)")
-    init_from_teacher: bool = spec(True, doc="initialise teacher + pose from the train_teacher stage's weights (else their own init, as ManyDepth)")
+    validation: ValidationConfig | None = spec(
+        default_factory=ValidationConfig, doc="val-split scoring during training (null: none)"
+    )
+    init_from_teacher: bool = spec(
+        True, doc="initialise teacher + pose from the train_teacher stage's weights (else their own init, as ManyDepth)"
+    )
     init_student_from_kitti: bool = spec(
         False,
         doc="Cityscapes runs: initialise the student from the KITTI run of seed 0 (train_student, or the baseline's "
-            "train_baseline) instead of its own init (embedded Cityscapes: a pretrained start in place of ImageNet weights)",
+        "train_baseline) instead of its own init (embedded Cityscapes: a pretrained start in place of ImageNet weights)",
     )
 
     def validate(self) -> None:
         _check_size(self.height, self.width)
-        if self.validation is not None and self.validation.network == "student" and self.validation.lookup_id != self.step.lookup_id:
-            raise ConfigError(f"validation.lookup_id: expected the step's lookup_id {self.step.lookup_id}, got {self.validation.lookup_id}")
+        if (
+            self.validation is not None
+            and self.validation.network == "student"
+            and self.validation.lookup_id != self.step.lookup_id
+        ):
+            raise ConfigError(
+                f"validation.lookup_id: expected the step's lookup_id {self.step.lookup_id}, got {self.validation.lookup_id}"
+            )
 
 
 @dataclass(frozen=True)
@@ -212,7 +295,10 @@ class TrainingSection:
     """One section per training run; ablations and baselines reuse ``student`` (same length, same data)."""
 
     teacher: TeacherRunConfig = spec(default_factory=TeacherRunConfig, doc="train_teacher: KITTI raw, Monodepth2-like")
-    student: StudentRunConfig = spec(default_factory=StudentRunConfig, doc="train_student (and every ablation / the ManyDepth-like baseline): KITTI raw")
+    student: StudentRunConfig = spec(
+        default_factory=StudentRunConfig,
+        doc="train_student (and every ablation / the ManyDepth-like baseline): KITTI raw",
+    )
     odometry: StudentRunConfig = spec(
         default_factory=lambda: StudentRunConfig(validation=None, train=_short_student_train()),
         doc="train_odometry: the student recipe on KITTI Odometry 00-08 (no depth GT: no validation)",
@@ -220,7 +306,9 @@ class TrainingSection:
     cityscapes: StudentRunConfig = spec(
         # the student starts from the KITTI run: in 32 steps a PBU student from scratch learns nothing on
         # Cityscapes (val abs_rel 0.613 against its teacher's 0.414; docs/decisions.md, pipeline section)
-        default_factory=lambda: StudentRunConfig(validation=None, train=_short_student_train(), init_student_from_kitti=True),
+        default_factory=lambda: StudentRunConfig(
+            validation=None, train=_short_student_train(), init_student_from_kitti=True
+        ),
         doc="train_cityscapes (and its ManyDepth-like baseline): the student recipe on Cityscapes (paper: 416x128, 5 epochs)",
     )
 
@@ -235,9 +323,15 @@ class VariantConfig:
     ``{consistency_teacher: same_scale}``).
     """
 
-    model: dict[str, Any] = spec(default_factory=dict, doc="overrides of models.student (nested mapping or dotted keys)")
-    terms: tuple[TermName, ...] = spec(TERM_NAMES, doc="objective terms of this run (photometric, smoothness, consistency, triplet, uncertainty)")
-    objective: dict[str, Any] = spec(default_factory=dict, doc="overrides of the run's objective besides its terms (nested mapping or dotted keys)")
+    model: dict[str, Any] = spec(
+        default_factory=dict, doc="overrides of models.student (nested mapping or dotted keys)"
+    )
+    terms: tuple[TermName, ...] = spec(
+        TERM_NAMES, doc="objective terms of this run (photometric, smoothness, consistency, triplet, uncertainty)"
+    )
+    objective: dict[str, Any] = spec(
+        default_factory=dict, doc="overrides of the run's objective besides its terms (nested mapping or dotted keys)"
+    )
 
     def overrides(self) -> dict[str, Any]:
         """The model overrides as dotted keys.
@@ -258,7 +352,9 @@ class VariantConfig:
         """``base`` with the ``objective`` overrides and the terms (dotted key named on error)."""
         dotted = flatten_overrides(self.objective)
         if "terms" in dotted:
-            raise ConfigError("objective.terms: give the run's terms as the variant's terms, not as an objective override")
+            raise ConfigError(
+                "objective.terms: give the run's terms as the variant's terms, not as an objective override"
+            )
         try:
             cfg = with_overrides(base, dotted)
         except ConfigError as exc:
@@ -274,7 +370,14 @@ class VariantConfig:
 
 def _resnet(name: str) -> dict[str, Any]:
     # the GroupMamba shape fields of models.student must be unset for a ResNet (EncoderConfig.validate)
-    return {"name": name, "width": EMBEDDED_RESNET_WIDTH, "stem_channels": None, "dims": None, "depths": None, "mlp_ratios": None}
+    return {
+        "name": name,
+        "width": EMBEDDED_RESNET_WIDTH,
+        "stem_channels": None,
+        "dims": None,
+        "depths": None,
+        "mlp_ratios": None,
+    }
 
 
 #: The objective terms of the full model, eq. (17).
@@ -290,7 +393,10 @@ def default_ablations() -> dict[str, VariantConfig]:
     """
     return {
         "no_flow": VariantConfig(terms=tuple(t for t in FULL_TERMS if t != "triplet")),  # type: ignore[arg-type]
-        "no_uncertainty": VariantConfig(model={"pbu": {"uncertainty": False, "refine": False}}, terms=tuple(t for t in FULL_TERMS if t != "uncertainty")),  # type: ignore[arg-type]
+        "no_uncertainty": VariantConfig(
+            model={"pbu": {"uncertainty": False, "refine": False}},
+            terms=tuple(t for t in FULL_TERMS if t != "uncertainty"),
+        ),  # type: ignore[arg-type]
         "uncertainty_no_refine": VariantConfig(model={"pbu": {"refine": False}}),
         "no_prompt": VariantConfig(model={"pbu": {"prompt": False}}),
         "resnet34": VariantConfig(model={"encoder": _resnet("resnet34")}),
@@ -321,13 +427,26 @@ class BaselinesSection:
 class EvaluationSection:
     """What the ``evaluate@<model>`` stages measure, and how."""
 
-    kitti: dict[str, Any] = spec(default_factory=lambda: {"protocol": "eigen"}, doc="KITTI depth protocol: a preset name + field overrides (depth_config_from_dict)")
-    cityscapes: dict[str, Any] = spec(default_factory=lambda: {"protocol": "cityscapes"}, doc="Cityscapes depth protocol (ManyDepth's crop)")
-    odometry: OdometryEvalConfig = spec(default_factory=OdometryEvalConfig, doc="KITTI devkit odometry protocol (segments 100-800 m, 7-DoF alignment)")
-    per_region: bool = spec(True, doc="per-region errors (dynamic / boundary / static / texture-less) where the synthetic truth exists")
-    regions: RegionEvalConfig = spec(default_factory=RegionEvalConfig, doc="boundary band and aggregation of the per-region errors")
+    kitti: dict[str, Any] = spec(
+        default_factory=lambda: {"protocol": "eigen"},
+        doc="KITTI depth protocol: a preset name + field overrides (depth_config_from_dict)",
+    )
+    cityscapes: dict[str, Any] = spec(
+        default_factory=lambda: {"protocol": "cityscapes"}, doc="Cityscapes depth protocol (ManyDepth's crop)"
+    )
+    odometry: OdometryEvalConfig = spec(
+        default_factory=OdometryEvalConfig, doc="KITTI devkit odometry protocol (segments 100-800 m, 7-DoF alignment)"
+    )
+    per_region: bool = spec(
+        True, doc="per-region errors (dynamic / boundary / static / texture-less) where the synthetic truth exists"
+    )
+    regions: RegionEvalConfig = spec(
+        default_factory=RegionEvalConfig, doc="boundary band and aggregation of the per-region errors"
+    )
     uncertainty: bool = spec(True, doc="sparsification AUSE / AURG for models with an uncertainty head")
-    sparsification: UncertaintyEvalConfig = spec(default_factory=UncertaintyEvalConfig, doc="removal steps of the sparsification curves")
+    sparsification: UncertaintyEvalConfig = spec(
+        default_factory=UncertaintyEvalConfig, doc="removal steps of the sparsification curves"
+    )
     batch_size: int = spec(4, min=1, doc="images per forward pass")
     figure_images: int = spec(8, min=0, doc="first N test predictions stored in predictions.npz for the figures")
     device: Literal["auto", "cpu", "cuda"] = spec("auto", doc="auto = cuda when available")

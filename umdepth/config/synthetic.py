@@ -38,7 +38,9 @@ class SyntheticKittiRawConfig:
     val_fraction: float = spec(0.1, min=0.0, max=0.5, doc="fraction of the training frames moved to val")
     stereo: bool = spec(True, doc="also render image_03 (the right camera)")
     lidar: Literal["all", "test", "none"] = spec("all", doc="drives whose velodyne scans are written")
-    truth: Literal["all", "test"] = spec("test", doc="drives whose sidecar truth is written (test: what the evaluation reads)")
+    truth: Literal["all", "test"] = spec(
+        "test", doc="drives whose sidecar truth is written (test: what the evaluation reads)"
+    )
     truth_flow: bool = spec(True, doc="store flow to the previous frame in the sidecar truth")
     test_frame_step: int = spec(1, min=1, doc="every n-th interior frame of a test drive enters test_files.txt")
 
@@ -52,7 +54,9 @@ class SyntheticKittiRawConfig:
         if len(set(self.dates)) != len(self.dates):
             raise ConfigError(f"dates: repeated date in {list(self.dates)}")
         if self.test_drives >= len(self.dates) * self.drives_per_date:
-            raise ConfigError(f"test_drives: expected fewer than the {len(self.dates) * self.drives_per_date} drives, got {self.test_drives}")
+            raise ConfigError(
+                f"test_drives: expected fewer than the {len(self.dates) * self.drives_per_date} drives, got {self.test_drives}"
+            )
 
 
 @dataclass(frozen=True)
@@ -61,7 +65,9 @@ class SyntheticOdometryConfig:
 
     train_frames: int = spec(60, min=3, max=100000, doc="frames of each of sequences 00-08")
     test_frames: int = spec(160, min=3, max=100000, doc="frames of sequences 09 and 10")
-    min_test_path_m: float = spec(110.0, min=0.0, doc="09/10 must drive at least this far (devkit segments start at 100 m)")
+    min_test_path_m: float = spec(
+        110.0, min=0.0, doc="09/10 must drive at least this far (devkit segments start at 100 m)"
+    )
     width: int = spec(416, min=32, max=4096, doc="image width in pixels")
     height: int = spec(128, min=16, max=2048, doc="image height in pixels")
     fps: float = spec(10.0, min=1.0, max=100.0, doc="frame rate (KITTI: 10 Hz)")
@@ -87,7 +93,9 @@ class SyntheticCityscapesConfig:
         if self.width != 2 * self.height:
             raise ConfigError(f"width: expected 2 x height = {2 * self.height} (Cityscapes is 2:1), got {self.width}")
         if self.annotated_frame >= self.frames_per_sequence:
-            raise ConfigError(f"annotated_frame: expected < frames_per_sequence ({self.frames_per_sequence}), got {self.annotated_frame}")
+            raise ConfigError(
+                f"annotated_frame: expected < frames_per_sequence ({self.frames_per_sequence}), got {self.annotated_frame}"
+            )
         cities = self.train_cities + self.val_cities + self.test_cities
         if not self.test_cities or not self.train_cities:
             raise ConfigError("test_cities: train and test splits need at least one city each")

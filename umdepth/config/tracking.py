@@ -8,6 +8,7 @@ from umdepth.config.schema import spec
 
 __all__ = ["TrackingConfig"]
 
+
 @dataclass(frozen=True)
 class TrackingConfig:
     enabled: bool = spec(True, doc="log runs to MLflow")

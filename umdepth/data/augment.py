@@ -23,9 +23,9 @@ import numpy as np
 import torch
 from kornia.color import hsv_to_rgb, rgb_to_hsv
 
+from umdepth.config.training import AugmentConfig
 from umdepth.data.images import resize_image
 from umdepth.data.kitti_calib import intrinsics_pyramid
-from umdepth.config.training import AugmentConfig
 
 __all__ = [
     "AugmentConfig",

@@ -109,7 +109,9 @@ def read_camera(path: str | os.PathLike[str]) -> CityscapesCamera:
     except json.JSONDecodeError as exc:
         raise CityscapesError(f"{path}: not valid JSON ({exc})") from None
     except KeyError as exc:
-        raise CityscapesError(f"{path}: camera file lacks key {exc} (expected intrinsic.fx/fy/u0/v0 and extrinsic.baseline)") from None
+        raise CityscapesError(
+            f"{path}: camera file lacks key {exc} (expected intrinsic.fx/fy/u0/v0 and extrinsic.baseline)"
+        ) from None
     except (TypeError, ValueError) as exc:
         raise CityscapesError(f"{path}: camera values must be numbers ({exc})") from None
 
@@ -118,7 +120,11 @@ def write_camera(path: str | os.PathLike[str], camera: CityscapesCamera) -> None
     """Write a ``_camera.json`` in the real file's structure, atomically."""
     extrinsic = dict(camera.extrinsic)
     extrinsic["baseline"] = camera.baseline
-    write_json(path, {"extrinsic": extrinsic, "intrinsic": {"fx": camera.fx, "fy": camera.fy, "u0": camera.u0, "v0": camera.v0}}, indent=4)
+    write_json(
+        path,
+        {"extrinsic": extrinsic, "intrinsic": {"fx": camera.fx, "fy": camera.fy, "u0": camera.u0, "v0": camera.v0}},
+        indent=4,
+    )
 
 
 def encode_disparity(disparity: np.ndarray) -> np.ndarray:
@@ -212,7 +218,16 @@ class CityscapesDataset(MonoSequenceDataset):
         seed: int | None = None,
         missing_neighbour: MissingNeighbour = "error",
     ) -> None:
-        super().__init__(height, width, frame_ids, num_scales, is_train, augment=augment, seed=seed, missing_neighbour=missing_neighbour)
+        super().__init__(
+            height,
+            width,
+            frame_ids,
+            num_scales,
+            is_train,
+            augment=augment,
+            seed=seed,
+            missing_neighbour=missing_neighbour,
+        )
         if "s" in self.frame_ids:
             raise ValueError("CityscapesDataset does not support the stereo frame id 's'")
         if not 0 < crop_fraction <= 1:
@@ -228,15 +243,23 @@ class CityscapesDataset(MonoSequenceDataset):
             for (city, seq), frames in list_sequences(self.root, split).items():
                 have = set(frames)
                 self.lines += [
-                    CityscapesSplitLine(city, seq, f) for f in frames if all(f + int(fid) * self.frame_stride in have for fid in self.frame_ids)
+                    CityscapesSplitLine(city, seq, f)
+                    for f in frames
+                    if all(f + int(fid) * self.frame_stride in have for fid in self.frame_ids)
                 ]
             if not self.lines:
-                raise CityscapesError(f"{self.root}: split {split!r} holds no frame with all of frame ids {self.frame_ids}")
+                raise CityscapesError(
+                    f"{self.root}: split {split!r} holds no frame with all of frame ids {self.frame_ids}"
+                )
         else:
-            self.lines = list(read_cityscapes_split(split_lines) if isinstance(split_lines, (str, os.PathLike)) else split_lines)
+            self.lines = list(
+                read_cityscapes_split(split_lines) if isinstance(split_lines, (str, os.PathLike)) else split_lines
+            )
             missing = [p for p in (image_path(self.root, split, ln) for ln in self.lines) if not p.is_file()]
             if missing:
-                raise FileNotFoundError(f"{missing[0]}: image named by the split not found ({len(missing)} of {len(self.lines)} lines)")
+                raise FileNotFoundError(
+                    f"{missing[0]}: image named by the split not found ({len(missing)} of {len(self.lines)} lines)"
+                )
         self._cameras: dict[tuple[str, int], CityscapesCamera] = {}
 
     def __len__(self) -> int:
@@ -256,7 +279,9 @@ class CityscapesDataset(MonoSequenceDataset):
             else:
                 found = sorted(own.parent.glob(f"{line.city}_{line.seq:06d}_*_camera.json"))
                 if not found:
-                    raise CityscapesError(f"{own}: camera file not found (nor any of its snippet {line.city}_{line.seq:06d})")
+                    raise CityscapesError(
+                        f"{own}: camera file not found (nor any of its snippet {line.city}_{line.seq:06d})"
+                    )
                 path = found[0]
             self._cameras[key] = read_camera(path)
         return self._cameras[key]

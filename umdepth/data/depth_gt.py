@@ -105,9 +105,13 @@ def load_depth_gt(path: str | os.PathLike[str]) -> DepthGT:
         raise DepthGTError(f"{path}: cannot read GT artifact ({exc})") from exc
     n = len(arrays["names"])
     if arrays["shapes"].shape != (n, 2) or arrays["offsets"].shape != (n + 1,):
-        raise DepthGTError(f"{path}: inconsistent GT artifact (names {n}, shapes {arrays['shapes'].shape}, offsets {arrays['offsets'].shape})")
+        raise DepthGTError(
+            f"{path}: inconsistent GT artifact (names {n}, shapes {arrays['shapes'].shape}, offsets {arrays['offsets'].shape})"
+        )
     if int(arrays["offsets"][-1]) != arrays["index"].size or arrays["index"].size != arrays["depth"].size:
-        raise DepthGTError(f"{path}: inconsistent GT artifact (offsets end {int(arrays['offsets'][-1])}, index {arrays['index'].size}, depth {arrays['depth'].size})")
+        raise DepthGTError(
+            f"{path}: inconsistent GT artifact (offsets end {int(arrays['offsets'][-1])}, index {arrays['index'].size}, depth {arrays['depth'].size})"
+        )
     return DepthGT(
         names=tuple(str(s) for s in arrays["names"]),
         shapes=arrays["shapes"],

@@ -59,7 +59,9 @@ def read_png_uint16(path: str | os.PathLike[str]) -> np.ndarray:
     return img
 
 
-def write_image(path: str | os.PathLike[str], image: np.ndarray, *, png_compression: int = 3, jpeg_quality: int = 95) -> None:
+def write_image(
+    path: str | os.PathLike[str], image: np.ndarray, *, png_compression: int = 3, jpeg_quality: int = 95
+) -> None:
     """Encode ``image`` by the file suffix (``.png``/``.jpg``) and write it atomically.
 
     Args:
@@ -78,7 +80,9 @@ def write_image(path: str | os.PathLike[str], image: np.ndarray, *, png_compress
         raise ImageError(f"{path}: expected (H, W, 3) uint8 RGB or (H, W) uint8/uint16, got {arr.dtype} {arr.shape}")
     if arr.dtype == np.uint16 and ext != ".png":
         raise ImageError(f"{path}: 16-bit images can only be written as PNG")
-    params = [cv2.IMWRITE_PNG_COMPRESSION, png_compression] if ext == ".png" else [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality]
+    params = (
+        [cv2.IMWRITE_PNG_COMPRESSION, png_compression] if ext == ".png" else [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality]
+    )
     ok, buf = cv2.imencode(ext, arr, params)
     if not ok:
         raise ImageError(f"{path}: OpenCV failed to encode the image")

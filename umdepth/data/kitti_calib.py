@@ -106,7 +106,9 @@ def read_calib_file(path: str | os.PathLike[str]) -> dict[str, np.ndarray | str]
             try:
                 data[key] = np.array([float(v) for v in value.split()], dtype=np.float64)
             except ValueError:
-                raise CalibError(f"{path}: key {key!r} (line {lineno}) must hold numbers, got {value.strip()[:80]!r}") from None
+                raise CalibError(
+                    f"{path}: key {key!r} (line {lineno}) must hold numbers, got {value.strip()[:80]!r}"
+                ) from None
     return data
 
 
@@ -369,7 +371,9 @@ def normalise_intrinsics(K: np.ndarray, width: float, height: float) -> np.ndarr
     return out.astype(np.float32)
 
 
-def intrinsics_pyramid(K_norm: np.ndarray, height: int, width: int, num_scales: int) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+def intrinsics_pyramid(
+    K_norm: np.ndarray, height: int, width: int, num_scales: int
+) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """Pixel intrinsics for each scale of an image pyramid, as monodepth2 builds them.
 
     Scale ``s`` has size ``(height // 2**s, width // 2**s)``; its K is the normalised K with row 0

@@ -70,7 +70,9 @@ def read_times(path: str | os.PathLike[str]) -> np.ndarray:
                 try:
                     values.append(float(line))
                 except ValueError:
-                    raise OdometryError(f"{path}:{lineno}: expected a number of seconds, got {line.strip()[:40]!r}") from None
+                    raise OdometryError(
+                        f"{path}:{lineno}: expected a number of seconds, got {line.strip()[:40]!r}"
+                    ) from None
     return np.asarray(values, dtype=np.float64)
 
 
@@ -133,7 +135,16 @@ class KittiOdometryDataset(MonoSequenceDataset):
         seed: int | None = None,
         missing_neighbour: MissingNeighbour = "error",
     ) -> None:
-        super().__init__(height, width, frame_ids, num_scales, is_train, augment=augment, seed=seed, missing_neighbour=missing_neighbour)
+        super().__init__(
+            height,
+            width,
+            frame_ids,
+            num_scales,
+            is_train,
+            augment=augment,
+            seed=seed,
+            missing_neighbour=missing_neighbour,
+        )
         if "s" in self.frame_ids:
             raise ValueError("KittiOdometryDataset does not support the stereo frame id 's'")
         self.root = Path(root)
@@ -153,7 +164,9 @@ class KittiOdometryDataset(MonoSequenceDataset):
             first, last = (-lo, n - 1 - hi) if edge_frames == "skip" else (0, n - 1)
             self.items += [(seq, i) for i in range(max(first, 0), last + 1)]
         if not self.items:
-            raise OdometryError(f"{self.root}: sequences {self.sequences} hold no frame with all of frame ids {self.frame_ids}")
+            raise OdometryError(
+                f"{self.root}: sequences {self.sequences} hold no frame with all of frame ids {self.frame_ids}"
+            )
 
     def num_frames(self, seq: int) -> int:
         """Frames of a sequence (lines of ``times.txt``), checked against the image folder."""
@@ -162,7 +175,9 @@ class KittiOdometryDataset(MonoSequenceDataset):
             raise FileNotFoundError(f"{d}: odometry sequence folder not found")
         n = len(read_times(d / "times.txt"))
         if not odometry_image_path(self.root, seq, n - 1, self.side, self.img_ext).is_file():
-            raise FileNotFoundError(f"{odometry_image_path(self.root, seq, n - 1, self.side, self.img_ext)}: last image of the {n} frames of times.txt not found")
+            raise FileNotFoundError(
+                f"{odometry_image_path(self.root, seq, n - 1, self.side, self.img_ext)}: last image of the {n} frames of times.txt not found"
+            )
         return n
 
     def __len__(self) -> int:

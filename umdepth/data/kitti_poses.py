@@ -53,8 +53,10 @@ class PoseFile:
 
 def _frame_index(value: float, path: Path, lineno: int, text: str) -> int:
     if not (value >= 0 and float(value).is_integer()):
-        raise PoseFileError(f"{path}:{lineno}: the frame index {text} is not a non-negative integer "
-                            f"(expected 13 numbers: frame index, then r11 r12 r13 tx r21 ... tz)")
+        raise PoseFileError(
+            f"{path}:{lineno}: the frame index {text} is not a non-negative integer "
+            f"(expected 13 numbers: frame index, then r11 r12 r13 tx r21 ... tz)"
+        )
     return int(value)
 
 
@@ -89,22 +91,30 @@ def read_pose_file(path: str | os.PathLike[str]) -> PoseFile:
             try:
                 values = [float(f) for f in fields]
             except ValueError:
-                raise PoseFileError(f"{path}:{lineno}: expected {width} numbers, got non-numeric text: {line.strip()[:80]!r}") from None
+                raise PoseFileError(
+                    f"{path}:{lineno}: expected {width} numbers, got non-numeric text: {line.strip()[:80]!r}"
+                ) from None
             if not all(np.isfinite(values)):
                 raise PoseFileError(f"{path}:{lineno}: pose holds a non-finite value (nan/inf): {line.strip()[:80]!r}")
             if width == 13:
                 frame = _frame_index(values[0], path, lineno, fields[0])
                 if frames and frame <= frames[-1]:
-                    raise PoseFileError(f"{path}:{lineno}: frame {frame} after frame {frames[-1]}: frame indices must increase")
+                    raise PoseFileError(
+                        f"{path}:{lineno}: frame {frame} after frame {frames[-1]}: frame indices must increase"
+                    )
                 frames.append(frame)
                 values = values[1:]
             R = np.asarray(values, dtype=np.float64).reshape(3, 4)[:, :3]
             off = float(np.abs(R.T @ R - np.eye(3)).max())
             if off > ROTATION_TOLERANCE:
-                raise PoseFileError(f"{path}:{lineno}: the pose's rotation block is not orthonormal (max |R^T R - I| = {off:.3g} > {ROTATION_TOLERANCE:g}): "
-                                    f"expected 12 numbers r11 r12 r13 tx r21 r22 r23 ty r31 r32 r33 tz of a rigid camera-to-world pose")
+                raise PoseFileError(
+                    f"{path}:{lineno}: the pose's rotation block is not orthonormal (max |R^T R - I| = {off:.3g} > {ROTATION_TOLERANCE:g}): "
+                    f"expected 12 numbers r11 r12 r13 tx r21 r22 r23 ty r31 r32 r33 tz of a rigid camera-to-world pose"
+                )
             if np.linalg.det(R) < 0:
-                raise PoseFileError(f"{path}:{lineno}: the pose's rotation block is a reflection (det {np.linalg.det(R):.3f}), not a rotation")
+                raise PoseFileError(
+                    f"{path}:{lineno}: the pose's rotation block is a reflection (det {np.linalg.det(R):.3f}), not a rotation"
+                )
             rows.append(values)
     if not rows:
         raise PoseFileError(f"{path}: pose file holds no poses")
@@ -136,8 +146,10 @@ def read_kitti_poses(path: str | os.PathLike[str]) -> np.ndarray:
         breaks = np.flatnonzero(np.diff(missing) != 1)
         run_end = int(missing[breaks[0]] if breaks.size else missing[-1])
         gap = f"frame {first}" if run_end == first else f"frames {first}-{run_end}"
-        raise PoseFileError(f"{path}: frame-index pose file without {gap} ({len(missing)} frames missing); "
-                            f"this reader needs every frame (a trajectory to evaluate may skip frames: read_pose_file)")
+        raise PoseFileError(
+            f"{path}: frame-index pose file without {gap} ({len(missing)} frames missing); "
+            f"this reader needs every frame (a trajectory to evaluate may skip frames: read_pose_file)"
+        )
     return pf.poses
 
 
@@ -164,8 +176,14 @@ def write_kitti_poses(path: str | os.PathLike[str], poses: np.ndarray, frames: n
     index: list[str] | None = None
     if frames is not None:
         f = np.asarray(frames)
-        if f.shape != (arr.shape[0],) or not np.issubdtype(f.dtype, np.integer) or (f.size and (f[0] < 0 or np.any(np.diff(f) <= 0))):
-            raise PoseFileError(f"{path}: frames must be {arr.shape[0]} increasing non-negative integers, one per pose; got {f.dtype} {f.shape}")
+        if (
+            f.shape != (arr.shape[0],)
+            or not np.issubdtype(f.dtype, np.integer)
+            or (f.size and (f[0] < 0 or np.any(np.diff(f) <= 0)))
+        ):
+            raise PoseFileError(
+                f"{path}: frames must be {arr.shape[0]} increasing non-negative integers, one per pose; got {f.dtype} {f.shape}"
+            )
         index = [f"{int(i)} " for i in f]
     flat = arr[:, :3, :].reshape(-1, 12)
     with atomic_open(path, "w") as fh:

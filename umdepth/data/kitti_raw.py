@@ -116,7 +116,9 @@ class MonoSequenceDataset(Dataset):
         missing_neighbour: MissingNeighbour = "error",
     ) -> None:
         if height % (2 ** (num_scales - 1)) or width % (2 ** (num_scales - 1)):
-            raise ValueError(f"height {height} and width {width} must be divisible by 2**(num_scales-1) = {2 ** (num_scales - 1)}")
+            raise ValueError(
+                f"height {height} and width {width} must be divisible by 2**(num_scales-1) = {2 ** (num_scales - 1)}"
+            )
         if not frame_ids or frame_ids[0] != 0:
             raise ValueError(f"frame_ids must start with 0 (the target frame), got {tuple(frame_ids)}")
         if missing_neighbour not in ("blank", "current", "error"):
@@ -172,12 +174,18 @@ class MonoSequenceDataset(Dataset):
                 if fid == 0:
                     raise FileNotFoundError(what) from None
                 if self.missing_neighbour == "error":
-                    raise FileNotFoundError(f"{what}; pass missing_neighbour='blank' (ManyDepth's zeros image) or 'current' "
-                                            f"(a copy of frame 0) to accept missing neighbours") from None
+                    raise FileNotFoundError(
+                        f"{what}; pass missing_neighbour='blank' (ManyDepth's zeros image) or 'current' "
+                        f"(a copy of frame 0) to accept missing neighbours"
+                    ) from None
                 if (path, self.missing_neighbour) not in _WARNED_MISSING:
                     _WARNED_MISSING.add((path, self.missing_neighbour))
                     fill = "a blank (zeros) image" if self.missing_neighbour == "blank" else "a copy of frame 0"
-                    warnings.warn(f"{what}; using {fill} (missing_neighbour={self.missing_neighbour!r})", UserWarning, stacklevel=2)
+                    warnings.warn(
+                        f"{what}; using {fill} (missing_neighbour={self.missing_neighbour!r})",
+                        UserWarning,
+                        stacklevel=2,
+                    )
                 frames[fid], found[fid] = (None if self.missing_neighbour == "blank" else frames[0]), False
         return frames, found
 
@@ -187,7 +195,15 @@ class MonoSequenceDataset(Dataset):
         augmentation = self.augmentation(index)
         frames, found = self.load_frames(index)
         image_size = frames[0].shape[:2]  # type: ignore[union-attr]
-        item = build_item(frames, self.intrinsics(index, image_size), self.height, self.width, self.num_scales, augmentation, valid=found)
+        item = build_item(
+            frames,
+            self.intrinsics(index, image_size),
+            self.height,
+            self.width,
+            self.num_scales,
+            augmentation,
+            valid=found,
+        )
         item.update(self.extras(index, augmentation))
         return item
 
@@ -246,7 +262,16 @@ class KittiRawDataset(MonoSequenceDataset):
         seed: int | None = None,
         missing_neighbour: MissingNeighbour = "error",
     ) -> None:
-        super().__init__(height, width, frame_ids, num_scales, is_train, augment=augment, seed=seed, missing_neighbour=missing_neighbour)
+        super().__init__(
+            height,
+            width,
+            frame_ids,
+            num_scales,
+            is_train,
+            augment=augment,
+            seed=seed,
+            missing_neighbour=missing_neighbour,
+        )
         self.root = Path(root)
         if not self.root.is_dir():
             raise FileNotFoundError(f"{self.root}: KITTI raw root folder not found")
@@ -269,9 +294,15 @@ class KittiRawDataset(MonoSequenceDataset):
             self._gt_index = {name: i for i, name in enumerate(self._gt.names)}
             self._gt_mode = "artifact"
         if check_files:
-            missing = [p for p in (image_path(self.root, ln.folder, ln.frame, ln.side, self.img_ext) for ln in self.lines) if not p.is_file()]
+            missing = [
+                p
+                for p in (image_path(self.root, ln.folder, ln.frame, ln.side, self.img_ext) for ln in self.lines)
+                if not p.is_file()
+            ]
             if missing:
-                raise FileNotFoundError(f"{missing[0]}: image named by the split not found ({len(missing)} of {len(self.lines)} split lines lack their image)")
+                raise FileNotFoundError(
+                    f"{missing[0]}: image named by the split not found ({len(missing)} of {len(self.lines)} split lines lack their image)"
+                )
 
     def __len__(self) -> int:
         return len(self.lines)
@@ -310,16 +341,26 @@ class KittiRawDataset(MonoSequenceDataset):
             out["stereo_T"] = T
         gt = None
         if self._gt_mode == "velodyne":
-            gt = generate_depth_map(self.calib(ln.folder.split("/")[0]), velodyne_path(self.root, ln.folder, ln.frame), cam=2 if ln.side == "l" else 3)
+            gt = generate_depth_map(
+                self.calib(ln.folder.split("/")[0]),
+                velodyne_path(self.root, ln.folder, ln.frame),
+                cam=2 if ln.side == "l" else 3,
+            )
         elif self._gt_mode == "artifact":
             name = format_split_line(ln, 10)
             if name not in self._gt_index:
                 raise KeyError(f"GT artifact has no map for split line {name!r}")
             gt = self._gt[self._gt_index[name]]  # type: ignore[index]
         if gt is not None:
-            out["depth_gt"] = torch.from_numpy(flip_map(resize_nearest(gt, self.gt_size), flip)[None].astype(np.float32))
+            out["depth_gt"] = torch.from_numpy(
+                flip_map(resize_nearest(gt, self.gt_size), flip)[None].astype(np.float32)
+            )
         if self.load_truth:
-            out.update(load_truth_keys(kitti_truth_path(self.root, ln.folder, ln.frame, SIDE_TO_CAMERA[ln.side]), flip, self.gt_size))
+            out.update(
+                load_truth_keys(
+                    kitti_truth_path(self.root, ln.folder, ln.frame, SIDE_TO_CAMERA[ln.side]), flip, self.gt_size
+                )
+            )
         return out
 
 

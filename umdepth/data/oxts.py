@@ -97,7 +97,9 @@ def read_oxts_packet(path: str | os.PathLike[str]) -> np.ndarray:
         raise OxtsError(f"{path}: OXTS packet not found")
     text = path.read_text(encoding="utf-8").split()
     if len(text) != len(OXTS_FIELDS):
-        raise OxtsError(f"{path}: expected {len(OXTS_FIELDS)} numbers ({' '.join(OXTS_FIELDS[:3])} ...), got {len(text)}")
+        raise OxtsError(
+            f"{path}: expected {len(OXTS_FIELDS)} numbers ({' '.join(OXTS_FIELDS[:3])} ...), got {len(text)}"
+        )
     try:
         return np.array([float(v) for v in text], dtype=np.float64)
     except ValueError:
@@ -184,7 +186,9 @@ def _inverse_mercator(tx: np.ndarray, ty: np.ndarray, scale: float) -> tuple[np.
     return lat, lon
 
 
-def oxts_to_poses(packets: np.ndarray, *, origin: Literal["first_pose", "first_position", "none"] = "first_pose") -> np.ndarray:
+def oxts_to_poses(
+    packets: np.ndarray, *, origin: Literal["first_pose", "first_position", "none"] = "first_pose"
+) -> np.ndarray:
     """IMU poses ``T_world_from_imu`` from OXTS packets, as the KITTI devkit computes them.
 
     Args:

@@ -93,7 +93,9 @@ def _check_kitti_images(root: Path, split_file: Path, ext: str) -> int:
     for line in lines:
         img = image_path(root, line.folder, line.frame, line.side, ext)
         if not img.is_file():
-            raise PrepareError(f"{split_file}: line '{line.folder} {line.frame} {line.side}' names {img}, which does not exist")
+            raise PrepareError(
+                f"{split_file}: line '{line.folder} {line.frame} {line.side}' names {img}, which does not exist"
+            )
     return len(lines)
 
 
@@ -104,14 +106,21 @@ def prepare_kitti_raw(data: DataConfig, out_dir: str | os.PathLike[str], *, prog
     src: KittiRawSource = data.kitti_raw
     out = Path(out_dir)
     splits = out / "splits"
-    manifest: dict[str, Any] = {"version": MANIFEST_VERSION, "dataset": "kitti_raw", "source": src.source, "img_ext": src.img_ext}
+    manifest: dict[str, Any] = {
+        "version": MANIFEST_VERSION,
+        "dataset": "kitti_raw",
+        "source": src.source,
+        "img_ext": src.img_ext,
+    }
     t0 = time.perf_counter()
     if src.source == "synthetic":
         from umdepth.data.synthetic.write_kitti_raw import write_kitti_raw
 
         syn = data.synthetic
         root = out / "dataset"
-        summary = write_kitti_raw(root, splits, syn.kitti_raw, syn.scene, seed=syn.seed, workers=syn.workers, progress=progress)
+        summary = write_kitti_raw(
+            root, splits, syn.kitti_raw, syn.scene, seed=syn.seed, workers=syn.workers, progress=progress
+        )
         manifest["render"] = _summary_dict(summary)
         manifest["image_size"] = [syn.kitti_raw.height, syn.kitti_raw.width]
     else:
@@ -133,7 +142,11 @@ def prepare_kitti_raw(data: DataConfig, out_dir: str | os.PathLike[str], *, prog
     t_gt = time.perf_counter()
     export_kitti_gt(root, read_split(splits / "test_files.txt"), out / "gt_depths.npz", progress=progress)
     export_kitti_gt(root, read_split(splits / "val_files.txt"), out / "val_gt_depths.npz", progress=progress)
-    manifest["gt"] = {"test": "gt_depths.npz", "val": "val_gt_depths.npz", "seconds": round(time.perf_counter() - t_gt, 3)}
+    manifest["gt"] = {
+        "test": "gt_depths.npz",
+        "val": "val_gt_depths.npz",
+        "seconds": round(time.perf_counter() - t_gt, 3),
+    }
     if src.source == "synthetic":
         from umdepth.data.synthetic.truth import gather_kitti_truth
 
@@ -151,7 +164,12 @@ def prepare_odometry(data: DataConfig, out_dir: str | os.PathLike[str], *, progr
 
     src: OdometrySource = data.odometry
     out = Path(out_dir)
-    manifest: dict[str, Any] = {"version": MANIFEST_VERSION, "dataset": "odometry", "source": src.source, "img_ext": src.img_ext}
+    manifest: dict[str, Any] = {
+        "version": MANIFEST_VERSION,
+        "dataset": "odometry",
+        "source": src.source,
+        "img_ext": src.img_ext,
+    }
     t0 = time.perf_counter()
     if src.source == "synthetic":
         from umdepth.data.synthetic.write_odometry import write_odometry
@@ -196,15 +214,23 @@ def prepare_cityscapes(data: DataConfig, out_dir: str | os.PathLike[str], *, pro
 
         syn = data.synthetic
         root = out / "dataset"
-        summary = write_cityscapes(root, splits, syn.cityscapes, syn.scene, seed=syn.seed, workers=syn.workers, progress=progress)
+        summary = write_cityscapes(
+            root, splits, syn.cityscapes, syn.scene, seed=syn.seed, workers=syn.workers, progress=progress
+        )
         manifest["render"] = _summary_dict(summary)
     else:
         root = _require_dir(src.root, "Cityscapes root", "data.cityscapes.root")
         _copy_split(src.test_split_file, splits / "test_files.txt", "data.cityscapes.test_split_file")
     lines = read_cityscapes_split(splits / "test_files.txt")
     export_cityscapes_gt(root, src.test_split, lines, out / "gt_depths.npz")
-    manifest.update(dataset_root=_root_ref(root, out), splits={"test": "splits/test_files.txt"}, counts={"test": len(lines)},
-                    train_split=src.train_split, test_split=src.test_split, gt={"test": "gt_depths.npz"})
+    manifest.update(
+        dataset_root=_root_ref(root, out),
+        splits={"test": "splits/test_files.txt"},
+        counts={"test": len(lines)},
+        train_split=src.train_split,
+        test_split=src.test_split,
+        gt={"test": "gt_depths.npz"},
+    )
     if src.source == "synthetic":
         from umdepth.data.synthetic.truth import gather_cityscapes_truth
 

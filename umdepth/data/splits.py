@@ -84,7 +84,11 @@ def parse_split_line(text: str, where: str = "<split line>") -> SplitLine:
 
 def format_split_line(line: SplitLine, frame_digits: int = 0) -> str:
     """``<folder> <frame> <side>`` with the frame zero-padded to ``frame_digits`` (0 = unpadded)."""
-    return f"{line.folder} {line.frame:0{frame_digits}d} {line.side}" if frame_digits else f"{line.folder} {line.frame} {line.side}"
+    return (
+        f"{line.folder} {line.frame:0{frame_digits}d} {line.side}"
+        if frame_digits
+        else f"{line.folder} {line.frame} {line.side}"
+    )
 
 
 def _read_lines(path: Path) -> Iterable[tuple[int, str]]:
@@ -118,7 +122,9 @@ def parse_cityscapes_split_line(text: str, where: str = "<split line>") -> Citys
     """Parse ``<city> <city>_<seq:06d>_<frame:06d>``."""
     fields = text.split()
     if len(fields) != 2:
-        raise SplitError(f"{where}: expected '<city> <city>_<seq>_<frame>', got {len(fields)} fields: {text.strip()[:80]!r}")
+        raise SplitError(
+            f"{where}: expected '<city> <city>_<seq>_<frame>', got {len(fields)} fields: {text.strip()[:80]!r}"
+        )
     city, name = fields
     m = _CITYSCAPES_NAME.match(name)
     if m is None or m["city"] != city:

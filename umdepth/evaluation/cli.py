@@ -34,7 +34,14 @@ from umdepth.atomic import save_npz, write_json, write_text
 from umdepth.data.depth_gt import DepthGT, DepthGTError, load_depth_gt
 from umdepth.data.kitti_poses import PoseFileError, read_kitti_poses, read_pose_file
 from umdepth.evaluation.depth_metrics import METRIC_NAMES
-from umdepth.evaluation.depth_protocol import PROTOCOLS, EvaluationInputError, as_prediction_stack, check_prediction_shapes, depth_eval_config, evaluate_depth
+from umdepth.evaluation.depth_protocol import (
+    PROTOCOLS,
+    EvaluationInputError,
+    as_prediction_stack,
+    check_prediction_shapes,
+    depth_eval_config,
+    evaluate_depth,
+)
 from umdepth.evaluation.odometry import DEVKIT_SEGMENT_LENGTHS, OdometryEvalConfig, evaluate_odometry
 from umdepth.schema import ConfigError, from_dict
 
@@ -56,7 +63,14 @@ def json_ready(obj: Any) -> Any:
     return obj
 
 
-def save_predictions(path: str | os.PathLike[str], disp: np.ndarray | None = None, *, depth: np.ndarray | None = None, names: Sequence[str] | None = None, uncert: np.ndarray | None = None) -> None:
+def save_predictions(
+    path: str | os.PathLike[str],
+    disp: np.ndarray | None = None,
+    *,
+    depth: np.ndarray | None = None,
+    names: Sequence[str] | None = None,
+    uncert: np.ndarray | None = None,
+) -> None:
     """Write the predictions file (atomic ``.npz``): exactly one of ``disp`` / ``depth``, (N, h, w)."""
     if (disp is None) == (depth is None):
         raise EvaluationInputError(f"{path}: give exactly one of disp or depth")
@@ -98,11 +112,15 @@ def load_predictions(path: str | os.PathLike[str], pred_kind: str | None = None)
                 elif "depth" in z.files:
                     out = {"pred": z["depth"], "kind": "depth"}
                 else:
-                    raise EvaluationInputError(f"{path}: expected an array 'disp' (or 'depth') of shape (N, h, w); found {sorted(z.files)}")
+                    raise EvaluationInputError(
+                        f"{path}: expected an array 'disp' (or 'depth') of shape (N, h, w); found {sorted(z.files)}"
+                    )
                 out["names"] = tuple(str(s) for s in z["names"]) if "names" in z.files else None
                 out["uncert"] = z["uncert"] if "uncert" in z.files else None
                 if pred_kind is not None and pred_kind != out["kind"]:
-                    raise EvaluationInputError(f"{path}: --pred-kind {pred_kind} but the file holds '{'disp' if out['kind'] == 'disparity' else 'depth'}'")
+                    raise EvaluationInputError(
+                        f"{path}: --pred-kind {pred_kind} but the file holds '{'disp' if out['kind'] == 'disparity' else 'depth'}'"
+                    )
     except EvaluationInputError:
         raise
     except Exception as exc:  # bad zip / header / pickle-only arrays
@@ -140,12 +158,24 @@ def run_odometry(args: argparse.Namespace) -> int:
     est = read_pose_file(args.pred)
     pred = est.poses
     if not est.indexed and gt.shape[0] != pred.shape[0]:
-        raise EvaluationInputError(f"{args.pred} has {pred.shape[0]} poses but {args.gt} has {gt.shape[0]}: trajectories must have equal length")
+        raise EvaluationInputError(
+            f"{args.pred} has {pred.shape[0]} poses but {args.gt} has {gt.shape[0]}: trajectories must have equal length"
+        )
     if est.indexed and est.frames[-1] >= gt.shape[0]:
-        raise EvaluationInputError(f"{args.pred} holds frame {int(est.frames[-1])} but {args.gt} has {gt.shape[0]} poses (frames 0-{gt.shape[0] - 1})")
-    cfg = from_dict(OdometryEvalConfig, {"align": args.align, "segment_lengths": list(args.lengths), "step_frames": args.step}, "odometry")
+        raise EvaluationInputError(
+            f"{args.pred} holds frame {int(est.frames[-1])} but {args.gt} has {gt.shape[0]} poses (frames 0-{gt.shape[0] - 1})"
+        )
+    cfg = from_dict(
+        OdometryEvalConfig,
+        {"align": args.align, "segment_lengths": list(args.lengths), "step_frames": args.step},
+        "odometry",
+    )
     m = evaluate_odometry(gt, pred, cfg, frames=est.frames if est.indexed else None)
-    frames = f"{m['n_frames']} frames" if m["n_frames"] == m["n_gt_frames"] else f"{m['n_frames']} of {m['n_gt_frames']} frames"
+    frames = (
+        f"{m['n_frames']} frames"
+        if m["n_frames"] == m["n_gt_frames"]
+        else f"{m['n_frames']} of {m['n_gt_frames']} frames"
+    )
     text = (
         f"{Path(args.pred).name} vs {Path(args.gt).name} ({frames}, {m['gt_path_length']:.1f} m, align {m['align']}, scale {m['scale']:.4f})\n"
         f"  t_err {m['t_err']:.2f} %   r_err {m['r_err']:.2f} deg/100m   ATE {m['ate']:.2f} m   "
@@ -162,10 +192,14 @@ def run_depth(args: argparse.Namespace) -> int:
     preds = load_predictions(args.pred, args.pred_kind)
     n_gt = len(gt)
     if preds["pred"].shape[0] != n_gt:
-        raise EvaluationInputError(f"{args.pred} holds {preds['pred'].shape[0]} predictions but {args.gt} holds {n_gt} GT maps")
+        raise EvaluationInputError(
+            f"{args.pred} holds {preds['pred'].shape[0]} predictions but {args.gt} holds {n_gt} GT maps"
+        )
     if preds["names"] is not None and isinstance(gt, DepthGT) and preds["names"] != gt.names:
         i = next(k for k, (a, b) in enumerate(zip(preds["names"], gt.names)) if a != b)
-        raise EvaluationInputError(f"{args.pred}: names differ from {args.gt} at index {i}: {preds['names'][i]!r} vs {gt.names[i]!r}")
+        raise EvaluationInputError(
+            f"{args.pred}: names differ from {args.gt} at index {i}: {preds['names'][i]!r} vs {gt.names[i]!r}"
+        )
     overrides: dict[str, Any] = {"pred_kind": preds["kind"]}
     if args.median_scaling is not None:
         overrides["median_scaling"] = args.median_scaling
@@ -178,7 +212,13 @@ def run_depth(args: argparse.Namespace) -> int:
     if preds["uncert"] is not None:
         from umdepth.evaluation.uncertainty import evaluate_uncertainty
 
-        check_prediction_shapes(gt, as_prediction_stack(preds["uncert"], f"{args.pred} uncert"), cfg, allow_resize=allow_resize, name=f"{args.pred} uncert")
+        check_prediction_shapes(
+            gt,
+            as_prediction_stack(preds["uncert"], f"{args.pred} uncert"),
+            cfg,
+            allow_resize=allow_resize,
+            name=f"{args.pred} uncert",
+        )
 
         unc = evaluate_uncertainty(gt, preds["pred"], preds["uncert"], cfg)
         metrics.update({k: v for k, v in unc.items() if k.startswith(("ause_", "aurg_"))})
@@ -206,15 +246,33 @@ def _guard(handler: Any) -> Any:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``evaluate`` with subcommands ``odometry`` and ``depth`` (each sets ``args.func``)."""
-    ev = subparsers.add_parser("evaluate", help="score stored predictions (depth maps or trajectories), write a metrics JSON")
+    ev = subparsers.add_parser(
+        "evaluate", help="score stored predictions (depth maps or trajectories), write a metrics JSON"
+    )
     sub = ev.add_subparsers(dest="evaluate_command", required=True, metavar="WHAT")
 
     od = sub.add_parser("odometry", help="KITTI devkit t_err/r_err, ATE, RPE, 5-frame ATE of one sequence")
     od.add_argument("--gt", required=True, help="GT poses, KITTI format (12 numbers per line, camera-to-world)")
-    od.add_argument("--pred", required=True, help="estimated poses, same format and length; or 13 numbers a line, the frame index first "
-                    "(kitti-odom-eval; frames may be skipped: scored on the frames it holds)")
-    od.add_argument("--align", choices=("7dof", "scale", "6dof", "none"), default="7dof", help="alignment before the errors (default 7dof Umeyama Sim(3))")
-    od.add_argument("--lengths", type=float, nargs="+", default=list(DEVKIT_SEGMENT_LENGTHS), metavar="M", help="segment lengths in metres (default: devkit 100..800)")
+    od.add_argument(
+        "--pred",
+        required=True,
+        help="estimated poses, same format and length; or 13 numbers a line, the frame index first "
+        "(kitti-odom-eval; frames may be skipped: scored on the frames it holds)",
+    )
+    od.add_argument(
+        "--align",
+        choices=("7dof", "scale", "6dof", "none"),
+        default="7dof",
+        help="alignment before the errors (default 7dof Umeyama Sim(3))",
+    )
+    od.add_argument(
+        "--lengths",
+        type=float,
+        nargs="+",
+        default=list(DEVKIT_SEGMENT_LENGTHS),
+        metavar="M",
+        help="segment lengths in metres (default: devkit 100..800)",
+    )
     od.add_argument("--step", type=int, default=10, help="a segment starts every STEP frames (default 10)")
     od.add_argument("--json", action="store_true", help="print the metrics as one JSON line")
     od.add_argument("--out", help="write the metrics JSON here (atomic)")
@@ -222,13 +280,30 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     dp = sub.add_parser("depth", help="Eigen / Eigen-benchmark / Cityscapes depth errors")
     dp.add_argument("--gt", required=True, help="GT artifact .npz (umdepth.data.depth_gt) or dense (N,H,W) .npy")
-    dp.add_argument("--pred", required=True, help="predictions .npz (disp|depth [, names, uncert]) or (N,h,w) disparity .npy")
+    dp.add_argument(
+        "--pred", required=True, help="predictions .npz (disp|depth [, names, uncert]) or (N,h,w) disparity .npy"
+    )
     dp.add_argument("--protocol", choices=PROTOCOLS, default="eigen", help="protocol preset (default eigen)")
-    dp.add_argument("--median-scaling", action=argparse.BooleanOptionalAction, default=None, help="per-image median scaling (default: on, the preset's)")
-    dp.add_argument("--scale-factor", type=float, default=None, help="fixed depth factor applied first (5.4 for stereo models)")
-    dp.add_argument("--pred-kind", choices=("disparity", "depth"), default=None, help="what a .npy prediction holds (default disparity)")
-    dp.add_argument("--allow-resize", action="store_true",
-                    help="resize predictions whose aspect ratio is more than 1%% off the GT's (e.g. 1024x320, or 416x128 for Cityscapes) instead of refusing them")
+    dp.add_argument(
+        "--median-scaling",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="per-image median scaling (default: on, the preset's)",
+    )
+    dp.add_argument(
+        "--scale-factor", type=float, default=None, help="fixed depth factor applied first (5.4 for stereo models)"
+    )
+    dp.add_argument(
+        "--pred-kind",
+        choices=("disparity", "depth"),
+        default=None,
+        help="what a .npy prediction holds (default disparity)",
+    )
+    dp.add_argument(
+        "--allow-resize",
+        action="store_true",
+        help="resize predictions whose aspect ratio is more than 1%% off the GT's (e.g. 1024x320, or 416x128 for Cityscapes) instead of refusing them",
+    )
     dp.add_argument("--per-image", metavar="CSV", help="also write per-image errors as CSV")
     dp.add_argument("--json", action="store_true", help="print the metrics as one JSON line")
     dp.add_argument("--out", help="write the metrics JSON here (atomic)")

@@ -31,7 +31,9 @@ def _check_pair(gt: np.ndarray, pred: np.ndarray) -> tuple[np.ndarray, np.ndarra
     gt = np.asarray(gt)
     pred = np.asarray(pred)
     if gt.ndim != 1 or pred.ndim != 1:
-        raise ValueError(f"compute_errors: gt and pred must be 1-D arrays of valid pixels, got shapes {gt.shape} and {pred.shape}")
+        raise ValueError(
+            f"compute_errors: gt and pred must be 1-D arrays of valid pixels, got shapes {gt.shape} and {pred.shape}"
+        )
     if gt.shape != pred.shape:
         raise ValueError(f"compute_errors: gt has {gt.size} values but pred has {pred.size}")
     return gt.astype(np.float64, copy=False), pred.astype(np.float64, copy=False)

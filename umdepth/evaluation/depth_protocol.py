@@ -36,9 +36,9 @@ from typing import Any, Iterator, Sequence
 import cv2
 import numpy as np
 
+from umdepth.config.evaluation import PROTOCOLS, DepthEvalConfig, depth_config_from_dict, depth_eval_config
 from umdepth.data.depth_gt import DepthGT
 from umdepth.evaluation.depth_metrics import METRIC_NAMES, error_row, errors_to_dict
-from umdepth.config.evaluation import PROTOCOLS, DepthEvalConfig, depth_config_from_dict, depth_eval_config
 
 __all__ = [
     "GARG_CROP",
@@ -133,7 +133,9 @@ def as_prediction_stack(pred: Any, name: str = "pred") -> np.ndarray:
     return np.ascontiguousarray(arr, dtype=np.float32)
 
 
-def iter_gt_sparse(gt: DepthGT | np.ndarray | Sequence[np.ndarray]) -> Iterator[tuple[np.ndarray, np.ndarray, tuple[int, int]]]:
+def iter_gt_sparse(
+    gt: DepthGT | np.ndarray | Sequence[np.ndarray],
+) -> Iterator[tuple[np.ndarray, np.ndarray, tuple[int, int]]]:
     """(flat index, depth, (H, W)) of the GT pixels with depth > 0, per map, in order.
 
     Accepts the sparse artifact (:class:`~umdepth.data.depth_gt.DepthGT`), an (N, H, W) array or a
@@ -204,7 +206,9 @@ def check_prediction_shapes(
         if th != h:
             what += f" (the evaluated top {th} of {h} rows)"
         if ph != pw and th != w and (ph > pw) != (th > w):
-            raise EvaluationInputError(f"{what}; one is portrait and the other landscape: a transposed (N, W, H) array? Expected (N, h, w)")
+            raise EvaluationInputError(
+                f"{what}; one is portrait and the other landscape: a transposed (N, W, H) array? Expected (N, h, w)"
+            )
         off = abs((pw / ph) / (w / th) - 1.0)
         if not allow_resize and off > ASPECT_TOLERANCE:
             raise EvaluationInputError(
@@ -361,7 +365,9 @@ def protocol_pixels(
         keep = valid_mask(depth, cfg) & (rows >= r0) & (rows < r1) & (cols >= c0) & (cols < c1)
         gt_i = depth[keep].astype(np.float64)  # monodepth2's GT arrays are float64
         if gt_i.size == 0:
-            yield ImagePixels(i, gt_i, gt_i.astype(np.float32), float("nan"), None if auxs is None else gt_i.astype(np.float32))
+            yield ImagePixels(
+                i, gt_i, gt_i.astype(np.float32), float("nan"), None if auxs is None else gt_i.astype(np.float32)
+            )
             continue
         # The kept-top crop keeps the width, so flat indices stay valid in the (hk, w) prediction.
         sel = idx[keep]
@@ -370,7 +376,9 @@ def protocol_pixels(
             pred_depth = 1.0 / resize_disparity(preds[i], hk, w, cfg).reshape(-1)[sel]
         good = np.isfinite(pred_depth) & (pred_depth > 0)
         if not good.all():
-            raise EvaluationInputError(f"pred[{i}]: {int(np.sum(~good))} valid GT pixels get a non-positive or non-finite predicted depth (disparity <= 0?)")
+            raise EvaluationInputError(
+                f"pred[{i}]: {int(np.sum(~good))} valid GT pixels get a non-positive or non-finite predicted depth (disparity <= 0?)"
+            )
         # In-place float32 arithmetic mirrors the reference (pred float32, GT and ratio float64).
         if cfg.pred_depth_scale_factor != 1.0:
             pred_depth *= cfg.pred_depth_scale_factor
@@ -446,4 +454,3 @@ def merge_results(results: Sequence[DepthEvalResult]) -> DepthEvalResult:
         np.concatenate([r.n_valid for r in results]),
         cfg,
     )
-

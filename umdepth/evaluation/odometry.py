@@ -34,9 +34,9 @@ from typing import Any, Literal
 
 import numpy as np
 
+from umdepth.config.evaluation import DEVKIT_SEGMENT_LENGTHS, OdometryEvalConfig
 from umdepth.data.kitti_poses import ROTATION_TOLERANCE
 from umdepth.evaluation.depth_protocol import EvaluationInputError
-from umdepth.config.evaluation import DEVKIT_SEGMENT_LENGTHS, OdometryEvalConfig
 
 __all__ = [
     "DEVKIT_SEGMENT_LENGTHS",
@@ -86,9 +86,11 @@ def check_rotations(poses: np.ndarray, name: str = "poses") -> None:
     bad = np.flatnonzero((off > ROTATION_TOLERANCE) | (np.linalg.det(R) < 0))
     if bad.size:
         i = int(bad[0])
-        raise EvaluationInputError(f"{name}[{i}]: rotation block is not a rotation (max |R^T R - I| = {off[i]:.3g}, "
-                                   f"det {np.linalg.det(R[i]):.3f}; expected orthonormal within {ROTATION_TOLERANCE:g}, det +1); "
-                                   f"{bad.size} of {len(poses)} poses")
+        raise EvaluationInputError(
+            f"{name}[{i}]: rotation block is not a rotation (max |R^T R - I| = {off[i]:.3g}, "
+            f"det {np.linalg.det(R[i]):.3f}; expected orthonormal within {ROTATION_TOLERANCE:g}, det +1); "
+            f"{bad.size} of {len(poses)} poses"
+        )
 
 
 def rebase_to_first(poses: np.ndarray) -> np.ndarray:
@@ -96,7 +98,9 @@ def rebase_to_first(poses: np.ndarray) -> np.ndarray:
     return np.linalg.inv(poses[0])[None] @ poses
 
 
-def umeyama_alignment(src: np.ndarray, dst: np.ndarray, with_scale: bool = True) -> tuple[np.ndarray, np.ndarray, float]:
+def umeyama_alignment(
+    src: np.ndarray, dst: np.ndarray, with_scale: bool = True
+) -> tuple[np.ndarray, np.ndarray, float]:
     """Least-squares similarity (or rigid) transform with ``dst ≈ s R src + t`` (Umeyama 1991).
 
     Reflection-safe: when the SVD's best orthogonal fit has det -1, the smallest singular direction is
@@ -114,7 +118,9 @@ def umeyama_alignment(src: np.ndarray, dst: np.ndarray, with_scale: bool = True)
     src = np.asarray(src, dtype=np.float64)
     dst = np.asarray(dst, dtype=np.float64)
     if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3:
-        raise EvaluationInputError(f"umeyama_alignment: expected two (N, 3) point sets, got {src.shape} and {dst.shape}")
+        raise EvaluationInputError(
+            f"umeyama_alignment: expected two (N, 3) point sets, got {src.shape} and {dst.shape}"
+        )
     mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
     xs, xd = src - mu_s, dst - mu_d
     var_s = float(np.mean(np.sum(xs * xs, axis=1)))
@@ -170,8 +176,13 @@ def _rotation_angle(mats: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip(0.5 * (tr - 1.0), -1.0, 1.0))
 
 
-def segment_errors(gt: np.ndarray, pred: np.ndarray, lengths: tuple[float, ...] = DEVKIT_SEGMENT_LENGTHS, step_frames: int = 10,
-                   frames: np.ndarray | None = None) -> dict[str, np.ndarray]:
+def segment_errors(
+    gt: np.ndarray,
+    pred: np.ndarray,
+    lengths: tuple[float, ...] = DEVKIT_SEGMENT_LENGTHS,
+    step_frames: int = 10,
+    frames: np.ndarray | None = None,
+) -> dict[str, np.ndarray]:
     """The devkit's per-segment errors (``calcSequenceErrors``), vectorised.
 
     Args:
@@ -232,7 +243,9 @@ def relative_pose_error(gt: np.ndarray, pred: np.ndarray) -> tuple[float, float]
     return float(np.mean(np.linalg.norm(err[:, :3, 3], axis=1))), float(np.degrees(np.mean(_rotation_angle(err))))
 
 
-def chain_relative_poses(rel: np.ndarray, convention: Convention = "prev_from_next", start: np.ndarray | None = None) -> np.ndarray:
+def chain_relative_poses(
+    rel: np.ndarray, convention: Convention = "prev_from_next", start: np.ndarray | None = None
+) -> np.ndarray:
     """Absolute camera-to-world poses from consecutive relative poses.
 
     Conventions (``rel[i]`` relates frames i and i+1; points are column vectors, ``x_a = T_{a from b} x_b``):
@@ -340,11 +353,15 @@ def _held_frames(frames: Any, n_gt: int, n_pred: int) -> np.ndarray:
     if f.size and (f[0] < 0 or np.any(np.diff(f) <= 0)):
         raise EvaluationInputError("frames: expected increasing frame indices, each >= 0 and held once")
     if f.size and f[-1] >= n_gt:
-        raise EvaluationInputError(f"frames: frame {int(f[-1])} is past the end of gt ({n_gt} poses, frames 0-{n_gt - 1})")
+        raise EvaluationInputError(
+            f"frames: frame {int(f[-1])} is past the end of gt ({n_gt} poses, frames 0-{n_gt - 1})"
+        )
     return f.astype(np.int64)
 
 
-def evaluate_odometry(gt_poses: Any, pred_poses: Any, config: OdometryEvalConfig | None = None, *, frames: Any = None) -> dict[str, Any]:
+def evaluate_odometry(
+    gt_poses: Any, pred_poses: Any, config: OdometryEvalConfig | None = None, *, frames: Any = None
+) -> dict[str, Any]:
     """Full KITTI odometry evaluation of one sequence.
 
     Args:
@@ -375,7 +392,9 @@ def evaluate_odometry(gt_poses: Any, pred_poses: Any, config: OdometryEvalConfig
     check_rotations(pred, "pred")
     if frames is None:
         if gt.shape[0] != pred.shape[0]:
-            raise EvaluationInputError(f"gt has {gt.shape[0]} poses but pred has {pred.shape[0]}: trajectories must have equal length")
+            raise EvaluationInputError(
+                f"gt has {gt.shape[0]} poses but pred has {pred.shape[0]}: trajectories must have equal length"
+            )
         held = np.arange(gt.shape[0])
     else:
         held = _held_frames(frames, gt.shape[0], pred.shape[0])
@@ -416,8 +435,10 @@ def evaluate_odometry(gt_poses: Any, pred_poses: Any, config: OdometryEvalConfig
         ate5, ate5_std = snippet_ate(gt[held], pred, cfg.snippet_frames)
     else:
         ate5 = ate5_std = nan
-        warnings.append(f"the {cfg.snippet_frames}-frame snippet ATE needs consecutive frames; the estimate skips "
-                        f"{int(held[-1] - held[0] + 1 - held.shape[0])}: ate_5frame is NaN")
+        warnings.append(
+            f"the {cfg.snippet_frames}-frame snippet ATE needs consecutive frames; the estimate skips "
+            f"{int(held[-1] - held[0] + 1 - held.shape[0])}: ate_5frame is NaN"
+        )
     return {
         "t_err": t_err,
         "r_err": r_err,

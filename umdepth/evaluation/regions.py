@@ -24,6 +24,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from umdepth.config.evaluation import RegionEvalConfig
 from umdepth.evaluation.depth_metrics import METRIC_NAMES, compute_errors, error_row
 from umdepth.evaluation.depth_protocol import (
     DepthEvalConfig,
@@ -35,7 +36,6 @@ from umdepth.evaluation.depth_protocol import (
     prediction_to_depth,
     valid_mask,
 )
-from umdepth.config.evaluation import RegionEvalConfig
 
 __all__ = ["REGION_NAMES", "RegionEvalConfig", "boundary_band", "region_depth_metrics"]
 

@@ -22,9 +22,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from umdepth.config.evaluation import UncertaintyEvalConfig
 from umdepth.data.depth_gt import DepthGT
 from umdepth.evaluation.depth_protocol import DepthEvalConfig, EvaluationInputError, protocol_pixels
-from umdepth.config.evaluation import UncertaintyEvalConfig
 
 __all__ = ["UNCERTAINTY_METRICS", "UncertaintyEvalConfig", "sparsification", "evaluate_uncertainty"]
 
@@ -78,7 +78,9 @@ def sparsification(gt: np.ndarray, pred: np.ndarray, uncert: np.ndarray, n_inter
     p = np.asarray(pred, dtype=np.float64)
     u = np.asarray(uncert, dtype=np.float64)
     if not (g.shape == p.shape == u.shape) or g.ndim != 1:
-        raise EvaluationInputError(f"sparsification: gt, pred and uncert must be equal-length 1-D arrays, got {g.shape}, {p.shape}, {u.shape}")
+        raise EvaluationInputError(
+            f"sparsification: gt, pred and uncert must be equal-length 1-D arrays, got {g.shape}, {p.shape}, {u.shape}"
+        )
     if g.size == 0:
         raise EvaluationInputError("sparsification: no valid pixels")
     quants = 100.0 / n_intervals * np.arange(n_intervals)

@@ -72,7 +72,9 @@ def as_3x3(M: Tensor, batch: int, name: str = "K") -> Tensor:
     return M[:, :3, :3].expand(batch, 3, 3)
 
 
-def pixel_grid(height: int, width: int, *, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> Tensor:
+def pixel_grid(
+    height: int, width: int, *, device: torch.device | str | None = None, dtype: torch.dtype | None = None
+) -> Tensor:
     """Pixel-centre coordinates of an ``height x width`` image.
 
     Args:

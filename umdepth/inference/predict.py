@@ -113,8 +113,18 @@ class DepthPredictor:
             an unknown precision.
     """
 
-    def __init__(self, system: nn.Module, description: dict[str, Any], network: NetworkChoice = "auto", *, device: str | torch.device = "cpu",
-                 height: int | None = None, width: int | None = None, precision: Precision = "fp32", channels_last: bool = False) -> None:
+    def __init__(
+        self,
+        system: nn.Module,
+        description: dict[str, Any],
+        network: NetworkChoice = "auto",
+        *,
+        device: str | torch.device = "cpu",
+        height: int | None = None,
+        width: int | None = None,
+        precision: Precision = "fp32",
+        channels_last: bool = False,
+    ) -> None:
         if precision not in PRECISIONS:
             raise PredictError(f"precision: expected one of {', '.join(PRECISIONS)}, got {precision!r}")
         self.precision: Precision = precision
@@ -124,11 +134,15 @@ class DepthPredictor:
         if self.network not in ("teacher", "student"):
             raise PredictError(f"network: expected auto, teacher or student, got {network!r}")
         if self.network == "student" and not isinstance(system, StudentSystem):
-            raise PredictError("network: 'student' needs a student checkpoint; this one holds a single-frame teacher (use --network teacher)")
+            raise PredictError(
+                "network: 'student' needs a student checkpoint; this one holds a single-frame teacher (use --network teacher)"
+            )
         self.height = int(height or description["height"])
         self.width = int(width or description["width"])
         if self.height % 32 or self.width % 32:
-            raise PredictError(f"height/width: the networks need multiples of 32 (five stride-2 levels), got {self.height}x{self.width}")
+            raise PredictError(
+                f"height/width: the networks need multiples of 32 (five stride-2 levels), got {self.height}x{self.width}"
+            )
         self.device = torch.device(device)
         self.system = system.to(self.device).eval()
         if self.channels_last:
@@ -143,9 +157,17 @@ class DepthPredictor:
         self.K = torch.from_numpy(K)[None].to(self.device)
 
     @classmethod
-    def from_checkpoint(cls, path: str | os.PathLike[str], network: NetworkChoice = "auto", *, device: str | torch.device = "cpu",
-                        height: int | None = None, width: int | None = None, precision: Precision = "fp32",
-                        channels_last: bool = False) -> DepthPredictor:
+    def from_checkpoint(
+        cls,
+        path: str | os.PathLike[str],
+        network: NetworkChoice = "auto",
+        *,
+        device: str | torch.device = "cpu",
+        height: int | None = None,
+        width: int | None = None,
+        precision: Precision = "fp32",
+        channels_last: bool = False,
+    ) -> DepthPredictor:
         """Load a ``model.pt`` (or a training checkpoint) whose config carries a model description.
 
         ``precision`` and ``channels_last`` as in :class:`DepthPredictor`.
@@ -164,8 +186,16 @@ class DepthPredictor:
             system.load_state_dict(data["model"], strict=True)
         except RuntimeError as exc:
             raise CheckpointError(f"{p}: the weights do not fit the model description they carry: {exc}") from None
-        predictor = cls(system, description, network, device=device, height=height, width=width, precision=precision,
-                        channels_last=channels_last)
+        predictor = cls(
+            system,
+            description,
+            network,
+            device=device,
+            height=height,
+            width=width,
+            precision=precision,
+            channels_last=channels_last,
+        )
         predictor.params_hash = data.get("params_hash")
         return predictor
 
@@ -192,8 +222,11 @@ class DepthPredictor:
         # fp32 before inverting: 1 / depth in bf16 would lose digits the fp32 path keeps
         disp = _resize((1.0 / depth.float())[0, 0].cpu().numpy(), H, W)
         log_var = None if log_var_t is None else log_var_t[0, 0].float().cpu().numpy()
-        return DepthResult(depth=(1.0 / disp).astype(np.float32), disparity=disp.astype(np.float32),
-                           log_variance=None if log_var is None else _resize(log_var, H, W).astype(np.float32))
+        return DepthResult(
+            depth=(1.0 / disp).astype(np.float32),
+            disparity=disp.astype(np.float32),
+            log_variance=None if log_var is None else _resize(log_var, H, W).astype(np.float32),
+        )
 
     def _forward(self, target: torch.Tensor, previous: np.ndarray | None) -> tuple[torch.Tensor, torch.Tensor | None]:
         """(1, 1, h, w) depth (and log-variance, student with an uncertainty head) at the network size."""
@@ -204,7 +237,9 @@ class DepthPredictor:
             lookup = target if first else self._tensor(previous, "previous")
             no_pose = torch.tensor([first], device=self.device)
             # scale 0 only: the heads of scales 1-3 (a third of scale 0's work) feed only the training losses
-            out = student_forward(self.system, target, lookup, self.K, lookup_offset=self.lookup_offset, no_pose=no_pose, scales=(0,))
+            out = student_forward(
+                self.system, target, lookup, self.K, lookup_offset=self.lookup_offset, no_pose=no_pose, scales=(0,)
+            )
             depth, log_var = out[0].depth, out[0].log_var
         else:
             net = self.system.teacher if isinstance(self.system, StudentSystem) else self.system.depth  # type: ignore[union-attr]
@@ -305,7 +340,9 @@ def colourise_disparity(disp: np.ndarray, colormap: str = "magma") -> np.ndarray
     return (rgba[..., :3] * 255.0 + 0.5).astype(np.uint8)
 
 
-def scale_from_metrics(path: str | os.PathLike[str], *, network: str | None = None, params_hash: str | None = None) -> float:
+def scale_from_metrics(
+    path: str | os.PathLike[str], *, network: str | None = None, params_hash: str | None = None
+) -> float:
     """Metres per network unit measured by a depth evaluation: ``pred_depth_scale_factor * ratio_median``.
 
     ``path`` is the ``metrics.json`` of ``evaluate@<model>`` (``artifacts/evaluate/<model>/metrics.json``,
@@ -323,22 +360,36 @@ def scale_from_metrics(path: str | os.PathLike[str], *, network: str | None = No
     """
     p = Path(path)
     if not p.is_file():
-        raise PredictError(f"{p}: no such file (expected the metrics.json of a depth evaluation, artifacts/evaluate/<model>/metrics.json)")
+        raise PredictError(
+            f"{p}: no such file (expected the metrics.json of a depth evaluation, artifacts/evaluate/<model>/metrics.json)"
+        )
     try:
         m = json.loads(p.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise PredictError(f"{p}: not a JSON file ({exc})") from None
     if not isinstance(m, dict) or "ratio_median" not in m:
-        raise PredictError(f"{p}: no 'ratio_median' (expected the metrics.json of a depth evaluation, artifacts/evaluate/<model>/metrics.json)")
-    ratio, factor, median_scaling = m["ratio_median"], m.get("pred_depth_scale_factor", 1.0), m.get("median_scaling", True)
+        raise PredictError(
+            f"{p}: no 'ratio_median' (expected the metrics.json of a depth evaluation, artifacts/evaluate/<model>/metrics.json)"
+        )
+    ratio, factor, median_scaling = (
+        m["ratio_median"],
+        m.get("pred_depth_scale_factor", 1.0),
+        m.get("median_scaling", True),
+    )
     if not _positive(factor):
         raise PredictError(f"{p}: 'pred_depth_scale_factor' is not a positive number (got {factor!r})")
     if median_scaling and not _positive(ratio):
-        raise PredictError(f"{p}: 'ratio_median' is not a positive number (got {ratio!r}): the evaluation measured no scale")
+        raise PredictError(
+            f"{p}: 'ratio_median' is not a positive number (got {ratio!r}): the evaluation measured no scale"
+        )
     if network is not None and m.get("network") not in (None, network):
-        raise PredictError(f"{p}: measured the {m['network']} network; this prediction runs the {network} (its scale differs)")
+        raise PredictError(
+            f"{p}: measured the {m['network']} network; this prediction runs the {network} (its scale differs)"
+        )
     if params_hash is not None and m.get("params_hash") not in (None, params_hash):
-        raise PredictError(f"{p}: measured the training run with params hash {m['params_hash']}; the checkpoint holds run {params_hash}")
+        raise PredictError(
+            f"{p}: measured the training run with params hash {m['params_hash']}; the checkpoint holds run {params_hash}"
+        )
     return float(factor * ratio) if median_scaling else float(factor)
 
 
@@ -346,7 +397,9 @@ def _positive(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
 
 
-def _write_outputs(out: Path, name: str, result: DepthResult, formats: Sequence[str], preview: bool, metric_scale: float | None) -> list[Path]:
+def _write_outputs(
+    out: Path, name: str, result: DepthResult, formats: Sequence[str], preview: bool, metric_scale: float | None
+) -> list[Path]:
     metric = metric_scale is not None
     depth = result.depth * np.float32(metric_scale) if metric else result.depth
     written = []
@@ -356,8 +409,11 @@ def _write_outputs(out: Path, name: str, result: DepthResult, formats: Sequence[
         write_image(written[-1], depth_to_png16(depth))
     if "npz" in formats:
         written.append(out / f"{name}_depth.npz" if metric else out / f"{name}_depth_relative.npz")
-        arrays = {"depth": depth.astype(np.float32), "disparity": (1.0 / depth).astype(np.float32),
-                  "units": np.asarray("metres" if metric else "relative")}
+        arrays = {
+            "depth": depth.astype(np.float32),
+            "disparity": (1.0 / depth).astype(np.float32),
+            "units": np.asarray("metres" if metric else "relative"),
+        }
         if result.log_variance is not None:
             arrays["log_variance"] = result.log_variance
         save_npz(written[-1], **arrays)
@@ -395,7 +451,9 @@ def predict_frames(
     count, written = 0, []
     for name, image in tqdm(frames, total=total, desc="predict", unit="frame", disable=not progress):
         if previous is not None and previous.shape != image.shape:
-            raise PredictError(f"{name}: frame size {image.shape[:2]} differs from the previous frame's {previous.shape[:2]} (a sequence has one size)")
+            raise PredictError(
+                f"{name}: frame size {image.shape[:2]} differs from the previous frame's {previous.shape[:2]} (a sequence has one size)"
+            )
         result = predictor(image, previous if predictor.uses_previous else None)
         written += _write_outputs(out, name, result, formats, preview, depth_scale)
         previous, count = image, count + 1
@@ -404,7 +462,9 @@ def predict_frames(
 
 def _formats(formats: Sequence[str] | None, preview: bool, depth_scale: float | None) -> tuple[str, ...]:
     """The depth outputs to write; raises PredictError for unknown ones or a KITTI PNG without metres."""
-    if depth_scale is not None and not (isinstance(depth_scale, (int, float)) and depth_scale > 0 and math.isfinite(depth_scale)):
+    if depth_scale is not None and not (
+        isinstance(depth_scale, (int, float)) and depth_scale > 0 and math.isfinite(depth_scale)
+    ):
         raise PredictError(f"depth_scale: expected > 0 (metres per network unit), got {depth_scale}")
     if formats is None:
         return OUTPUT_FORMATS if depth_scale is not None else ("npz",)
@@ -412,8 +472,10 @@ def _formats(formats: Sequence[str] | None, preview: bool, depth_scale: float | 
     if bad or not (formats or preview):
         raise PredictError(f"formats: expected a subset of {OUTPUT_FORMATS} (or a preview), got {list(formats)}")
     if "png16" in formats and depth_scale is None:
-        raise PredictError("format png16 is the KITTI depth map (metres * 256) and needs metres: give the metric scale with "
-                           "--scale FACTOR or --scale-from artifacts/evaluate/<model>/metrics.json (without one, npz holds relative depth)")
+        raise PredictError(
+            "format png16 is the KITTI depth map (metres * 256) and needs metres: give the metric scale with "
+            "--scale FACTOR or --scale-from artifacts/evaluate/<model>/metrics.json (without one, npz holds relative depth)"
+        )
     return tuple(formats)
 
 
@@ -471,9 +533,19 @@ def run_predict(
         frames, total = iter_folder(src), len(list_images(src))  # lists (and checks) before loading the model
     else:
         frames, total = iter_video(src), _video_length(src)
-    predictor = DepthPredictor.from_checkpoint(checkpoint, network, device=device, height=height, width=width, precision=precision,
-                                               channels_last=channels_last)
+    predictor = DepthPredictor.from_checkpoint(
+        checkpoint, network, device=device, height=height, width=width, precision=precision, channels_last=channels_last
+    )
     if scale_from is not None:
         depth_scale = scale_from_metrics(scale_from, network=predictor.network, params_hash=predictor.params_hash)
-    n, files = predict_frames(predictor, frames, out_dir, formats=formats, preview=preview, depth_scale=depth_scale, total=total, progress=progress)
+    n, files = predict_frames(
+        predictor,
+        frames,
+        out_dir,
+        formats=formats,
+        preview=preview,
+        depth_scale=depth_scale,
+        total=total,
+        progress=progress,
+    )
     return PredictSummary(n, predictor.network, tuple(files), Path(out_dir), depth_scale)

@@ -80,7 +80,9 @@ def consistency_mask(
         mask = mask | ~confident
     if augmented is not None:
         if augmented.ndim != 1 or augmented.shape[0] != mask.shape[0]:
-            raise ValueError(f"consistency_mask: augmented: expected shape ({mask.shape[0]},), got {tuple(augmented.shape)}")
+            raise ValueError(
+                f"consistency_mask: augmented: expected shape ({mask.shape[0]},), got {tuple(augmented.shape)}"
+            )
         mask = mask | augmented.to(torch.bool).reshape(-1, 1, 1, 1)
     return mask.to(teacher_depth.dtype)
 

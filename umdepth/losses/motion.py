@@ -44,7 +44,9 @@ def flow_difference(flow: Tensor, rigid: Tensor) -> Tensor:
             shape = tuple(f.shape) if isinstance(f, Tensor) else type(f).__name__
             raise ValueError(f"flow_difference: {name}: expected shape (B, 2, H, W), got {shape}")
     if flow.shape != rigid.shape:
-        raise ValueError(f"flow_difference: flow {tuple(flow.shape)} and rigid {tuple(rigid.shape)} must have one shape")
+        raise ValueError(
+            f"flow_difference: flow {tuple(flow.shape)} and rigid {tuple(rigid.shape)} must have one shape"
+        )
     d = flow - rigid
     # hypot of the two channels, not Tensor.norm(dim=1): torch 2.13's CPU norm over a 2-long channel dim took
     # 9.5 ms at 4x2x64x192 against 0.07 ms (same values to 5e-7; docs/decisions.md, "Two small reductions written out")
@@ -142,7 +144,9 @@ def rigid_motion(
         rigid = rigid_flow(depth.float(), K.float(), inv_K.float(), T_source_from_target.float())
         b, _, h, w = rigid.shape
         if flow.shape != rigid.shape:
-            raise ValueError(f"rigid_motion: flow: expected shape {tuple(rigid.shape)} (the network's grid), got {tuple(flow.shape)}")
+            raise ValueError(
+                f"rigid_motion: flow: expected shape {tuple(rigid.shape)} (the network's grid), got {tuple(flow.shape)}"
+            )
         landing = (rigid + pixel_grid(h, w, device=rigid.device, dtype=rigid.dtype)).permute(0, 2, 3, 1)
         valid = inside_image(landing, torch.ones_like(rigid[:, :1]), h, w)
         if item_valid is not None:

@@ -40,15 +40,23 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from umdepth.config.objective import TERM_NAMES, LossWeights, ObjectiveConfig
 from umdepth.geometry.warp import warp_image
 from umdepth.losses.consistency import consistency_loss, consistency_mask
 from umdepth.losses.photometric import PhotometricResult, SSIMStats, identity_errors, photometric_loss, ssim_stats
 from umdepth.losses.smoothness import smoothness_loss
 from umdepth.losses.triplet import multiscale_triplet_loss
 from umdepth.losses.uncertainty import uncertainty_loss
-from umdepth.config.objective import TERM_NAMES, LossWeights, ObjectiveConfig
 
-__all__ = ["TERM_NAMES", "UNCERTAINTY_STATISTICS", "LossWeights", "ObjectiveConfig", "ObjectiveInputs", "Objective", "build_objective"]
+__all__ = [
+    "TERM_NAMES",
+    "UNCERTAINTY_STATISTICS",
+    "LossWeights",
+    "ObjectiveConfig",
+    "ObjectiveInputs",
+    "Objective",
+    "build_objective",
+]
 
 # logged next to the terms when ``uncertainty`` is enabled, never summed into the total
 UNCERTAINTY_STATISTICS: tuple[str, ...] = tuple(f"uncertainty/log_var_{k}" for k in ("mean", "std", "min", "max"))
@@ -126,7 +134,9 @@ class _Context:
         depth = self.need(term, "depth")
         assert isinstance(depth, Mapping)
         if s not in depth:
-            raise ValueError(f"objective: term {term!r} needs ObjectiveInputs.depth[{s}] (scales {list(self.cfg.scales)})")
+            raise ValueError(
+                f"objective: term {term!r} needs ObjectiveInputs.depth[{s}] (scales {list(self.cfg.scales)})"
+            )
         return depth[s]
 
     def full_depth(self, term: str, s: int) -> Tensor:
@@ -161,7 +171,10 @@ class _Context:
                 d_cv = self.need(term, "cost_volume_depth")
                 assert isinstance(d_cv, Tensor)
                 self._mask = consistency_mask(
-                    d_cv, self.teacher_depth(term, 0), self.x.augmented, confidence=self.x.cost_volume_confidence,
+                    d_cv,
+                    self.teacher_depth(term, 0),
+                    self.x.augmented,
+                    confidence=self.x.cost_volume_confidence,
                     threshold=self.cfg.consistency_threshold,
                 )
         return self._mask
@@ -189,8 +202,13 @@ class _Context:
             identity_sources = [sources[f] for f in ids] if cfg.photometric_mask == "automask" else None
             if identity_sources is not None and term not in self._identity_errors:
                 # the same at every scale: once per step, not per scale
-                self._identity_errors[term] = identity_errors(identity_sources, x.target, alpha=cfg.alpha, ssim_window=cfg.ssim_window,
-                                                              target_stats=self._target_stats)
+                self._identity_errors[term] = identity_errors(
+                    identity_sources,
+                    x.target,
+                    alpha=cfg.alpha,
+                    ssim_window=cfg.ssim_window,
+                    target_stats=self._target_stats,
+                )
             self._photometric[s] = photometric_loss(
                 warped,
                 x.target,
@@ -231,7 +249,9 @@ def _smoothness(ctx: _Context) -> Tensor:
 
 def _consistency(ctx: _Context) -> Tensor:
     m = ctx.mask("consistency")
-    return _mean([consistency_loss(ctx.full_depth("consistency", s), ctx.consistency_target(s), m) for s in ctx.cfg.scales])
+    return _mean(
+        [consistency_loss(ctx.full_depth("consistency", s), ctx.consistency_target(s), m) for s in ctx.cfg.scales]
+    )
 
 
 def _triplet(ctx: _Context) -> Tensor:
@@ -286,7 +306,9 @@ class Objective:
             (name, float(getattr(config.weights, name)), _TERM_FUNCTIONS[name]) for name in config.terms
         )
 
-    def __call__(self, inputs: ObjectiveInputs, *, generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, Tensor]]:
+    def __call__(
+        self, inputs: ObjectiveInputs, *, generator: torch.Generator | None = None
+    ) -> tuple[Tensor, dict[str, Tensor]]:
         """Evaluate the enabled terms.
 
         Args:

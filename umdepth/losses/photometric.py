@@ -48,7 +48,9 @@ def _check_pair(fn: str, a: Tensor, b: Tensor) -> None:
     if not isinstance(a, Tensor) or not isinstance(b, Tensor):
         raise TypeError(f"{fn}: expected two torch.Tensors, got {type(a).__name__}, {type(b).__name__}")
     if a.ndim != 4 or a.shape != b.shape:
-        raise ValueError(f"{fn}: expected two (B, C, H, W) tensors of one shape, got {tuple(a.shape)} and {tuple(b.shape)}")
+        raise ValueError(
+            f"{fn}: expected two (B, C, H, W) tensors of one shape, got {tuple(a.shape)} and {tuple(b.shape)}"
+        )
 
 
 class SSIMStats(NamedTuple):
@@ -139,7 +141,9 @@ def ssim(
             mu_x, mu_y, e_xx, e_yy, e_xy = _box3(torch.cat((x, y, x * x, y * y, x * y), dim=1)).split(c, dim=1)
         else:
             if y_stats.mean.shape != y.shape:
-                raise ValueError(f"ssim: y_stats: expected statistics of shape {tuple(y.shape)}, got {tuple(y_stats.mean.shape)}")
+                raise ValueError(
+                    f"ssim: y_stats: expected statistics of shape {tuple(y.shape)}, got {tuple(y_stats.mean.shape)}"
+                )
             mu_x, e_xx, e_xy = _box3(torch.cat((x, x * x, x * y), dim=1)).split(c, dim=1)
             mu_y, e_yy = y_stats.mean.to(dtype), y_stats.mean_sq.to(dtype)
         mu_xx, mu_yy, mu_xy = mu_x * mu_x, mu_y * mu_y, mu_x * mu_y
@@ -183,7 +187,9 @@ def photometric_error(
 def _stack_errors(fn: str, errors: Sequence[Tensor] | Tensor) -> Tensor:
     if isinstance(errors, Tensor):
         if errors.ndim != 4:
-            raise ValueError(f"{fn}: expected a (B, S, H, W) tensor or a list of (B, 1, H, W), got {tuple(errors.shape)}")
+            raise ValueError(
+                f"{fn}: expected a (B, S, H, W) tensor or a list of (B, 1, H, W), got {tuple(errors.shape)}"
+            )
         return errors
     if len(errors) == 0:
         raise ValueError(f"{fn}: expected at least one source's error map, got none")
@@ -204,7 +210,10 @@ def identity_errors(
     can compute them once for all its scales. Arguments as :func:`photometric_error`.
     """
     with torch.no_grad():
-        return [photometric_error(s, target, alpha=alpha, ssim_window=ssim_window, target_stats=target_stats) for s in sources]
+        return [
+            photometric_error(s, target, alpha=alpha, ssim_window=ssim_window, target_stats=target_stats)
+            for s in sources
+        ]
 
 
 def min_over_sources(errors: Sequence[Tensor] | Tensor) -> Tensor:
@@ -326,7 +335,9 @@ def photometric_loss(
         if identity is None:
             identity = identity_errors(identity_sources, target, **kw)  # type: ignore[arg-type]
         elif len(identity) != len(identity_sources):
-            raise ValueError(f"photometric_loss: identity: expected one error per identity source ({len(identity_sources)}), got {len(identity)}")
+            raise ValueError(
+                f"photometric_loss: identity: expected one error per identity source ({len(identity_sources)}), got {len(identity)}"
+            )
         residual, keep = automask(reprojection, identity, noise_std=noise_std, generator=generator)
         w = keep.to(residual.dtype)
     else:

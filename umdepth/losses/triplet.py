@@ -46,7 +46,14 @@ from torch.utils.checkpoint import checkpoint
 
 from umdepth.config.objective import CountRule, Distance, Negative, OutOfImage, ScaleWeighting, TripletConfig
 
-__all__ = ["TripletConfig", "TripletHingeStats", "boundary_anchors", "isolated_triplet_loss", "multiscale_triplet_loss", "triplet_hinge_stats"]
+__all__ = [
+    "TripletConfig",
+    "TripletHingeStats",
+    "boundary_anchors",
+    "isolated_triplet_loss",
+    "multiscale_triplet_loss",
+    "triplet_hinge_stats",
+]
 
 
 def _labels_at(mask: Tensor, size: tuple[int, int]) -> Tensor:
@@ -97,7 +104,9 @@ def boundary_anchors(
     elif count_rule == "at_least_k_minus_1":
         gamma = (n_pos >= k - 1) & (n_neg >= k - 1)
     else:
-        raise ValueError(f"boundary_anchors: count_rule: expected greater_than_k or at_least_k_minus_1, got {count_rule!r}")
+        raise ValueError(
+            f"boundary_anchors: count_rule: expected greater_than_k or at_least_k_minus_1, got {count_rule!r}"
+        )
     return gamma, n_pos, n_neg
 
 
@@ -132,19 +141,29 @@ def _anchor_distances(
         raise ValueError(f"isolated_triplet_loss: features: expected shape (B, C, h, w), got {shape}")
     if kernel_size < 3 or kernel_size % 2 != 1:
         raise ValueError(f"isolated_triplet_loss: kernel_size: expected an odd int >= 3, got {kernel_size}")
-    if distance not in ("squared", "euclidean") or negative not in ("mean", "hardest") or out_of_image not in ("exclude", "negative"):
+    if (
+        distance not in ("squared", "euclidean")
+        or negative not in ("mean", "hardest")
+        or out_of_image not in ("exclude", "negative")
+    ):
         raise ValueError(
             f"isolated_triplet_loss: distance/negative/out_of_image: got {distance!r}/{negative!r}/{out_of_image!r}; "
             "expected squared|euclidean, mean|hardest, exclude|negative"
         )
     b, c, h, w = features.shape
     if not isinstance(motion_mask, Tensor):
-        raise TypeError(f"isolated_triplet_loss: motion_mask: expected a torch.Tensor, got {type(motion_mask).__name__}")
+        raise TypeError(
+            f"isolated_triplet_loss: motion_mask: expected a torch.Tensor, got {type(motion_mask).__name__}"
+        )
     if motion_mask.shape[0] != b:
         raise ValueError(f"isolated_triplet_loss: motion_mask batch {motion_mask.shape[0]} != features batch {b}")
     labels = _labels_at(motion_mask, (h, w))
     gamma, _, _ = boundary_anchors(
-        labels, kernel_size=kernel_size, count_rule=count_rule, anchor_in_positives=anchor_in_positives, out_of_image=out_of_image
+        labels,
+        kernel_size=kernel_size,
+        count_rule=count_rule,
+        anchor_in_positives=anchor_in_positives,
+        out_of_image=out_of_image,
     )
     where = gamma[:, 0].nonzero(as_tuple=False)  # (N, 3): batch, row, col
     if where.shape[0] == 0:
@@ -178,7 +197,8 @@ def _anchor_distances(
     if recompute and torch.is_grad_enabled() and features.requires_grad:
         # one window row per checkpoint: only (N, k, C) gathered features are alive at a time, in both passes
         rows = [
-            checkpoint(_sq_distances, table, anchor, index[:, i * k : (i + 1) * k], use_reentrant=False) for i in range(k)
+            checkpoint(_sq_distances, table, anchor, index[:, i * k : (i + 1) * k], use_reentrant=False)
+            for i in range(k)
         ]
         d2 = torch.cat(rows, dim=1)
     else:
@@ -259,10 +279,17 @@ class TripletHingeStats:
 
 
 @torch.no_grad()
-def triplet_hinge_stats(features: Tensor, motion_mask: Tensor, *, margin: float = 0.65, **kwargs: object) -> TripletHingeStats:
+def triplet_hinge_stats(
+    features: Tensor, motion_mask: Tensor, *, margin: float = 0.65, **kwargs: object
+) -> TripletHingeStats:
     """:class:`TripletHingeStats` of :func:`isolated_triplet_loss` called with the same arguments."""
     opts: dict[str, object] = dict(
-        kernel_size=5, distance="squared", negative="mean", count_rule="greater_than_k", anchor_in_positives=False, out_of_image="exclude"
+        kernel_size=5,
+        distance="squared",
+        negative="mean",
+        count_rule="greater_than_k",
+        anchor_in_positives=False,
+        out_of_image="exclude",
     )
     opts.update(kwargs)
     opts["recompute"] = False  # no graph here
@@ -272,7 +299,9 @@ def triplet_hinge_stats(features: Tensor, motion_mask: Tensor, *, margin: float 
     d_pos, d_neg = terms
     active = int((d_neg < margin).sum())
     loss = (d_pos + F.relu(margin - d_neg)).mean()
-    return TripletHingeStats(anchors=int(d_neg.numel()), active=active, active_fraction=active / d_neg.numel(), loss=loss)
+    return TripletHingeStats(
+        anchors=int(d_neg.numel()), active=active, active_fraction=active / d_neg.numel(), loss=loss
+    )
 
 
 def multiscale_triplet_loss(

@@ -47,8 +47,9 @@ def soft_log_variance(raw: Tensor, floor: float = 1e-6) -> Tensor:
     return torch.logaddexp(raw, torch.full_like(raw, math.log(floor)))
 
 
-def uncertainty_loss(residual: Tensor, log_variance: Tensor, weight: Tensor | None = None, *,
-                     residual_gradient: bool = True) -> Tensor:
+def uncertainty_loss(
+    residual: Tensor, log_variance: Tensor, weight: Tensor | None = None, *, residual_gradient: bool = True
+) -> Tensor:
     """``L_u`` of eq. (16) in log-variance form, at least float32.
 
     Args:

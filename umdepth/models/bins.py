@@ -98,7 +98,9 @@ def expected_depth(probs: Tensor, centres: Tensor) -> Tensor:
         (B, 1, h, w) depth.
     """
     if probs.dim() != 4 or centres.dim() != 2 or probs.shape[:2] != centres.shape:
-        raise ValueError(f"probs/centres: expected (B, n, h, w) and (B, n), got {tuple(probs.shape)} and {tuple(centres.shape)}")
+        raise ValueError(
+            f"probs/centres: expected (B, n, h, w) and (B, n), got {tuple(probs.shape)} and {tuple(centres.shape)}"
+        )
     dtype = torch.promote_types(torch.promote_types(probs.dtype, centres.dtype), torch.float32)
     if _bins_last(probs):
         b, n, h, w = probs.shape

@@ -18,6 +18,14 @@ from typing import TypeVar
 
 from torch import nn
 
+from umdepth.config.models import (
+    MONODEPTH2_CHANNELS,
+    CostVolumeConfig,
+    PoseConfig,
+    StudentConfig,
+    TeacherConfig,
+    with_overrides,
+)
 from umdepth.models.cost_volume import AdaptiveDepthRange
 from umdepth.models.depth_decoder import DepthDecoder
 from umdepth.models.encoders import EncoderConfig, build_encoder
@@ -25,7 +33,6 @@ from umdepth.models.pbu_hrnet import PAPER_PBU_CHANNELS, PBUHRNet, PBUHRNetConfi
 from umdepth.models.pose import PoseDecoder, PoseNet
 from umdepth.models.student import Student
 from umdepth.models.teacher import Teacher
-from umdepth.config.models import MONODEPTH2_CHANNELS, CostVolumeConfig, PoseConfig, StudentConfig, TeacherConfig, with_overrides
 from umdepth.schema import ConfigError
 
 C = TypeVar("C")
@@ -64,7 +71,9 @@ def build_teacher(cfg: TeacherConfig | None = None) -> Teacher:
     """Teacher depth network (encoder + monodepth2-style decoder)."""
     cfg = _validated(cfg or TeacherConfig())
     encoder = build_encoder(cfg.encoder)
-    decoder = DepthDecoder(encoder.channels, encoder.reductions, cfg.decoder_channels, cfg.scales, cfg.min_depth, cfg.max_depth)
+    decoder = DepthDecoder(
+        encoder.channels, encoder.reductions, cfg.decoder_channels, cfg.scales, cfg.min_depth, cfg.max_depth
+    )
     return Teacher(encoder, decoder)
 
 
@@ -84,7 +93,12 @@ def build_student(cfg: StudentConfig | None = None) -> Student:
         decoder = PBUHRNet(encoder.channels, encoder.reductions, cfg.pbu)
     else:
         decoder = DepthDecoder(
-            encoder.channels, encoder.reductions, cfg.plain_channels, cfg.pbu.scales, cfg.plain_min_depth, cfg.plain_max_depth
+            encoder.channels,
+            encoder.reductions,
+            cfg.plain_channels,
+            cfg.pbu.scales,
+            cfg.plain_min_depth,
+            cfg.plain_max_depth,
         )
     cv = cfg.cost_volume
     depth_range = AdaptiveDepthRange(
@@ -126,9 +140,13 @@ def paper_student_config(weights: str | None = None, n_bins: int = 128) -> Stude
     """The paper's student: GroupMamba-Tiny + cost volume (96) + PBU-HRNet at paper widths."""
     return StudentConfig(
         encoder=EncoderConfig(name="groupmamba_tiny", weights=weights),
-        pbu=PBUHRNetConfig(channels=PAPER_PBU_CHANNELS, n_bins=n_bins, bin_width_hidden=256, bin_logit_hidden=64, refine_hidden=32,
-                           uncertainty_detach=False),
+        pbu=PBUHRNetConfig(
+            channels=PAPER_PBU_CHANNELS,
+            n_bins=n_bins,
+            bin_width_hidden=256,
+            bin_logit_hidden=64,
+            refine_hidden=32,
+            uncertainty_detach=False,
+        ),
         plain_channels=MONODEPTH2_CHANNELS,
     )
-
-

@@ -50,7 +50,9 @@ class CostVolume:
     depth_bins: Tensor
 
 
-def depth_hypotheses(min_depth: float | Tensor, max_depth: float | Tensor, num: int, *, device: torch.device | None = None) -> Tensor:
+def depth_hypotheses(
+    min_depth: float | Tensor, max_depth: float | Tensor, num: int, *, device: torch.device | None = None
+) -> Tensor:
     """``num`` depths linear in depth from ``min_depth`` to ``max_depth`` (ManyDepth's default spacing)."""
     lo, hi = float(min_depth), float(max_depth)
     if num < 2:
@@ -90,13 +92,19 @@ def matching_cost_volume(
         :class:`CostVolume`.
     """
     if current.dim() != 4 or lookup.shape != current.shape:
-        raise ValueError(f"current/lookup: expected equal (B, C, h, w) shapes, got {tuple(current.shape)} and {tuple(lookup.shape)}")
+        raise ValueError(
+            f"current/lookup: expected equal (B, C, h, w) shapes, got {tuple(current.shape)} and {tuple(lookup.shape)}"
+        )
     if depth_bins.dim() != 1 or depth_bins.numel() < 2:
         raise ValueError(f"depth_bins: expected (n,) with n >= 2, got {tuple(depth_bins.shape)}")
     if chunk < 1:
         raise ValueError(f"chunk: expected >= 1, got {chunk}")
     b, _, h, w = current.shape
-    if T_lookup_from_current.dim() != 3 or T_lookup_from_current.shape[0] != b or T_lookup_from_current.shape[-2:] != (4, 4):
+    if (
+        T_lookup_from_current.dim() != 3
+        or T_lookup_from_current.shape[0] != b
+        or T_lookup_from_current.shape[-2:] != (4, 4)
+    ):
         raise ValueError(f"T_lookup_from_current: expected ({b}, 4, 4), got {tuple(T_lookup_from_current.shape)}")
     n = depth_bins.numel()
     work = torch.float32 if current.dtype in (torch.float16, torch.bfloat16) else current.dtype
@@ -108,7 +116,9 @@ def matching_cost_volume(
     m = edge_margin
     rows = torch.arange(h, device=current.device)
     cols = torch.arange(w, device=current.device)
-    inner = ((rows[:, None] >= m) & (rows[:, None] <= h - 1 - m) & (cols[None, :] >= m) & (cols[None, :] <= w - 1 - m)).view(1, 1, h, w)
+    inner = (
+        (rows[:, None] >= m) & (rows[:, None] <= h - 1 - m) & (cols[None, :] >= m) & (cols[None, :] <= w - 1 - m)
+    ).view(1, 1, h, w)
     costs, valids = [], []
     for start in range(0, n, chunk):
         d = bins[start : start + chunk]
@@ -230,7 +240,9 @@ class AdaptiveDepthRange(nn.Module):
             raise ValueError(f"teacher_depth: expected (N, 1, H, W), got {tuple(teacher_depth.shape)}")
         lo, hi = self._widened_statistics(teacher_depth)
         if not lo < hi:  # an EMA step may pass through such a batch; a range set at once may not
-            raise ValueError(f"teacher_depth: the widened range ({float(lo):.4g}, {float(hi):.4g}) is empty (constant depth below the floor?)")
+            raise ValueError(
+                f"teacher_depth: the widened range ({float(lo):.4g}, {float(hi):.4g}) is empty (constant depth below the floor?)"
+            )
         self.min_depth.fill_(float(lo))
         self.max_depth.fill_(float(hi))
 

@@ -135,7 +135,9 @@ def select_scales(configured: Sequence[int], asked: Sequence[int] | None, owner:
         return tuple(configured)
     unknown = sorted(set(asked) - set(configured))
     if unknown or not asked:
-        raise ValueError(f"{owner} scales: expected a non-empty subset of the configured scales {sorted(configured)}, got {list(asked)}")
+        raise ValueError(
+            f"{owner} scales: expected a non-empty subset of the configured scales {sorted(configured)}, got {list(asked)}"
+        )
     return tuple(sorted(set(asked)))
 
 
@@ -183,10 +185,14 @@ class DepthDecoder(nn.Module):
             )
         strides = stage_reductions(encoder_reductions)
         if len(channels) < len(strides):
-            raise ValueError(f"channels: expected {len(strides)} entries (strides 1..{strides[0]}), got {list(channels)}")
+            raise ValueError(
+                f"channels: expected {len(strides)} entries (strides 1..{strides[0]}), got {list(channels)}"
+            )
         for s in scales:
             if 2**s not in strides:
-                raise ValueError(f"scales: scale {s} (stride {2**s}) is not a decoder stage (strides {sorted(strides)})")
+                raise ValueError(
+                    f"scales: scale {s} (stride {2**s}) is not a decoder stage (strides {sorted(strides)})"
+                )
         if not 0 < min_depth < max_depth:
             raise ValueError(f"min_depth/max_depth: expected 0 < min < max, got {min_depth}, {max_depth}")
         self.encoder_channels = tuple(int(c) for c in encoder_channels)

@@ -27,6 +27,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from umdepth.config.models import PAPER_PBU_CHANNELS, PBUHRNetConfig
 from umdepth.models.bins import BinLogitsHead, BinWidthHead, bin_centres, bin_probabilities, expected_depth
 from umdepth.models.depth_decoder import (
     ConvELU,
@@ -40,7 +41,6 @@ from umdepth.models.depth_decoder import (
 from umdepth.models.prompt import PromptedFusion
 from umdepth.models.refine import NeighbourhoodRefiner, ResidualLogitRefiner, blend_refined, uncertainty_mask
 from umdepth.models.uncertainty_head import UncertaintyHead
-from umdepth.config.models import PAPER_PBU_CHANNELS, PBUHRNetConfig
 
 __all__ = ["PBUHRNetConfig", "PBUHRNet", "PAPER_PBU_CHANNELS"]
 
@@ -51,7 +51,9 @@ class SqueezeExcite(nn.Module):
     def __init__(self, channels: int, reduction: int = 4) -> None:
         super().__init__()
         hidden = max(channels // reduction, 4)
-        self.fc = nn.Sequential(nn.Linear(channels, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, channels), nn.Sigmoid())
+        self.fc = nn.Sequential(
+            nn.Linear(channels, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, channels), nn.Sigmoid()
+        )
 
     def forward(self, x: Tensor) -> Tensor:
         return x * self.fc(x.mean(dim=(2, 3)))[:, :, None, None]
@@ -91,7 +93,9 @@ class ScaleHeads(nn.Module):
         super().__init__()
         self.logits = BinLogitsHead(channels, cfg.n_bins, max(cfg.bin_logit_hidden, channels))
         self.uncertainty = (
-            UncertaintyHead(channels, max(channels // 2, 4), init_var=cfg.uncertainty_init_var, floor=cfg.uncertainty_floor)
+            UncertaintyHead(
+                channels, max(channels // 2, 4), init_var=cfg.uncertainty_init_var, floor=cfg.uncertainty_floor
+            )
             if cfg.uncertainty
             else None
         )
@@ -112,7 +116,9 @@ class PBUHRNet(nn.Module):
         config: :class:`PBUHRNetConfig`.
     """
 
-    def __init__(self, encoder_channels: Sequence[int], encoder_reductions: Sequence[int], config: PBUHRNetConfig | None = None) -> None:
+    def __init__(
+        self, encoder_channels: Sequence[int], encoder_reductions: Sequence[int], config: PBUHRNetConfig | None = None
+    ) -> None:
         super().__init__()
         cfg = config or PBUHRNetConfig()
         cfg.validate()
@@ -123,7 +129,9 @@ class PBUHRNet(nn.Module):
             )
         below = stage_reductions(encoder_reductions)  # validates the strides
         if encoder_reductions[-1] > 32:
-            raise ValueError(f"encoder_reductions: deepest stride above 32 has no decoder width, got {list(encoder_reductions)}")
+            raise ValueError(
+                f"encoder_reductions: deepest stride above 32 has no decoder width, got {list(encoder_reductions)}"
+            )
         self.config = cfg
         self.encoder_channels = tuple(int(c) for c in encoder_channels)
         self.reductions = tuple(int(r) for r in encoder_reductions)
@@ -134,7 +142,9 @@ class PBUHRNet(nn.Module):
         self.proj = nn.ModuleList(nn.Conv2d(c, width[r], 1) for c, r in zip(self.encoder_channels, self.reductions))
         # nodes[k][j - 1] is X[k][j]
         self.nodes = nn.ModuleList(
-            nn.ModuleList(NestedNode(width[self.reductions[k + 1]], width[self.reductions[k]], j) for j in range(1, L - k))
+            nn.ModuleList(
+                NestedNode(width[self.reductions[k + 1]], width[self.reductions[k]], j) for j in range(1, L - k)
+            )
             for k in range(L)
         )
         self.up_strides = [r for r in below if r < self.reductions[0]]  # deepest first
@@ -193,8 +203,12 @@ class PBUHRNet(nn.Module):
         """Whether :meth:`forward` needs the matching range (``bin_range: cost_volume``)."""
         return self.config.bin_range == "cost_volume"
 
-    def forward(self, features: Sequence[Tensor], depth_range: tuple[float, float] | None = None,
-                scales: Sequence[int] | None = None) -> DecoderOutput:
+    def forward(
+        self,
+        features: Sequence[Tensor],
+        depth_range: tuple[float, float] | None = None,
+        scales: Sequence[int] | None = None,
+    ) -> DecoderOutput:
         """Decode encoder levels into bin-based depth with uncertainty.
 
         Args:
@@ -213,7 +227,9 @@ class PBUHRNet(nn.Module):
         lo, hi = cfg.min_depth, cfg.max_depth
         if self.uses_depth_range:
             if depth_range is None:
-                raise ValueError("PBUHRNet: bin_range 'cost_volume' needs depth_range=(d_min, d_max) (the Student passes its matching range)")
+                raise ValueError(
+                    "PBUHRNet: bin_range 'cost_volume' needs depth_range=(d_min, d_max) (the Student passes its matching range)"
+                )
             lo, hi = float(depth_range[0]), float(depth_range[1])
         centres = bin_centres(self.bin_widths(bottleneck), lo, hi)  # (B, n) fp32
         out: dict[int, DepthPrediction] = {}

@@ -85,7 +85,9 @@ class PoseNet(nn.Module):
     def forward(self, earlier: Tensor, later: Tensor) -> PoseVector:
         """Args: two (B, 3, H, W) frames in temporal order, values in [0, 1]."""
         if earlier.shape != later.shape or earlier.dim() != 4:
-            raise ValueError(f"earlier/later: expected equal (B, 3, H, W) shapes, got {tuple(earlier.shape)} and {tuple(later.shape)}")
+            raise ValueError(
+                f"earlier/later: expected equal (B, 3, H, W) shapes, got {tuple(earlier.shape)} and {tuple(later.shape)}"
+            )
         return self.decoder(self.encoder(torch.cat([earlier, later], dim=1))[-1])
 
 

@@ -31,7 +31,9 @@ class PromptGenerator(nn.Module):
         prompt_size: (h_p, w_p) of the stored maps (resized to each feature).
     """
 
-    def __init__(self, feature_channels: int, prompt_channels: int, prompt_len: int = 5, prompt_size: tuple[int, int] = (6, 20)) -> None:
+    def __init__(
+        self, feature_channels: int, prompt_channels: int, prompt_len: int = 5, prompt_size: tuple[int, int] = (6, 20)
+    ) -> None:
         super().__init__()
         if prompt_len < 1 or prompt_channels < 1 or min(prompt_size) < 1:
             raise ValueError(

@@ -14,7 +14,6 @@ The paper leaves the module producing p_post ("range-map module") unspecified. T
 from __future__ import annotations
 
 import math
-
 from collections.abc import Sequence
 
 import torch
@@ -108,12 +107,19 @@ class SeparableConv(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         d = self.dilation
-        if d > 1 and (x.shape[-2] % d or x.shape[-1] % d) and x.device.type == "cpu" and torch.is_autocast_enabled("cpu"):
+        if (
+            d > 1
+            and (x.shape[-2] % d or x.shape[-1] % d)
+            and x.device.type == "cpu"
+            and torch.is_autocast_enabled("cpu")
+        ):
             # torch 2.13 CPU: the weight gradient of a *dilated* depthwise conv in bf16 is wrong (relative
             # error ~1.5, NaN or 1e33 with channels_last; either layout). Sizes the sub-grid path cannot
             # take run this conv in fp32 (decisions.md).
             with torch.autocast("cpu", enabled=False):
-                return self.pointwise(dilated_depthwise_conv3x3(x.float(), self.depthwise.weight, self.depthwise.bias, d))
+                return self.pointwise(
+                    dilated_depthwise_conv3x3(x.float(), self.depthwise.weight, self.depthwise.bias, d)
+                )
         return self.pointwise(dilated_depthwise_conv3x3(x, self.depthwise.weight, self.depthwise.bias, d))
 
 
@@ -127,7 +133,9 @@ class ResidualLogitRefiner(nn.Module):
         dilations: one dilation per separable conv (the last conv maps to n_bins, zero-initialised).
     """
 
-    def __init__(self, n_bins: int, feature_channels: int, hidden: int = 32, dilations: Sequence[int] = (1, 2, 4)) -> None:
+    def __init__(
+        self, n_bins: int, feature_channels: int, hidden: int = 32, dilations: Sequence[int] = (1, 2, 4)
+    ) -> None:
         super().__init__()
         if len(dilations) < 2:
             raise ValueError(f"dilations: expected at least 2 separable convs, got {list(dilations)}")

@@ -37,7 +37,9 @@ __all__ = ["selective_scan", "selective_scan_reference", "ScanImpl", "check_scan
 ScanImpl = Literal["fast", "reference"]
 
 
-def check_scan_inputs(u: Tensor, delta: Tensor, A: Tensor, B: Tensor, C: Tensor, D: Tensor | None, delta_bias: Tensor | None) -> tuple[int, int, int, int, int]:
+def check_scan_inputs(
+    u: Tensor, delta: Tensor, A: Tensor, B: Tensor, C: Tensor, D: Tensor | None, delta_bias: Tensor | None
+) -> tuple[int, int, int, int, int]:
     """Validate the contract's shapes; return ``(batch, channels, length, state, groups)``."""
     if u.dim() != 3:
         raise ValueError(f"u: expected (B, D, L), got {tuple(u.shape)}")
@@ -148,13 +150,32 @@ def selective_scan(
     with torch.autocast(device_type=u.device.type, enabled=False):
         if impl == "reference":
             if layout == "tokens":  # the reference loop is written channel-major
-                y = selective_scan_reference(u.transpose(1, 2), delta.transpose(1, 2), A, B.permute(0, 2, 3, 1), C.permute(0, 2, 3, 1), D, delta_bias, delta_softplus)
+                y = selective_scan_reference(
+                    u.transpose(1, 2),
+                    delta.transpose(1, 2),
+                    A,
+                    B.permute(0, 2, 3, 1),
+                    C.permute(0, 2, 3, 1),
+                    D,
+                    delta_bias,
+                    delta_softplus,
+                )
                 y = y.transpose(1, 2)
             else:
                 y = selective_scan_reference(u, delta, A, B, C, D, delta_bias, delta_softplus)
         elif layout == "tokens":
             y = selective_scan_tokens(u, delta, A, B, C, D, delta_bias, delta_softplus, chunk)
         else:
-            y = selective_scan_tokens(u.transpose(1, 2), delta.transpose(1, 2), A, B.permute(0, 3, 1, 2), C.permute(0, 3, 1, 2), D, delta_bias, delta_softplus, chunk)
+            y = selective_scan_tokens(
+                u.transpose(1, 2),
+                delta.transpose(1, 2),
+                A,
+                B.permute(0, 3, 1, 2),
+                C.permute(0, 3, 1, 2),
+                D,
+                delta_bias,
+                delta_softplus,
+                chunk,
+            )
             y = y.transpose(1, 2)
     return y.to(out_dtype)

@@ -43,7 +43,9 @@ def default_chunk(length: int) -> int:
     return best if best is not None else max(1, round(root))
 
 
-def check_token_inputs(u: Tensor, delta: Tensor, A: Tensor, B: Tensor, C: Tensor, D: Tensor | None, delta_bias: Tensor | None) -> tuple[int, int, int, int, int]:
+def check_token_inputs(
+    u: Tensor, delta: Tensor, A: Tensor, B: Tensor, C: Tensor, D: Tensor | None, delta_bias: Tensor | None
+) -> tuple[int, int, int, int, int]:
     """Validate the token-major shapes; return ``(batch, length, channels, state, groups)``."""
     if u.dim() != 3:
         raise ValueError(f"u: expected (B, L, D), got {tuple(u.shape)}")
@@ -187,7 +189,9 @@ class _TokenScan(torch.autograd.Function):
             work = torch.empty_like(dt)  # one reusable (b, Lp, d) scratch buffer
             if n == 1:
                 gy4 = gy.view(b, steps, g, dg)
-                grad_C = torch.mul(h.view(b, steps, g, dg), gy4, out=work.view(b, steps, g, dg)).sum(-1, keepdim=True)  # (b, Lp, g, 1)
+                grad_C = torch.mul(h.view(b, steps, g, dg), gy4, out=work.view(b, steps, g, dg)).sum(
+                    -1, keepdim=True
+                )  # (b, Lp, g, 1)
                 lam = gy4 * Ct.view(b, steps, g, 1)  # ∂L/∂h_t, becomes λ
             else:
                 gy5 = gy.view(b, steps, g, dg, 1)

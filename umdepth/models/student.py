@@ -98,7 +98,9 @@ class Student(nn.Module):
     ) -> None:
         super().__init__()
         if encoder.num_input_images != 1:
-            raise ValueError(f"encoder: the student encodes one frame at a time, got num_input_images={encoder.num_input_images}")
+            raise ValueError(
+                f"encoder: the student encodes one frame at a time, got num_input_images={encoder.num_input_images}"
+            )
         self.encoder = encoder
         self.decoder = decoder
         self.depth_range = depth_range or AdaptiveDepthRange()
@@ -107,7 +109,9 @@ class Student(nn.Module):
         self.matching_reduction = int(matching_reduction)
         self.edge_margin = float(edge_margin)
         self.chunk = int(chunk)
-        self.pre_matching_skip = bool(getattr(decoder, "pre_matching_skip", False) if pre_matching_skip is None else pre_matching_skip)
+        self.pre_matching_skip = bool(
+            getattr(decoder, "pre_matching_skip", False) if pre_matching_skip is None else pre_matching_skip
+        )
         c = encoder.channels[self.matching_level]
         # ManyDepth's reduce conv: (C + n) -> C, 3x3, ReLU (encoder-side, zero padding).
         self.reduce = nn.Sequential(nn.Conv2d(c + self.num_depth_bins, c, 3, padding=1), nn.ReLU(inplace=True))
@@ -144,14 +148,18 @@ class Student(nn.Module):
             :class:`StudentOutput`.
         """
         if image.dim() != 4 or image.shape[1] != 3 or lookup.shape != image.shape:
-            raise ValueError(f"image/lookup: expected equal (B, 3, H, W) shapes, got {tuple(image.shape)} and {tuple(lookup.shape)}")
+            raise ValueError(
+                f"image/lookup: expected equal (B, 3, H, W) shapes, got {tuple(image.shape)} and {tuple(lookup.shape)}"
+            )
         b, _, H, W = image.shape
         static = _flags(static_camera, b, "static_camera", image.device)
         skip = _flags(no_pose, b, "no_pose", image.device)
         if static_lookup is None:
             static_lookup = image
         elif static_lookup.shape != image.shape:
-            raise ValueError(f"static_lookup: expected the image's shape {tuple(image.shape)}, got {tuple(static_lookup.shape)}")
+            raise ValueError(
+                f"static_lookup: expected the image's shape {tuple(image.shape)}, got {tuple(static_lookup.shape)}"
+            )
         level = self.matching_level
         feats = self.encoder.forward_until(image, level)
         current = feats[level]
@@ -178,7 +186,9 @@ class Student(nn.Module):
             feats[level] = current  # ManyDepth: the decoder's skip at this stride never sees the cost volume
         if getattr(self.decoder, "uses_depth_range", False):
             # bins over the matching range: the student's depth lives on the teacher's scale (decisions.md)
-            decoded = self.decoder(feats, depth_range=(float(self.depth_range.min_depth), float(self.depth_range.max_depth)), scales=scales)
+            decoded = self.decoder(
+                feats, depth_range=(float(self.depth_range.min_depth), float(self.depth_range.max_depth)), scales=scales
+            )
         else:
             decoded = self.decoder(feats, scales=scales)
         return StudentOutput(decoder=decoded, cost_volume=volume, augmented=static | skip)

@@ -31,7 +31,9 @@ class Teacher(nn.Module):
         if encoder.num_input_images != 1:
             raise ValueError(f"encoder: the teacher encodes one frame, got num_input_images={encoder.num_input_images}")
         if tuple(decoder.encoder_channels) != tuple(encoder.channels):
-            raise ValueError(f"decoder: built for encoder channels {decoder.encoder_channels}, the encoder has {encoder.channels}")
+            raise ValueError(
+                f"decoder: built for encoder channels {decoder.encoder_channels}, the encoder has {encoder.channels}"
+            )
         self.encoder = encoder
         self.decoder = decoder
 

@@ -57,11 +57,15 @@ def read_state_dict(path: str | os.PathLike[str]) -> dict[str, Tensor]:
     """
     p = Path(path)
     if not p.is_file():
-        raise FileNotFoundError(f"weights file {str(p)!r} does not exist (pretrained weights are loaded from a path you give, never downloaded)")
+        raise FileNotFoundError(
+            f"weights file {str(p)!r} does not exist (pretrained weights are loaded from a path you give, never downloaded)"
+        )
     try:
         obj = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - re-raised with the file name
-        raise WeightsError(f"weights file {str(p)!r}: cannot be read as a torch checkpoint ({type(exc).__name__}: {exc})") from exc
+        raise WeightsError(
+            f"weights file {str(p)!r}: cannot be read as a torch checkpoint ({type(exc).__name__}: {exc})"
+        ) from exc
     # Unwrap {"model": {...}} / {"state_dict": {...}} (possibly nested once more).
     for _ in range(2):
         if isinstance(obj, Mapping):
@@ -69,13 +73,15 @@ def read_state_dict(path: str | os.PathLike[str]) -> dict[str, Tensor]:
             if inner is not None:
                 obj = inner
     if not isinstance(obj, Mapping) or not obj:
-        raise WeightsError(f"weights file {str(p)!r}: expected a state dict (mapping of parameter name to tensor), got {type(obj).__name__}")
+        raise WeightsError(
+            f"weights file {str(p)!r}: expected a state dict (mapping of parameter name to tensor), got {type(obj).__name__}"
+        )
     bad = [str(k) for k, v in obj.items() if not isinstance(v, Tensor)]
     if bad:
         raise WeightsError(f"weights file {str(p)!r}: entries that are not tensors: {_listing(bad)}")
     sd = {str(k): v for k, v in obj.items()}
     if sd and all(k.startswith("module.") for k in sd):
-        sd = {k[len("module."):]: v for k, v in sd.items()}
+        sd = {k[len("module.") :]: v for k, v in sd.items()}
     return sd
 
 

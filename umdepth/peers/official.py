@@ -104,8 +104,18 @@ class _NoOpWriter:
 class _NoDataset(Dataset):
     """A ManyDepth dataset class that holds no data: ``Trainer.__init__`` builds its loaders from it."""
 
-    def __init__(self, data_path: str, filenames: Sequence[str], height: int, width: int, frame_idxs: Sequence[int], num_scales: int,
-                 is_train: bool = False, img_ext: str = ".jpg", **kwargs: Any) -> None:
+    def __init__(
+        self,
+        data_path: str,
+        filenames: Sequence[str],
+        height: int,
+        width: int,
+        frame_idxs: Sequence[int],
+        num_scales: int,
+        is_train: bool = False,
+        img_ext: str = ".jpg",
+        **kwargs: Any,
+    ) -> None:
         self.filenames = list(filenames)
 
     def __len__(self) -> int:
@@ -167,7 +177,9 @@ def import_manydepth(name: str = "layers") -> types.ModuleType:
     install_torchvision_standin()
     with _thread_env_kept():
         if "tensorboardX" not in sys.modules and _missing("tensorboardX"):
-            sys.modules["tensorboardX"] = _standin_module("tensorboardX", _NoOpWriter.__doc__ or "", SummaryWriter=_NoOpWriter)
+            sys.modules["tensorboardX"] = _standin_module(
+                "tensorboardX", _NoOpWriter.__doc__ or "", SummaryWriter=_NoOpWriter
+            )
         import manydepth  # noqa: F401  (its __init__ imports layers, networks and the demo, hence torchvision first)
 
         if "manydepth.datasets" not in sys.modules and _missing("manydepth.datasets"):
@@ -198,7 +210,9 @@ def monodepth2_module(name: str = "layers") -> types.ModuleType:
     dist = importlib.metadata.distribution("monodepth2")
     files = {str(f) for f in (dist.files or ())}
     if f"{name}.py" not in files:
-        raise ModuleNotFoundError(f"monodepth2 {dist.version}: the wheel has no top-level module {name}.py (it has {sorted(f for f in files if f.endswith('.py') and '/' not in f)})")
+        raise ModuleNotFoundError(
+            f"monodepth2 {dist.version}: the wheel has no top-level module {name}.py (it has {sorted(f for f in files if f.endswith('.py') and '/' not in f)})"
+        )
     path = Path(str(dist.locate_file(f"{name}.py")))
     spec = importlib.util.spec_from_file_location(key, path)
     assert spec is not None and spec.loader is not None
@@ -213,8 +227,15 @@ def monodepth2_module(name: str = "layers") -> types.ModuleType:
     return module
 
 
-def build_manydepth_trainer(height: int, width: int, batch_size: int, workdir: str | os.PathLike[str], *, options: Sequence[str] = (),
-                            quiet: bool = True) -> Any:
+def build_manydepth_trainer(
+    height: int,
+    width: int,
+    batch_size: int,
+    workdir: str | os.PathLike[str],
+    *,
+    options: Sequence[str] = (),
+    quiet: bool = True,
+) -> Any:
     """ManyDepth's ``Trainer`` at its default options, on the CPU, from scratch, without data.
 
     ``Trainer.__init__`` runs unchanged: it reads ``splits/<split>/{train,val}_files.txt`` relative to the
@@ -236,8 +257,24 @@ def build_manydepth_trainer(height: int, width: int, batch_size: int, workdir: s
     trainer_mod = import_manydepth("trainer")
     options_mod = import_manydepth("options")
     work = Path(workdir).resolve()
-    args = ["--height", str(height), "--width", str(width), "--batch_size", str(batch_size), "--no_cuda", "--weights_init", "scratch",
-            "--num_workers", "0", "--data_path", str(work / "data"), "--log_dir", str(work / "log"), *options]
+    args = [
+        "--height",
+        str(height),
+        "--width",
+        str(width),
+        "--batch_size",
+        str(batch_size),
+        "--no_cuda",
+        "--weights_init",
+        "scratch",
+        "--num_workers",
+        "0",
+        "--data_path",
+        str(work / "data"),
+        "--log_dir",
+        str(work / "log"),
+        *options,
+    ]
     opt = options_mod.MonodepthOptions().parser.parse_args(args)
     split = work / "splits" / opt.split
     split.mkdir(parents=True, exist_ok=True)
@@ -250,7 +287,9 @@ def build_manydepth_trainer(height: int, width: int, batch_size: int, workdir: s
     return trainer
 
 
-def manydepth_inputs(frames: Mapping[int, Tensor], frames_aug: Mapping[int, Tensor], K: Tensor, scales: Sequence[int] = (0, 1, 2, 3)) -> dict[Any, Tensor]:
+def manydepth_inputs(
+    frames: Mapping[int, Tensor], frames_aug: Mapping[int, Tensor], K: Tensor, scales: Sequence[int] = (0, 1, 2, 3)
+) -> dict[Any, Tensor]:
     """A ManyDepth / Monodepth2 input dict from full-resolution frames (what their datasets return, collated).
 
     Args:

@@ -20,11 +20,20 @@ from typing import Any
 
 # Lazy exports: `umdepth --help` imports `umdepth.reporting.cli`, which must not pull in matplotlib.
 _EXPORTS = {
-    "ReportResult": "build", "build_report": "build",
-    "TABLES": "mapping", "MeasuredRow": "mapping", "QualitativeSpec": "mapping", "FigureSpec": "mapping",
-    "ReportConfig": "mapping", "ReportMapping": "mapping", "default_mapping": "mapping", "load_mapping": "mapping",
-    "check_against_paper": "published", "load_published": "published",
-    "aggregate": "seeds", "compare": "seeds",
+    "ReportResult": "build",
+    "build_report": "build",
+    "TABLES": "mapping",
+    "MeasuredRow": "mapping",
+    "QualitativeSpec": "mapping",
+    "FigureSpec": "mapping",
+    "ReportConfig": "mapping",
+    "ReportMapping": "mapping",
+    "default_mapping": "mapping",
+    "load_mapping": "mapping",
+    "check_against_paper": "published",
+    "load_published": "published",
+    "aggregate": "seeds",
+    "compare": "seeds",
 }
 __all__ = list(_EXPORTS)
 

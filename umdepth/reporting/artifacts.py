@@ -81,7 +81,11 @@ class ArtifactStore:
             except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
                 data, out = None, ("unreadable", None, f"{path}: not valid JSON ({exc})")
             else:
-                out = ("ok", data, "") if isinstance(data, dict) else ("unreadable", None, f"{path}: expected a JSON object, got {type(data).__name__}")
+                out = (
+                    ("ok", data, "")
+                    if isinstance(data, dict)
+                    else ("unreadable", None, f"{path}: expected a JSON object, got {type(data).__name__}")
+                )
         self._cache[path] = out
         return out
 

@@ -30,14 +30,24 @@ from umdepth.reporting.published import PublishedTable, load_published
 from umdepth.reporting.resolve import ResolvedTable, resolve_tables
 from umdepth.reporting.tables import render_csv, render_latex, render_markdown
 
-__all__ = ["ReportResult", "build_report", "report_mapping", "resolve_curve_stages", "row_records", "FIGURES_DIR", "PLOTS_FILE"]
+__all__ = [
+    "ReportResult",
+    "build_report",
+    "report_mapping",
+    "resolve_curve_stages",
+    "row_records",
+    "FIGURES_DIR",
+    "PLOTS_FILE",
+]
 
 FIGURES_DIR = "figures"
 PLOTS_FILE = Path("plots") / "rows.json"
 _LOG = "train_log.jsonl"
 
 
-def resolve_curve_stages(stages: tuple[str, ...], seeds: tuple[int, ...], artifacts: str | os.PathLike[str]) -> tuple[str, ...]:
+def resolve_curve_stages(
+    stages: tuple[str, ...], seeds: tuple[int, ...], artifacts: str | os.PathLike[str]
+) -> tuple[str, ...]:
     """``train_student`` -> ``train_student/seed<first>`` when only the seed folder holds a log."""
     artifacts = Path(artifacts)
     out = []
@@ -55,7 +65,9 @@ def report_mapping(cfg: ReportConfig, artifacts: str | os.PathLike[str]) -> Repo
     Curve stages named without a seed folder (``train_student``) become the first seed's run
     (``train_student/seed<k>``) where only that holds a log, as the pipeline writes it.
     """
-    cfg = dataclasses.replace(cfg, curve_stages=resolve_curve_stages(tuple(cfg.curve_stages), tuple(cfg.seeds), artifacts))
+    cfg = dataclasses.replace(
+        cfg, curve_stages=resolve_curve_stages(tuple(cfg.curve_stages), tuple(cfg.seeds), artifacts)
+    )
     return default_mapping(cfg)
 
 
@@ -67,7 +79,12 @@ def row_records(tables: Any) -> list[dict[str, Any]]:
     records = []
     for t in tables:
         for r in t.measured:
-            rec: dict[str, Any] = {"table": t.spec.id, "row": r.label, "dataset": r.dataset, "resolution": r.resolution or ""}
+            rec: dict[str, Any] = {
+                "table": t.spec.id,
+                "row": r.label,
+                "dataset": r.dataset,
+                "resolution": r.resolution or "",
+            }
             for col, cell in zip(t.spec.columns, r.cells):
                 if cell.status == "ok" and cell.stats is not None:
                     rec[col.id] = cell.stats.mean
@@ -105,8 +122,15 @@ def _evaluated(models: Sequence[str]) -> str:
     return ", ".join(f"`evaluate/{m}/predictions.npz`" for m in models)
 
 
-def _readme(result_tables: Sequence[ResolvedTable], warnings: Sequence[str], files: Sequence[Path], out: Path, store: ArtifactStore, built_at: str,
-            captions: dict[str, str] | None = None) -> str:
+def _readme(
+    result_tables: Sequence[ResolvedTable],
+    warnings: Sequence[str],
+    files: Sequence[Path],
+    out: Path,
+    store: ArtifactStore,
+    built_at: str,
+    captions: dict[str, str] | None = None,
+) -> str:
     measured = [(t, r) for t in result_tables for r in t.measured]
     provs = [p for _, r in measured for p in r.provenance]
 
@@ -144,8 +168,10 @@ def _readme(result_tables: Sequence[ResolvedTable], warnings: Sequence[str], fil
 
         found = ", ".join(r.found) if r.found else "not run"
         res = (r.resolution or "?").replace("x", "×")
-        lines.append(f"| {t.spec.id} | {_cell(r.label)} | {_cell(r.dataset)} | {res} | {_cell(found)} ({len(r.found)}/{len(r.artifacts)}) | "
-                     f"{_cell(vals('profile'))} | {_cell(vals('seed'))} | {_cell(vals('params_hash'))} | {_cell(vals('git_commit'))} |")
+        lines.append(
+            f"| {t.spec.id} | {_cell(r.label)} | {_cell(r.dataset)} | {res} | {_cell(found)} ({len(r.found)}/{len(r.artifacts)}) | "
+            f"{_cell(vals('profile'))} | {_cell(vals('seed'))} | {_cell(vals('params_hash'))} | {_cell(vals('git_commit'))} |"
+        )
     lines += ["", f"## Figures ({len(captions or {})})", ""]
     for name, caption in sorted((captions or {}).items()):
         lines += [f"### `{FIGURES_DIR}/{name}`", "", caption, "", f"![{_alt(name)}]({FIGURES_DIR}/{name})", ""]
@@ -204,9 +230,12 @@ def build_report(
 
     for q in mapping.figures.qualitative:
         labels = ", ".join(q.labels or q.models)
-        add(f"qualitative_{q.name}.png", qualitative_figure(q, store, repo, warnings, mapping.figures.error_max),
+        add(
+            f"qualitative_{q.name}.png",
+            qualitative_figure(q, store, repo, warnings, mapping.figures.error_max),
             f"Qualitative depth ({q.name}): input, predicted disparity of {labels} and their abs. rel. error against the GT "
-            f"(0–{mapping.figures.error_max:g}) on test images {list(q.images)} (from {_evaluated(q.models)} and the GT each `metrics.json` names).")
+            f"(0–{mapping.figures.error_max:g}) on test images {list(q.images)} (from {_evaluated(q.models)} and the GT each `metrics.json` names).",
+        )
     for q in mapping.figures.uncertainty_maps:
         out_fig = uncertainty_figure(q, store, repo, warnings, mapping.figures.error_max)
         if out_fig is not None:
@@ -216,18 +245,33 @@ def build_report(
         if out_fig is not None:
             add(f"motion_{q.name}.png", *out_fig)
     curves = curves_figure(mapping.figures.curve_stages, root, warnings)
-    add("training_curves.png", curves, "Training curves: every `loss/*` term against the step for "
-        + ", ".join(f"`{s}`" for s in mapping.figures.curve_stages) + " (from `artifacts/<stage>/train_log.jsonl`, else its final `metrics.json`).")
+    add(
+        "training_curves.png",
+        curves,
+        "Training curves: every `loss/*` term against the step for "
+        + ", ".join(f"`{s}`" for s in mapping.figures.curve_stages)
+        + " (from `artifacts/<stage>/train_log.jsonl`, else its final `metrics.json`).",
+    )
     if mapping.figures.bars:
         for t in tables:
-            add(f"bars_{t.spec.id}.png", bars_figure(t), f"{t.spec.title}: bars of {', '.join(t.spec.bar_columns)} for the measured rows "
-                "(± std over seeds; from the `metrics.json` / `odometry.json` each row's Source names).")
+            add(
+                f"bars_{t.spec.id}.png",
+                bars_figure(t),
+                f"{t.spec.title}: bars of {', '.join(t.spec.bar_columns)} for the measured rows "
+                "(± std over seeds; from the `metrics.json` / `odometry.json` each row's Source names).",
+            )
     traj_models = mapping.figures.trajectory_models
     if traj_models:
-        labels = [next((r.label for r in mapping.rows if r.table == "III" and (m == r.model or m in r.artifacts)), m) for m in traj_models]
-        add("trajectories.png", trajectory_figure(traj_models, labels, store, warnings),
+        labels = [
+            next((r.label for r in mapping.rows if r.table == "III" and (m == r.model or m in r.artifacts)), m)
+            for m in traj_models
+        ]
+        add(
+            "trajectories.png",
+            trajectory_figure(traj_models, labels, store, warnings),
             f"Odometry trajectories of {', '.join(labels)} on sequences 09 / 10, 7-DoF aligned to the GT, seen from above "
-            f"(from {', '.join(f'`evaluate/{m}/trajectories/`' for m in traj_models)}).")
+            f"(from {', '.join(f'`evaluate/{m}/trajectories/`' for m in traj_models)}).",
+        )
 
     fig_dir = out / FIGURES_DIR
     files: list[Path] = []
@@ -239,14 +283,17 @@ def build_report(
             if stale.name not in figs:
                 stale.unlink()
 
-    preamble = ("# UM-Depth report tables\n\nGenerated by `umdepth report build` from `artifacts/` (see `README.md` for the run). "
-                "Published rows are the paper's numbers as printed, each with its source; measured rows name their dataset, "
-                "resolution and artifact. Measured values: 3 decimals as the paper (2 for odometry); mean ± std over seeds.")
+    preamble = (
+        "# UM-Depth report tables\n\nGenerated by `umdepth report build` from `artifacts/` (see `README.md` for the run). "
+        "Published rows are the paper's numbers as printed, each with its source; measured rows name their dataset, "
+        "resolution and artifact. Measured values: 3 decimals as the paper (2 for odometry); mean ± std over seeds."
+    )
     texts = {
         "tables.md": render_markdown(tables, warnings, preamble),
         "tables.tex": render_latex(tables, warnings),
         "tables.csv": render_csv(tables),
-        "mapping.yaml": "# The declared mapping this report was built from (umdepth report build --mapping accepts it).\n" + mapping_to_yaml(mapping),
+        "mapping.yaml": "# The declared mapping this report was built from (umdepth report build --mapping accepts it).\n"
+        + mapping_to_yaml(mapping),
     }
     for name, text in texts.items():
         write_text(out / name, text)

@@ -21,7 +21,9 @@ from typing import Sequence
 __all__ = ["register", "resolve_mapping"]
 
 
-def resolve_mapping(mapping_path: str | None, params_path: str, overrides: Sequence[str] = (), artifacts: str = "artifacts") -> tuple[object, str]:
+def resolve_mapping(
+    mapping_path: str | None, params_path: str, overrides: Sequence[str] = (), artifacts: str = "artifacts"
+) -> tuple[object, str]:
     """The mapping to build from, and a line saying where it came from.
 
     Without ``mapping_path`` it is the ``report`` stage's: :func:`~umdepth.reporting.build.report_mapping`
@@ -54,7 +56,10 @@ def _build(args: argparse.Namespace) -> int:
     mapping, where = resolve_mapping(args.mapping, args.params, args.overrides, args.artifacts)
     artifacts = Path(args.artifacts)
     if not artifacts.is_dir():
-        print(f"umdepth report build: warning: {artifacts} does not exist; every measured row will be 'not run'", file=sys.stderr)
+        print(
+            f"umdepth report build: warning: {artifacts} does not exist; every measured row will be 'not run'",
+            file=sys.stderr,
+        )
     result = build_report(mapping, artifacts, args.out)  # type: ignore[arg-type]
     print(f"report: {len(result.files)} files in {result.out_dir} ({where})")
     for w in result.warnings:
@@ -72,8 +77,8 @@ def _mapping(args: argparse.Namespace) -> int:
 
 
 def _published(args: argparse.Namespace) -> int:
-    from umdepth.reporting.mapping import ReportMapping
     from umdepth.reporting.artifacts import ArtifactStore
+    from umdepth.reporting.mapping import ReportMapping
     from umdepth.reporting.published import load_published
     from umdepth.reporting.resolve import resolve_tables
     from umdepth.reporting.tables import render_csv, render_markdown
@@ -114,7 +119,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     b.set_defaults(func=_build)
 
     m = sub.add_parser("mapping", help="print the mapping build would use, as YAML")
-    m.add_argument("--artifacts", default="artifacts", help="the artifacts folder the training-curve stages are looked up in (default: artifacts)")
+    m.add_argument(
+        "--artifacts",
+        default="artifacts",
+        help="the artifacts folder the training-curve stages are looked up in (default: artifacts)",
+    )
     add_params_args(m)
     m.set_defaults(func=_mapping)
 
@@ -124,5 +133,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_published)
 
     c = sub.add_parser("check-paper", help="compare the published YAML with the paper's LaTeX source")
-    c.add_argument("--tex", default="../shared/paper/um-depth.tex", help="the paper's source (default: ../shared/paper/um-depth.tex)")
+    c.add_argument(
+        "--tex",
+        default="../shared/paper/um-depth.tex",
+        help="the paper's source (default: ../shared/paper/um-depth.tex)",
+    )
     c.set_defaults(func=_check_paper)

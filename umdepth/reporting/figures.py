@@ -33,7 +33,16 @@ from umdepth.reporting.artifacts import ArtifactStore
 from umdepth.reporting.mapping import QualitativeSpec
 from umdepth.reporting.resolve import ResolvedTable
 
-__all__ = ["figure_png", "qualitative_figure", "error_map", "read_training_log", "curves_figure", "bars_figure", "trajectory_figure", "TRAIN_LOG"]
+__all__ = [
+    "figure_png",
+    "qualitative_figure",
+    "error_map",
+    "read_training_log",
+    "curves_figure",
+    "bars_figure",
+    "trajectory_figure",
+    "TRAIN_LOG",
+]
 
 TRAIN_LOG = "train_log.jsonl"
 _DPI = 100
@@ -53,6 +62,7 @@ def _note(ax: Any, text: str) -> None:
 
 
 # ---- qualitative ------------------------------------------------------------------------------
+
 
 def error_map(gt: np.ndarray, pred: np.ndarray, protocol: str = "eigen", pred_kind: str = "disparity") -> np.ndarray:
     """Per-pixel absolute relative error of one prediction under a depth protocol.
@@ -112,7 +122,9 @@ def _load_predictions(store: ArtifactStore, model: str, warnings: list[str], fig
     return preds
 
 
-def _load_gt(store: ArtifactStore, repo_root: Path, metrics: dict[str, Any], warnings: list[str], cache: dict[str, Any]) -> Any:
+def _load_gt(
+    store: ArtifactStore, repo_root: Path, metrics: dict[str, Any], warnings: list[str], cache: dict[str, Any]
+) -> Any:
     from umdepth.data.depth_gt import DepthGTError
     from umdepth.evaluation.cli import load_gt
     from umdepth.evaluation.depth_protocol import EvaluationInputError
@@ -138,7 +150,9 @@ def _index_of(preds: dict[str, Any], name: str | None, fallback: int) -> int | N
     return fallback if fallback < preds["pred"].shape[0] else None
 
 
-def qualitative_figure(spec: QualitativeSpec, store: ArtifactStore, repo_root: str | Path, warnings: list[str], error_max: float = 0.3) -> bytes | None:
+def qualitative_figure(
+    spec: QualitativeSpec, store: ArtifactStore, repo_root: str | Path, warnings: list[str], error_max: float = 0.3
+) -> bytes | None:
     """Input | prediction per model | error per model, one row per image of ``spec.images``.
 
     Returns None (with a warning) when no model of the figure has predictions.
@@ -156,7 +170,9 @@ def qualitative_figure(spec: QualitativeSpec, store: ArtifactStore, repo_root: s
     n_avail = first["pred"].shape[0]
     images = [i for i in spec.images if i < n_avail]
     if len(images) < len(spec.images):
-        warnings.append(f"figure {fig_name}: images {[i for i in spec.images if i >= n_avail]} out of range ({n_avail} predictions)")
+        warnings.append(
+            f"figure {fig_name}: images {[i for i in spec.images if i >= n_avail]} out of range ({n_avail} predictions)"
+        )
     if not images:
         return None
     gt_cache: dict[str, Any] = {}
@@ -208,7 +224,11 @@ def qualitative_figure(spec: QualitativeSpec, store: ArtifactStore, repo_root: s
             gi = None
             if gt is not None:
                 gnames = getattr(gt, "names", None)
-                gi = (gnames.index(name) if name in gnames else None) if (gnames and name) else (j if j < len(gt) else None)
+                gi = (
+                    (gnames.index(name) if name in gnames else None)
+                    if (gnames and name)
+                    else (j if j < len(gt) else None)
+                )
             if gi is None:
                 _note(ax_e, "no GT")
                 continue
@@ -223,6 +243,7 @@ def qualitative_figure(spec: QualitativeSpec, store: ArtifactStore, repo_root: s
 
 
 # ---- training curves --------------------------------------------------------------------------
+
 
 def read_training_log(stage_dir: str | Path) -> tuple[dict[str, list[tuple[int, float]]], str]:
     """The loss curves of one training stage: ``({term: [(step, value), ...]}, where they came from)``.
@@ -283,7 +304,14 @@ def curves_figure(stages: Sequence[str], artifacts_root: str | Path, warnings: l
             warnings.append(f"training curves: {stage}: {origin}")
         for term, pts in curves.items():
             steps, vals = zip(*pts)
-            ax.plot(steps, vals, marker="o" if len(pts) == 1 else None, markersize=4, linewidth=1.0, label=term.removeprefix("loss/"))
+            ax.plot(
+                steps,
+                vals,
+                marker="o" if len(pts) == 1 else None,
+                markersize=4,
+                linewidth=1.0,
+                label=term.removeprefix("loss/"),
+            )
         drawn = True
         ax.set_xlabel("step", fontsize=8)
         ax.set_ylabel("loss", fontsize=8)
@@ -294,6 +322,7 @@ def curves_figure(stages: Sequence[str], artifacts_root: str | Path, warnings: l
 
 
 # ---- bars ------------------------------------------------------------------------------------
+
 
 def bars_figure(table: ResolvedTable) -> bytes | None:
     """Bars of the table's ``bar_columns`` for its measured rows (error bars: std over seeds).
@@ -315,7 +344,12 @@ def bars_figure(table: ResolvedTable) -> bytes | None:
             if not np.isfinite(m):
                 ax.text(xi, 0, "not run", rotation=90, ha="center", va="bottom", fontsize=6)
         ax.set_xticks(x)
-        ax.set_xticklabels([f"{r.label}\n{r.dataset} {(r.resolution or '').replace('x', '×')}" for r in rows], rotation=30, ha="right", fontsize=6)
+        ax.set_xticklabels(
+            [f"{r.label}\n{r.dataset} {(r.resolution or '').replace('x', '×')}" for r in rows],
+            rotation=30,
+            ha="right",
+            fontsize=6,
+        )
         ax.set_title(col.header, fontsize=8)
         ax.tick_params(axis="y", labelsize=7)
     fig.suptitle(table.spec.title + " (measured rows)", fontsize=9)
@@ -325,7 +359,14 @@ def bars_figure(table: ResolvedTable) -> bytes | None:
 
 # ---- trajectories ----------------------------------------------------------------------------
 
-def trajectory_figure(models: Sequence[str], labels: Sequence[str], store: ArtifactStore, warnings: list[str], sequences: Sequence[str] = ("09", "10")) -> bytes | None:
+
+def trajectory_figure(
+    models: Sequence[str],
+    labels: Sequence[str],
+    store: ArtifactStore,
+    warnings: list[str],
+    sequences: Sequence[str] = ("09", "10"),
+) -> bytes | None:
     """GT and each model's trajectory per sequence, 7-DoF aligned to the GT, seen from above (x–z)."""
     from umdepth.data.kitti_poses import PoseFileError, read_kitti_poses
     from umdepth.evaluation.odometry import align_trajectory, rebase_to_first

@@ -63,7 +63,7 @@ def _array_names(store: ArtifactStore, model: str) -> list[str]:
 
 def _short(name: str, n: int = 30) -> str:
     """A row label that fits beside a panel: the tail of a long split line."""
-    return name if len(name) <= n else "…" + name[-(n - 1):]
+    return name if len(name) <= n else "…" + name[-(n - 1) :]
 
 
 def _off(ax: Any) -> None:
@@ -94,8 +94,9 @@ def _disparity(ax: Any, preds: dict[str, Any], j: int) -> None:
     _off(ax)
 
 
-def _candidates(spec: QualitativeSpec, store: ArtifactStore, warnings: list[str], fig_name: str, required: str, why: str
-                ) -> tuple[list[tuple[str, str, dict[str, Any]]], list[str]]:
+def _candidates(
+    spec: QualitativeSpec, store: ArtifactStore, warnings: list[str], fig_name: str, required: str, why: str
+) -> tuple[list[tuple[str, str, dict[str, Any]]], list[str]]:
     """(model, label, predictions) of the models whose predictions hold ``required``; labels of the others."""
     labels = spec.labels or spec.models
     drawn, skipped = [], []
@@ -113,11 +114,15 @@ def _candidates(spec: QualitativeSpec, store: ArtifactStore, warnings: list[str]
 def _images(spec: QualitativeSpec, n: int, warnings: list[str], fig_name: str, model: str) -> list[int]:
     images = [i for i in spec.images if i < n]
     if len(images) < len(spec.images):
-        warnings.append(f"figure {fig_name}: {model}: images {[i for i in spec.images if i >= n]} out of range ({n} predictions)")
+        warnings.append(
+            f"figure {fig_name}: {model}: images {[i for i in spec.images if i >= n]} out of range ({n} predictions)"
+        )
     return images
 
 
-def uncertainty_figure(spec: QualitativeSpec, store: ArtifactStore, repo_root: str | Path, warnings: list[str], error_max: float = 0.3) -> FigureOut | None:
+def uncertainty_figure(
+    spec: QualitativeSpec, store: ArtifactStore, repo_root: str | Path, warnings: list[str], error_max: float = 0.3
+) -> FigureOut | None:
     """Input | disparity | log10 sigma^2 | M_u | error per (model, image), and the sparsification curves.
 
     Returns None (with a warning) when no model of ``spec`` has an uncertainty head in its predictions.
@@ -126,14 +131,24 @@ def uncertainty_figure(spec: QualitativeSpec, store: ArtifactStore, repo_root: s
     fig_name = f"uncertainty_{spec.name}"
     drawn, skipped = _candidates(spec, store, warnings, fig_name, "uncert", "no uncertainty head")
     if not drawn:
-        warnings.append(f"figure {fig_name}: not drawn, none of {list(spec.models)} has sigma^2 ('uncert') in predictions.npz")
+        warnings.append(
+            f"figure {fig_name}: not drawn, none of {list(spec.models)} has sigma^2 ('uncert') in predictions.npz"
+        )
         return None
     rows: list[tuple[str, str, dict[str, Any], dict[str, np.ndarray], int]] = []
     extra: dict[str, dict[str, np.ndarray]] = {}
     for model, label, preds in drawn:
-        keys = ("uncert", "refine_mask", "sparse_fractions", *(f"sparse_{k}_{m}" for k in ("curve", "oracle") for m in _SPARSE_METRICS))
+        keys = (
+            "uncert",
+            "refine_mask",
+            "sparse_fractions",
+            *(f"sparse_{k}_{m}" for k in ("curve", "oracle") for m in _SPARSE_METRICS),
+        )
         extra[model] = _arrays(store, model, keys)
-        rows += [(model, label, preds, extra[model], j) for j in _images(spec, preds["pred"].shape[0], warnings, fig_name, model)]
+        rows += [
+            (model, label, preds, extra[model], j)
+            for j in _images(spec, preds["pred"].shape[0], warnings, fig_name, model)
+        ]
     if not rows:
         return None
     curves = [(label, extra[m]) for m, label, _ in drawn if "sparse_fractions" in extra[m]]
@@ -162,7 +177,9 @@ def uncertainty_figure(spec: QualitativeSpec, store: ArtifactStore, repo_root: s
         cb.ax.tick_params(labelsize=5)
         _off(axes[2])
         if "refine_mask" in arr:
-            axes[3].imshow(arr["refine_mask"][j].astype(np.float32), cmap="gray", vmin=0.0, vmax=1.0, interpolation="nearest")
+            axes[3].imshow(
+                arr["refine_mask"][j].astype(np.float32), cmap="gray", vmin=0.0, vmax=1.0, interpolation="nearest"
+            )
             _off(axes[3])
             refined_share[label] = float(np.mean(arr["refine_mask"]))
         else:
@@ -171,11 +188,17 @@ def uncertainty_figure(spec: QualitativeSpec, store: ArtifactStore, repo_root: s
         gnames = getattr(gt, "names", None) if gt is not None else None
         gi = None
         if gt is not None:
-            gi = (gnames.index(name) if name in gnames else None) if (gnames and preds.get("names")) else (j if j < len(gt) else None)
+            gi = (
+                (gnames.index(name) if name in gnames else None)
+                if (gnames and preds.get("names"))
+                else (j if j < len(gt) else None)
+            )
         if gi is None:
             _note(axes[4], "no GT")
         else:
-            err = error_map(np.asarray(gt[gi]), preds["pred"][j], str(preds["metrics"].get("protocol", "eigen")), preds["kind"])
+            err = error_map(
+                np.asarray(gt[gi]), preds["pred"][j], str(preds["metrics"].get("protocol", "eigen")), preds["kind"]
+            )
             axes[4].set_facecolor("0.85")
             axes[4].imshow(_dilate_sparse(err), cmap="inferno", vmin=0.0, vmax=error_max, interpolation="nearest")
             _off(axes[4])
@@ -186,20 +209,36 @@ def uncertainty_figure(spec: QualitativeSpec, store: ArtifactStore, repo_root: s
                 x = arr["sparse_fractions"]
                 colour = f"C{c}"
                 if f"sparse_curve_{metric}" in arr:
-                    ax.plot(x, arr[f"sparse_curve_{metric}"], color=colour, linewidth=1.0, label=f"{label}: by $\\sigma^2$")
+                    ax.plot(
+                        x, arr[f"sparse_curve_{metric}"], color=colour, linewidth=1.0, label=f"{label}: by $\\sigma^2$"
+                    )
                 if f"sparse_oracle_{metric}" in arr:
-                    ax.plot(x, arr[f"sparse_oracle_{metric}"], color=colour, linewidth=1.0, linestyle="--", label=f"{label}: oracle")
+                    ax.plot(
+                        x,
+                        arr[f"sparse_oracle_{metric}"],
+                        color=colour,
+                        linewidth=1.0,
+                        linestyle="--",
+                        label=f"{label}: oracle",
+                    )
             ax.set_xlabel("fraction of pixels removed (most uncertain first)", fontsize=6)
             ax.set_ylabel(metric, fontsize=6)
             ax.set_title(f"sparsification ({metric}, test split)", fontsize=7)
             ax.tick_params(labelsize=6)
             ax.legend(fontsize=5)
-    fig.suptitle(f"{spec.name}: predicted uncertainty $\\sigma^2$ (eq. 16), refinement mask $M_u$ (eq. 20), error (inferno, 0–{error_max:g})", fontsize=8)
+    fig.suptitle(
+        f"{spec.name}: predicted uncertainty $\\sigma^2$ (eq. 16), refinement mask $M_u$ (eq. 20), error (inferno, 0–{error_max:g})",
+        fontsize=8,
+    )
     fig.tight_layout()
     sources = ", ".join(f"`evaluate/{m}/predictions.npz`" for m, _, _ in drawn)
-    parts = [f"σ² (log10), M_u and abs. rel. error of {', '.join(label for _, label, _ in drawn)} on test images {list(spec.images)}"]
+    parts = [
+        f"σ² (log10), M_u and abs. rel. error of {', '.join(label for _, label, _ in drawn)} on test images {list(spec.images)}"
+    ]
     if refined_share:
-        parts.append("share of pixels refined (M_u = 1): " + ", ".join(f"{k} {v:.1%}" for k, v in refined_share.items()))
+        parts.append(
+            "share of pixels refined (M_u = 1): " + ", ".join(f"{k} {v:.1%}" for k, v in refined_share.items())
+        )
     if curves:
         parts.append("with the test split's sparsification curves")
     if skipped:
@@ -213,7 +252,9 @@ def _fmt(v: Any, pct: bool = False) -> str:
     return f"{v:.1%}" if pct else f"{v:.3f}"
 
 
-def motion_figure(spec: QualitativeSpec, store: ArtifactStore, repo_root: str | Path, warnings: list[str]) -> FigureOut | None:
+def motion_figure(
+    spec: QualitativeSpec, store: ArtifactStore, repo_root: str | Path, warnings: list[str]
+) -> FigureOut | None:
     """Input | ||F - F_hat|| | M_flow | truth moving objects | agreement, per (model, image).
 
     Returns None (with a warning) when no model of ``spec`` stored a motion mask.
@@ -222,7 +263,9 @@ def motion_figure(spec: QualitativeSpec, store: ArtifactStore, repo_root: str | 
     fig_name = f"motion_{spec.name}"
     drawn, skipped = _candidates(spec, store, warnings, fig_name, "motion_mask", "no motion mask stored")
     if not drawn:
-        warnings.append(f"figure {fig_name}: not drawn, none of {list(spec.models)} has 'motion_mask' in predictions.npz")
+        warnings.append(
+            f"figure {fig_name}: not drawn, none of {list(spec.models)} has 'motion_mask' in predictions.npz"
+        )
         return None
     rows = []
     extra: dict[str, dict[str, np.ndarray]] = {}
@@ -230,7 +273,9 @@ def motion_figure(spec: QualitativeSpec, store: ArtifactStore, repo_root: str | 
         extra[model] = _arrays(store, model, (*_MOTION_KEYS, "truth_dynamic"))
         missing = [k for k in _MOTION_KEYS if k not in extra[model]]
         if missing:
-            warnings.append(f"figure {fig_name}: {store.path(model, 'predictions.npz')}: motion_mask without {missing}; not drawn")
+            warnings.append(
+                f"figure {fig_name}: {store.path(model, 'predictions.npz')}: motion_mask without {missing}; not drawn"
+            )
             continue
         n = extra[model]["motion_mask"].shape[0]
         rows += [(model, label, preds, extra[model], j) for j in _images(spec, n, warnings, fig_name, model)]
@@ -251,12 +296,24 @@ def motion_figure(spec: QualitativeSpec, store: ArtifactStore, repo_root: str | 
         mask, valid = arr["motion_mask"][j].astype(bool), arr["motion_valid"][j].astype(bool)
         res = arr["flow_residual"][j].astype(np.float32)
         tau = float(arr["motion_tau"][j])
-        im = axes[1].imshow(np.where(valid, res, np.nan), cmap="viridis", vmin=0.0, vmax=max(float(np.percentile(res[valid], 99)) if valid.any() else 1.0, 1e-3))
+        im = axes[1].imshow(
+            np.where(valid, res, np.nan),
+            cmap="viridis",
+            vmin=0.0,
+            vmax=max(float(np.percentile(res[valid], 99)) if valid.any() else 1.0, 1e-3),
+        )
         axes[1].set_facecolor("0.85")
         cb = fig.colorbar(im, ax=axes[1], fraction=0.046, pad=0.02)
         cb.ax.tick_params(labelsize=5)
-        axes[1].text(0.02, 0.04, rf"$\tau$ = {tau:.2f} px", transform=axes[1].transAxes, fontsize=6, color="white",
-                     bbox={"facecolor": "black", "alpha": 0.6, "pad": 1.0, "linewidth": 0})
+        axes[1].text(
+            0.02,
+            0.04,
+            rf"$\tau$ = {tau:.2f} px",
+            transform=axes[1].transAxes,
+            fontsize=6,
+            color="white",
+            bbox={"facecolor": "black", "alpha": 0.6, "pad": 1.0, "linewidth": 0},
+        )
         _off(axes[1])
         axes[2].imshow(mask.astype(np.float32), cmap="gray", vmin=0.0, vmax=1.0, interpolation="nearest")
         _off(axes[2])
@@ -277,21 +334,29 @@ def motion_figure(spec: QualitativeSpec, store: ArtifactStore, repo_root: str | 
             _note(axes[3], "no truth")
             _note(axes[4], "no truth")
         axes[0].set_ylabel(f"{label}\n{_short(name)}{iou_text}", fontsize=5)
-    fig.suptitle(f"{spec.name}: motion mask $M_{{flow}}$ (eqs. 10–12) vs the synthetic truth's moving objects "
-                 "(green both, red M_flow only, blue truth only, grey invalid)", fontsize=8)
+    fig.suptitle(
+        f"{spec.name}: motion mask $M_{{flow}}$ (eqs. 10–12) vs the synthetic truth's moving objects "
+        "(green both, red M_flow only, blue truth only, grey invalid)",
+        fontsize=8,
+    )
     fig.tight_layout()
     parts = []
     for model, label, _ in drawn:
         status, metrics, _ = store.load(model, "metrics.json")
         agree = (metrics or {}).get("motion_mask") if status == "ok" else None
         if isinstance(agree, dict):
-            parts.append(f"{label}: IoU {_fmt(agree.get('iou'))}, precision {_fmt(agree.get('precision'))}, recall {_fmt(agree.get('recall'))} "
-                         f"(marked moving {_fmt(agree.get('pred_fraction'), True)} of valid pixels, truly moving {_fmt(agree.get('truth_fraction'), True)}; "
-                         f"{agree.get('n_images', '?')} images, flow {agree.get('flow_provider', '?')}; `evaluate/{model}/metrics.json`)")
+            parts.append(
+                f"{label}: IoU {_fmt(agree.get('iou'))}, precision {_fmt(agree.get('precision'))}, recall {_fmt(agree.get('recall'))} "
+                f"(marked moving {_fmt(agree.get('pred_fraction'), True)} of valid pixels, truly moving {_fmt(agree.get('truth_fraction'), True)}; "
+                f"{agree.get('n_images', '?')} images, flow {agree.get('flow_provider', '?')}; `evaluate/{model}/metrics.json`)"
+            )
         else:
             parts.append(f"{label}: no truth agreement in `evaluate/{model}/metrics.json`")
     sources = ", ".join(f"`evaluate/{m}/predictions.npz`" for m, _, _ in drawn)
-    text = f"Motion mask M_flow of eqs. (10)–(12) on test images {list(spec.images)} vs the truth's moving objects: " + "; ".join(parts)
+    text = (
+        f"Motion mask M_flow of eqs. (10)–(12) on test images {list(spec.images)} vs the truth's moving objects: "
+        + "; ".join(parts)
+    )
     if skipped:
         text += "; not drawn: " + ", ".join(skipped)
     return figure_png(fig), text + f" (maps from {sources})."

@@ -73,8 +73,8 @@ from typing import Literal
 import yaml
 
 from umdepth.config.report import ReportConfig, RowDecl
-from umdepth.stages.runs import EVALUATE_DIR, seed_artifact
 from umdepth.schema import ConfigError, from_dict, spec, to_dict
+from umdepth.stages.runs import EVALUATE_DIR, seed_artifact
 
 __all__ = [
     "Column",
@@ -133,9 +133,13 @@ _DEPTH = (
     Column("a3", "δ<1.25³ ↑", "a3", False),
 )
 _ODOM = tuple(
-    Column(f"{seq}.{k}", f"{seq} {h}", f"{seq}.{k}") for seq in ("09", "10") for k, h in (("t_err", "t_err (%) ↓"), ("r_err", "r_err (°/100 m) ↓"), ("ate", "ATE (m) ↓"))
+    Column(f"{seq}.{k}", f"{seq} {h}", f"{seq}.{k}")
+    for seq in ("09", "10")
+    for k, h in (("t_err", "t_err (%) ↓"), ("r_err", "r_err (°/100 m) ↓"), ("ate", "ATE (m) ↓"))
 )
-_REGIONS = tuple(Column(r, f"{r} Abs Rel ↓", f"regions.{r}.abs_rel") for r in ("all", "dynamic", "boundary", "static", "textureless"))
+_REGIONS = tuple(
+    Column(r, f"{r} Abs Rel ↓", f"regions.{r}.abs_rel") for r in ("all", "dynamic", "boundary", "static", "textureless")
+)
 # ``umdepth evaluate depth --out`` writes the AUSE/AURG keys flat at the top level: the fallback.
 # The motion mask M_flow (eqs. (10)-(12)) against the synthetic truth's moving objects (evaluate: figure images).
 _MOTION = (
@@ -156,14 +160,45 @@ _UNCERT = (
 TABLES: dict[str, TableSpec] = {
     "I": TableSpec("I", "Table I — KITTI depth (Eigen split)", "metrics.json", _DEPTH, 3, True, ("abs_rel", "rmse")),
     "II": TableSpec("II", "Table II — Cityscapes depth", "metrics.json", _DEPTH, 3, True, ("abs_rel", "rmse")),
-    "III": TableSpec("III", "Table III — KITTI Odometry, sequences 09 / 10", "odometry.json", _ODOM, 2, True, ("09.t_err", "10.t_err")),
+    "III": TableSpec(
+        "III",
+        "Table III — KITTI Odometry, sequences 09 / 10",
+        "odometry.json",
+        _ODOM,
+        2,
+        True,
+        ("09.t_err", "10.t_err"),
+    ),
     "IV": TableSpec("IV", "Table IV — ablations (KITTI)", "metrics.json", _DEPTH[:4], 3, True, ("abs_rel", "rmse")),
-    "regions": TableSpec("regions", "Per-region depth error (synthetic world: Abs Rel per region)", "metrics.json", _REGIONS, 3, False, ("dynamic", "boundary", "textureless")),
-    "motion": TableSpec("motion", "Per-region: motion mask M_flow (eqs. (10)-(12)) vs the synthetic truth's moving objects (figure images)",
-                        "metrics.json", _MOTION, 3, False, ("iou", "precision", "recall"),
-                        "Pooled over the valid pixels of the first evaluation.figure_images test images (the figure's); M_flow as training builds it "
-                        "(the run's flow provider, its teacher depth and pose). 'Truly moving' is also the precision a random mask would reach."),
-    "uncertainty": TableSpec("uncertainty", "Uncertainty calibration (sparsification: AUSE / AURG)", "metrics.json", _UNCERT, 4, False, ("ause_abs_rel", "ause_rmse")),
+    "regions": TableSpec(
+        "regions",
+        "Per-region depth error (synthetic world: Abs Rel per region)",
+        "metrics.json",
+        _REGIONS,
+        3,
+        False,
+        ("dynamic", "boundary", "textureless"),
+    ),
+    "motion": TableSpec(
+        "motion",
+        "Per-region: motion mask M_flow (eqs. (10)-(12)) vs the synthetic truth's moving objects (figure images)",
+        "metrics.json",
+        _MOTION,
+        3,
+        False,
+        ("iou", "precision", "recall"),
+        "Pooled over the valid pixels of the first evaluation.figure_images test images (the figure's); M_flow as training builds it "
+        "(the run's flow provider, its teacher depth and pose). 'Truly moving' is also the precision a random mask would reach.",
+    ),
+    "uncertainty": TableSpec(
+        "uncertainty",
+        "Uncertainty calibration (sparsification: AUSE / AURG)",
+        "metrics.json",
+        _UNCERT,
+        4,
+        False,
+        ("ause_abs_rel", "ause_rmse"),
+    ),
 }
 
 
@@ -205,7 +240,9 @@ class QualitativeSpec:
     """One qualitative figure: input | prediction per model | error map per model, per image."""
 
     name: str = spec(doc="figure file stem: figures/qualitative_<name>.png")
-    models: tuple[str, ...] = spec(doc="evaluate/<model> folders holding predictions.npz (first seed artifact for seeded rows)")
+    models: tuple[str, ...] = spec(
+        doc="evaluate/<model> folders holding predictions.npz (first seed artifact for seeded rows)"
+    )
     labels: tuple[str, ...] = spec((), doc="column titles (default: the model names)")
     images: tuple[int, ...] = spec((0, 1, 2), min=0, doc="fixed indices into the predictions")
 
@@ -218,14 +255,22 @@ class QualitativeSpec:
 class FigureSpec:
     qualitative: tuple[QualitativeSpec, ...] = spec((), doc="qualitative figures")
     uncertainty_maps: tuple[QualitativeSpec, ...] = spec(
-        (), doc="figures/uncertainty_<name>.png: input | disparity | sigma^2 | M_u | error per model and image, + sparsification curves; "
-                "models whose predictions.npz has no 'uncert' (no uncertainty head) are skipped")
+        (),
+        doc="figures/uncertainty_<name>.png: input | disparity | sigma^2 | M_u | error per model and image, + sparsification curves; "
+        "models whose predictions.npz has no 'uncert' (no uncertainty head) are skipped",
+    )
     motion_masks: tuple[QualitativeSpec, ...] = spec(
-        (), doc="figures/motion_<name>.png: input | ||F - F_hat|| | M_flow | truth moving objects | agreement per model and image; "
-                "models whose predictions.npz has no 'motion_mask' are skipped")
+        (),
+        doc="figures/motion_<name>.png: input | ||F - F_hat|| | M_flow | truth moving objects | agreement per model and image; "
+        "models whose predictions.npz has no 'motion_mask' are skipped",
+    )
     curve_stages: tuple[str, ...] = spec((), doc="training stages whose loss curves are drawn (artifacts/<stage>/)")
-    trajectory_models: tuple[str, ...] = spec((), doc="evaluate/<model> folders with trajectories/ for the odometry figure")
-    error_max: float = spec(0.3, min=0.0, min_exclusive=True, doc="top of the error-map colour scale (absolute relative error)")
+    trajectory_models: tuple[str, ...] = spec(
+        (), doc="evaluate/<model> folders with trajectories/ for the odometry figure"
+    )
+    error_max: float = spec(
+        0.3, min=0.0, min_exclusive=True, doc="top of the error-map colour scale (absolute relative error)"
+    )
     bars: bool = spec(True, doc="per-table bar charts of the measured rows")
 
 
@@ -271,36 +316,91 @@ def default_mapping(cfg: ReportConfig | None = None) -> ReportMapping:
             label = d.label if res is None else f"{d.label} {res}"
             rows.append(MeasuredRow("I", label, model, cfg.kitti_dataset, d.train, res, _seeds_for(d.model, cfg)))
     for d in cfg.cityscapes_rows:
-        rows.append(MeasuredRow("II", d.label, d.model, cfg.cityscapes_dataset, d.train, None, _seeds_for(d.model, cfg)))
+        rows.append(
+            MeasuredRow("II", d.label, d.model, cfg.cityscapes_dataset, d.train, None, _seeds_for(d.model, cfg))
+        )
     for d in cfg.odometry_rows:
         rows.append(MeasuredRow("III", d.label, d.model, cfg.odometry_dataset, d.train, None, _seeds_for(d.model, cfg)))
     ref_label = next((d.label for d in cfg.ablation_rows if d.model == cfg.ablation_reference), None)
     for d in cfg.ablation_rows:
         ref = None if d.model == cfg.ablation_reference else ref_label
-        rows.append(MeasuredRow("IV", d.label, d.model, cfg.kitti_dataset, d.train, None, tuple(cfg.seeds), reference=ref))
+        rows.append(
+            MeasuredRow("IV", d.label, d.model, cfg.kitti_dataset, d.train, None, tuple(cfg.seeds), reference=ref)
+        )
     labels = {d.model: d.label for d in (*cfg.ablation_rows, *cfg.kitti_rows)}  # Table I names win
     for m in cfg.region_models:
-        rows.append(MeasuredRow("regions", labels.get(m, m), m, cfg.kitti_dataset, "", None, _seeds_for(m, cfg, m in {d.model for d in cfg.ablation_rows})))
+        rows.append(
+            MeasuredRow(
+                "regions",
+                labels.get(m, m),
+                m,
+                cfg.kitti_dataset,
+                "",
+                None,
+                _seeds_for(m, cfg, m in {d.model for d in cfg.ablation_rows}),
+            )
+        )
     for m in cfg.motion_models:
-        rows.append(MeasuredRow("motion", labels.get(m, m), m, cfg.kitti_dataset, "", None, _seeds_for(m, cfg, m in {d.model for d in cfg.ablation_rows})))
+        rows.append(
+            MeasuredRow(
+                "motion",
+                labels.get(m, m),
+                m,
+                cfg.kitti_dataset,
+                "",
+                None,
+                _seeds_for(m, cfg, m in {d.model for d in cfg.ablation_rows}),
+            )
+        )
     for m in cfg.uncertainty_models:
-        rows.append(MeasuredRow("uncertainty", labels.get(m, m), m, cfg.kitti_dataset, "", None, _seeds_for(m, cfg, m in {d.model for d in cfg.ablation_rows})))
+        rows.append(
+            MeasuredRow(
+                "uncertainty",
+                labels.get(m, m),
+                m,
+                cfg.kitti_dataset,
+                "",
+                None,
+                _seeds_for(m, cfg, m in {d.model for d in cfg.ablation_rows}),
+            )
+        )
 
     def first(model: str, seeded: bool) -> str:
         return seed_artifact(model, cfg.seeds[0]) if (seeded and cfg.seeds) else model
 
     abl = {d.model for d in cfg.ablation_rows}
-    kitti_q = QualitativeSpec("kitti", tuple(first(d.model, d.model in cfg.seeded_models or d.model in abl) for d in cfg.kitti_rows),
-                              tuple(d.label for d in cfg.kitti_rows), tuple(cfg.qualitative_images))
-    abl_q = QualitativeSpec("ablation", tuple(first(d.model, True) for d in cfg.ablation_rows), tuple(d.label for d in cfg.ablation_rows), tuple(cfg.qualitative_images))
-    city_q = QualitativeSpec("cityscapes", tuple(first(d.model, d.model in cfg.seeded_models) for d in cfg.cityscapes_rows),
-                             tuple(d.label for d in cfg.cityscapes_rows), tuple(cfg.qualitative_images))
+    kitti_q = QualitativeSpec(
+        "kitti",
+        tuple(first(d.model, d.model in cfg.seeded_models or d.model in abl) for d in cfg.kitti_rows),
+        tuple(d.label for d in cfg.kitti_rows),
+        tuple(cfg.qualitative_images),
+    )
+    abl_q = QualitativeSpec(
+        "ablation",
+        tuple(first(d.model, True) for d in cfg.ablation_rows),
+        tuple(d.label for d in cfg.ablation_rows),
+        tuple(cfg.qualitative_images),
+    )
+    city_q = QualitativeSpec(
+        "cityscapes",
+        tuple(first(d.model, d.model in cfg.seeded_models) for d in cfg.cityscapes_rows),
+        tuple(d.label for d in cfg.cityscapes_rows),
+        tuple(cfg.qualitative_images),
+    )
     # Uncertainty maps: the student and every Table IV row (the figure keeps those with an uncertainty head).
     unc_models = list(dict.fromkeys([cfg.ablation_reference, *(d.model for d in cfg.ablation_rows)]))
-    unc_q = QualitativeSpec("kitti", tuple(first(m, m in cfg.seeded_models or m in abl) for m in unc_models), tuple(labels.get(m, m) for m in unc_models),
-                            tuple(cfg.qualitative_images))
-    motion_q = QualitativeSpec("kitti", tuple(first(m, m in cfg.seeded_models or m in abl) for m in cfg.motion_models), tuple(labels.get(m, m) for m in cfg.motion_models),
-                               tuple(cfg.qualitative_images))
+    unc_q = QualitativeSpec(
+        "kitti",
+        tuple(first(m, m in cfg.seeded_models or m in abl) for m in unc_models),
+        tuple(labels.get(m, m) for m in unc_models),
+        tuple(cfg.qualitative_images),
+    )
+    motion_q = QualitativeSpec(
+        "kitti",
+        tuple(first(m, m in cfg.seeded_models or m in abl) for m in cfg.motion_models),
+        tuple(labels.get(m, m) for m in cfg.motion_models),
+        tuple(cfg.qualitative_images),
+    )
     figures = FigureSpec(
         qualitative=tuple(q for q in (kitti_q, abl_q, city_q) if q.models),
         uncertainty_maps=tuple(q for q in (unc_q,) if q.models),

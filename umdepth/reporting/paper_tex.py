@@ -67,16 +67,73 @@ class TexTable:
 _COMMENT = re.compile(r"(?<!\\)%.*")
 _ENV = re.compile(r"\\begin\{(table\*?)\}(.*?)\\end\{\1\}", re.S)
 # Macros dropped together with their brace arguments (count), and unwrapped ones (keep the last arg).
-_DROP_ARGS = {"cellcolor": 1, "rowcolor": 1, "cite": 1, "citep": 1, "citet": 1, "footnote": 1, "tnote": 1,
-              "label": 1, "cline": 1, "specialrule": 3, "arrayrulecolor": 1, "vspace": 1, "hspace": 1,
-              "cmidrule": 1, "hline": 0, "toprule": 0, "midrule": 0, "bottomrule": 0, "footnotemark": 0,
-              "betterdown": 0, "betterup": 0, "dagger": 0, "ddagger": 0, "ast": 0, "noalign": 1,
-              "scriptsize": 0, "footnotesize": 0, "small": 0, "centering": 0, "tabularnewline": 0}
-_UNWRAP = {"textbf": 1, "underline": 1, "emph": 1, "textit": 1, "mathbf": 1, "text": 1, "textrm": 1,
-           "boldsymbol": 1, "textsc": 1, "mbox": 1, "makecell": 1, "multirow": 3, "multicolumn": 3}
-_SYMBOLS = {"times": "×", "bullet": "•", "checkmark": "✓", "pm": "±", "cdot": "·", "%": "%", "&": "&",
-            "_": "_", "#": "#", ",": " ", ";": " ", "!": "", " ": " ", "quad": " ", "downarrow": "↓",
-            "uparrow": "↑", "delta": "δ", "sim": "~"}
+_DROP_ARGS = {
+    "cellcolor": 1,
+    "rowcolor": 1,
+    "cite": 1,
+    "citep": 1,
+    "citet": 1,
+    "footnote": 1,
+    "tnote": 1,
+    "label": 1,
+    "cline": 1,
+    "specialrule": 3,
+    "arrayrulecolor": 1,
+    "vspace": 1,
+    "hspace": 1,
+    "cmidrule": 1,
+    "hline": 0,
+    "toprule": 0,
+    "midrule": 0,
+    "bottomrule": 0,
+    "footnotemark": 0,
+    "betterdown": 0,
+    "betterup": 0,
+    "dagger": 0,
+    "ddagger": 0,
+    "ast": 0,
+    "noalign": 1,
+    "scriptsize": 0,
+    "footnotesize": 0,
+    "small": 0,
+    "centering": 0,
+    "tabularnewline": 0,
+}
+_UNWRAP = {
+    "textbf": 1,
+    "underline": 1,
+    "emph": 1,
+    "textit": 1,
+    "mathbf": 1,
+    "text": 1,
+    "textrm": 1,
+    "boldsymbol": 1,
+    "textsc": 1,
+    "mbox": 1,
+    "makecell": 1,
+    "multirow": 3,
+    "multicolumn": 3,
+}
+_SYMBOLS = {
+    "times": "×",
+    "bullet": "•",
+    "checkmark": "✓",
+    "pm": "±",
+    "cdot": "·",
+    "%": "%",
+    "&": "&",
+    "_": "_",
+    "#": "#",
+    ",": " ",
+    ";": " ",
+    "!": "",
+    " ": " ",
+    "quad": " ",
+    "downarrow": "↓",
+    "uparrow": "↑",
+    "delta": "δ",
+    "sim": "~",
+}
 
 
 def strip_comments(tex: str) -> str:
@@ -87,7 +144,7 @@ def strip_comments(tex: str) -> str:
 def _group(text: str, i: int, open_: str = "{", close: str = "}") -> tuple[str, int]:
     """The balanced group starting at ``text[i] == open_``: (content, index after the group)."""
     if i >= len(text) or text[i] != open_:
-        raise LatexTableError(f"expected {open_!r} at offset {i}: {text[i:i + 30]!r}")
+        raise LatexTableError(f"expected {open_!r} at offset {i}: {text[i : i + 30]!r}")
     depth = 0
     for j in range(i, len(text)):
         c = text[j]
@@ -99,7 +156,7 @@ def _group(text: str, i: int, open_: str = "{", close: str = "}") -> tuple[str, 
             depth -= 1
             if depth == 0:
                 return text[i + 1 : j], j + 1
-    raise LatexTableError(f"unbalanced {open_}{close} group starting {text[i:i + 40]!r}")
+    raise LatexTableError(f"unbalanced {open_}{close} group starting {text[i : i + 40]!r}")
 
 
 def _skip_ws(text: str, i: int) -> int:
@@ -237,7 +294,15 @@ def find_tables(tex: str) -> list[TexTable]:
         end = env.find(f"\\end{{{kind}}}", start)
         if end < 0:
             raise LatexTableError(f"table {ordinal}: \\begin{{{kind}}} without \\end{{{kind}}}")
-        tables.append(TexTable(ordinal, label_m.group(1) if label_m else None, caption, column_count(args[-1]), parse_tabular_rows(env[start:end])))
+        tables.append(
+            TexTable(
+                ordinal,
+                label_m.group(1) if label_m else None,
+                caption,
+                column_count(args[-1]),
+                parse_tabular_rows(env[start:end]),
+            )
+        )
     return tables
 
 

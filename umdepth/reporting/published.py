@@ -98,12 +98,26 @@ def _parse(data: Any, origin: str) -> dict[str, PublishedTable]:
                 raise PublishedError(f"{rw}: {len(values)} values for {len(columns)} columns {list(columns)}")
             for v in values:
                 if v is not None and not (isinstance(v, str) and _NUMBER.match(v)):
-                    raise PublishedError(f"{rw}.values: expected numbers as printed, in quotes (\"0.089\"), or null, got {v!r}")
+                    raise PublishedError(
+                        f'{rw}.values: expected numbers as printed, in quotes ("0.089"), or null, got {v!r}'
+                    )
             res = r.get("resolution")
             if res is not None and not re.match(r"^\d+x\d+$", str(res)):
                 raise PublishedError(f"{rw}.resolution: expected WxH (e.g. 640x192) or null, got {res!r}")
-            rows.append(PublishedRow(_req(r, "method", rw), str(r.get("train", "")), _req(r, "data", rw), res, tuple(values), _req(r, "source", rw), r.get("display")))
-        out[tid] = PublishedTable(tid, _req(t, "label", where), _req(t, "title", where), columns, tuple(rows), t.get("resolution_source"))
+            rows.append(
+                PublishedRow(
+                    _req(r, "method", rw),
+                    str(r.get("train", "")),
+                    _req(r, "data", rw),
+                    res,
+                    tuple(values),
+                    _req(r, "source", rw),
+                    r.get("display"),
+                )
+            )
+        out[tid] = PublishedTable(
+            tid, _req(t, "label", where), _req(t, "title", where), columns, tuple(rows), t.get("resolution_source")
+        )
     return out
 
 

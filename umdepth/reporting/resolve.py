@@ -17,7 +17,16 @@ from umdepth.reporting.mapping import EVALUATE_DIR, TABLES, MeasuredRow, ReportM
 from umdepth.reporting.published import PublishedTable
 from umdepth.reporting.seeds import GapVerdict, SeedStats, aggregate, compare
 
-__all__ = ["Cell", "ResolvedRow", "ResolvedTable", "resolve_tables", "WITHIN_MARK", "TABLE_ORDER", "PAPER_ROW", "with_blocks"]
+__all__ = [
+    "Cell",
+    "ResolvedRow",
+    "ResolvedTable",
+    "resolve_tables",
+    "WITHIN_MARK",
+    "TABLE_ORDER",
+    "PAPER_ROW",
+    "with_blocks",
+]
 
 WITHIN_MARK = "†"
 #: How the report names the paper's own rows (``display`` in published_tables.yaml); each closes a block of its table.
@@ -85,7 +94,9 @@ def _published_rows(pub: PublishedTable, spec: TableSpec) -> list[ResolvedRow]:
     order = [pub.columns.index(c.id) for c in spec.columns]  # the YAML's column ids are the table's (tested)
     rows = []
     for r in pub.rows:
-        cells = tuple(Cell("not reported") if r.values[i] is None else Cell("published", printed=r.values[i]) for i in order)
+        cells = tuple(
+            Cell("not reported") if r.values[i] is None else Cell("published", printed=r.values[i]) for i in order
+        )
         rows.append(ResolvedRow("published", r.name, r.train, r.data, r.resolution, f"published: {r.source}", cells))
     return rows
 
@@ -116,9 +127,23 @@ def _measured_row(spec: TableSpec, row: MeasuredRow, store: ArtifactStore, warni
             warnings.append(f"{where}: not run — missing {paths}")
         bad: Any = "not run" if missing and not broken else "unreadable"
         cells = tuple(Cell(bad, n_expected=len(row.artifacts)) for _ in spec.columns)
-        return ResolvedRow("measured", row.label, row.train, row.dataset, row.resolution, _source_text(spec, row), cells, row.artifacts, (), (), row.reference)
+        return ResolvedRow(
+            "measured",
+            row.label,
+            row.train,
+            row.dataset,
+            row.resolution,
+            _source_text(spec, row),
+            cells,
+            row.artifacts,
+            (),
+            (),
+            row.reference,
+        )
     if missing:
-        warnings.append(f"{where}: {len(missing)} of {len(row.artifacts)} seed artifacts missing ({', '.join(missing)}); aggregated over the {len(found)} present")
+        warnings.append(
+            f"{where}: {len(missing)} of {len(row.artifacts)} seed artifacts missing ({', '.join(missing)}); aggregated over the {len(found)} present"
+        )
 
     prov = tuple(store.provenance(a, spec.file) for a in found)
     seed_of = dict(zip(row.artifacts, row.seeds))
@@ -134,7 +159,9 @@ def _measured_row(spec: TableSpec, row: MeasuredRow, store: ArtifactStore, warni
         dataset = row.dataset
         warnings.append(f"{where}: artifact names no 'dataset'; showing the declared {row.dataset!r}")
     elif str(dataset) != row.dataset:
-        warnings.append(f"{where}: artifact dataset {dataset!r} differs from the declared {row.dataset!r}; showing the artifact's")
+        warnings.append(
+            f"{where}: artifact dataset {dataset!r} differs from the declared {row.dataset!r}; showing the artifact's"
+        )
     resolutions = [p["resolution"] for p in prov if "resolution" in p]
     resolution, same = _agree(resolutions)
     if not same:
@@ -151,17 +178,33 @@ def _measured_row(spec: TableSpec, row: MeasuredRow, store: ArtifactStore, warni
         key = row.keys.get(col.id, col.key)
         looks: list[Lookup] = [store.lookup(a, spec.file, key) for a in found]
         if col.fallback and col.id not in row.keys:
-            looks = [store.lookup(a, spec.file, col.fallback) if lk.status == "no key" else lk for a, lk in zip(found, looks)]
+            looks = [
+                store.lookup(a, spec.file, col.fallback) if lk.status == "no key" else lk for a, lk in zip(found, looks)
+            ]
         ok = [lk.value for lk in looks if lk.status == "ok"]
         bad_looks = [lk for lk in looks if lk.status != "ok"]
         if ok:
             if bad_looks:
-                warnings.append(f"{where}, {col.id}: {len(bad_looks)} seed(s) without a value ({bad_looks[0].message}); mean over {len(ok)}")
+                warnings.append(
+                    f"{where}, {col.id}: {len(bad_looks)} seed(s) without a value ({bad_looks[0].message}); mean over {len(ok)}"
+                )
             cells.append(Cell("ok", stats=aggregate(ok), n_expected=len(row.artifacts)))  # type: ignore[arg-type]
         else:
             warnings.append(f"{where}, {col.id}: {bad_looks[0].message}")
             cells.append(Cell(bad_looks[0].status, n_expected=len(row.artifacts)))
-    return ResolvedRow("measured", row.label, row.train, str(dataset), resolution, _source_text(spec, row), tuple(cells), row.artifacts, found, prov, row.reference)
+    return ResolvedRow(
+        "measured",
+        row.label,
+        row.train,
+        str(dataset),
+        resolution,
+        _source_text(spec, row),
+        tuple(cells),
+        row.artifacts,
+        found,
+        prov,
+        row.reference,
+    )
 
 
 def _with_verdicts(rows: list[ResolvedRow], spec: TableSpec) -> tuple[list[ResolvedRow], list[str]]:
@@ -184,7 +227,9 @@ def _with_verdicts(rows: list[ResolvedRow], spec: TableSpec) -> tuple[list[Resol
             cells.append(c)
         out.append(dataclasses.replace(r, cells=tuple(cells)))
     for label in sorted(refs):
-        notes.append(f"{WITHIN_MARK}: the gap to '{label}' is within the seed spread (|Δ mean| ≤ std + std of the two rows).")
+        notes.append(
+            f"{WITHIN_MARK}: the gap to '{label}' is within the seed spread (|Δ mean| ≤ std + std of the two rows)."
+        )
     if unknown:
         notes.append("Gaps to the reference row are not tested where a row has a single seed (no spread measured).")
     return out, notes
@@ -202,13 +247,22 @@ def with_blocks(rows: Sequence[ResolvedRow]) -> list[ResolvedRow]:
     out, group = [], 0
     # A row without a single value (not run) compares nothing: it joins the block of the rows around it
     # (the previous measured row, else the next one) rather than splitting them with rules.
-    keys = [None if (r.kind == "measured" and all(c.stats is None for c in r.cells)) else f"measured:{r.dataset}@{r.resolution or '?'}" for r in rows]
+    keys = [
+        None
+        if (r.kind == "measured" and all(c.stats is None for c in r.cells))
+        else f"measured:{r.dataset}@{r.resolution or '?'}"
+        for r in rows
+    ]
     measured = [i for i, r in enumerate(rows) if r.kind == "measured"]
     for i in measured:
         if keys[i] is None:
             before = [keys[j] for j in measured if j < i and keys[j] is not None]
             after = [keys[j] for j in measured if j > i and keys[j] is not None]
-            keys[i] = before[-1] if before else (after[0] if after else f"measured:{rows[i].dataset}@{rows[i].resolution or '?'}")
+            keys[i] = (
+                before[-1]
+                if before
+                else (after[0] if after else f"measured:{rows[i].dataset}@{rows[i].resolution or '?'}")
+            )
     for i, r in enumerate(rows):
         if r.kind == "published":
             out.append(dataclasses.replace(r, block=f"published:{group}"))
@@ -218,7 +272,9 @@ def with_blocks(rows: Sequence[ResolvedRow]) -> list[ResolvedRow]:
     return out
 
 
-def resolve_tables(mapping: ReportMapping, store: ArtifactStore, published: dict[str, PublishedTable], warnings: list[str]) -> list[ResolvedTable]:
+def resolve_tables(
+    mapping: ReportMapping, store: ArtifactStore, published: dict[str, PublishedTable], warnings: list[str]
+) -> list[ResolvedTable]:
     """Every table that has published rows or declared measured rows, in report order.
 
     Args:
@@ -231,7 +287,9 @@ def resolve_tables(mapping: ReportMapping, store: ArtifactStore, published: dict
     for tid in TABLE_ORDER:
         spec = TABLES[tid]
         declared = [r for r in mapping.rows if r.table == tid]
-        rows: list[ResolvedRow] = _published_rows(published[tid], spec) if (spec.has_published and tid in published) else []
+        rows: list[ResolvedRow] = (
+            _published_rows(published[tid], spec) if (spec.has_published and tid in published) else []
+        )
         rows.extend(_measured_row(spec, r, store, warnings) for r in declared)
         if not rows:
             continue
@@ -242,13 +300,18 @@ def resolve_tables(mapping: ReportMapping, store: ArtifactStore, published: dict
         measured = [r for r in rows if r.kind == "measured"]
         datasets = sorted({r.dataset for r in measured})
         if len(datasets) > 1:
-            warnings.append(f"Table {tid}: measured rows on {len(datasets)} datasets ({', '.join(datasets)}); every row names its own")
+            warnings.append(
+                f"Table {tid}: measured rows on {len(datasets)} datasets ({', '.join(datasets)}); every row names its own"
+            )
         profiles = sorted({str(p["profile"]) for r in measured for p in r.provenance if "profile" in p})
         if len(profiles) > 1:
             warnings.append(f"Table {tid}: measured rows come from several profiles ({', '.join(profiles)})")
         published_data = sorted({r.dataset for r in rows if r.kind == "published"})
         if measured and published_data and any(d not in published_data for d in datasets):
-            notes.insert(0, f"Published rows are the paper's numbers on {', '.join(published_data)}; measured rows are ours on the dataset each row names — "
-                            "compare them only where the datasets match.")
+            notes.insert(
+                0,
+                f"Published rows are the paper's numbers on {', '.join(published_data)}; measured rows are ours on the dataset each row names — "
+                "compare them only where the datasets match.",
+            )
         tables.append(ResolvedTable(spec, tuple(rows), tuple(notes)))
     return tables

@@ -27,8 +27,24 @@ __all__ = ["render_markdown", "render_latex", "render_csv", "latex_escape", "bes
 
 _FRAME_LEFT = ("Method", "Train", "Data", "W×H")
 CSV_FIELDS = (
-    "table", "row", "kind", "train", "dataset", "resolution", "column", "value", "std", "n_seeds", "n_expected",
-    "display", "status", "reference", "gap_to_reference", "seed_spread", "within_seed_spread", "source",
+    "table",
+    "row",
+    "kind",
+    "train",
+    "dataset",
+    "resolution",
+    "column",
+    "value",
+    "std",
+    "n_seeds",
+    "n_expected",
+    "display",
+    "status",
+    "reference",
+    "gap_to_reference",
+    "seed_spread",
+    "within_seed_spread",
+    "source",
 )
 
 
@@ -72,12 +88,43 @@ def render_markdown(tables: Sequence[ResolvedTable], warnings: Sequence[str] = (
 
 
 _LATEX_CHARS = {
-    "\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_", "{": r"\{", "}": r"\}",
-    "~": r"\textasciitilde{}", "^": r"\textasciicircum{}", "×": r"$\times$", "±": r"$\pm$", "†": r"$^{\dagger}$",
-    "↓": r"$\downarrow$", "↑": r"$\uparrow$", "δ": r"$\delta$", "Δ": r"$\Delta$", "²": r"$^{2}$", "³": r"$^{3}$",
-    "°": r"$^{\circ}$", "≤": r"$\le$", "•": r"$\bullet$", "—": "---", "–": "--", "<": r"$<$", ">": r"$>$",
-    "≥": r"$\ge$", "σ": r"$\sigma$", "τ": r"$\tau$", "‖": r"$\|$", "|": r"$|$", "→": r"$\to$", "·": r"$\cdot$",
-    "−": "-", "’": "'", "“": "``", "”": "''",
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+    "×": r"$\times$",
+    "±": r"$\pm$",
+    "†": r"$^{\dagger}$",
+    "↓": r"$\downarrow$",
+    "↑": r"$\uparrow$",
+    "δ": r"$\delta$",
+    "Δ": r"$\Delta$",
+    "²": r"$^{2}$",
+    "³": r"$^{3}$",
+    "°": r"$^{\circ}$",
+    "≤": r"$\le$",
+    "•": r"$\bullet$",
+    "—": "---",
+    "–": "--",
+    "<": r"$<$",
+    ">": r"$>$",
+    "≥": r"$\ge$",
+    "σ": r"$\sigma$",
+    "τ": r"$\tau$",
+    "‖": r"$\|$",
+    "|": r"$|$",
+    "→": r"$\to$",
+    "·": r"$\cdot$",
+    "−": "-",
+    "’": "'",
+    "“": "``",
+    "”": "''",
 }
 
 
@@ -146,8 +193,16 @@ def render_latex(tables: Sequence[ResolvedTable], warnings: Sequence[str] = ()) 
         ncol = len(_header(t))
         spec = "llll" + "r" * len(t.spec.columns) + "l"
         bold = best_cells(t)
-        out += ["", r"\begin{table*}[t]", r"\centering", r"\scriptsize", f"\\caption{{{latex_escape(t.spec.title)}}}",
-                f"\\label{{tab:umdepth_{t.spec.id}}}", f"\\begin{{tabular}}{{{spec}}}", r"\toprule"]
+        out += [
+            "",
+            r"\begin{table*}[t]",
+            r"\centering",
+            r"\scriptsize",
+            f"\\caption{{{latex_escape(t.spec.title)}}}",
+            f"\\label{{tab:umdepth_{t.spec.id}}}",
+            f"\\begin{{tabular}}{{{spec}}}",
+            r"\toprule",
+        ]
         out.append(" & ".join(latex_escape(h) for h in _header(t)) + r" \\")
         out.append(r"\midrule")
         prev_block = None
@@ -189,13 +244,26 @@ def render_csv(tables: Sequence[ResolvedTable]) -> str:
             for col, c in zip(t.spec.columns, r.cells):
                 value, std, n = _csv_value(c)
                 v = c.verdict
-                w.writerow({
-                    "table": t.spec.id, "row": r.label, "kind": r.kind, "train": r.train, "dataset": r.dataset,
-                    "resolution": r.resolution or "", "column": col.id, "value": value, "std": std, "n_seeds": n,
-                    "n_expected": c.n_expected if r.kind == "measured" else "", "display": c.text(t.spec.decimals),
-                    "status": c.status, "reference": r.reference or "",
-                    "gap_to_reference": "" if v is None else repr(v.gap),
-                    "seed_spread": "" if v is None or v.spread is None else repr(v.spread),
-                    "within_seed_spread": "" if v is None else v.verdict, "source": r.source,
-                })
+                w.writerow(
+                    {
+                        "table": t.spec.id,
+                        "row": r.label,
+                        "kind": r.kind,
+                        "train": r.train,
+                        "dataset": r.dataset,
+                        "resolution": r.resolution or "",
+                        "column": col.id,
+                        "value": value,
+                        "std": std,
+                        "n_seeds": n,
+                        "n_expected": c.n_expected if r.kind == "measured" else "",
+                        "display": c.text(t.spec.decimals),
+                        "status": c.status,
+                        "reference": r.reference or "",
+                        "gap_to_reference": "" if v is None else repr(v.gap),
+                        "seed_spread": "" if v is None or v.spread is None else repr(v.spread),
+                        "within_seed_spread": "" if v is None else v.verdict,
+                        "source": r.source,
+                    }
+                )
     return buf.getvalue()

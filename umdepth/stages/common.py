@@ -36,7 +36,16 @@ __all__ = [
 
 #: TrainConfig knobs that do not change what a run computes: left out of the params hash, so that
 #: e.g. logging more often does not invalidate a checkpoint to resume from.
-NON_RESULT_KEYS = ("progress", "progress_every_s", "log_every", "checkpoint_every", "keep_last", "num_workers", "val_every", "dist_timeout_s")
+NON_RESULT_KEYS = (
+    "progress",
+    "progress_every_s",
+    "log_every",
+    "checkpoint_every",
+    "keep_last",
+    "num_workers",
+    "val_every",
+    "dist_timeout_s",
+)
 
 
 def manifest_of(dataset: str) -> dict[str, Any]:
@@ -53,8 +62,16 @@ def frame_ids_of(run: StudentRunConfig | TeacherRunConfig, extra: Sequence[int] 
     return (0, *sorted(ids | set(extra)))
 
 
-def train_dataset(dataset: str, run: StudentRunConfig | TeacherRunConfig, *, height: int, width: int, is_train: bool, seed: int | None,
-                  frame_ids: Sequence[int] | None = None) -> Any:
+def train_dataset(
+    dataset: str,
+    run: StudentRunConfig | TeacherRunConfig,
+    *,
+    height: int,
+    width: int,
+    is_train: bool,
+    seed: int | None,
+    frame_ids: Sequence[int] | None = None,
+) -> Any:
     """The training split of ``dataset`` (``kitti_raw``, ``odometry``, ``cityscapes``) at ``height x width``.
 
     ``is_train`` draws the run's flip / colour augmentation from ``seed``; ``is_train=False`` gives the
@@ -68,16 +85,29 @@ def train_dataset(dataset: str, run: StudentRunConfig | TeacherRunConfig, *, hei
         from umdepth.data.kitti_raw import KittiRawDataset
 
         split = prepare_dir(dataset) / m["splits"]["train"]
-        return KittiRawDataset(root, split, height, width, frame_ids=ids, img_ext=m.get("img_ext", "png"), load_truth=False, **common)
+        return KittiRawDataset(
+            root, split, height, width, frame_ids=ids, img_ext=m.get("img_ext", "png"), load_truth=False, **common
+        )
     if dataset == "odometry":
         from umdepth.data.kitti_odometry import KittiOdometryDataset
 
-        return KittiOdometryDataset(root, m["train_sequences"], height, width, frame_ids=ids, img_ext=m.get("img_ext", "png"), edge_frames="skip", **common)
+        return KittiOdometryDataset(
+            root,
+            m["train_sequences"],
+            height,
+            width,
+            frame_ids=ids,
+            img_ext=m.get("img_ext", "png"),
+            edge_frames="skip",
+            **common,
+        )
     if dataset == "cityscapes":
         from umdepth.data.cityscapes import CityscapesDataset
 
         # frame_stride 2: frame id -1 is the frame number - 2 (ManyDepth's Cityscapes lookup)
-        return CityscapesDataset(root, m["train_split"], height, width, frame_ids=ids, frame_stride=2, load_truth=False, **common)
+        return CityscapesDataset(
+            root, m["train_split"], height, width, frame_ids=ids, frame_stride=2, load_truth=False, **common
+        )
     raise ValueError(f"dataset: expected kitti_raw, odometry or cityscapes, got {dataset!r}")
 
 
@@ -95,9 +125,17 @@ def kitti_split_dataset(split: str, *, height: int, width: int, frame_ids: Seque
     gt = None
     if with_gt:
         gt = prepare_dir("kitti_raw") / m["gt"][split]
-    return KittiRawDataset(m["dataset_root"], prepare_dir("kitti_raw") / m["splits"][split], height, width, frame_ids=tuple(frame_ids),
-                           img_ext=m.get("img_ext", "png"), depth_gt=gt, load_truth=False,
-                           missing_neighbour="blank" if split == "test" else "error")
+    return KittiRawDataset(
+        m["dataset_root"],
+        prepare_dir("kitti_raw") / m["splits"][split],
+        height,
+        width,
+        frame_ids=tuple(frame_ids),
+        img_ext=m.get("img_ext", "png"),
+        depth_gt=gt,
+        load_truth=False,
+        missing_neighbour="blank" if split == "test" else "error",
+    )
 
 
 def cityscapes_test_dataset(*, height: int, width: int, frame_ids: Sequence[int]) -> Any:
@@ -105,8 +143,17 @@ def cityscapes_test_dataset(*, height: int, width: int, frame_ids: Sequence[int]
     from umdepth.data.cityscapes import CityscapesDataset
 
     m = manifest_of("cityscapes")
-    return CityscapesDataset(m["dataset_root"], m["test_split"], height, width, frame_ids=tuple(frame_ids), frame_stride=2,
-                             split_lines=prepare_dir("cityscapes") / m["splits"]["test"], load_gt=False, load_truth=False)
+    return CityscapesDataset(
+        m["dataset_root"],
+        m["test_split"],
+        height,
+        width,
+        frame_ids=tuple(frame_ids),
+        frame_stride=2,
+        split_lines=prepare_dir("cityscapes") / m["splits"]["test"],
+        load_gt=False,
+        load_truth=False,
+    )
 
 
 def hashable_train(train: Any) -> dict[str, Any]:
@@ -198,7 +245,9 @@ class TrainLog:
         recs = self.records()
         for name, prefix in ((self.LOSS_CSV, "loss/"), (self.VAL_CSV, "val/")):
             rows = [r for r in recs if any(k.startswith(prefix) for k in r)]
-            cols = ["step"] + sorted({k for r in rows for k in r if k.startswith(prefix) or (prefix == "loss/" and k == "lr")})
+            cols = ["step"] + sorted(
+                {k for r in rows for k in r if k.startswith(prefix) or (prefix == "loss/" and k == "lr")}
+            )
             buf = io.StringIO()
             w = csv.writer(buf, lineterminator="\n")
             w.writerow(cols)

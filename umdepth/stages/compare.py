@@ -26,7 +26,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["CompareRow", "DEFAULT_METRICS", "UnknownMetricError", "check_metrics", "rows_from_artifacts", "rows_from_mlflow", "select_rows", "aggregate_rows", "render_table", "render_csv", "split_artifact"]
+__all__ = [
+    "CompareRow",
+    "DEFAULT_METRICS",
+    "UnknownMetricError",
+    "check_metrics",
+    "rows_from_artifacts",
+    "rows_from_mlflow",
+    "select_rows",
+    "aggregate_rows",
+    "render_table",
+    "render_csv",
+    "split_artifact",
+]
 
 DEFAULT_METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1")
 
@@ -103,8 +115,17 @@ def rows_from_artifacts(artifacts: str | Path = "artifacts") -> list[CompareRow]
             except (OSError, json.JSONDecodeError):
                 continue
             model, seed = split_artifact(d.name)
-            rows.append(CompareRow(model, seed, str(data.get("profile", "")), str(data.get("dataset", "")), _resolution(data.get("resolution")),
-                                   _flat_metrics(data), str(path)))
+            rows.append(
+                CompareRow(
+                    model,
+                    seed,
+                    str(data.get("profile", "")),
+                    str(data.get("dataset", "")),
+                    _resolution(data.get("resolution")),
+                    _flat_metrics(data),
+                    str(path),
+                )
+            )
     return rows
 
 
@@ -121,7 +142,9 @@ def rows_from_mlflow(tracking: Any, *, profile: str | None = None) -> list[Compa
         query += f" and tags.`umdepth.profile` = '{profile}'"
     seen: set[tuple[str, str]] = set()
     rows = []
-    for run in client.search_runs([exp.experiment_id], query, order_by=["attributes.start_time DESC"], max_results=5000):
+    for run in client.search_runs(
+        [exp.experiment_id], query, order_by=["attributes.start_time DESC"], max_results=5000
+    ):
         tags = run.data.tags
         artifact = tags.get("umdepth.artifact") or tags["umdepth.stage"].split("@", 1)[1]
         key = (artifact, tags.get("umdepth.profile", ""))
@@ -130,18 +153,34 @@ def rows_from_mlflow(tracking: Any, *, profile: str | None = None) -> list[Compa
         seen.add(key)
         model, seed = split_artifact(artifact)
         metrics = {k: float(v) for k, v in run.data.metrics.items() if math.isfinite(v)}
-        rows.append(CompareRow(model, seed, tags.get("umdepth.profile", ""), tags.get("umdepth.dataset", ""), tags.get("umdepth.resolution", ""),
-                               metrics, f"mlflow run {run.info.run_id}"))
+        rows.append(
+            CompareRow(
+                model,
+                seed,
+                tags.get("umdepth.profile", ""),
+                tags.get("umdepth.dataset", ""),
+                tags.get("umdepth.resolution", ""),
+                metrics,
+                f"mlflow run {run.info.run_id}",
+            )
+        )
     return sorted(rows, key=lambda r: (r.model, -1 if r.seed is None else r.seed))
 
 
-def select_rows(rows: Iterable[CompareRow], *, models: Sequence[str] | None = None, profile: str | None = None,
-                seeds: Sequence[int] | None = None) -> list[CompareRow]:
+def select_rows(
+    rows: Iterable[CompareRow],
+    *,
+    models: Sequence[str] | None = None,
+    profile: str | None = None,
+    seeds: Sequence[int] | None = None,
+) -> list[CompareRow]:
     """Filter (and order, by ``models``) the rows."""
     out = [r for r in rows if (profile is None or r.profile == profile) and (not seeds or r.seed in seeds)]
     if models:
         order = {m: i for i, m in enumerate(models)}
-        out = sorted((r for r in out if r.model in order), key=lambda r: (order[r.model], -1 if r.seed is None else r.seed))
+        out = sorted(
+            (r for r in out if r.model in order), key=lambda r: (order[r.model], -1 if r.seed is None else r.seed)
+        )
     return out
 
 
@@ -155,7 +194,9 @@ def aggregate_rows(rows: Sequence[CompareRow]) -> list[CompareRow]:
         keys = sorted(set.intersection(*(set(r.metrics) for r in rs)))
         mean = {k: statistics.fmean(r.metrics[k] for r in rs) for k in keys}
         std = {k: statistics.stdev([r.metrics[k] for r in rs]) for k in keys} if len(rs) > 1 else {}
-        out.append(CompareRow(model, None, profile, rs[0].dataset, rs[0].resolution, mean, "mean of seeds", len(rs), std))
+        out.append(
+            CompareRow(model, None, profile, rs[0].dataset, rs[0].resolution, mean, "mean of seeds", len(rs), std)
+        )
     return out
 
 
@@ -169,8 +210,10 @@ def check_metrics(rows: Sequence[CompareRow], metrics: Sequence[str]) -> None:
     unknown = [m for m in metrics if m not in available]
     if unknown:
         names = ", ".join(repr(m) for m in unknown)
-        raise UnknownMetricError(f"unknown metric{'s' if len(unknown) > 1 else ''} {names} (none of the {len(rows)} rows has {'them' if len(unknown) > 1 else 'it'}); "
-                                 f"available: {', '.join(available) or 'none'}")
+        raise UnknownMetricError(
+            f"unknown metric{'s' if len(unknown) > 1 else ''} {names} (none of the {len(rows)} rows has {'them' if len(unknown) > 1 else 'it'}); "
+            f"available: {', '.join(available) or 'none'}"
+        )
 
 
 def _value(r: CompareRow, key: str, decimals: int) -> str:
@@ -185,13 +228,24 @@ def _value(r: CompareRow, key: str, decimals: int) -> str:
 def render_table(rows: Sequence[CompareRow], metrics: Sequence[str], *, decimals: int = 4) -> str:
     """An aligned plain-text table (numbers right-aligned)."""
     head = ["model", "seed", "profile", "dataset", "WxH", *metrics]
-    body = [[r.model, "mean" if r.n_seeds > 1 else ("" if r.seed is None else str(r.seed)), r.profile, r.dataset, r.resolution,
-             *(_value(r, m, decimals) for m in metrics)] for r in rows]
+    body = [
+        [
+            r.model,
+            "mean" if r.n_seeds > 1 else ("" if r.seed is None else str(r.seed)),
+            r.profile,
+            r.dataset,
+            r.resolution,
+            *(_value(r, m, decimals) for m in metrics),
+        ]
+        for r in rows
+    ]
     widths = [max(len(str(x)) for x in col) for col in zip(head, *body)] if body else [len(h) for h in head]
     n_text = 5
 
     def line(cells: Sequence[str]) -> str:
-        return "  ".join(c.ljust(w) if i < n_text else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths))).rstrip()
+        return "  ".join(
+            c.ljust(w) if i < n_text else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths))
+        ).rstrip()
 
     return "\n".join([line(head), line(["-" * w for w in widths]), *(line(b) for b in body)]) + "\n"
 
@@ -200,9 +254,31 @@ def render_csv(rows: Sequence[CompareRow], metrics: Sequence[str]) -> str:
     """CSV with full-precision values (``<metric>_std`` columns for aggregated rows)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["model", "seed", "n_seeds", "profile", "dataset", "resolution", *metrics, *(f"{m}_std" for m in metrics), "source"])
+    w.writerow(
+        [
+            "model",
+            "seed",
+            "n_seeds",
+            "profile",
+            "dataset",
+            "resolution",
+            *metrics,
+            *(f"{m}_std" for m in metrics),
+            "source",
+        ]
+    )
     for r in rows:
-        w.writerow([r.model, "" if r.seed is None else r.seed, r.n_seeds, r.profile, r.dataset, r.resolution,
-                    *(repr(r.metrics[m]) if m in r.metrics else "" for m in metrics),
-                    *(repr(r.std[m]) if m in r.std else "" for m in metrics), r.source])
+        w.writerow(
+            [
+                r.model,
+                "" if r.seed is None else r.seed,
+                r.n_seeds,
+                r.profile,
+                r.dataset,
+                r.resolution,
+                *(repr(r.metrics[m]) if m in r.metrics else "" for m in metrics),
+                *(repr(r.std[m]) if m in r.std else "" for m in metrics),
+                r.source,
+            ]
+        )
     return buf.getvalue()

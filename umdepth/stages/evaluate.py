@@ -43,7 +43,16 @@ from umdepth.stages.common import cityscapes_test_dataset, kitti_split_dataset, 
 from umdepth.stages.runs import ModelSource, evaluate_dir, model_source, prepare_dir
 from umdepth.tracking import git_commit, start_run
 
-__all__ = ["run_evaluate", "DATASET_LABELS", "dataset_label", "predict_split", "SplitPrediction", "motion_maps", "mask_agreement", "resize_mask"]
+__all__ = [
+    "run_evaluate",
+    "DATASET_LABELS",
+    "dataset_label",
+    "predict_split",
+    "SplitPrediction",
+    "motion_maps",
+    "mask_agreement",
+    "resize_mask",
+]
 
 #: The dataset named on a report row: (prepared dataset, source) -> label.
 DATASET_LABELS: dict[tuple[str, str], str] = {
@@ -110,7 +119,9 @@ class SplitPrediction:
 
 
 @torch.no_grad()
-def predict_split(system: Any, dataset: Any, network: str, *, batch_size: int, device: torch.device, lookup_id: int = -1) -> SplitPrediction:
+def predict_split(
+    system: Any, dataset: Any, network: str, *, batch_size: int, device: torch.device, lookup_id: int = -1
+) -> SplitPrediction:
     """Disparities ``1 / D`` at scale 0 of every item, and sigma^2 / M_u where the student returns them.
 
     The same predictions as training-time validation (:mod:`umdepth.training.validation`): the
@@ -135,19 +146,26 @@ def predict_split(system: Any, dataset: Any, network: str, *, batch_size: int, d
         target, lookup = batch[("color", 0, 0)], batch[("color", lookup_id, 0)]
         valid = batch.get(("valid", lookup_id))
         no_pose = None if valid is None else ~valid.to(dtype=torch.bool).reshape(-1)
-        out = student_forward(system, target, lookup, batch[("K", 0)], lookup_offset=lookup_id, no_pose=no_pose, scales=(0,))
+        out = student_forward(
+            system, target, lookup, batch[("K", 0)], lookup_offset=lookup_id, no_pose=no_pose, scales=(0,)
+        )
         disps.append((1.0 / out[0].depth).float().cpu().numpy()[:, 0])
         if out[0].log_var is not None:
             variances.append(torch.exp(out[0].log_var).float().cpu().numpy()[:, 0])
         if out[0].uncertainty_mask is not None:
             masks.append(out[0].uncertainty_mask.cpu().numpy()[:, 0] > 0.5)
     disp = np.concatenate(disps) if disps else np.zeros((0, 1, 1), np.float32)
-    return SplitPrediction(disp, np.concatenate(variances) if variances else None, np.concatenate(masks) if masks else None)
+    return SplitPrediction(
+        disp, np.concatenate(variances) if variances else None, np.concatenate(masks) if masks else None
+    )
 
 
 def _collate(items: list[dict[Any, Any]]) -> Any:
     # GT and truth maps are not batched: their sizes need not match the network's.
-    keep = [{k: v for k, v in it.items() if k != "depth_gt" and not (isinstance(k, str) and k.startswith("truth_"))} for it in items]
+    keep = [
+        {k: v for k, v in it.items() if k != "depth_gt" and not (isinstance(k, str) and k.startswith("truth_"))}
+        for it in items
+    ]
     return torch.utils.data.default_collate(keep)
 
 
@@ -165,7 +183,11 @@ def resize_mask(mask: np.ndarray, height: int, width: int) -> np.ndarray:
     if m.shape[1:] == (height, width):
         return m.copy()
     interp = cv2.INTER_AREA if height <= m.shape[1] and width <= m.shape[2] else cv2.INTER_LINEAR
-    return np.stack([cv2.resize(x.astype(np.float32), (width, height), interpolation=interp) >= 0.5 for x in m]) if len(m) else np.zeros((0, height, width), bool)
+    return (
+        np.stack([cv2.resize(x.astype(np.float32), (width, height), interpolation=interp) >= 0.5 for x in m])
+        if len(m)
+        else np.zeros((0, height, width), bool)
+    )
 
 
 def mask_agreement(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) -> dict[str, float | int]:
@@ -192,13 +214,24 @@ def mask_agreement(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray | None
     def ratio(a: int, b: int) -> float:
         return a / b if b else float("nan")
 
-    return {"iou": ratio(tp, tp + fp + fn), "precision": ratio(tp, tp + fp), "recall": ratio(tp, tp + fn),
-            "pred_fraction": ratio(int((p & v).sum()), n), "truth_fraction": ratio(int((t & v).sum()), n),
-            "tp": tp, "fp": fp, "fn": fn, "pixels": n, "n_images": int(p.shape[0]) if p.ndim == 3 else 1}
+    return {
+        "iou": ratio(tp, tp + fp + fn),
+        "precision": ratio(tp, tp + fp),
+        "recall": ratio(tp, tp + fn),
+        "pred_fraction": ratio(int((p & v).sum()), n),
+        "truth_fraction": ratio(int((t & v).sum()), n),
+        "tp": tp,
+        "fp": fp,
+        "fn": fn,
+        "pixels": n,
+        "n_images": int(p.shape[0]) if p.ndim == 3 else 1,
+    }
 
 
 @torch.no_grad()
-def motion_maps(system: Any, batch: dict[Any, Any], flow: torch.Tensor, *, source_id: int = -1, min_threshold: float | None = None) -> dict[str, torch.Tensor]:
+def motion_maps(
+    system: Any, batch: dict[Any, Any], flow: torch.Tensor, *, source_id: int = -1, min_threshold: float | None = None
+) -> dict[str, torch.Tensor]:
     """M_flow of eqs. (10)-(12) for a batch, built as the student's training step builds it.
 
     The rigid flow F_hat_{t->s} (eq. (11)) comes from the student system's teacher depth and shared
@@ -223,7 +256,15 @@ def motion_maps(system: Any, batch: dict[Any, Any], flow: torch.Tensor, *, sourc
     target, source = batch[("color", 0, 0)], batch[("color", source_id, 0)]
     depth = system.teacher(target)[0].depth
     pose = pose_source_from_target(system.pose, target, source, source_id)
-    m = rigid_motion(flow, depth, batch[("K", 0)], batch[("inv_K", 0)], pose, item_valid=batch.get(("valid", source_id)), min_threshold=min_threshold)
+    m = rigid_motion(
+        flow,
+        depth,
+        batch[("K", 0)],
+        batch[("inv_K", 0)],
+        pose,
+        item_valid=batch.get(("valid", source_id)),
+        min_threshold=min_threshold,
+    )
     return {"mask": m.mask, "valid": m.valid, "residual": m.residual, "tau": m.tau}
 
 
@@ -237,14 +278,27 @@ def _run_flow_settings(meta: dict[str, Any], params: Params) -> tuple[Any, str, 
     if "triplet" not in terms:
         return None
     flow = config.get("flow") or {}
-    provider = from_dict(FlowConfig, flow["provider"], "model.pt config.flow.provider") if flow.get("provider") else params.models.flow
+    provider = (
+        from_dict(FlowConfig, flow["provider"], "model.pt config.flow.provider")
+        if flow.get("provider")
+        else params.models.flow
+    )
     resolution = str((flow.get("cache") or {}).get("resolution", params.flow_cache.resolution))
     step = config.get("student_step") or {}
     return provider, resolution, int(step.get("flow_source", -1)), step.get("motion_min_threshold")
 
 
-def _motion_arrays(params: Params, src: ModelSource, system: Any, meta: dict[str, Any], n: int, h: int, w: int,
-                   device: torch.device, truth_dynamic: np.ndarray | None) -> tuple[dict[str, np.ndarray], dict[str, Any] | None]:
+def _motion_arrays(
+    params: Params,
+    src: ModelSource,
+    system: Any,
+    meta: dict[str, Any],
+    n: int,
+    h: int,
+    w: int,
+    device: torch.device,
+    truth_dynamic: np.ndarray | None,
+) -> tuple[dict[str, np.ndarray], dict[str, Any] | None]:
     """The motion-mask arrays of the first ``n`` test items and their agreement with the truth."""
     from umdepth.data.images import resize_image
     from umdepth.models.flow import build_flow_provider
@@ -256,7 +310,9 @@ def _motion_arrays(params: Params, src: ModelSource, system: Any, meta: dict[str
         return {}, None
     flow_cfg, resolution, source_id, floor = settings
     if flow_cfg.method == "oracle":
-        print(f"evaluate {src.artifact}: motion mask not computed (the oracle flow provider needs the synthetic truth's flow per frame pair)")
+        print(
+            f"evaluate {src.artifact}: motion mask not computed (the oracle flow provider needs the synthetic truth's flow per frame pair)"
+        )
         return {}, None
     provider = build_flow_provider(flow_cfg)
     frames = (0, source_id)
@@ -270,22 +326,39 @@ def _motion_arrays(params: Params, src: ModelSource, system: Any, meta: dict[str
         if raw.get(source_id) is None:
             raw[source_id] = raw[0]  # a blank neighbour: the item's ("valid", f) is False, the mask empty
         # The flow cache's rule: the provider sees the network-size frames ("train") or the frames as read.
-        pair = [np.ascontiguousarray(resize_image(raw[f], h, w)) if resolution == "train" else raw[f] for f in (0, source_id)]
+        pair = [
+            np.ascontiguousarray(resize_image(raw[f], h, w)) if resolution == "train" else raw[f]
+            for f in (0, source_id)
+        ]
         flow = resize_flow(provider(pair[0], pair[1]), h, w)
         batch = to_device(_collate([ds[i]]), device)
-        maps = motion_maps(system, batch, torch.from_numpy(flow.transpose(2, 0, 1).copy())[None].to(device), source_id=source_id, min_threshold=floor)
+        maps = motion_maps(
+            system,
+            batch,
+            torch.from_numpy(flow.transpose(2, 0, 1).copy())[None].to(device),
+            source_id=source_id,
+            min_threshold=floor,
+        )
         masks.append(maps["mask"][0, 0].cpu().numpy())
         valids.append(maps["valid"][0, 0].cpu().numpy())
         residuals.append(maps["residual"][0, 0].cpu().numpy())
         taus.append(float(maps["tau"][0]))
-    arrays = {"motion_mask": np.stack(masks), "motion_valid": np.stack(valids),
-              "flow_residual": np.stack(residuals).astype(np.float16), "motion_tau": np.asarray(taus, np.float32)}
+    arrays = {
+        "motion_mask": np.stack(masks),
+        "motion_valid": np.stack(valids),
+        "flow_residual": np.stack(residuals).astype(np.float16),
+        "motion_tau": np.asarray(taus, np.float32),
+    }
     agreement = None
     if truth_dynamic is not None:
         arrays["truth_dynamic"] = resize_mask(truth_dynamic[:n], h, w)
-        agreement = {**mask_agreement(arrays["motion_mask"], arrays["truth_dynamic"], arrays["motion_valid"]),
-                     "flow_provider": str(getattr(provider, "name", flow_cfg.method)), "flow_source": source_id,
-                     "min_threshold": floor, "images": "figure images (the first evaluation.figure_images test items)"}
+        agreement = {
+            **mask_agreement(arrays["motion_mask"], arrays["truth_dynamic"], arrays["motion_valid"]),
+            "flow_provider": str(getattr(provider, "name", flow_cfg.method)),
+            "flow_source": source_id,
+            "min_threshold": floor,
+            "images": "figure images (the first evaluation.figure_images test items)",
+        }
     return arrays, agreement
 
 
@@ -339,11 +412,17 @@ def _evaluate_depth(params: Params, src: ModelSource, out: Path, device: torch.d
     pred = predict_split(system, ds, src.network, batch_size=ev.batch_size, device=device, lookup_id=lookup)
     disp, var = pred.disp, pred.variance
     result = evaluate_depth(gt, disp, cfg)
-    metrics: dict[str, Any] = {**result.to_dict(), **_provenance(params, src, description, meta), "gt_path": _relative(gt_path)}
+    metrics: dict[str, Any] = {
+        **result.to_dict(),
+        **_provenance(params, src, description, meta),
+        "gt_path": _relative(gt_path),
+    }
     curves: dict[str, np.ndarray] = {}
     if var is not None and ev.uncertainty:
         unc = evaluate_uncertainty(gt, disp, var, cfg, ev.sparsification)
-        metrics["uncertainty"] = {k: unc[k] for k in ("ause_abs_rel", "aurg_abs_rel", "ause_rmse", "aurg_rmse", "n_images")}
+        metrics["uncertainty"] = {
+            k: unc[k] for k in ("ause_abs_rel", "aurg_abs_rel", "ause_rmse", "aurg_rmse", "n_images")
+        }
         # the split's mean sparsification curves, for the uncertainty figure (lists would clutter DVC's metrics)
         curves["sparse_fractions"] = np.asarray(unc["fractions"], np.float32)
         for k, v in unc.items():
@@ -356,9 +435,19 @@ def _evaluate_depth(params: Params, src: ModelSource, out: Path, device: torch.d
             raise ValueError(f"{prepare_dir(prepared) / m['truth']}: its frames are not the test split's")
     if ev.per_region and truth is not None:
         # dense truth: no crop, the protocol's range, scaling and top-fraction (Cityscapes' bonnet)
-        dense = depth_config_from_dict({"protocol": "dense", "min_depth": cfg.min_depth, "max_depth": cfg.max_depth,
-                                        "median_scaling": cfg.median_scaling, "gt_keep_top": cfg.gt_keep_top}, "evaluation")
-        metrics["regions"] = region_depth_metrics(truth["depth"], disp, truth["dynamic"], truth["sky"], truth["textureless"], dense, ev.regions)
+        dense = depth_config_from_dict(
+            {
+                "protocol": "dense",
+                "min_depth": cfg.min_depth,
+                "max_depth": cfg.max_depth,
+                "median_scaling": cfg.median_scaling,
+                "gt_keep_top": cfg.gt_keep_top,
+            },
+            "evaluation",
+        )
+        metrics["regions"] = region_depth_metrics(
+            truth["depth"], disp, truth["dynamic"], truth["sky"], truth["textureless"], dense, ev.regions
+        )
         metrics["regions_protocol"] = "dense"
     n_fig = min(ev.figure_images, len(names))
     arrays: dict[str, np.ndarray] = {
@@ -372,7 +461,9 @@ def _evaluate_depth(params: Params, src: ModelSource, out: Path, device: torch.d
         arrays["refine_mask"] = pred.refine_mask[:n_fig]
     arrays.update(curves)
     if src.network == "student":
-        motion, agreement = _motion_arrays(params, src, system, meta, n_fig, h, w, device, None if truth is None else truth["dynamic"])
+        motion, agreement = _motion_arrays(
+            params, src, system, meta, n_fig, h, w, device, None if truth is None else truth["dynamic"]
+        )
         arrays.update(motion)
         if agreement is not None:
             metrics["motion_mask"] = agreement
@@ -409,7 +500,16 @@ def _evaluate_odometry(params: Params, src: ModelSource, out: Path, device: torc
         preds = {int(s): pred_dir / f"{int(s):02d}.txt" for s in m["test_sequences"]}  # written by train_odometry
     else:
         net, h, w = _pose_net_of(src, device)
-        preds = write_trajectories(net, m["dataset_root"], m["test_sequences"], h, w, out / ".pred", device=device, img_ext=m.get("img_ext", "png"))
+        preds = write_trajectories(
+            net,
+            m["dataset_root"],
+            m["test_sequences"],
+            h,
+            w,
+            out / ".pred",
+            device=device,
+            img_ext=m.get("img_ext", "png"),
+        )
     results = evaluate_trajectories(m["dataset_root"], preds, params.evaluation.odometry)
     for seq, path in preds.items():
         key = f"{int(seq):02d}"
@@ -436,17 +536,30 @@ def run_evaluate(params: Params, model: str, *, seed: int | None = None) -> dict
         stage_tags["umdepth.seed"] = seed
     from umdepth.schema import to_dict
 
-    with start_run(params.tracking, stage=f"evaluate@{src.artifact}", params={"evaluation": to_dict(params.evaluation), "model": model, "seed": seed},
-                   tags=stage_tags) as tracker:
+    with start_run(
+        params.tracking,
+        stage=f"evaluate@{src.artifact}",
+        params={"evaluation": to_dict(params.evaluation), "model": model, "seed": seed},
+        tags=stage_tags,
+    ) as tracker:
         if src.network == "pose":
             metrics = _evaluate_odometry(params, src, out, device)
-            flat = {f"{s}/{k}": metrics[s][k] for s in metrics if isinstance(metrics.get(s), dict) and "t_err" in metrics[s]
-                    for k in ("t_err", "r_err", "ate") if isinstance(metrics[s].get(k), (int, float))}
+            flat = {
+                f"{s}/{k}": metrics[s][k]
+                for s in metrics
+                if isinstance(metrics.get(s), dict) and "t_err" in metrics[s]
+                for k in ("t_err", "r_err", "ate")
+                if isinstance(metrics[s].get(k), (int, float))
+            }
             tracker.log_artifact(out / "odometry.json")
             summary = ", ".join(f"{k} {v:.3f}" for k, v in flat.items())
         else:
             metrics = _evaluate_depth(params, src, out, device)
-            flat = {k: metrics[k] for k in ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3") if isinstance(metrics.get(k), (int, float))}
+            flat = {
+                k: metrics[k]
+                for k in ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+                if isinstance(metrics.get(k), (int, float))
+            }
             for region, values in (metrics.get("regions") or {}).items():
                 if isinstance(values.get("abs_rel"), (int, float)):
                     flat[f"regions/{region}/abs_rel"] = values["abs_rel"]
@@ -456,6 +569,11 @@ def run_evaluate(params: Params, model: str, *, seed: int | None = None) -> dict
             tracker.log_artifact(out / "metrics.json")
             summary = f"abs_rel {flat.get('abs_rel', float('nan')):.4f}, rmse {flat.get('rmse', float('nan')):.4f}"
         tracker.log_metrics(flat)
-        tracker.set_tags({"umdepth.dataset": metrics.get("dataset", ""), "umdepth.resolution": "x".join(str(v) for v in metrics.get("resolution") or [])})
+        tracker.set_tags(
+            {
+                "umdepth.dataset": metrics.get("dataset", ""),
+                "umdepth.resolution": "x".join(str(v) for v in metrics.get("resolution") or []),
+            }
+        )
     print(f"evaluate {src.artifact} ({src.network}, {metrics.get('dataset')}): {summary} -> {out}")
     return metrics

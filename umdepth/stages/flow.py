@@ -49,8 +49,14 @@ def _settings_differ(out: Path, provider_name: str, params: Params, width: int, 
     except (OSError, ValueError):
         return True
     cfg = params.flow_cache
-    want = {"provider": provider_name, "height": height, "width": width, "dtype": cfg.dtype, "resolution": cfg.resolution,
-            "source_ids": [int(f) for f in cfg.source_ids]}
+    want = {
+        "provider": provider_name,
+        "height": height,
+        "width": width,
+        "dtype": cfg.dtype,
+        "resolution": cfg.resolution,
+        "source_ids": [int(f) for f in cfg.source_ids],
+    }
     return any(old.get(k) != v for k, v in want.items())
 
 
@@ -62,7 +68,9 @@ def run_prepare_flow(params: Params, flow_set: str, *, progress: bool = False) -
     if flow_set not in FLOW_SETS:
         raise KeyError(f"flow set: expected one of {', '.join(FLOW_SETS)}, got {flow_set!r}")
     if params.models.flow.method == "oracle":
-        raise ValueError("models.flow.method: the pipeline's flow cache needs a flow teacher that reads images (dis or rpknet), got 'oracle'")
+        raise ValueError(
+            "models.flow.method: the pipeline's flow cache needs a flow teacher that reads images (dis or rpknet), got 'oracle'"
+        )
     dataset, section = FLOW_SETS[flow_set]
     cfg = getattr(params.training, section)
     provider = build_flow_provider(params.models.flow)
@@ -70,21 +78,44 @@ def run_prepare_flow(params: Params, flow_set: str, *, progress: bool = False) -
     sizes = flow_sizes(params, flow_set)
     summary: dict[str, Any] = {}
     stage = f"prepare_flow@{flow_set}"
-    with start_run(params.tracking, stage=stage, params={"flow": to_dict(params.models.flow), "flow_cache": to_dict(params.flow_cache),
-                                                         "sizes": [f"{w}x{h}" for w, h in sizes]}) as tracker:
+    with start_run(
+        params.tracking,
+        stage=stage,
+        params={
+            "flow": to_dict(params.models.flow),
+            "flow_cache": to_dict(params.flow_cache),
+            "sizes": [f"{w}x{h}" for w, h in sizes],
+        },
+    ) as tracker:
         for width, height in sizes:
             out = flow_dir(flow_set, width, height)
             if _settings_differ(out, name, params, width, height):
                 shutil.rmtree(out)  # derived data of other settings: recompute rather than refuse
             t0 = time.perf_counter()
-            ds = train_dataset(dataset, cfg, height=height, width=width, is_train=False, seed=None,
-                               frame_ids=frame_ids_of(cfg, extra=params.flow_cache.source_ids))
+            ds = train_dataset(
+                dataset,
+                cfg,
+                height=height,
+                width=width,
+                is_train=False,
+                seed=None,
+                frame_ids=frame_ids_of(cfg, extra=params.flow_cache.source_ids),
+            )
             result = compute_flow_cache(ds, provider, out, config=params.flow_cache, progress=progress)
             seconds = time.perf_counter() - t0
             key = f"{width}x{height}"
-            summary[key] = {"pairs": result.pairs, "computed": result.computed, "invalid": result.invalid, "seconds": round(seconds, 2)}
-            tracker.log_metrics({f"{key}/pairs": result.pairs, f"{key}/computed": result.computed, f"{key}/seconds": seconds})
-            print(f"{stage}: {key}: {result.pairs} pairs ({result.computed} computed, {result.invalid} without a source frame) in {seconds:.1f} s")
+            summary[key] = {
+                "pairs": result.pairs,
+                "computed": result.computed,
+                "invalid": result.invalid,
+                "seconds": round(seconds, 2),
+            }
+            tracker.log_metrics(
+                {f"{key}/pairs": result.pairs, f"{key}/computed": result.computed, f"{key}/seconds": seconds}
+            )
+            print(
+                f"{stage}: {key}: {result.pairs} pairs ({result.computed} computed, {result.invalid} without a source frame) in {seconds:.1f} s"
+            )
         keep = {f"{w}x{h}" for w, h in sizes}
         root = ARTIFACTS / "prepare_flow" / flow_set
         for stale in sorted(p for p in root.iterdir() if p.is_dir() and p.name not in keep):

@@ -28,7 +28,18 @@ from collections.abc import Iterable, Mapping
 from functools import lru_cache
 from pathlib import Path
 
-__all__ = ["EXCLUDED", "OUR_PACKAGES", "module_file", "imports_of", "closure", "why", "code_deps", "stage_entry", "update_dvc_yaml", "main"]
+__all__ = [
+    "EXCLUDED",
+    "OUR_PACKAGES",
+    "module_file",
+    "imports_of",
+    "closure",
+    "why",
+    "code_deps",
+    "stage_entry",
+    "update_dvc_yaml",
+    "main",
+]
 
 #: Top-level packages of our code (the library and the stage entries).
 OUR_PACKAGES = ("umdepth", "pipelines")
@@ -38,7 +49,12 @@ OUR_PACKAGES = ("umdepth", "pipelines")
 _VALIDATION = "validation during training is scored under no_grad and logged; the weights do not depend on it"
 EXCLUDED: Mapping[str, Mapping[str, str]] = {
     entry: {"umdepth.training.validation": _VALIDATION}
-    for entry in ("pipelines.train_teacher", "pipelines.train_student", "pipelines.train_odometry", "pipelines.train_cityscapes")
+    for entry in (
+        "pipelines.train_teacher",
+        "pipelines.train_student",
+        "pipelines.train_odometry",
+        "pipelines.train_cityscapes",
+    )
 }
 
 _ROOT = Path(__file__).resolve().parents[2]
@@ -86,7 +102,11 @@ def imports_of(name: str, root: Path = _ROOT) -> frozenset[str]:
             lazy = _lazy_exports(mod, root)
             targets = [mod] + [f"{mod}.{a.name}" for a in node.names if module_file(f"{mod}.{a.name}", root)]
             targets += [f"{mod}.{lazy[a.name]}" for a in node.names if a.name in lazy]
-        elif isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", None)) == "import_module" and node.args:
+        elif (
+            isinstance(node, ast.Call)
+            and getattr(node.func, "attr", getattr(node.func, "id", None)) == "import_module"
+            and node.args
+        ):
             arg = node.args[0]  # a computed name is a package's lazy export: resolved where it is imported (above)
             targets = [arg.value] if isinstance(arg, ast.Constant) and isinstance(arg.value, str) else []
         for t in targets:
@@ -103,9 +123,16 @@ def _lazy_exports(package: str, root: Path = _ROOT) -> dict[str, str]:
     if path is None or path.name != "__init__.py":
         return {}
     for node in ast.parse(path.read_text()).body:
-        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "_EXPORTS" for t in node.targets) and isinstance(node.value, ast.Dict):
-            return {k.value: v.value for k, v in zip(node.value.keys, node.value.values)
-                    if isinstance(k, ast.Constant) and isinstance(v, ast.Constant)}
+        if (
+            isinstance(node, ast.Assign)
+            and any(getattr(t, "id", None) == "_EXPORTS" for t in node.targets)
+            and isinstance(node.value, ast.Dict)
+        ):
+            return {
+                k.value: v.value
+                for k, v in zip(node.value.keys, node.value.values)
+                if isinstance(k, ast.Constant) and isinstance(v, ast.Constant)
+            }
     return {}
 
 
@@ -147,7 +174,13 @@ def _data_files(path: Path) -> list[Path]:
 
 
 def _all_sources(folder: Path) -> set[Path]:
-    return {p for p in folder.rglob("*") if p.is_file() and "__pycache__" not in p.parts and (p.suffix == ".py" or p.suffix in (".yaml", ".yml", ".json"))}
+    return {
+        p
+        for p in folder.rglob("*")
+        if p.is_file()
+        and "__pycache__" not in p.parts
+        and (p.suffix == ".py" or p.suffix in (".yaml", ".yml", ".json"))
+    }
 
 
 def code_deps(entry: str, root: Path = _ROOT) -> list[str]:
@@ -212,7 +245,11 @@ def update_dvc_yaml(text: str, root: Path = _ROOT) -> str:
         data: list[str] = []
         while i < len(lines):
             item = re.match(r"^(\s+)- (\S.*?)\s*$", lines[i])
-            if not item or len(item.group(1)) <= len(d.group(1)) or (item_pad is not None and item.group(1) != item_pad):
+            if (
+                not item
+                or len(item.group(1)) <= len(d.group(1))
+                or (item_pad is not None and item.group(1) != item_pad)
+            ):
                 break
             item_pad = item.group(1)
             if not _is_code(item.group(2)):
@@ -226,10 +263,19 @@ def update_dvc_yaml(text: str, root: Path = _ROOT) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m umdepth.stages.graph", description="derive the code deps of dvc.yaml from the import graph")
+    p = argparse.ArgumentParser(
+        prog="python -m umdepth.stages.graph", description="derive the code deps of dvc.yaml from the import graph"
+    )
     p.add_argument("--dvc-yaml", default=str(_ROOT / "dvc.yaml"))
-    p.add_argument("--check", action="store_true", help="exit 1 if dvc.yaml differs from the derived deps (write nothing)")
-    p.add_argument("--why", nargs=2, metavar=("ENTRY", "MODULE"), help="print one import chain from a stage entry (pipelines.x) to a module")
+    p.add_argument(
+        "--check", action="store_true", help="exit 1 if dvc.yaml differs from the derived deps (write nothing)"
+    )
+    p.add_argument(
+        "--why",
+        nargs=2,
+        metavar=("ENTRY", "MODULE"),
+        help="print one import chain from a stage entry (pipelines.x) to a module",
+    )
     a = p.parse_args(argv)
     if a.why:
         chain = why(a.why[0], a.why[1], EXCLUDED.get(a.why[0], {}))
@@ -242,7 +288,9 @@ def main(argv: list[str] | None = None) -> int:
         if new != text:
             import difflib
 
-            sys.stdout.writelines(difflib.unified_diff(text.splitlines(True), new.splitlines(True), str(path), "derived"))
+            sys.stdout.writelines(
+                difflib.unified_diff(text.splitlines(True), new.splitlines(True), str(path), "derived")
+            )
             return 1
         return 0
     if new != text:

@@ -80,7 +80,9 @@ def tree_digest(path: str | os.PathLike[str]) -> str:
     return h.hexdigest()
 
 
-def run_identity(data: Mapping[str, str | os.PathLike[str]], modules: Mapping[str, Any] | None = None) -> dict[str, Any]:
+def run_identity(
+    data: Mapping[str, str | os.PathLike[str]], modules: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
     """``{"code": {file: sha}, "data": {name: sha}}`` of a run that reads the folders ``data`` (name -> path)."""
     return {"code": code_digests(modules), "data": {str(k): tree_digest(v) for k, v in sorted(data.items())}}
 

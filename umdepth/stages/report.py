@@ -25,12 +25,19 @@ def run_report(params: Params, *, artifacts: str | Path = ARTIFACTS, out: str | 
 
     artifacts, out = Path(artifacts), Path(out)
     mapping = report_mapping(params.report, artifacts)
-    with start_run(params.tracking, stage="report", params={"report": to_dict(params.report)}, tags={"umdepth.profile": params.profile}) as tracker:
+    with start_run(
+        params.tracking,
+        stage="report",
+        params={"report": to_dict(params.report)},
+        tags={"umdepth.profile": params.profile},
+    ) as tracker:
         result = build_report(mapping, artifacts, out)
         tracker.log_metrics({"report/not_run": result.not_run, "report/warnings": len(result.warnings)})
         for name in ("tables.md", "README.md"):
             tracker.log_artifact(out / name)
-    print(f"report: {len(result.files)} files in {out}; {result.not_run} measured row(s) not run, {len(result.warnings)} warning(s)")
+    print(
+        f"report: {len(result.files)} files in {out}; {result.not_run} measured row(s) not run, {len(result.warnings)} warning(s)"
+    )
     for w in result.warnings:
         print(f"  warning: {w}")
     return result

@@ -59,7 +59,11 @@ Network = Literal["teacher", "student", "pose"]
 DatasetName = Literal["kitti", "cityscapes", "odometry"]
 
 #: Flow caches of prepare_flow@<set>: set -> (prepare stage dataset, training section).
-FLOW_SETS: dict[str, tuple[str, str]] = {"kitti": ("kitti_raw", "student"), "odometry": ("odometry", "odometry"), "cityscapes": ("cityscapes", "cityscapes")}
+FLOW_SETS: dict[str, tuple[str, str]] = {
+    "kitti": ("kitti_raw", "student"),
+    "odometry": ("odometry", "odometry"),
+    "cityscapes": ("cityscapes", "cityscapes"),
+}
 
 
 @dataclass(frozen=True)
@@ -109,7 +113,11 @@ def student_run(kind: RunKind, name: str, seed: int, resolution: str | None = No
         if kind == "ablation":
             raise ConfigError("report.extra_resolutions: ablations train at the main resolution only")
         model = "student" if kind == "student" else name
-        stage = f"train_student_hires@{resolution}-{seed}" if kind == "student" else f"train_baseline_hires@{name}-{resolution}-{seed}"
+        stage = (
+            f"train_student_hires@{resolution}-{seed}"
+            if kind == "student"
+            else f"train_baseline_hires@{name}-{resolution}-{seed}"
+        )
         return RunRef(stage, ARTIFACTS / "train_hires" / f"{model}_{resolution}" / f"seed{seed}", seed, resolution)
     if kind == "student":
         return RunRef(f"train_student@{seed}", ARTIFACTS / "train_student" / f"seed{seed}", seed)
@@ -162,7 +170,9 @@ def model_source(model: str, seed: int | None = None) -> ModelSource:
         return ModelSource(model, artifact, student_run(seeded_kinds[base], base, seed, resolution), "student", "kitti")  # type: ignore[arg-type]
     if resolution is None:
         if base.startswith("ablation_"):
-            return ModelSource(model, artifact, student_run("ablation", base[len("ablation_"):], seed), "student", "kitti")  # type: ignore[arg-type]
+            return ModelSource(
+                model, artifact, student_run("ablation", base[len("ablation_") :], seed), "student", "kitti"
+            )  # type: ignore[arg-type]
         fixed = {
             "cityscapes_teacher": (cityscapes_run(), "teacher", "cityscapes"),
             "cityscapes_student": (cityscapes_run(), "student", "cityscapes"),

@@ -128,7 +128,11 @@ def _resume_mode(run: RunRef, phash: str, identity: Mapping[str, Any]) -> tuple[
         reasons.append(f"params changed since the checkpoint (hash {latest.payload.get('params_hash')}, now {phash})")
     reasons += identity_changes(latest.payload.get("identity"), identity)
     if marker.is_file():
-        why = "; ".join(reasons) if reasons else "none of its params, code or data changed (dvc repro -f, or another dependency)"
+        why = (
+            "; ".join(reasons)
+            if reasons
+            else "none of its params, code or data changed (dvc repro -f, or another dependency)"
+        )
         reasons = [f"the run in {run.directory} finished at step {latest.step} and the stage runs again: {why}"]
     if reasons:
         _say(f"{run.stage}: " + "; ".join(reasons) + "; starting from step 0")
@@ -138,8 +142,19 @@ def _resume_mode(run: RunRef, phash: str, identity: Mapping[str, Any]) -> tuple[
     return "auto", int(latest.step)
 
 
-def _fit(params: Params, run: RunRef, system: nn.Module, step_fn: Any, items: Any, train_cfg: Any, run_params: dict[str, Any], *,
-         validate: Callable[[nn.Module, int], Mapping[str, float]] | None, tags: Mapping[str, Any], data: Mapping[str, Path]) -> Any:
+def _fit(
+    params: Params,
+    run: RunRef,
+    system: nn.Module,
+    step_fn: Any,
+    items: Any,
+    train_cfg: Any,
+    run_params: dict[str, Any],
+    *,
+    validate: Callable[[nn.Module, int], Mapping[str, float]] | None,
+    tags: Mapping[str, Any],
+    data: Mapping[str, Path],
+) -> Any:
     """Train with resume / restart, the untrained validation, the train log and one MLflow run.
 
     ``data``: the folders the run reads (name -> path); their content digests are part of the run's
@@ -159,10 +174,19 @@ def _fit(params: Params, run: RunRef, system: nn.Module, step_fn: Any, items: An
 
     resume, resume_step = _resume_mode(run, phash, identity())
     device = resolve_device(train_cfg.device)
-    configure(threads=train_cfg.threads, deterministic=train_cfg.deterministic, device=device, retain_freed_memory=train_cfg.retain_freed_memory)
+    configure(
+        threads=train_cfg.threads,
+        deterministic=train_cfg.deterministic,
+        device=device,
+        retain_freed_memory=train_cfg.retain_freed_memory,
+    )
     tlog = TrainLog(run.directory, log_every=train_cfg.log_every, resume_step=resume_step)
     t0 = time.perf_counter()
-    all_tags = {"umdepth.profile": params.profile, **({"umdepth.seed": run.seed} if run.seed is not None else {}), **tags}
+    all_tags = {
+        "umdepth.profile": params.profile,
+        **({"umdepth.seed": run.seed} if run.seed is not None else {}),
+        **tags,
+    }
     with start_run(params.tracking, stage=run.stage, params=run_params, tags=all_tags) as tracker:
         untrained = None
         logged_validate = None
@@ -180,30 +204,55 @@ def _fit(params: Params, run: RunRef, system: nn.Module, step_fn: Any, items: An
 
         ok = False
         try:
-            result = train(system, step_fn, items, train_cfg, run.directory, stage=run.stage, params=run_params, tracker=tracker,
-                           validate=logged_validate, resume=resume, callbacks=[tlog], identity=identity)  # type: ignore[arg-type]
+            result = train(
+                system,
+                step_fn,
+                items,
+                train_cfg,
+                run.directory,
+                stage=run.stage,
+                params=run_params,
+                tracker=tracker,
+                validate=logged_validate,
+                resume=resume,
+                callbacks=[tlog],
+                identity=identity,
+            )  # type: ignore[arg-type]
             ok = True
         finally:
             tlog.close(publish=ok)
         seconds = time.perf_counter() - t0
         metrics = json.loads(result.metrics.read_text(encoding="utf-8"))
         trained = result.steps - (result.resumed_from or 0)
-        metrics.update(val_untrained=untrained, seconds=round(seconds, 2), resumed_from=result.resumed_from, params_hash=phash,
-                       seed=run.seed, profile=params.profile, steps_trained=trained)
+        metrics.update(
+            val_untrained=untrained,
+            seconds=round(seconds, 2),
+            resumed_from=result.resumed_from,
+            params_hash=phash,
+            seed=run.seed,
+            profile=params.profile,
+            steps_trained=trained,
+        )
         write_json(result.metrics, metrics)
         write_json(run.directory / "checkpoints" / FINISHED_MARKER, {"step": result.steps, "params_hash": phash})
         tracker.log_metrics({"stage_seconds": seconds})
         tracker.log_artifact(tlog.path)
     resumed = f" (resumed at step {result.resumed_from})" if result.resumed_from else ""
-    print(f"{run.stage}: trained {trained} of {result.steps} steps{resumed} in {seconds:.1f} s -> {run.directory}"
-          + (f"; val abs_rel untrained {untrained['abs_rel']:.4f}, trained {result.val_metrics.get('abs_rel', float('nan')):.4f}" if untrained else ""))
+    print(
+        f"{run.stage}: trained {trained} of {result.steps} steps{resumed} in {seconds:.1f} s -> {run.directory}"
+        + (
+            f"; val abs_rel untrained {untrained['abs_rel']:.4f}, trained {result.val_metrics.get('abs_rel', float('nan')):.4f}"
+            if untrained
+            else ""
+        )
+    )
     return result
 
 
 def _previous_untrained(tlog: TrainLog) -> dict[str, float] | None:
     for rec in tlog.records():
         if rec["step"] == 0 and any(k.startswith("val/") for k in rec):
-            return {k[len("val/"):]: float(v) for k, v in rec.items() if k.startswith("val/") and v is not None}
+            return {k[len("val/") :]: float(v) for k, v in rec.items() if k.startswith("val/") and v is not None}
     return None
 
 
@@ -233,8 +282,12 @@ def run_train_teacher(params: Params, *, resolution: str | None = None) -> Any:
     step = make_teacher_step(system, build_objective(cfg.objective), source_ids=cfg.source_ids)
     validate = None
     if cfg.validation is not None:
-        validate = make_depth_validator(kitti_split_dataset("val", height=cfg.height, width=cfg.width, frame_ids=(0,)), cfg.validation)
-    description = model_description("teacher", teacher=models.teacher, pose=models.pose, height=cfg.height, width=cfg.width)
+        validate = make_depth_validator(
+            kitti_split_dataset("val", height=cfg.height, width=cfg.width, frame_ids=(0,)), cfg.validation
+        )
+    description = model_description(
+        "teacher", teacher=models.teacher, pose=models.pose, height=cfg.height, width=cfg.width
+    )
     run_params = {
         "stage": run.stage,
         "data": data_params(params, "kitti_raw"),
@@ -245,13 +298,33 @@ def run_train_teacher(params: Params, *, resolution: str | None = None) -> Any:
         "validation": to_dict(cfg.validation),
         "train": hashable_train(cfg.train),
     }
-    return _fit(params, run, system, step, items, cfg.train, run_params, validate=validate, tags={"umdepth.model": "teacher"},
-                data={"prepare_kitti_raw": prepare_dir("kitti_raw")})
+    return _fit(
+        params,
+        run,
+        system,
+        step,
+        items,
+        cfg.train,
+        run_params,
+        validate=validate,
+        tags={"umdepth.model": "teacher"},
+        data={"prepare_kitti_raw": prepare_dir("kitti_raw")},
+    )
 
 
 # ------------------------------------------------------------------------------ student ----
-def _student_common(params: Params, run: RunRef, cfg: StudentRunConfig, dataset: str, flow_set: str, variant: VariantConfig | None,
-                    teacher_weights: Path | None, *, model_name: str, student_weights: Path | None = None) -> tuple[Any, Any, Any]:
+def _student_common(
+    params: Params,
+    run: RunRef,
+    cfg: StudentRunConfig,
+    dataset: str,
+    flow_set: str,
+    variant: VariantConfig | None,
+    teacher_weights: Path | None,
+    *,
+    model_name: str,
+    student_weights: Path | None = None,
+) -> tuple[Any, Any, Any]:
     """Build, initialise and train one student-type run; returns (TrainResult, system, train set).
 
     ``student_weights``: a KITTI student-type run's ``model.pt`` to start the student from
@@ -290,15 +363,27 @@ def _student_common(params: Params, run: RunRef, cfg: StudentRunConfig, dataset:
     validate = None
     if cfg.validation is not None:
         if dataset != "kitti_raw":
-            raise ValueError(f"training.{dataset}.validation: only the KITTI runs have a val split with depth GT; set it to null")
+            raise ValueError(
+                f"training.{dataset}.validation: only the KITTI runs have a val split with depth GT; set it to null"
+            )
         frames = (0, cfg.validation.lookup_id) if cfg.validation.network == "student" else (0,)
-        validate = make_depth_validator(kitti_split_dataset("val", height=cfg.height, width=cfg.width, frame_ids=frames), cfg.validation)
+        validate = make_depth_validator(
+            kitti_split_dataset("val", height=cfg.height, width=cfg.width, frame_ids=frames), cfg.validation
+        )
     intrinsics = None
     if dataset == "cityscapes":  # the camera of the training images (KITTI's fixed K otherwise)
         frames, _ = train_set.load_frames(0)
         intrinsics = train_set.intrinsics(0, frames[0].shape[:2])
-    description = model_description("student", teacher=models.teacher, pose=models.pose, student=student_cfg, height=cfg.height, width=cfg.width,
-                                    intrinsics=intrinsics, lookup_offset=cfg.step.lookup_id)
+    description = model_description(
+        "student",
+        teacher=models.teacher,
+        pose=models.pose,
+        student=student_cfg,
+        height=cfg.height,
+        width=cfg.width,
+        intrinsics=intrinsics,
+        lookup_offset=cfg.step.lookup_id,
+    )
     run_params = {
         "stage": run.stage,
         "data": data_params(params, dataset),
@@ -318,7 +403,18 @@ def _student_common(params: Params, run: RunRef, cfg: StudentRunConfig, dataset:
         data["prepare_kitti_raw"] = prepare_dir("kitti_raw")
     if cache is not None:
         data["flow_cache"] = cache
-    result = _fit(params, run, system, step, items, cfg.train, run_params, validate=validate, tags={"umdepth.model": model_name}, data=data)
+    result = _fit(
+        params,
+        run,
+        system,
+        step,
+        items,
+        cfg.train,
+        run_params,
+        validate=validate,
+        tags={"umdepth.model": model_name},
+        data=data,
+    )
     return result, system, train_set
 
 
@@ -326,7 +422,9 @@ def _seeded(cfg: StudentRunConfig, seed: int | None) -> StudentRunConfig:
     return cfg if seed is None else dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=int(seed)))
 
 
-def run_train_student(params: Params, *, kind: str = "student", name: str = "student", seed: int, resolution: str | None = None) -> Any:
+def run_train_student(
+    params: Params, *, kind: str = "student", name: str = "student", seed: int, resolution: str | None = None
+) -> Any:
     """``train_student@<seed>``, ``train_baseline@<name>-<seed>``, ``train_ablation@<row>-<seed>`` (+ hires).
 
     Args:
@@ -353,7 +451,16 @@ def run_train_student(params: Params, *, kind: str = "student", name: str = "stu
     cfg = _seeded(_sized(params.training.student, resolution), seed)
     run = student_run(kind, name, seed, resolution)  # type: ignore[arg-type]
     teacher = teacher_run(resolution).weights if cfg.init_from_teacher else None
-    result, _, _ = _student_common(params, run, cfg, "kitti_raw", "kitti", variant, teacher, model_name=model if resolution is None else f"{model}_{resolution}")
+    result, _, _ = _student_common(
+        params,
+        run,
+        cfg,
+        "kitti_raw",
+        "kitti",
+        variant,
+        teacher,
+        model_name=model if resolution is None else f"{model}_{resolution}",
+    )
     return result
 
 
@@ -365,7 +472,11 @@ def _kitti_student_weights(cfg: StudentRunConfig, baseline: str | None) -> Path 
     """The KITTI run's ``model.pt`` a run starts its student from (``init_student_from_kitti``), else None."""
     if not cfg.init_student_from_kitti:
         return None
-    ref = student_run("student", "student", KITTI_INIT_SEED) if baseline is None else student_run("baseline", baseline, KITTI_INIT_SEED)
+    ref = (
+        student_run("student", "student", KITTI_INIT_SEED)
+        if baseline is None
+        else student_run("baseline", baseline, KITTI_INIT_SEED)
+    )
     return ref.weights
 
 
@@ -379,8 +490,15 @@ def run_train_cityscapes(params: Params, *, baseline: str | None = None) -> Any:
             raise KeyError(f"baselines: no baseline {baseline!r}")
     run = cityscapes_run(baseline)
     teacher = teacher_run().weights if cfg.init_from_teacher else None
-    result, _, _ = _student_common(params, run, cfg, "cityscapes", "cityscapes", variant, teacher,
-                                   model_name="cityscapes_student" if baseline is None else f"cityscapes_{baseline}",
-                                   student_weights=_kitti_student_weights(cfg, baseline))
+    result, _, _ = _student_common(
+        params,
+        run,
+        cfg,
+        "cityscapes",
+        "cityscapes",
+        variant,
+        teacher,
+        model_name="cityscapes_student" if baseline is None else f"cityscapes_{baseline}",
+        student_weights=_kitti_student_weights(cfg, baseline),
+    )
     return result
-

@@ -125,8 +125,10 @@ def _feed(h: "hashlib._Hash", obj: Any) -> None:
         # refused by torch.load(weights_only=True), making the checkpoint useless at resume.
         h.update(f"{type(obj).__name__}:{obj!r};".encode())
     else:
-        raise TypeError(f"checkpoint payload: cannot store a {type(obj).__module__}.{type(obj).__name__} "
-                        "(expected tensors, None, bool, int, float, str, lists, tuples, dicts)")
+        raise TypeError(
+            f"checkpoint payload: cannot store a {type(obj).__module__}.{type(obj).__name__} "
+            "(expected tensors, None, bool, int, float, str, lists, tuples, dicts)"
+        )
 
 
 def payload_digest(payload: Mapping[str, Any]) -> str:
@@ -160,7 +162,9 @@ def save_checkpoint(directory: str | Path, payload: Mapping[str, Any], *, keep_l
     return path
 
 
-def load_checkpoint(path: str | Path, *, verify: bool = True, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+def load_checkpoint(
+    path: str | Path, *, verify: bool = True, map_location: str | torch.device = "cpu"
+) -> dict[str, Any]:
     """Read and check one checkpoint.
 
     Raises:
@@ -179,7 +183,9 @@ def load_checkpoint(path: str | Path, *, verify: bool = True, map_location: str 
     if missing:
         raise CheckpointError(f"{p}: not a complete checkpoint (missing {missing})")
     if data["format_version"] != FORMAT_VERSION:
-        raise CheckpointError(f"{p}: checkpoint format version {data['format_version']}, this code reads version {FORMAT_VERSION}")
+        raise CheckpointError(
+            f"{p}: checkpoint format version {data['format_version']}, this code reads version {FORMAT_VERSION}"
+        )
     if verify and payload_digest(data) != data["digest"]:
         raise CheckpointError(f"{p}: content digest mismatch (the file is damaged, e.g. by an interrupted copy)")
     return data
@@ -274,8 +280,13 @@ def provenance_path(weights: str | Path) -> Path:
     return Path(weights).with_suffix(".json")
 
 
-def save_weights(path: str | Path, model_state: Mapping[str, torch.Tensor], meta: Mapping[str, Any],
-                 *, provenance: Mapping[str, Any] | None = None) -> None:
+def save_weights(
+    path: str | Path,
+    model_state: Mapping[str, torch.Tensor],
+    meta: Mapping[str, Any],
+    *,
+    provenance: Mapping[str, Any] | None = None,
+) -> None:
     """Write the final weights (``{"model": state, **meta, "format_version"}``) atomically.
 
     ``meta`` goes into the weights file, so keep it to what describes the network (the same weights

@@ -8,9 +8,6 @@ ManyDepth/UM-Depth recipe: Adam 1e-4, batch 12, 20 epochs (5 on Cityscapes), lr 
 
 from __future__ import annotations
 
-
 from umdepth.config.training import TrainConfig
 
 __all__ = ["TrainConfig"]
-
-

@@ -69,17 +69,33 @@ class TrainSampler(torch.utils.data.Sampler):
             different numbers of steps).
     """
 
-    def __init__(self, num_items: int, samples_per_epoch: int, seed: int, start: int, stop: int, *,
-                 rank: int = 0, num_replicas: int = 1, block: int = 1):
+    def __init__(
+        self,
+        num_items: int,
+        samples_per_epoch: int,
+        seed: int,
+        start: int,
+        stop: int,
+        *,
+        rank: int = 0,
+        num_replicas: int = 1,
+        block: int = 1,
+    ):
         if num_items < 1:
             raise ValueError(f"num_items: expected a non-empty training set, got {num_items} items")
         if samples_per_epoch < 1 or not 0 <= start <= stop:
-            raise ValueError(f"expected samples_per_epoch >= 1 and 0 <= start <= stop, got {samples_per_epoch}, {start}, {stop}")
+            raise ValueError(
+                f"expected samples_per_epoch >= 1 and 0 <= start <= stop, got {samples_per_epoch}, {start}, {stop}"
+            )
         if num_replicas < 1 or block < 1 or not 0 <= rank < num_replicas:
-            raise ValueError(f"expected num_replicas >= 1, block >= 1 and 0 <= rank < num_replicas, got {num_replicas}, {block}, {rank}")
+            raise ValueError(
+                f"expected num_replicas >= 1, block >= 1 and 0 <= rank < num_replicas, got {num_replicas}, {block}, {rank}"
+            )
         chunk = num_replicas * block
         if num_replicas > 1 and (start % chunk or stop % chunk):
-            raise ValueError(f"start, stop: expected multiples of num_replicas * block = {chunk} (whole global steps), got {start}, {stop}")
+            raise ValueError(
+                f"start, stop: expected multiples of num_replicas * block = {chunk} (whole global steps), got {start}, {stop}"
+            )
         self.num_items, self.samples_per_epoch, self.seed = num_items, samples_per_epoch, seed
         self.start, self.stop = start, stop
         self.rank, self.num_replicas, self.block = rank, num_replicas, block
@@ -157,8 +173,16 @@ def make_train_loader(
     that seed from the global generator, changing the training step's random draws).
     """
     step_items = batch_size * world_size
-    sampler = TrainSampler(len(dataset), samples_per_epoch, seed, start_step * step_items, total_steps * step_items,  # type: ignore[arg-type]
-                           rank=rank, num_replicas=world_size, block=batch_size)
+    sampler = TrainSampler(
+        len(dataset),
+        samples_per_epoch,
+        seed,
+        start_step * step_items,
+        total_steps * step_items,  # type: ignore[arg-type]
+        rank=rank,
+        num_replicas=world_size,
+        block=batch_size,
+    )
     gen = torch.Generator().manual_seed(derive_seed(seed, "workers", start_step))
     return DataLoader(
         SeededItems(dataset, seed),

@@ -142,7 +142,9 @@ def cores_per_process() -> int:
     return max(1, available_cores() // processes)
 
 
-def configure(*, threads: int, deterministic: bool, device: torch.device | str = "cpu", retain_freed_memory: bool = False) -> DeterminismSettings:
+def configure(
+    *, threads: int, deterministic: bool, device: torch.device | str = "cpu", retain_freed_memory: bool = False
+) -> DeterminismSettings:
     """Set the thread count and determinism flags for a run on ``device``.
 
     Args:
@@ -175,12 +177,20 @@ def configure(*, threads: int, deterministic: bool, device: torch.device | str =
     advice = []
     share = cores_per_process()
     if threads > share:
-        advice.append(f"train.threads is {threads} but this process has {share} core(s) to itself: the threads share cores and wait "
-                      f"for each other (bf16 weight gradients of the paper-size teacher 25x slower with 8 threads on 2 cores, measured); "
-                      f"set train.threads: {share} (results depend on the thread count, so a resumed run keeps its value)")
-    if threads > 1 and os.environ.get("OMP_WAIT_POLICY", "").upper() == "PASSIVE" and "GOMP_SPINCOUNT" not in os.environ:
-        advice.append("set GOMP_SPINCOUNT=10000 before starting Python (with OMP_WAIT_POLICY=PASSIVE and no spin, every "
-                      "parallel op waits for sleeping threads to wake: a 2.3x slower step measured on 2 cores; the Makefile sets it)")
+        advice.append(
+            f"train.threads is {threads} but this process has {share} core(s) to itself: the threads share cores and wait "
+            f"for each other (bf16 weight gradients of the paper-size teacher 25x slower with 8 threads on 2 cores, measured); "
+            f"set train.threads: {share} (results depend on the thread count, so a resumed run keeps its value)"
+        )
+    if (
+        threads > 1
+        and os.environ.get("OMP_WAIT_POLICY", "").upper() == "PASSIVE"
+        and "GOMP_SPINCOUNT" not in os.environ
+    ):
+        advice.append(
+            "set GOMP_SPINCOUNT=10000 before starting Python (with OMP_WAIT_POLICY=PASSIVE and no spin, every "
+            "parallel op waits for sleeping threads to wake: a 2.3x slower step measured on 2 cores; the Makefile sets it)"
+        )
     return DeterminismSettings(**{**before.__dict__, "advice": tuple(advice)})
 
 
@@ -198,8 +208,13 @@ def capture_rng() -> dict[str, Any]:
     kind, keys, pos, has_gauss, cached = np.random.get_state()
     state: dict[str, Any] = {
         "python": random.getstate(),
-        "numpy": {"kind": kind, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
-                  "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
+        "numpy": {
+            "kind": kind,
+            "keys": torch.from_numpy(keys.astype(np.int64)),
+            "pos": int(pos),
+            "has_gauss": int(has_gauss),
+            "cached_gaussian": float(cached),
+        },
         "torch": torch.get_rng_state(),
         "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() and torch.cuda.is_initialized() else [],
     }
@@ -215,7 +230,9 @@ def restore_rng(state: dict[str, Any]) -> None:
     py = state["python"]
     random.setstate((py[0], tuple(py[1]), py[2]))
     npst = state["numpy"]
-    np.random.set_state((npst["kind"], npst["keys"].numpy().astype(np.uint32), npst["pos"], npst["has_gauss"], npst["cached_gaussian"]))
+    np.random.set_state(
+        (npst["kind"], npst["keys"].numpy().astype(np.uint32), npst["pos"], npst["has_gauss"], npst["cached_gaussian"])
+    )
     torch.set_rng_state(state["torch"])
     if state.get("cuda") and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])

@@ -100,8 +100,10 @@ class World:
 def _env_int(environ: Mapping[str, str], name: str, *, minimum: int) -> int:
     raw = environ.get(name)
     if raw is None:
-        raise DistributedError(f"{name}: torchrun sets it in every worker, but it is missing (WORLD_SIZE={environ.get('WORLD_SIZE')!r}); "
-                               "launch with torchrun, or unset WORLD_SIZE for a single-process run")
+        raise DistributedError(
+            f"{name}: torchrun sets it in every worker, but it is missing (WORLD_SIZE={environ.get('WORLD_SIZE')!r}); "
+            "launch with torchrun, or unset WORLD_SIZE for a single-process run"
+        )
     try:
         value = int(raw)
     except ValueError:
@@ -130,7 +132,9 @@ def world_from_env(environ: Mapping[str, str] | None = None) -> World:
         raise DistributedError(f"RANK: expected an integer below WORLD_SIZE={size}, got {rank_}")
     for name in ("MASTER_ADDR", "MASTER_PORT"):
         if not env.get(name):
-            raise DistributedError(f"{name}: needed to reach process 0 with WORLD_SIZE={size}, but it is not set; launch with torchrun")
+            raise DistributedError(
+                f"{name}: needed to reach process 0 with WORLD_SIZE={size}, but it is not set; launch with torchrun"
+            )
     _env_int(env, "MASTER_PORT", minimum=1)
     return World(rank_, size, local)
 
@@ -183,8 +187,10 @@ def local_device(device: torch.device) -> torch.device:
         return device
     count = torch.cuda.device_count()
     if world.local_rank >= count:
-        raise DistributedError(f"LOCAL_RANK={world.local_rank}, but this machine has {count} CUDA device(s): "
-                               "use --nproc_per_node <= the number of GPUs")
+        raise DistributedError(
+            f"LOCAL_RANK={world.local_rank}, but this machine has {count} CUDA device(s): "
+            "use --nproc_per_node <= the number of GPUs"
+        )
     return torch.device("cuda", world.local_rank)
 
 
@@ -212,8 +218,13 @@ def init(device: torch.device | str = "cpu", *, timeout_s: float = 1800.0) -> Wo
     dev = torch.device(device)
     if dev.type == "cuda":
         torch.cuda.set_device(local_device(torch.device("cuda")))
-    dist.init_process_group(backend_for(dev), init_method="env://", rank=world.rank, world_size=world.world_size,
-                            timeout=datetime.timedelta(seconds=timeout_s))
+    dist.init_process_group(
+        backend_for(dev),
+        init_method="env://",
+        rank=world.rank,
+        world_size=world.world_size,
+        timeout=datetime.timedelta(seconds=timeout_s),
+    )
     atexit.register(teardown)
     return world
 
@@ -317,8 +328,10 @@ def convert_sync_batchnorm(model: nn.Module, device: torch.device) -> nn.Module:
         ConfigError: on a CPU device (torch's SyncBatchNorm computes on GPUs only).
     """
     if device.type != "cuda":
-        raise ConfigError(f"train.sync_batchnorm: torch's SyncBatchNorm runs on CUDA devices only, this run is on {device.type}; "
-                          "set train.sync_batchnorm: false (each process then normalises over its own slice, as monodepth2/ManyDepth)")
+        raise ConfigError(
+            f"train.sync_batchnorm: torch's SyncBatchNorm runs on CUDA devices only, this run is on {device.type}; "
+            "set train.sync_batchnorm: false (each process then normalises over its own slice, as monodepth2/ManyDepth)"
+        )
     converted = nn.SyncBatchNorm.convert_sync_batchnorm(model)
     if converted is not model:
         raise TypeError("sync_batchnorm: the model itself is a BatchNorm layer; wrap it in a module")

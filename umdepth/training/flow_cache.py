@@ -44,9 +44,9 @@ import numpy as np
 from torch.utils.data import DataLoader, Dataset
 
 from umdepth.atomic import atomic_open, write_json
+from umdepth.config.training import FlowCacheConfig
 from umdepth.data.augment import NO_AUGMENTATION
 from umdepth.data.images import resize_image
-from umdepth.config.training import FlowCacheConfig
 
 __all__ = [
     "FORMAT_VERSION",
@@ -99,7 +99,9 @@ def item_name(dataset: Any, index: int) -> str:
         return str(own(index))
     extras = getattr(dataset, "extras", None)
     if not callable(extras):
-        raise FlowCacheError(f"flow cache: {type(dataset).__name__} has neither item_name(index) nor extras(index, augmentation) giving a 'name'")
+        raise FlowCacheError(
+            f"flow cache: {type(dataset).__name__} has neither item_name(index) nor extras(index, augmentation) giving a 'name'"
+        )
     out = extras(index, NO_AUGMENTATION)
     if "name" not in out:
         raise FlowCacheError(f"flow cache: {type(dataset).__name__}.extras gives no 'name' for item {index}")
@@ -159,8 +161,16 @@ def _read_manifest(directory: Path) -> dict[str, Any] | None:
 class _Pairs(Dataset):
     """Frames of the pairs still to compute: ``(position, {source id: (img_t, img_src) or None})``."""
 
-    def __init__(self, dataset: Any, todo: Sequence[tuple[int, tuple[int, ...]]], height: int, width: int, resolution: str) -> None:
-        self.dataset, self.todo, self.height, self.width, self.resolution = dataset, list(todo), height, width, resolution
+    def __init__(
+        self, dataset: Any, todo: Sequence[tuple[int, tuple[int, ...]]], height: int, width: int, resolution: str
+    ) -> None:
+        self.dataset, self.todo, self.height, self.width, self.resolution = (
+            dataset,
+            list(todo),
+            height,
+            width,
+            resolution,
+        )
 
     def __len__(self) -> int:
         return len(self.todo)
@@ -221,12 +231,16 @@ def compute_flow_cache(
     height, width = int(dataset.height), int(dataset.width)
     missing_ids = [f for f in cfg.source_ids if f not in tuple(dataset.frame_ids)]
     if missing_ids:
-        raise FlowCacheError(f"flow cache: the dataset's frame_ids {tuple(dataset.frame_ids)} lack the source id(s) {missing_ids}")
+        raise FlowCacheError(
+            f"flow cache: the dataset's frame_ids {tuple(dataset.frame_ids)} lack the source id(s) {missing_ids}"
+        )
     settings = _settings(str(getattr(provider, "name", type(provider).__name__)), height, width, cfg)
     old = _read_manifest(out)
     if old is not None and {k: old.get(k) for k in settings} != settings:
         diff = {k: (old.get(k), v) for k, v in settings.items() if old.get(k) != v}
-        raise FlowCacheError(f"{out / MANIFEST}: the folder holds a flow cache of other settings (was, now): {diff}; remove the folder to recompute")
+        raise FlowCacheError(
+            f"{out / MANIFEST}: the folder holds a flow cache of other settings (was, now): {diff}; remove the folder to recompute"
+        )
 
     names = [item_name(dataset, i) for i in range(len(dataset))]
     owner: dict[str, str] = {}
@@ -248,8 +262,13 @@ def compute_flow_cache(
             todo.append((i, fids))
 
     dtype = np.float16 if cfg.dtype == "float16" else np.float32
-    loader = DataLoader(_Pairs(dataset, todo, height, width, cfg.resolution), batch_size=None, shuffle=False,
-                        num_workers=workers, collate_fn=_identity)
+    loader = DataLoader(
+        _Pairs(dataset, todo, height, width, cfg.resolution),
+        batch_size=None,
+        shuffle=False,
+        num_workers=workers,
+        collate_fn=_identity,
+    )
     computed = 0
     for position, pairs in tqdm(loader, total=len(todo), desc="flow cache", unit="item", disable=not progress):
         index = todo[position][0]
@@ -261,14 +280,24 @@ def compute_flow_cache(
             flow = np.asarray(provider(pair[0], pair[1], **kwargs), dtype=np.float32)
             computed += 1
             if not np.isfinite(flow).all():
-                raise FlowCacheError(f"flow cache: the provider returned non-finite flow for item {names[index]!r}, source {fid}")
+                raise FlowCacheError(
+                    f"flow cache: the provider returned non-finite flow for item {names[index]!r}, source {fid}"
+                )
             flow = resize_flow(flow, height, width)
             with atomic_open(out / flow_file_name(names[index], fid), "wb") as fh:
                 np.save(fh, flow.astype(dtype), allow_pickle=False)
 
     valid = len(seen) * len(cfg.source_ids) - len(invalid)
-    write_json(out / MANIFEST, {**settings, "complete": True, "items": len(names), "pairs": valid,
-                                "invalid": sorted([list(p) for p in invalid])})
+    write_json(
+        out / MANIFEST,
+        {
+            **settings,
+            "complete": True,
+            "items": len(names),
+            "pairs": valid,
+            "invalid": sorted([list(p) for p in invalid]),
+        },
+    )
     return FlowCacheSummary(out, valid, computed, len(invalid))
 
 
@@ -283,17 +312,25 @@ class FlowCache:
         FlowCacheError: no manifest, an incomplete cache, or another size.
     """
 
-    def __init__(self, directory: str | os.PathLike[str], *, height: int | None = None, width: int | None = None) -> None:
+    def __init__(
+        self, directory: str | os.PathLike[str], *, height: int | None = None, width: int | None = None
+    ) -> None:
         self.directory = Path(directory)
         manifest = _read_manifest(self.directory)
         if manifest is None:
-            raise FlowCacheError(f"{self.directory / MANIFEST}: no flow cache here (run compute_flow_cache, the prepare_flow stage, first)")
+            raise FlowCacheError(
+                f"{self.directory / MANIFEST}: no flow cache here (run compute_flow_cache, the prepare_flow stage, first)"
+            )
         if not manifest.get("complete"):
-            raise FlowCacheError(f"{self.directory / MANIFEST}: the flow cache is incomplete (its computation was interrupted); run compute_flow_cache again to finish it")
+            raise FlowCacheError(
+                f"{self.directory / MANIFEST}: the flow cache is incomplete (its computation was interrupted); run compute_flow_cache again to finish it"
+            )
         self.manifest = manifest
         self.height, self.width = int(manifest["height"]), int(manifest["width"])
         if (height is not None and height != self.height) or (width is not None and width != self.width):
-            raise FlowCacheError(f"{self.directory}: flow cached at {self.height}x{self.width}, the training images are {height}x{width}")
+            raise FlowCacheError(
+                f"{self.directory}: flow cached at {self.height}x{self.width}, the training images are {height}x{width}"
+            )
         self.source_ids = tuple(int(f) for f in manifest["source_ids"])
         self.invalid = {(str(a), int(b)) for a, b in manifest.get("invalid", [])}
         self.reads = 0  # files read so far (tests and logs)
@@ -313,10 +350,14 @@ class FlowCache:
         try:
             flow = np.load(path, allow_pickle=False)
         except FileNotFoundError:
-            raise FlowCacheError(f"{path}: no cached flow for item {name!r}, source {fid} (was the cache computed for this split?)") from None
+            raise FlowCacheError(
+                f"{path}: no cached flow for item {name!r}, source {fid} (was the cache computed for this split?)"
+            ) from None
         except Exception as exc:
             raise FlowCacheError(f"{path}: unreadable cached flow ({type(exc).__name__}: {exc})") from exc
         if flow.shape != (self.height, self.width, 2):
-            raise FlowCacheError(f"{path}: expected cached flow of shape ({self.height}, {self.width}, 2), got {flow.shape}")
+            raise FlowCacheError(
+                f"{path}: expected cached flow of shape ({self.height}, {self.width}, 2), got {flow.shape}"
+            )
         self.reads += 1
         return flow.astype(np.float32)

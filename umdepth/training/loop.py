@@ -58,8 +58,8 @@ from umdepth.training import checkpoint as ckpt
 from umdepth.training import distributed
 from umdepth.training.config import TrainConfig
 from umdepth.training.data_order import make_train_loader
-from umdepth.training.precision import bf16_support
 from umdepth.training.determinism import capture_rng, configure, derive_seed, restore_rng, rng_fork, seed_everything
+from umdepth.training.precision import bf16_support
 from umdepth.training.progress import Progress, Throughput
 from umdepth.training.schedule import (
     Schedule,
@@ -163,7 +163,7 @@ def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name == "cuda" and not torch.cuda.is_available():
-        raise RuntimeError("train.device: \"cuda\" requested but torch sees no CUDA device (use \"auto\" or \"cpu\")")
+        raise RuntimeError('train.device: "cuda" requested but torch sees no CUDA device (use "auto" or "cpu")')
     return torch.device(name)
 
 
@@ -175,25 +175,40 @@ def to_device(batch: Any, device: torch.device, *, channels_last: bool = False, 
             t = t.contiguous(memory_format=torch.channels_last)
         return t
     if isinstance(batch, Mapping):
-        return {k: to_device(v, device, channels_last=channels_last, non_blocking=non_blocking) for k, v in batch.items()}
+        return {
+            k: to_device(v, device, channels_last=channels_last, non_blocking=non_blocking) for k, v in batch.items()
+        }
     if isinstance(batch, (list, tuple)):
         return type(batch)(to_device(v, device, channels_last=channels_last, non_blocking=non_blocking) for v in batch)
     return batch
 
 
-def _finite_values(total: torch.Tensor, terms: Mapping[str, torch.Tensor | float], *, step: int, epoch: int,
-                   stage: str, last_checkpoint: Path | None, processes: int = 1) -> tuple[float, dict[str, float]]:
+def _finite_values(
+    total: torch.Tensor,
+    terms: Mapping[str, torch.Tensor | float],
+    *,
+    step: int,
+    epoch: int,
+    stage: str,
+    last_checkpoint: Path | None,
+    processes: int = 1,
+) -> tuple[float, dict[str, float]]:
     """All loss values as floats (one device sync); raise on a NaN/inf term.
 
     With ``processes > 1`` the values are means over the processes (one all-reduce), so every
     process logs the same numbers and stops at the same step when any of them sees a NaN.
     """
     if not isinstance(total, torch.Tensor) or total.dim() != 0:
-        raise TypeError(f"step_fn: expected a scalar loss tensor as the first return value, got {type(total).__name__} {getattr(total, 'shape', '')}")
+        raise TypeError(
+            f"step_fn: expected a scalar loss tensor as the first return value, got {type(total).__name__} {getattr(total, 'shape', '')}"
+        )
     if "total" in terms:
         raise ValueError("step_fn: the term name 'total' is reserved (the loop logs the total as loss/total)")
     names = list(terms)
-    stacked = torch.stack([total.detach().float().reshape(())] + [torch.as_tensor(terms[n]).detach().float().reshape(()).to(total.device) for n in names])
+    stacked = torch.stack(
+        [total.detach().float().reshape(())]
+        + [torch.as_tensor(terms[n]).detach().float().reshape(()).to(total.device) for n in names]
+    )
     if processes > 1:
         stacked = distributed.all_reduce_mean(stacked)
     values = stacked.tolist()
@@ -227,16 +242,22 @@ def _validate(validate: ValidateFn, model: nn.Module, step: int) -> dict[str, fl
     return {str(k): float(v) for k, v in metrics.items()}
 
 
-def _resume_point(ckpt_dir: Path, resume: bool | Literal["auto"], *, phash: str, stage: str, force: bool) -> ckpt.LoadedCheckpoint | None:
+def _resume_point(
+    ckpt_dir: Path, resume: bool | Literal["auto"], *, phash: str, stage: str, force: bool
+) -> ckpt.LoadedCheckpoint | None:
     if resume is False:
         old = ckpt.list_checkpoints(ckpt_dir)
         if old:
-            warnings.warn(f"{ckpt_dir}: resume=False, removing {len(old)} existing checkpoint(s) and starting over", UserWarning, stacklevel=3)
+            warnings.warn(
+                f"{ckpt_dir}: resume=False, removing {len(old)} existing checkpoint(s) and starting over",
+                UserWarning,
+                stacklevel=3,
+            )
             for _s, p in old:
                 p.unlink(missing_ok=True)
         return None
     if resume not in (True, "auto"):
-        raise ValueError(f"resume: expected True, False or \"auto\", got {resume!r}")
+        raise ValueError(f'resume: expected True, False or "auto", got {resume!r}')
     latest = ckpt.find_latest(ckpt_dir)
     if latest is None:
         if resume is True:
@@ -253,8 +274,10 @@ def _run_length(cfg: TrainConfig, items: int, world: distributed.World) -> tuple
     try:
         return run_length(dataclasses.replace(cfg, batch_size=cfg.batch_size * world.world_size), items)
     except ValueError as exc:
-        raise ValueError(f"{exc} (under torchrun this is the global batch: train.batch_size {cfg.batch_size} per process "
-                         f"x {world.world_size} processes)") from None
+        raise ValueError(
+            f"{exc} (under torchrun this is the global batch: train.batch_size {cfg.batch_size} per process "
+            f"x {world.world_size} processes)"
+        ) from None
 
 
 def _ddp_step(wrapped: nn.Module, batch: Any, ctx: StepContext, stage: str) -> Any:
@@ -266,11 +289,13 @@ def _ddp_step(wrapped: nn.Module, batch: Any, ctx: StepContext, stage: str) -> A
         raise RuntimeError(
             f"stage {stage}, step {ctx.step + 1}: a trainable parameter took no part in the previous step, so DDP "
             "cannot finish its gradient reduction; set train.find_unused_parameters: true (DDP's message follows)\n"
-            f"{exc}") from exc
+            f"{exc}"
+        ) from exc
 
 
-def _pick_checkpoint(ckpt_dir: Path, resume: bool | Literal["auto"], *, phash: str, stage: str, force: bool,
-                     world: distributed.World) -> ckpt.LoadedCheckpoint | None:
+def _pick_checkpoint(
+    ckpt_dir: Path, resume: bool | Literal["auto"], *, phash: str, stage: str, force: bool, world: distributed.World
+) -> ckpt.LoadedCheckpoint | None:
     """The checkpoint to resume from. Process 0 picks it (and alone deletes old ones with resume=False);
     the others load the file it picked, so every process starts from the same state."""
     picked: list[ckpt.LoadedCheckpoint | None] = [None]
@@ -285,8 +310,10 @@ def _pick_checkpoint(ckpt_dir: Path, resume: bool | Literal["auto"], *, phash: s
     try:
         return ckpt.LoadedCheckpoint(Path(path), ckpt.load_checkpoint(path))
     except ckpt.CheckpointError as exc:
-        raise ckpt.CheckpointError(f"{exc} (process {world.rank}: every process loads the checkpoint process 0 picked, "
-                                   "so out_dir must be on a file system all processes see)") from exc
+        raise ckpt.CheckpointError(
+            f"{exc} (process {world.rank}: every process loads the checkpoint process 0 picked, "
+            "so out_dir must be on a file system all processes see)"
+        ) from exc
 
 
 @dataclass
@@ -323,8 +350,13 @@ class _Run:
             "optimizer": self.optimizer.state_dict(),
             "scheduler": self.scheduler.state_dict(),
             "rng": capture_rng(),
-            "data_order": {"seed": self.cfg.seed, "items": self.items, "samples_per_epoch": self.per_epoch * self.global_batch,
-                           "next_sample": step * self.global_batch, "world_size": self.world.world_size},
+            "data_order": {
+                "seed": self.cfg.seed,
+                "items": self.items,
+                "samples_per_epoch": self.per_epoch * self.global_batch,
+                "next_sample": step * self.global_batch,
+                "world_size": self.world.world_size,
+            },
             "config": self.run_params,
             "params_hash": self.phash,
             "git_commit": self.commit,
@@ -345,22 +377,42 @@ class _Run:
 
         return distributed.on_main(write, f"writing the checkpoint of step {step}")
 
-    def write_outputs(self, weights: Path, metrics_path: Path, val_metrics: Mapping[str, float], last_terms: Mapping[str, float],
-                      tracker: Any) -> None:
+    def write_outputs(
+        self,
+        weights: Path,
+        metrics_path: Path,
+        val_metrics: Mapping[str, float],
+        last_terms: Mapping[str, float],
+        tracker: Any,
+    ) -> None:
         # model.pt's bytes are a function of the weights and the architecture alone (a re-run with the
         # same weights leaves it, and every stage downstream, unchanged); provenance goes to model.json.
         meta: dict[str, Any] = {"stage": self.stage}
         if "model" in self.run_params:
             meta["config"] = {"model": self.run_params["model"]}
-        ckpt.save_weights(weights, self.model.state_dict(), meta,
-                          provenance={"stage": self.stage, "step": self.total, "config": self.run_params, "params_hash": self.phash,
-                                      "git_commit": self.commit, "world_size": self.world.world_size,
-                                      "global_batch_size": self.global_batch})
-        write_json(metrics_path, {"stage": self.stage, "step": self.total, "val": dict(val_metrics), "train": dict(last_terms)})
+        ckpt.save_weights(
+            weights,
+            self.model.state_dict(),
+            meta,
+            provenance={
+                "stage": self.stage,
+                "step": self.total,
+                "config": self.run_params,
+                "params_hash": self.phash,
+                "git_commit": self.commit,
+                "world_size": self.world.world_size,
+                "global_batch_size": self.global_batch,
+            },
+        )
+        write_json(
+            metrics_path, {"stage": self.stage, "step": self.total, "val": dict(val_metrics), "train": dict(last_terms)}
+        )
         tracker.log_artifact(metrics_path)
 
 
-def _restore(latest: ckpt.LoadedCheckpoint, run: _Run, schedule: Schedule, frozen_names: tuple[str, ...], *, force: bool) -> int:
+def _restore(
+    latest: ckpt.LoadedCheckpoint, run: _Run, schedule: Schedule, frozen_names: tuple[str, ...], *, force: bool
+) -> int:
     """Load ``latest`` into the run (weights, optimiser, schedule, RNG, the loop's extras); returns its step.
 
     Raises:
@@ -375,14 +427,18 @@ def _restore(latest: ckpt.LoadedCheckpoint, run: _Run, schedule: Schedule, froze
     then_world = int(order.get("world_size", 1))
     message = None
     if then_world != world.world_size:
-        message = (f"{latest.path}: written by a run of {then_world} process(es) (global batch {then_world * cfg.batch_size}), "
-                   f"this run has {world.world_size} (global batch {run.global_batch}); the data order, the epoch length and "
-                   f"the schedule depend on the global batch: launch with torchrun --nproc_per_node {then_world}")
+        message = (
+            f"{latest.path}: written by a run of {then_world} process(es) (global batch {then_world * cfg.batch_size}), "
+            f"this run has {world.world_size} (global batch {run.global_batch}); the data order, the epoch length and "
+            f"the schedule depend on the global batch: launch with torchrun --nproc_per_node {then_world}"
+        )
         hint = " (or pass force=True to resume anyway)"
     elif order.get("items") != run.items or order.get("samples_per_epoch") != run.per_epoch * run.global_batch:
-        message = (f"{latest.path}: the training set changed since the checkpoint "
-                   f"({order.get('items')} items, {order.get('samples_per_epoch')} samples/epoch then; "
-                   f"{run.items} items, {run.per_epoch * run.global_batch} now)")
+        message = (
+            f"{latest.path}: the training set changed since the checkpoint "
+            f"({order.get('items')} items, {order.get('samples_per_epoch')} samples/epoch then; "
+            f"{run.items} items, {run.per_epoch * run.global_batch} now)"
+        )
         hint = "; pass force=True to resume anyway"
     if message is not None:
         if not force:
@@ -400,9 +456,23 @@ def _restore(latest: ckpt.LoadedCheckpoint, run: _Run, schedule: Schedule, froze
 class _Freeze:
     """The freeze of ``cfg.freeze_groups`` and, under torchrun, the DDP wrapper of the step it rebuilds."""
 
-    def __init__(self, model: nn.Module, step_fn: StepFn, optimizer: torch.optim.Optimizer, frozen_names: tuple[str, ...],
-                 cfg: TrainConfig, stage: str) -> None:
-        self.model, self.step_fn, self.optimizer, self.frozen_names, self.cfg, self.stage = model, step_fn, optimizer, frozen_names, cfg, stage
+    def __init__(
+        self,
+        model: nn.Module,
+        step_fn: StepFn,
+        optimizer: torch.optim.Optimizer,
+        frozen_names: tuple[str, ...],
+        cfg: TrainConfig,
+        stage: str,
+    ) -> None:
+        self.model, self.step_fn, self.optimizer, self.frozen_names, self.cfg, self.stage = (
+            model,
+            step_fn,
+            optimizer,
+            frozen_names,
+            cfg,
+            stage,
+        )
         self.frozen = False
         self.wrapped: nn.Module | None = None  # the DDP wrapper of the step under torchrun
 
@@ -411,7 +481,9 @@ class _Freeze:
         # the freeze a new wrapper over the still-trainable parameters replaces the old one (whose
         # hooks fire no more: it never runs another forward).
         self.wrapped = None
-        self.wrapped = distributed.wrap(self.model, self.step_fn, find_unused_parameters=self.cfg.find_unused_parameters)
+        self.wrapped = distributed.wrap(
+            self.model, self.step_fn, find_unused_parameters=self.cfg.find_unused_parameters
+        )
 
     def apply(self) -> None:
         hook = getattr(self.model, "freeze_teacher", None)
@@ -426,8 +498,17 @@ class _Freeze:
         return self.step_fn(batch, ctx) if self.wrapped is None else _ddp_step(self.wrapped, batch, ctx, self.stage)
 
 
-def _optimise(loss: torch.Tensor, optimizer: torch.optim.Optimizer, scheduler: Any, cfg: TrainConfig, *, stage: str, step: int, epoch: int,
-              last_checkpoint: Path | None) -> float | None:
+def _optimise(
+    loss: torch.Tensor,
+    optimizer: torch.optim.Optimizer,
+    scheduler: Any,
+    cfg: TrainConfig,
+    *,
+    stage: str,
+    step: int,
+    epoch: int,
+    last_checkpoint: Path | None,
+) -> float | None:
     """Backward, optional gradient clipping, Adam and lr steps; returns the gradient norm when clipping."""
     optimizer.zero_grad(set_to_none=True)  # None (not 0) keeps frozen params out of Adam
     loss.backward()
@@ -439,17 +520,31 @@ def _optimise(loss: torch.Tensor, optimizer: torch.optim.Optimizer, scheduler: A
             raise NonFiniteLossError(
                 f"stage {stage}: non-finite gradient norm ({grad_norm}) at step {step} (epoch {epoch}); "
                 f"the run stopped before applying it, last good checkpoint: {last_checkpoint or 'none yet'}",
-                step=step, terms=["grad_norm"])
+                step=step,
+                terms=["grad_norm"],
+            )
     optimizer.step()
     scheduler.step()
     return grad_norm
 
 
-def _step_metrics(terms: Mapping[str, float], lrs: Mapping[str, float], frozen_names: tuple[str, ...], rate: float, epoch: int,
-                  grad_norm: float | None) -> dict[str, float]:
+def _step_metrics(
+    terms: Mapping[str, float],
+    lrs: Mapping[str, float],
+    frozen_names: tuple[str, ...],
+    rate: float,
+    epoch: int,
+    grad_norm: float | None,
+) -> dict[str, float]:
     """One logged step: the loss terms, the student's lr (and every group's), throughput, epoch, gradient norm."""
     student_lr = next((v for k, v in lrs.items() if k not in frozen_names), next(iter(lrs.values())))
-    metrics = {**terms, "lr": student_lr, **{f"lr/{k}": v for k, v in lrs.items()}, "images_per_s": rate, "epoch": float(epoch)}
+    metrics = {
+        **terms,
+        "lr": student_lr,
+        **{f"lr/{k}": v for k, v in lrs.items()},
+        "images_per_s": rate,
+        "epoch": float(epoch),
+    }
     if grad_norm is not None:
         metrics["grad_norm"] = grad_norm
     return metrics
@@ -520,16 +615,22 @@ def train(
     tracker = tracker if tracker is not None and world.is_main else _NullTracker()
     out = Path(out_dir)
     ckpt_dir = out / CHECKPOINT_DIR
-    settings = configure(threads=cfg.threads, deterministic=cfg.deterministic, device=device, retain_freed_memory=cfg.retain_freed_memory)
+    settings = configure(
+        threads=cfg.threads, deterministic=cfg.deterministic, device=device, retain_freed_memory=cfg.retain_freed_memory
+    )
     for line in settings.advice:
         log.warning("determinism: %s", line)
     if cfg.precision == "bf16":
         support = bf16_support(device)
         tracker.set_tags(support.tags())
         if not support.native:
-            warnings.warn(f"stage {stage}: train.precision is bf16, but this {support.device} has no native bf16 ({support.detail}): "
-                          "PyTorch emulates it, which is slower than fp32 here; set train.precision: fp32 (e.g. the embedded "
-                          "or paper-fp32 profile) for the fastest run on this machine", UserWarning, stacklevel=2)
+            warnings.warn(
+                f"stage {stage}: train.precision is bf16, but this {support.device} has no native bf16 ({support.detail}): "
+                "PyTorch emulates it, which is slower than fp32 here; set train.precision: fp32 (e.g. the embedded "
+                "or paper-fp32 profile) for the fastest run on this machine",
+                UserWarning,
+                stacklevel=2,
+            )
     if world.is_main:
         ckpt.remove_stale_temporaries(ckpt_dir)
 
@@ -537,7 +638,9 @@ def train(
     try:  # fail now, not at the first checkpoint, if the params cannot be stored in one
         ckpt.payload_digest({"config": run_params})
     except TypeError as exc:
-        raise TypeError(f"params: {exc}; pass plain YAML-like values (umdepth.schema.to_dict of the sections)") from None
+        raise TypeError(
+            f"params: {exc}; pass plain YAML-like values (umdepth.schema.to_dict of the sections)"
+        ) from None
     phash, commit = params_hash(run_params), git_commit()
     global_batch = cfg.batch_size * world.world_size  # cfg.batch_size is per process
     per_epoch, total = _run_length(cfg, len(train_set), world)  # type: ignore[arg-type]
@@ -554,20 +657,49 @@ def train(
     scheduler = build_scheduler(optimizer, schedule, frozen_names)
 
     latest = _pick_checkpoint(ckpt_dir, resume, phash=phash, stage=stage, force=force, world=world)
-    run = _Run(stage=stage, model=model, optimizer=optimizer, scheduler=scheduler, cfg=cfg, world=world, ckpt_dir=ckpt_dir,
-               items=len(train_set), per_epoch=per_epoch, total=total, run_params=run_params, phash=phash, commit=commit,
-               identity=identity)  # type: ignore[arg-type]
+    run = _Run(
+        stage=stage,
+        model=model,
+        optimizer=optimizer,
+        scheduler=scheduler,
+        cfg=cfg,
+        world=world,
+        ckpt_dir=ckpt_dir,
+        items=len(train_set),
+        per_epoch=per_epoch,
+        total=total,
+        run_params=run_params,
+        phash=phash,
+        commit=commit,
+        identity=identity,
+    )  # type: ignore[arg-type]
     start = 0 if latest is None else _restore(latest, run, schedule, frozen_names, force=force)
     if latest is None:
         # Process 0 draws what a single-process run draws; the others their own streams (their
         # dropout masks and tie-break noise must not repeat process 0's).
-        seed_everything(derive_seed(cfg.seed, "train") if world.rank == 0 else derive_seed(cfg.seed, "train", "rank", world.rank))
+        seed_everything(
+            derive_seed(cfg.seed, "train") if world.rank == 0 else derive_seed(cfg.seed, "train", "rank", world.rank)
+        )
     else:
         log.info("%s: resuming from %s (step %d of %d)", stage, latest.path, start, total)
     if world.distributed:
-        log.info("%s: process %d of %d, batch %d per process, global batch %d", stage, world.rank, world.world_size, cfg.batch_size, global_batch)
-    tracker.set_tags({"umdepth.resumed_from_step": start, "umdepth.total_steps": total, "umdepth.params_hash": phash,
-                      "umdepth.world_size": world.world_size, "umdepth.global_batch_size": global_batch})
+        log.info(
+            "%s: process %d of %d, batch %d per process, global batch %d",
+            stage,
+            world.rank,
+            world.world_size,
+            cfg.batch_size,
+            global_batch,
+        )
+    tracker.set_tags(
+        {
+            "umdepth.resumed_from_step": start,
+            "umdepth.total_steps": total,
+            "umdepth.params_hash": phash,
+            "umdepth.world_size": world.world_size,
+            "umdepth.global_batch_size": global_batch,
+        }
+    )
 
     model.train()
     freeze = _Freeze(model, step_fn, optimizer, frozen_names, cfg, stage)
@@ -589,9 +721,17 @@ def train(
     bar = Progress(total, start, enabled=world.is_main, bar=cfg.progress, every_s=cfg.progress_every_s, desc=stage)
     meter = Throughput()
     loader = make_train_loader(
-        train_set, batch_size=cfg.batch_size, samples_per_epoch=per_epoch * global_batch, seed=cfg.seed,
-        start_step=start, total_steps=total, num_workers=cfg.num_workers, collate_fn=collate_fn,
-        pin_memory=device.type == "cuda", rank=world.rank, world_size=world.world_size,
+        train_set,
+        batch_size=cfg.batch_size,
+        samples_per_epoch=per_epoch * global_batch,
+        seed=cfg.seed,
+        start_step=start,
+        total_steps=total,
+        num_workers=cfg.num_workers,
+        collate_fn=collate_fn,
+        pin_memory=device.type == "cuda",
+        rank=world.rank,
+        world_size=world.world_size,
     )
     step = start
     try:
@@ -603,12 +743,23 @@ def train(
             batch = to_device(batch, device, channels_last=cfg.channels_last, non_blocking=device.type == "cuda")
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
                 loss, terms = freeze.step(batch, ctx)
-            loss_value, term_values = _finite_values(loss, terms, step=step + 1, epoch=epoch, stage=stage, last_checkpoint=last_path,
-                                                     processes=world.world_size)
+            loss_value, term_values = _finite_values(
+                loss,
+                terms,
+                step=step + 1,
+                epoch=epoch,
+                stage=stage,
+                last_checkpoint=last_path,
+                processes=world.world_size,
+            )
             if not loss.requires_grad:
-                raise RuntimeError(f"stage {stage}: the loss at step {step + 1} does not depend on any trainable parameter")
+                raise RuntimeError(
+                    f"stage {stage}: the loss at step {step + 1} does not depend on any trainable parameter"
+                )
             lrs = group_lrs(optimizer)  # the lr this step is taken with
-            grad_norm = _optimise(loss, optimizer, scheduler, cfg, stage=stage, step=step + 1, epoch=epoch, last_checkpoint=last_path)
+            grad_norm = _optimise(
+                loss, optimizer, scheduler, cfg, stage=stage, step=step + 1, epoch=epoch, last_checkpoint=last_path
+            )
             step += 1
             meter.add(global_batch)
             last_terms = {f"loss/{k}": v for k, v in term_values.items()} | {"loss/total": loss_value}
@@ -638,11 +789,17 @@ def train(
 
     # ---- the end: the final checkpoint was written at step == total; weights and metrics -----
     if step != total or last_saved != total or last_path is None:
-        raise RuntimeError(f"stage {stage}: the data stream ended at step {step} of {total} (last checkpoint at step {last_saved})")
+        raise RuntimeError(
+            f"stage {stage}: the data stream ended at step {step} of {total} (last checkpoint at step {last_saved})"
+        )
     if validate is not None and val_step != total:
         val_metrics = run_validation(total)
         tracker.log_metrics({f"val/{k}": v for k, v in val_metrics.items()}, step=total)
     weights, metrics_path = out / WEIGHTS_FILE, out / METRICS_FILE
-    distributed.on_main(lambda: run.write_outputs(weights, metrics_path, val_metrics, last_terms, tracker),
-                        "writing model.pt and metrics.json")  # the others wait until the files exist
-    return TrainResult(total, start if latest is not None else None, val_metrics, last_terms, last_path, weights, metrics_path, phash)
+    distributed.on_main(
+        lambda: run.write_outputs(weights, metrics_path, val_metrics, last_terms, tracker),
+        "writing model.pt and metrics.json",
+    )  # the others wait until the files exist
+    return TrainResult(
+        total, start if latest is not None else None, val_metrics, last_terms, last_path, weights, metrics_path, phash
+    )

@@ -51,7 +51,9 @@ TRAJECTORY_CONVENTION = "next_from_prev"
 
 
 @torch.no_grad()
-def relative_poses(pose_net: nn.Module, dataset: Any, *, batch_size: int = 8, device: str | torch.device = "cpu", num_workers: int = 0) -> np.ndarray:
+def relative_poses(
+    pose_net: nn.Module, dataset: Any, *, batch_size: int = 8, device: str | torch.device = "cpu", num_workers: int = 0
+) -> np.ndarray:
     """``T_{i+1 <- i}`` of every item of ``dataset`` (each item = frames 0 and +1).
 
     Args:
@@ -86,10 +88,22 @@ def predict_trajectory(pose_net: nn.Module, dataset: Any, **kwargs: Any) -> np.n
     return chain_relative_poses(relative_poses(pose_net, dataset, **kwargs), TRAJECTORY_CONVENTION)
 
 
-def sequence_dataset(root: str | os.PathLike[str], seq: int, height: int, width: int, *, img_ext: str = "png", side: str = "l") -> KittiOdometryDataset:
+def sequence_dataset(
+    root: str | os.PathLike[str], seq: int, height: int, width: int, *, img_ext: str = "png", side: str = "l"
+) -> KittiOdometryDataset:
     """Every consecutive pair of sequence ``seq`` in order, un-augmented: item i = frames (i, i+1)."""
-    return KittiOdometryDataset(root, [seq], height, width, frame_ids=(0, 1), num_scales=1, is_train=False,
-                                img_ext=img_ext, side=side, edge_frames="skip")  # type: ignore[arg-type]
+    return KittiOdometryDataset(
+        root,
+        [seq],
+        height,
+        width,
+        frame_ids=(0, 1),
+        num_scales=1,
+        is_train=False,
+        img_ext=img_ext,
+        side=side,
+        edge_frames="skip",
+    )  # type: ignore[arg-type]
 
 
 def write_trajectories(
@@ -112,7 +126,9 @@ def write_trajectories(
     out = Path(out_dir)
     paths: dict[int, Path] = {}
     for seq in sequences:
-        poses = predict_trajectory(pose_net, sequence_dataset(root, seq, height, width, img_ext=img_ext), batch_size=batch_size, device=device)
+        poses = predict_trajectory(
+            pose_net, sequence_dataset(root, seq, height, width, img_ext=img_ext), batch_size=batch_size, device=device
+        )
         paths[int(seq)] = out / f"{int(seq):02d}.txt"
         write_kitti_poses(paths[int(seq)], poses)
     return paths

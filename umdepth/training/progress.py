@@ -86,9 +86,19 @@ class Progress:
         clock: seconds, monotonic (tests pass a fake one).
     """
 
-    def __init__(self, total: int, initial: int = 0, *, enabled: bool = True, bar: bool = True, every_s: float | None = 10.0,
-                 stream: IO[str] | None = None, desc: str = "train", interactive: bool | None = None,
-                 clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        total: int,
+        initial: int = 0,
+        *,
+        enabled: bool = True,
+        bar: bool = True,
+        every_s: float | None = 10.0,
+        stream: IO[str] | None = None,
+        desc: str = "train",
+        interactive: bool | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ):
         self.total, self.step, self.enabled, self.desc = total, initial, enabled, desc
         self._stream = stream or sys.stderr
         self._interactive = is_interactive(self._stream) if interactive is None else interactive
@@ -100,7 +110,9 @@ class Progress:
         self._epoch: int | None = None
         self._bar = None
         if enabled and bar and self._interactive:
-            self._bar = tqdm(total=total, initial=initial, desc=desc, file=self._stream, dynamic_ncols=True, unit="step")
+            self._bar = tqdm(
+                total=total, initial=initial, desc=desc, file=self._stream, dynamic_ncols=True, unit="step"
+            )
 
     def eta_s(self) -> float | None:
         done = self.step - self._step0

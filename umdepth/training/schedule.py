@@ -128,7 +128,9 @@ def resolve_param_groups(
         out[group] = []
         for p in params:
             if id(p) not in names:
-                raise ValueError(f"param_groups[{group!r}]: holds a parameter (shape {tuple(p.shape)}) that is not a parameter of the model")
+                raise ValueError(
+                    f"param_groups[{group!r}]: holds a parameter (shape {tuple(p.shape)}) that is not a parameter of the model"
+                )
             if id(p) in seen:
                 raise ValueError(f"param_groups: {names[id(p)]} is in both {seen[id(p)]!r} and {group!r}")
             seen[id(p)] = group

@@ -45,10 +45,10 @@ import torch
 from torch import Tensor
 from torch.utils.data import Dataset
 
+from umdepth.config.training import MatchingAugmentationConfig, StudentStepConfig
 from umdepth.losses import Objective, ObjectiveConfig, ObjectiveInputs, build_objective, rigid_motion
 from umdepth.models.pbu_hrnet import PBUHRNet
 from umdepth.models.pose import pose_source_from_target
-from umdepth.config.training import MatchingAugmentationConfig, StudentStepConfig
 from umdepth.schema import ConfigError
 from umdepth.training.determinism import derive_seed
 from umdepth.training.flow_cache import FlowCache, flip_flow
@@ -113,7 +113,9 @@ class StudentItems(Dataset):
         if self.cache is not None:
             h, w = getattr(dataset, "height", None), getattr(dataset, "width", None)
             if h is not None and (h, w) != (self.cache.height, self.cache.width):
-                raise ConfigError(f"flow_cache: {self.cache.directory} holds flow at {self.cache.height}x{self.cache.width}, the dataset's images are {h}x{w}")
+                raise ConfigError(
+                    f"flow_cache: {self.cache.directory} holds flow at {self.cache.height}x{self.cache.width}, the dataset's images are {h}x{w}"
+                )
         self.seed, self.matching, self.augment_matching = int(seed), matching, bool(augment_matching)
         self.epoch = 0
 
@@ -129,12 +131,16 @@ class StudentItems(Dataset):
 
     def __getitem__(self, index: int) -> dict[Any, Any]:
         item = dict(self.dataset[index])
-        static, zero = matching_flags(self.seed, self.epoch, index, self.matching) if self.augment_matching else (False, False)
+        static, zero = (
+            matching_flags(self.seed, self.epoch, index, self.matching) if self.augment_matching else (False, False)
+        )
         item["static_camera"] = torch.tensor(static)
         item["no_pose"] = torch.tensor(zero)
         if self.cache is not None:
             if "name" not in item:
-                raise KeyError(f"StudentItems: item {index} of {type(self.dataset).__name__} has no 'name' (the flow cache is keyed by it)")
+                raise KeyError(
+                    f"StudentItems: item {index} of {type(self.dataset).__name__} has no 'name' (the flow cache is keyed by it)"
+                )
             flip = bool(item.get("do_flip", False))
             for f in self.cache.source_ids:
                 flow = self.cache.load(item["name"], f)
@@ -171,7 +177,9 @@ def _check_compatible(system: StudentSystem, objective: Objective, cfg: StudentS
     if missing:
         raise ConfigError(f"objective.scales: the student decoder gives scales {sorted(scales)}, not {missing}")
     if "uncertainty" in terms and not (isinstance(decoder, PBUHRNet) and decoder.config.uncertainty):
-        raise ConfigError("objective.terms: 'uncertainty' needs a student with an uncertainty head (decoder pbu_hrnet, pbu.uncertainty: true)")
+        raise ConfigError(
+            "objective.terms: 'uncertainty' needs a student with an uncertainty head (decoder pbu_hrnet, pbu.uncertainty: true)"
+        )
     if "triplet" in terms:
         bad = [s for s in cfg.triplet_scales if s not in scales]
         if bad:
@@ -180,9 +188,13 @@ def _check_compatible(system: StudentSystem, objective: Objective, cfg: StudentS
         teacher_scales = set(getattr(system.teacher.decoder, "scales", ()))
         bad = [s for s in objective.config.scales if s not in teacher_scales]
         if bad:
-            raise ConfigError(f"objective.consistency_teacher: 'same_scale' compares each scale with the teacher's, which gives scales {sorted(teacher_scales)}, not {bad}")
+            raise ConfigError(
+                f"objective.consistency_teacher: 'same_scale' compares each scale with the teacher's, which gives scales {sorted(teacher_scales)}, not {bad}"
+            )
     if objective.config.photometric_mask != "consistency" and "consistency" in terms:
-        raise ConfigError("objective.photometric_mask: the student's photometric term is masked by (1 - M) of eq. (9): expected 'consistency'")
+        raise ConfigError(
+            "objective.photometric_mask: the student's photometric term is masked by (1 - M) of eq. (9): expected 'consistency'"
+        )
 
 
 def make_student_step(
@@ -240,9 +252,15 @@ def make_student_step(
         if lookup_valid is not None:
             no_pose = no_pose | ~lookup_valid.to(device=device, dtype=torch.bool).reshape(b)
         # a static-camera item matches against the un-augmented current frame, as ManyDepth
-        out = system.student(target_aug, aug[cfg.lookup_id], poses[cfg.lookup_id].detach(), K,
-                             static_camera=_flag(batch, "static_camera", b, device), no_pose=no_pose,
-                             static_lookup=_get(batch, ("color", 0, 0)))
+        out = system.student(
+            target_aug,
+            aug[cfg.lookup_id],
+            poses[cfg.lookup_id].detach(),
+            K,
+            static_camera=_flag(batch, "static_camera", b, device),
+            no_pose=no_pose,
+            static_lookup=_get(batch, ("color", 0, 0)),
+        )
 
         # 3. adaptive depth range from the teacher (a no-op once frozen)
         system.student.depth_range.update(teacher_depth.detach())
@@ -251,9 +269,20 @@ def make_student_step(
         moving = None
         if "triplet" in terms:
             f = cfg.flow_source
-            flow = _get(batch, ("flow", 0, f), "the triplet term needs the cached optical flow: wrap the dataset in StudentItems with a flow cache")
-            moving = rigid_motion(flow, teacher_depth.detach(), K, inv_K, poses[f].detach(), item_valid=batch.get(("flow_valid", 0, f)),
-                                  min_threshold=cfg.motion_min_threshold).mask
+            flow = _get(
+                batch,
+                ("flow", 0, f),
+                "the triplet term needs the cached optical flow: wrap the dataset in StudentItems with a flow cache",
+            )
+            moving = rigid_motion(
+                flow,
+                teacher_depth.detach(),
+                K,
+                inv_K,
+                poses[f].detach(),
+                item_valid=batch.get(("flow_valid", 0, f)),
+                min_threshold=cfg.motion_min_threshold,
+            ).mask
 
         # 5. the objective(s)
         colour = {f: _get(batch, ("color", f, 0)) for f in (0, *cfg.source_ids)}
@@ -270,15 +299,21 @@ def make_student_step(
             cost_volume_confidence=out.cost_volume.confidence,
             motion_mask=moving,
             triplet_features={s: out[s].feature for s in cfg.triplet_scales} if "triplet" in terms else None,
-            log_variance={s: out[s].log_var for s in scales if out[s].log_var is not None} if "uncertainty" in terms else None,
+            log_variance={s: out[s].log_var for s in scales if out[s].log_var is not None}
+            if "uncertainty" in terms
+            else None,
         )
         total, values = objective(student_inputs)
         logged: dict[str, Tensor] = dict(values)
         if train_teacher:
             t_scales = teacher_objective.config.scales
             t_total, t_values = teacher_objective(
-                ObjectiveInputs(**common, poses={f: poses[f] for f in cfg.source_ids},
-                                depth={s: teacher_out[s].depth for s in t_scales}, disp={s: teacher_out[s].disp for s in t_scales})
+                ObjectiveInputs(
+                    **common,
+                    poses={f: poses[f] for f in cfg.source_ids},
+                    depth={s: teacher_out[s].depth for s in t_scales},
+                    disp={s: teacher_out[s].disp for s in t_scales},
+                )
             )
             total = total + t_total
             logged.update({f"teacher/{k}": v for k, v in t_values.items()})
@@ -340,13 +375,20 @@ def run_student_training(
     from umdepth.schema import to_dict
     from umdepth.training.determinism import seed_everything
     from umdepth.training.loop import train
-    from umdepth.training.student_system import build_student_system, calibrate_depth_range, init_from_teacher_run, model_description
+    from umdepth.training.student_system import (
+        build_student_system,
+        calibrate_depth_range,
+        init_from_teacher_run,
+        model_description,
+    )
     from umdepth.training.validation import make_depth_validator
 
     objective_cfg = objective_cfg or ObjectiveConfig()
     step_cfg = step_cfg or StudentStepConfig()
     if "triplet" in objective_cfg.terms and flow_cache is None:
-        raise ConfigError("flow_cache: the objective has the triplet term, which reads the cached optical flow: give the prepare_flow folder")
+        raise ConfigError(
+            "flow_cache: the objective has the triplet term, which reads the cached optical flow: give the prepare_flow folder"
+        )
     seed_everything(derive_seed(train_cfg.seed, "init"))  # the weight init is part of the seeded run
     system = build_student_system(teacher_cfg, pose_cfg, student_cfg)
     if teacher_weights is not None:
@@ -364,4 +406,15 @@ def run_student_training(
                       teacher_weights=None if teacher_weights is None else os.fspath(teacher_weights))  # fmt: skip
     validate = make_depth_validator(val_set, val_cfg) if val_set is not None else None
     step = make_student_step(system, objective_cfg, step_cfg=step_cfg)
-    return train(system, step, items, train_cfg, out_dir, stage=stage, params=run_params, tracker=tracker, validate=validate, resume=resume)
+    return train(
+        system,
+        step,
+        items,
+        train_cfg,
+        out_dir,
+        stage=stage,
+        params=run_params,
+        tracker=tracker,
+        validate=validate,
+        resume=resume,
+    )

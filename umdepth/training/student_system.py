@@ -97,13 +97,15 @@ class StudentSystem(nn.Module):
         return self.student.depth_range.is_frozen
 
 
-def build_student_system(teacher: TeacherConfig | None = None, pose: PoseConfig | None = None, student: StudentConfig | None = None) -> StudentSystem:
+def build_student_system(
+    teacher: TeacherConfig | None = None, pose: PoseConfig | None = None, student: StudentConfig | None = None
+) -> StudentSystem:
     """Build the three networks from their config sections (defaults: the embedded CPU profile)."""
     return StudentSystem(build_teacher(teacher), build_pose(pose), build_student(student))
 
 
 def _sub_state(state: Mapping[str, Tensor], prefix: str) -> dict[str, Tensor]:
-    return {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
+    return {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}
 
 
 def init_from_teacher_run(system: StudentSystem, path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -131,7 +133,9 @@ def init_from_teacher_run(system: StudentSystem, path: str | os.PathLike[str]) -
     depth = _sub_state(state, "depth.") or _sub_state(state, "teacher.")
     pose = _sub_state(state, "pose.")
     if not depth or not pose:
-        raise CheckpointError(f"{p}: expected teacher weights with 'depth.*' (or 'teacher.*') and 'pose.*' keys, got keys like {sorted(state)[:3]}")
+        raise CheckpointError(
+            f"{p}: expected teacher weights with 'depth.*' (or 'teacher.*') and 'pose.*' keys, got keys like {sorted(state)[:3]}"
+        )
     _load_part(system.teacher, depth, p, "teacher")
     _load_part(system.pose, pose, p, "pose")
     return {k: v for k, v in data.items() if k != "model"}
@@ -157,18 +161,24 @@ def init_student_from_run(system: StudentSystem, path: str | os.PathLike[str]) -
     """
     p = os.fspath(path)
     if not os.path.isfile(p):
-        raise FileNotFoundError(f"student weights {p!r} do not exist (the KITTI train_student / train_baseline stage writes <out>/model.pt)")
+        raise FileNotFoundError(
+            f"student weights {p!r} do not exist (the KITTI train_student / train_baseline stage writes <out>/model.pt)"
+        )
     data = load_weights(p)
     sub = _sub_state(data["model"], "student.")
     if not sub:
-        raise CheckpointError(f"{p}: expected student weights with 'student.*' keys, got keys like {sorted(data['model'])[:3]}")
+        raise CheckpointError(
+            f"{p}: expected student weights with 'student.*' keys, got keys like {sorted(data['model'])[:3]}"
+        )
     _load_part(system.student, sub, p, "student")
     system.student.depth_range.frozen.fill_(False)
     return {k: v for k, v in data.items() if k != "model"}
 
 
 @torch.no_grad()
-def calibrate_depth_range(system: StudentSystem, dataset: Any, *, max_items: int = 32, batch_size: int = 8) -> tuple[float, float]:
+def calibrate_depth_range(
+    system: StudentSystem, dataset: Any, *, max_items: int = 32, batch_size: int = 8
+) -> tuple[float, float]:
     """Start the cost volume's depth range from the (trained) teacher's depth on training frames.
 
     ManyDepth starts the range at (0.1, 10) because its teacher starts untrained too; a student that
@@ -195,7 +205,9 @@ def calibrate_depth_range(system: StudentSystem, dataset: Any, *, max_items: int
     try:
         with rng_fork():
             for start in range(0, len(indices), batch_size):
-                frames = torch.stack([dataset[i][("color", 0, 0)] for i in indices[start:start + batch_size]]).to(device)
+                frames = torch.stack([dataset[i][("color", 0, 0)] for i in indices[start : start + batch_size]]).to(
+                    device
+                )
                 depths.append(system.teacher(frames, scales=(0,))[0].depth.float())
     finally:
         for m, mode in modes:
@@ -233,7 +245,9 @@ def student_forward(
     if T_lookup_from_current is None:
         with torch.no_grad():
             T_lookup_from_current = pose_source_from_target(system.pose, target, lookup, lookup_offset)
-    return system.student(target, lookup, T_lookup_from_current.detach(), K, static_camera=static_camera, no_pose=no_pose, scales=scales)
+    return system.student(
+        target, lookup, T_lookup_from_current.detach(), K, static_camera=static_camera, no_pose=no_pose, scales=scales
+    )
 
 
 # ---------------------------------------------------------------------------- descriptions ----
@@ -300,7 +314,9 @@ def system_from_description(description: Mapping[str, Any]) -> nn.Module:
     from umdepth.training.teacher_step import TeacherSystem
 
     if not isinstance(description, Mapping) or description.get("version") != _DESCRIPTION_VERSION:
-        raise ConfigError(f"model: expected a model description of version {_DESCRIPTION_VERSION} (umdepth.training.student_system.model_description)")
+        raise ConfigError(
+            f"model: expected a model description of version {_DESCRIPTION_VERSION} (umdepth.training.student_system.model_description)"
+        )
     network = description.get("network")
     teacher = _without_weights(from_dict(TeacherConfig, description.get("teacher"), "model.teacher"))
     pose = _without_weights(from_dict(PoseConfig, description.get("pose"), "model.pose"))
@@ -330,7 +346,9 @@ def description_of(weights: Mapping[str, Any], source: str = "weights") -> dict[
 
 
 # ------------------------------------------------------------------------- pose-net weights ----
-def save_pose_net(system: nn.Module, path: str | os.PathLike[str], pose_config: PoseConfig, meta: Mapping[str, Any] | None = None) -> None:
+def save_pose_net(
+    system: nn.Module, path: str | os.PathLike[str], pose_config: PoseConfig, meta: Mapping[str, Any] | None = None
+) -> None:
     """Write the shared pose network alone (the odometry stage's artifact), atomically.
 
     The file is a :func:`umdepth.training.checkpoint.save_weights` file: ``model`` = the pose net's
@@ -338,7 +356,9 @@ def save_pose_net(system: nn.Module, path: str | os.PathLike[str], pose_config: 
     """
     pose = getattr(system, "pose", system)
     if not isinstance(pose, PoseNet):
-        raise TypeError(f"system: expected a module with a PoseNet at .pose (or a PoseNet), got {type(system).__name__}")
+        raise TypeError(
+            f"system: expected a module with a PoseNet at .pose (or a PoseNet), got {type(system).__name__}"
+        )
     save_weights(path, pose.state_dict(), {**dict(meta or {}), "pose_config": to_dict(pose_config)})
 
 

@@ -56,7 +56,9 @@ def _get(batch: Mapping[Any, Tensor], key: Any) -> Tensor:
     try:
         return batch[key]
     except KeyError:
-        raise KeyError(f"teacher step: the batch has no key {key!r} (a monodepth2-style item is expected, see umdepth/__init__.py)") from None
+        raise KeyError(
+            f"teacher step: the batch has no key {key!r} (a monodepth2-style item is expected, see umdepth/__init__.py)"
+        ) from None
 
 
 def teacher_inputs(
@@ -80,8 +82,12 @@ def teacher_inputs(
     out = system.depth(target_aug)
     missing = [s for s in scales if s not in out.scales]
     if missing:
-        raise ValueError(f"teacher step: the objective uses scales {list(scales)}, the decoder gives {sorted(out.scales)}")
-    poses = {f: pose_source_from_target(system.pose, target_aug, _get(batch, ("color_aug", f, 0)), f) for f in source_ids}
+        raise ValueError(
+            f"teacher step: the objective uses scales {list(scales)}, the decoder gives {sorted(out.scales)}"
+        )
+    poses = {
+        f: pose_source_from_target(system.pose, target_aug, _get(batch, ("color_aug", f, 0)), f) for f in source_ids
+    }
     return ObjectiveInputs(
         target=_get(batch, ("color", 0, 0)),
         sources={f: _get(batch, ("color", f, 0)) for f in source_ids},
@@ -93,7 +99,9 @@ def teacher_inputs(
     )
 
 
-def make_teacher_step(system: TeacherSystem, objective: Objective | None = None, *, source_ids: Sequence[int] = (-1, 1)):
+def make_teacher_step(
+    system: TeacherSystem, objective: Objective | None = None, *, source_ids: Sequence[int] = (-1, 1)
+):
     """The step function of the teacher stage, for :func:`umdepth.training.train`.
 
     Args:

@@ -23,8 +23,8 @@ import torch
 from torch import Tensor, nn
 from torch.utils.data import DataLoader, Dataset, Subset, default_collate
 
-from umdepth.evaluation.depth_protocol import depth_eval_config, evaluate_depth, merge_results
 from umdepth.config.training import ValidationConfig
+from umdepth.evaluation.depth_protocol import depth_eval_config, evaluate_depth, merge_results
 from umdepth.training.student_system import StudentSystem, student_forward
 
 __all__ = ["ValidationConfig", "student_disparity", "teacher_disparity", "make_depth_validator", "validation_subset"]
@@ -36,7 +36,9 @@ def _first(batch: Mapping[Any, Any], key: Any) -> Tensor:
     try:
         return batch[key]
     except KeyError:
-        raise KeyError(f"validation: the val items have no key {key!r} (build the val dataset with the frame ids the network needs)") from None
+        raise KeyError(
+            f"validation: the val items have no key {key!r} (build the val dataset with the frame ids the network needs)"
+        ) from None
 
 
 def student_disparity(system: StudentSystem, batch: Mapping[Any, Any], *, lookup_id: int = -1) -> Tensor:
@@ -48,7 +50,9 @@ def student_disparity(system: StudentSystem, batch: Mapping[Any, Any], *, lookup
     target, lookup = _first(batch, ("color", 0, 0)), _first(batch, ("color", lookup_id, 0))
     valid = batch.get(("valid", lookup_id))
     no_pose = None if valid is None else ~valid.to(device=target.device, dtype=torch.bool).reshape(-1)
-    out = student_forward(system, target, lookup, _first(batch, ("K", 0)), lookup_offset=lookup_id, no_pose=no_pose, scales=(0,))
+    out = student_forward(
+        system, target, lookup, _first(batch, ("K", 0)), lookup_offset=lookup_id, no_pose=no_pose, scales=(0,)
+    )
     return 1.0 / out[0].depth
 
 
@@ -73,10 +77,19 @@ def _collate(gt_key: str) -> Callable[[Sequence[Mapping[Any, Any]]], tuple[dict[
     def collate(items: Sequence[Mapping[Any, Any]]) -> tuple[dict[Any, Any], list[np.ndarray]]:
         missing = [i for i, it in enumerate(items) if gt_key not in it]
         if missing:
-            raise KeyError(f"validation: val item has no GT key {gt_key!r} (KITTI raw: depth_gt='velodyne' or a GT artifact; Cityscapes: load_gt; synthetic: truth_depth)")
+            raise KeyError(
+                f"validation: val item has no GT key {gt_key!r} (KITTI raw: depth_gt='velodyne' or a GT artifact; Cityscapes: load_gt; synthetic: truth_depth)"
+            )
         # GT maps differ in size between KITTI dates: keep them as a list
         gts = [np.asarray(it[gt_key], dtype=np.float32).reshape(np.asarray(it[gt_key]).shape[-2:]) for it in items]
-        rest = [{k: v for k, v in it.items() if k != gt_key and not (isinstance(k, str) and k.startswith("truth_")) and k != "depth_gt"} for it in items]
+        rest = [
+            {
+                k: v
+                for k, v in it.items()
+                if k != gt_key and not (isinstance(k, str) and k.startswith("truth_")) and k != "depth_gt"
+            }
+            for it in items
+        ]
         return default_collate(rest), gts
 
     return collate
@@ -105,9 +118,15 @@ def make_depth_validator(
     cfg.validate()
     eval_cfg = depth_eval_config(cfg.protocol, median_scaling=cfg.median_scaling)
     if predict is None:
-        predict = (lambda m, b: student_disparity(m, b, lookup_id=cfg.lookup_id)) if cfg.network == "student" else teacher_disparity  # type: ignore[assignment]
+        predict = (
+            (lambda m, b: student_disparity(m, b, lookup_id=cfg.lookup_id))
+            if cfg.network == "student"
+            else teacher_disparity
+        )  # type: ignore[assignment]
     subset = validation_subset(dataset, cfg.max_items)
-    loader = DataLoader(subset, batch_size=cfg.batch_size, shuffle=False, num_workers=num_workers, collate_fn=_collate(cfg.gt_key))
+    loader = DataLoader(
+        subset, batch_size=cfg.batch_size, shuffle=False, num_workers=num_workers, collate_fn=_collate(cfg.gt_key)
+    )
 
     def validate(model: nn.Module, step: int) -> dict[str, float]:
         from umdepth.training.loop import to_device

@@ -40,8 +40,15 @@ def bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return a * (1 - fv) + b * fv
 
 
-def true_flow(K: np.ndarray, depth_i: np.ndarray, motion_id: np.ndarray, transforms: np.ndarray, depth_j: np.ndarray,
-              rel_tol: float = 0.015, abs_tol: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
+def true_flow(
+    K: np.ndarray,
+    depth_i: np.ndarray,
+    motion_id: np.ndarray,
+    transforms: np.ndarray,
+    depth_j: np.ndarray,
+    rel_tol: float = 0.015,
+    abs_tol: float = 1e-4,
+) -> tuple[np.ndarray, np.ndarray]:
     """Flow of every pixel of frame i into frame j and its validity.
 
     Args:

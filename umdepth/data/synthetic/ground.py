@@ -71,8 +71,9 @@ def _osculating_guess(road: RoadCurve, s0: float, px: np.ndarray, py: np.ndarray
     return s0 + np.arctan2(k0 * a, 1.0 - k0 * b) / k0
 
 
-def _kerb_faces(road: RoadCurve, xs: CrossSection, sq: np.ndarray, dq: np.ndarray, sp: np.ndarray,
-                dp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _kerb_faces(
+    road: RoadCurve, xs: CrossSection, sq: np.ndarray, dq: np.ndarray, sp: np.ndarray, dp: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where a ray segment from q (over the carriageway, at kerb height) to p (under a sidewalk, at
     road level) enters the sidewalk's kerb face, and that face's normal.
 
@@ -83,15 +84,20 @@ def _kerb_faces(road: RoadCurve, xs: CrossSection, sq: np.ndarray, dq: np.ndarra
     Returns:
         lam: (M,) fraction along q -> p; nx, ny: (M,) world normal (points back to the carriageway).
     """
-    lam_d = np.where((dq < xs.kerb_right) | (dq > xs.kerb_left), 0.0,
-                     np.where(dp < xs.kerb_right, _crossing(dq, dp, xs.kerb_right), _crossing(dq, dp, xs.kerb_left)))
+    lam_d = np.where(
+        (dq < xs.kerb_right) | (dq > xs.kerb_left),
+        0.0,
+        np.where(dp < xs.kerb_right, _crossing(dq, dp, xs.kerb_right), _crossing(dq, dp, xs.kerb_left)),
+    )
     lam_s = np.zeros(sq.size)
     sign_s = np.ones(sq.size)
     if road.cross_streets.size:
         j = np.clip(np.searchsorted(road.cross_streets, sq), 0, road.cross_streets.size - 1)
         cands = np.stack([road.cross_streets[np.maximum(j - 1, 0)], road.cross_streets[j]])
         sc = cands[np.argmin(np.abs(cands - sq), axis=0), np.arange(sq.size)]
-        lam_s = np.where(road.in_cross_street(sq), _crossing(np.abs(sq - sc), np.abs(sp - sc), road.cross_half_width), 0.0)
+        lam_s = np.where(
+            road.in_cross_street(sq), _crossing(np.abs(sq - sc), np.abs(sp - sc), road.cross_half_width), 0.0
+        )
         sign_s = np.sign(sc - sq)
     lam = np.maximum(lam_d, lam_s)
     _, _, th, _ = road.eval(sq + lam * (sp - sq))
@@ -103,8 +109,17 @@ def _kerb_faces(road: RoadCurve, xs: CrossSection, sq: np.ndarray, dq: np.ndarra
     return lam, nx, ny
 
 
-def trace_ground(origin: np.ndarray, dx: np.ndarray, dy: np.ndarray, dz: np.ndarray, zbuf: np.ndarray, road: RoadCurve,
-                 xs: CrossSection, s_origin: float, far: float) -> GroundHits:
+def trace_ground(
+    origin: np.ndarray,
+    dx: np.ndarray,
+    dy: np.ndarray,
+    dz: np.ndarray,
+    zbuf: np.ndarray,
+    road: RoadCurve,
+    xs: CrossSection,
+    s_origin: float,
+    far: float,
+) -> GroundHits:
     """Hit the rays (flattened) against the ground where that is nearer than ``zbuf``.
 
     Args:

@@ -17,10 +17,20 @@ from umdepth.data.synthetic.textures import TEX_FOLIAGE, TEX_GRAIN, TEX_PLASTER,
 
 __all__ = ["build_static", "StaticWorld"]
 
-_FACADE_COLOURS = np.array([
-    [0.80, 0.74, 0.62], [0.70, 0.70, 0.68], [0.62, 0.34, 0.26], [0.85, 0.80, 0.55], [0.88, 0.87, 0.84],
-    [0.45, 0.45, 0.48], [0.66, 0.52, 0.40], [0.55, 0.60, 0.62], [0.78, 0.62, 0.55], [0.40, 0.30, 0.25],
-])
+_FACADE_COLOURS = np.array(
+    [
+        [0.80, 0.74, 0.62],
+        [0.70, 0.70, 0.68],
+        [0.62, 0.34, 0.26],
+        [0.85, 0.80, 0.55],
+        [0.88, 0.87, 0.84],
+        [0.45, 0.45, 0.48],
+        [0.66, 0.52, 0.40],
+        [0.55, 0.60, 0.62],
+        [0.78, 0.62, 0.55],
+        [0.40, 0.30, 0.25],
+    ]
+)
 _PLAIN_COLOURS = np.array([[0.82, 0.80, 0.76], [0.60, 0.62, 0.64], [0.74, 0.70, 0.60], [0.50, 0.50, 0.50]])
 
 
@@ -45,8 +55,18 @@ class StaticWorld:
         return self.prims.take(np.arange(a, b))
 
 
-def _box_on_facade(out: PrimitiveList, road: RoadCurve, s_a: float, s_b: float, d_face: float, side: int,
-                   depth: float, height: float, material: int, z0: float = 0.0) -> None:
+def _box_on_facade(
+    out: PrimitiveList,
+    road: RoadCurve,
+    s_a: float,
+    s_b: float,
+    d_face: float,
+    side: int,
+    depth: float,
+    height: float,
+    material: int,
+    z0: float = 0.0,
+) -> None:
     p0, p1 = road.point(np.array([s_a, s_b]), d_face)
     u = p1 - p0
     length = float(np.hypot(*u))
@@ -55,8 +75,17 @@ def _box_on_facade(out: PrimitiveList, road: RoadCurve, s_a: float, s_b: float, 
     q = road.point(np.linspace(s_a, s_b, 9), d_face)
     push = max(0.0, float(np.max((q - p0) @ n_out)))
     c = 0.5 * (p0 + p1) + n_out * (push + 0.5 * depth)
-    out.box(c[0], c[1], z0 + 0.5 * height, float(np.arctan2(u[1], u[0])), 0.5 * length, 0.5 * depth, 0.5 * height, material,
-            s=0.5 * (s_a + s_b))
+    out.box(
+        c[0],
+        c[1],
+        z0 + 0.5 * height,
+        float(np.arctan2(u[1], u[0])),
+        0.5 * length,
+        0.5 * depth,
+        0.5 * height,
+        material,
+        s=0.5 * (s_a + s_b),
+    )
 
 
 def _facade_material(rng: np.random.Generator, mats: MaterialBuilder, scene: SceneConfig, plain: bool) -> int:
@@ -70,8 +99,15 @@ def _facade_material(rng: np.random.Generator, mats: MaterialBuilder, scene: Sce
     win_w = rng.uniform(0.9, 1.6)
     spacing = win_w + rng.uniform(0.8, 2.2)
     win_h = rng.uniform(1.1, min(1.9, floor_h - 0.9))
-    return mats.add(KIND_FACADE, col, alt=glass, tex=TEX_PLASTER, texel=rng.uniform(0.02, 0.035) * ts,
-                    contrast=rng.uniform(0.15, 0.3) * cs, params=(floor_h, win_w, win_h, spacing))
+    return mats.add(
+        KIND_FACADE,
+        col,
+        alt=glass,
+        tex=TEX_PLASTER,
+        texel=rng.uniform(0.02, 0.035) * ts,
+        contrast=rng.uniform(0.15, 0.3) * cs,
+        params=(floor_h, win_w, win_h, spacing),
+    )
 
 
 def _blocked(road: RoadCurve, s_a: float, s_b: float, clearance: float) -> float | None:
@@ -82,8 +118,18 @@ def _blocked(road: RoadCurve, s_a: float, s_b: float, clearance: float) -> float
     return None
 
 
-def _row(out: PrimitiveList, rng: np.random.Generator, road: RoadCurve, mats: MaterialBuilder,
-         scene: SceneConfig, s_lo: float, s_hi: float, d_face0: float, side: int, back: bool) -> None:
+def _row(
+    out: PrimitiveList,
+    rng: np.random.Generator,
+    road: RoadCurve,
+    mats: MaterialBuilder,
+    scene: SceneConfig,
+    s_lo: float,
+    s_hi: float,
+    d_face0: float,
+    side: int,
+    back: bool,
+) -> None:
     """One row of buildings along a side (``side`` -1 right, +1 left) between ``s_lo`` and ``s_hi``.
 
     The front row leaves random gaps (``building_density``), half of them closed by a garden wall;
@@ -105,15 +151,25 @@ def _row(out: PrimitiveList, rng: np.random.Generator, road: RoadCurve, mats: Ma
             lo, hi = scene.building_height
             height = rng.uniform(lo, hi) * (rng.uniform(1.2, 1.8) if back else 1.0)
             depth = rng.uniform(8.0, 16.0)
-            _box_on_facade(out, road, s, s + length, d_face, side, depth, height, _facade_material(rng, mats, scene, plain))
+            _box_on_facade(
+                out, road, s, s + length, d_face, side, depth, height, _facade_material(rng, mats, scene, plain)
+            )
             s += length + (0.0 if back else rng.uniform(0.0, 2.5))
         else:
             # a gap: a low garden wall along the facade line half of the time
             if rng.random() < 0.5:
                 plain = rng.random() < scene.plain_wall_fraction
-                mat = (mats.add(KIND_GENERIC, _PLAIN_COLOURS[rng.integers(len(_PLAIN_COLOURS))], plain=True) if plain else
-                       mats.add(KIND_GENERIC, _FACADE_COLOURS[rng.integers(len(_FACADE_COLOURS))], tex=TEX_STREAKS,
-                                texel=0.02 * scene.texture_scale, contrast=0.3 * scene.texture_contrast))
+                mat = (
+                    mats.add(KIND_GENERIC, _PLAIN_COLOURS[rng.integers(len(_PLAIN_COLOURS))], plain=True)
+                    if plain
+                    else mats.add(
+                        KIND_GENERIC,
+                        _FACADE_COLOURS[rng.integers(len(_FACADE_COLOURS))],
+                        tex=TEX_STREAKS,
+                        texel=0.02 * scene.texture_scale,
+                        contrast=0.3 * scene.texture_contrast,
+                    )
+                )
                 _box_on_facade(out, road, s, s + length, d_face0, side, 0.35, rng.uniform(1.0, 2.4), mat)
             s += length
 
@@ -127,8 +183,15 @@ def _along(rng: np.random.Generator, s_lo: float, s_hi: float, per_100m: float) 
     return pos + rng.uniform(-0.3, 0.3, pos.size) * step
 
 
-def build_static(rng: np.random.Generator, road: RoadCurve, xs: CrossSection, scene: SceneConfig, s_lo: float,
-                 s_hi: float, mats: MaterialBuilder) -> StaticWorld:
+def build_static(
+    rng: np.random.Generator,
+    road: RoadCurve,
+    xs: CrossSection,
+    scene: SceneConfig,
+    s_lo: float,
+    s_hi: float,
+    mats: MaterialBuilder,
+) -> StaticWorld:
     """Lay out everything static between arc lengths ``s_lo`` and ``s_hi``.
 
     Args:
@@ -165,8 +228,14 @@ def build_static(rng: np.random.Generator, road: RoadCurve, xs: CrossSection, sc
             r = rng.uniform(1.4, 2.6)
             zc = max(h + 0.5 * r, 2.6 + r)
             out.cylinder(x, y, 0.0, zc - 0.5 * r, rng.uniform(0.12, 0.25), bark, s=s)
-            leaf = mats.add(KIND_FOLIAGE, np.array([0.20, 0.36, 0.14]) + rng.uniform(-0.05, 0.05, 3),
-                            alt=(0.42, 0.58, 0.25), tex=TEX_FOLIAGE, texel=rng.uniform(0.02, 0.04) * ts, contrast=0.5 * cs)
+            leaf = mats.add(
+                KIND_FOLIAGE,
+                np.array([0.20, 0.36, 0.14]) + rng.uniform(-0.05, 0.05, 3),
+                alt=(0.42, 0.58, 0.25),
+                tex=TEX_FOLIAGE,
+                texel=rng.uniform(0.02, 0.04) * ts,
+                contrast=0.5 * cs,
+            )
             out.sphere(x, y, zc, r, leaf, s=s)
         # roadside boxes: cabinets and bins, near the kerb or against the facade line
         for s in _along(rng, s_lo, s_hi, 0.5 * scene.boxes_per_100m):
@@ -176,8 +245,13 @@ def build_static(rng: np.random.Generator, road: RoadCurve, xs: CrossSection, sc
             x, y = road.point(np.array([s]), d)[0]
             _, _, th, _ = road.eval(np.array([s]))
             col = rng.uniform(0.2, 0.75, 3)
-            mat = mats.add(KIND_GENERIC, col, tex=TEX_GRAIN if rng.random() < 0.5 else TEX_STREAKS, texel=0.008 * ts,
-                           contrast=0.35 * cs)
+            mat = mats.add(
+                KIND_GENERIC,
+                col,
+                tex=TEX_GRAIN if rng.random() < 0.5 else TEX_STREAKS,
+                texel=0.008 * ts,
+                contrast=0.35 * cs,
+            )
             hz = rng.uniform(0.4, 0.8)
             out.box(x, y, hz, float(th[0]), rng.uniform(0.25, 0.7), rng.uniform(0.2, 0.4), hz, mat, s=s)
     return StaticWorld(*out.build())

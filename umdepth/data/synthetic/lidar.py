@@ -68,8 +68,17 @@ def scan(world: World, world_from_velo: np.ndarray, t: float, noise_seed: int | 
     pid = np.full((n_beam, n_az), -1, np.int32)
     trace_primitives(grid, prims, rects, tmin, zbuf, pid)
     flat_z, flat_p = zbuf.reshape(-1), pid.reshape(-1)
-    ground = trace_ground(origin, grid.dx.reshape(-1), grid.dy.reshape(-1), grid.dz.reshape(-1), flat_z, world.road,
-                          world.xs, s0, max_r * 1.5)
+    ground = trace_ground(
+        origin,
+        grid.dx.reshape(-1),
+        grid.dy.reshape(-1),
+        grid.dz.reshape(-1),
+        flat_z,
+        world.road,
+        world.xs,
+        s0,
+        max_r * 1.5,
+    )
     flat_z[ground.index] = ground.t
     flat_p[ground.index] = -1
     # reflectance from the hit material
@@ -79,7 +88,9 @@ def scan(world: World, world_from_velo: np.ndarray, t: float, noise_seed: int | 
     refl[obj] = lum[prims.material[flat_p[obj]]]
     gmat = np.full(ground.index.size, M.GROUND_SIDEWALK)
     gmat[ground.kind == GROUND_ROAD] = M.GROUND_ASPHALT
-    outer = (ground.d < world.xs.kerb_right - scene.sidewalk_width) | (ground.d > world.xs.kerb_left + scene.sidewalk_width)
+    outer = (ground.d < world.xs.kerb_right - scene.sidewalk_width) | (
+        ground.d > world.xs.kerb_left + scene.sidewalk_width
+    )
     gmat[(ground.kind != GROUND_ROAD) & outer] = M.GROUND_YARD
     gmat[ground.kind == GROUND_KERB] = M.GROUND_KERB
     dashed, solid = world.xs.lane_lines()

@@ -14,9 +14,27 @@ import numpy as np
 
 from umdepth.data.synthetic.textures import TEX_ASPHALT, TEX_GRAIN, TEX_PLASTER
 
-__all__ = ["MaterialTable", "MaterialBuilder", "KIND_GENERIC", "KIND_FACADE", "KIND_VEHICLE", "KIND_FOLIAGE",
-           "GROUND_ASPHALT", "GROUND_MARKING", "GROUND_SIDEWALK", "GROUND_KERB", "GROUND_YARD", "N_GROUND",
-           "P_BASE", "P_ALT", "P_TEXEL", "P_CONTRAST", "P_KIND", "P_TEX", "P_PARAMS"]
+__all__ = [
+    "MaterialTable",
+    "MaterialBuilder",
+    "KIND_GENERIC",
+    "KIND_FACADE",
+    "KIND_VEHICLE",
+    "KIND_FOLIAGE",
+    "GROUND_ASPHALT",
+    "GROUND_MARKING",
+    "GROUND_SIDEWALK",
+    "GROUND_KERB",
+    "GROUND_YARD",
+    "N_GROUND",
+    "P_BASE",
+    "P_ALT",
+    "P_TEXEL",
+    "P_CONTRAST",
+    "P_KIND",
+    "P_TEX",
+    "P_PARAMS",
+]
 
 KIND_GENERIC, KIND_FACADE, KIND_VEHICLE, KIND_FOLIAGE = range(4)
 # The ground's materials occupy the first rows of every table, in this order.
@@ -49,8 +67,18 @@ class MaterialTable:
 
     def __post_init__(self) -> None:
         # one float32 row per material: a single gather fetches everything the shader needs
-        packed = np.concatenate([self.base, self.alt, self.texel[:, None], self.contrast[:, None], self.kind[:, None],
-                                 self.tex[:, None], self.params], axis=1).astype(np.float32)
+        packed = np.concatenate(
+            [
+                self.base,
+                self.alt,
+                self.texel[:, None],
+                self.contrast[:, None],
+                self.kind[:, None],
+                self.tex[:, None],
+                self.params,
+            ],
+            axis=1,
+        ).astype(np.float32)
         object.__setattr__(self, "packed", packed)
 
     @property
@@ -65,12 +93,24 @@ class MaterialBuilder:
 
     rows: list[tuple] = field(default_factory=list)
 
-    def add(self, kind: int, base: tuple[float, float, float] | np.ndarray, *, alt=(0.0, 0.0, 0.0), tex: int = TEX_GRAIN,
-            texel: float = 0.02, contrast: float = 0.2, plain: bool = False, params=(0.0, 0.0, 0.0, 0.0)) -> int:
+    def add(
+        self,
+        kind: int,
+        base: tuple[float, float, float] | np.ndarray,
+        *,
+        alt=(0.0, 0.0, 0.0),
+        tex: int = TEX_GRAIN,
+        texel: float = 0.02,
+        contrast: float = 0.2,
+        plain: bool = False,
+        params=(0.0, 0.0, 0.0, 0.0),
+    ) -> int:
         """Append a material; returns its index."""
         if plain:
             contrast = 0.0
-        self.rows.append((kind, tuple(np.clip(base, 0, 1)), tuple(np.clip(alt, 0, 1)), tex, texel, contrast, plain, tuple(params)))
+        self.rows.append(
+            (kind, tuple(np.clip(base, 0, 1)), tuple(np.clip(alt, 0, 1)), tex, texel, contrast, plain, tuple(params))
+        )
         return len(self.rows) - 1
 
     def add_ground(self, rng: np.random.Generator, texture_scale: float, contrast_scale: float) -> None:
@@ -78,14 +118,38 @@ class MaterialBuilder:
         if self.rows:
             raise RuntimeError("ground materials must be added first")
         j = rng.uniform(-0.03, 0.03, size=3)
-        self.add(KIND_GENERIC, np.array([0.33, 0.33, 0.34]) + j, tex=TEX_ASPHALT, texel=0.012 * texture_scale,
-                 contrast=0.28 * contrast_scale)
-        self.add(KIND_GENERIC, (0.88, 0.88, 0.84), tex=TEX_ASPHALT, texel=0.012 * texture_scale, contrast=0.08 * contrast_scale)
-        self.add(KIND_GENERIC, np.array([0.55, 0.53, 0.50]) + j, alt=(0.42, 0.41, 0.39), tex=TEX_PLASTER,
-                 texel=0.02 * texture_scale, contrast=0.22 * contrast_scale)
-        self.add(KIND_GENERIC, (0.68, 0.67, 0.64), tex=TEX_GRAIN, texel=0.01 * texture_scale, contrast=0.18 * contrast_scale)
-        self.add(KIND_GENERIC, np.array([0.30, 0.40, 0.20]) + j, tex=TEX_ASPHALT, texel=0.03 * texture_scale,
-                 contrast=0.35 * contrast_scale)
+        self.add(
+            KIND_GENERIC,
+            np.array([0.33, 0.33, 0.34]) + j,
+            tex=TEX_ASPHALT,
+            texel=0.012 * texture_scale,
+            contrast=0.28 * contrast_scale,
+        )
+        self.add(
+            KIND_GENERIC,
+            (0.88, 0.88, 0.84),
+            tex=TEX_ASPHALT,
+            texel=0.012 * texture_scale,
+            contrast=0.08 * contrast_scale,
+        )
+        self.add(
+            KIND_GENERIC,
+            np.array([0.55, 0.53, 0.50]) + j,
+            alt=(0.42, 0.41, 0.39),
+            tex=TEX_PLASTER,
+            texel=0.02 * texture_scale,
+            contrast=0.22 * contrast_scale,
+        )
+        self.add(
+            KIND_GENERIC, (0.68, 0.67, 0.64), tex=TEX_GRAIN, texel=0.01 * texture_scale, contrast=0.18 * contrast_scale
+        )
+        self.add(
+            KIND_GENERIC,
+            np.array([0.30, 0.40, 0.20]) + j,
+            tex=TEX_ASPHALT,
+            texel=0.03 * texture_scale,
+            contrast=0.35 * contrast_scale,
+        )
 
     def build(self) -> MaterialTable:
         cols = list(zip(*self.rows))
@@ -99,4 +163,3 @@ class MaterialBuilder:
             plain=np.array(cols[6], dtype=bool),
             params=np.array(cols[7], dtype=np.float32),
         )
-

@@ -54,8 +54,15 @@ class Primitives:
 
     @staticmethod
     def empty() -> "Primitives":
-        return Primitives(np.zeros(0, np.int8), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros(0, np.int32),
-                          np.zeros(0, np.int32), np.zeros(0, bool))
+        return Primitives(
+            np.zeros(0, np.int8),
+            np.zeros((0, 3)),
+            np.zeros(0),
+            np.zeros((0, 3)),
+            np.zeros(0, np.int32),
+            np.zeros(0, np.int32),
+            np.zeros(0, bool),
+        )
 
 
 class PrimitiveList:
@@ -65,7 +72,9 @@ class PrimitiveList:
         self.rows: list[tuple[float, ...]] = []
         self.s: list[float] = []
 
-    def box(self, x: float, y: float, z: float, yaw: float, hx: float, hy: float, hz: float, material: int, *, s: float) -> None:
+    def box(
+        self, x: float, y: float, z: float, yaw: float, hx: float, hy: float, hz: float, material: int, *, s: float
+    ) -> None:
         self.rows.append((0, x, y, z, yaw, hx, hy, hz, material))
         self.s.append(s)
 
@@ -83,6 +92,13 @@ class PrimitiveList:
             return Primitives.empty(), np.zeros(0)
         a = np.array(self.rows, dtype=np.float64)
         n = len(a)
-        prims = Primitives(shape=a[:, 0].astype(np.int8), center=a[:, 1:4].copy(), yaw=a[:, 4].copy(), half=a[:, 5:8].copy(),
-                           material=a[:, 8].astype(np.int32), instance=np.zeros(n, np.int32), moving=np.zeros(n, bool))
+        prims = Primitives(
+            shape=a[:, 0].astype(np.int8),
+            center=a[:, 1:4].copy(),
+            yaw=a[:, 4].copy(),
+            half=a[:, 5:8].copy(),
+            material=a[:, 8].astype(np.int32),
+            instance=np.zeros(n, np.int32),
+            moving=np.zeros(n, bool),
+        )
         return prims, np.asarray(self.s, dtype=np.float64)

@@ -78,8 +78,12 @@ class RayGrid:
     def from_directions(origin: np.ndarray, dirs: np.ndarray) -> "RayGrid":
         """From (3, R, C) world directions."""
         d = np.asarray(dirs, dtype=np.float32)
-        return RayGrid(np.asarray(origin, dtype=np.float64), np.ascontiguousarray(d[0]), np.ascontiguousarray(d[1]),
-                       np.ascontiguousarray(d[2]))
+        return RayGrid(
+            np.asarray(origin, dtype=np.float64),
+            np.ascontiguousarray(d[0]),
+            np.ascontiguousarray(d[1]),
+            np.ascontiguousarray(d[2]),
+        )
 
     @staticmethod
     def rotated(origin: np.ndarray, R: np.ndarray, rays: np.ndarray) -> "RayGrid":
@@ -104,8 +108,16 @@ def _corners(center_rel: np.ndarray, yaw: np.ndarray, half: np.ndarray) -> np.nd
     return center_rel[:, None, :] + np.stack([x, y, local[..., 2]], axis=-1)
 
 
-def pinhole_rects(center_rel: np.ndarray, yaw: np.ndarray, half: np.ndarray, R_world_cam: np.ndarray, K: np.ndarray,
-                  shape: tuple[int, int], near: float = 0.05, margin: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def pinhole_rects(
+    center_rel: np.ndarray,
+    yaw: np.ndarray,
+    half: np.ndarray,
+    R_world_cam: np.ndarray,
+    K: np.ndarray,
+    shape: tuple[int, int],
+    near: float = 0.05,
+    margin: int = 1,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pixel rectangles that can see each primitive, for a pinhole camera.
 
     Args:
@@ -154,8 +166,16 @@ def pinhole_rects(center_rel: np.ndarray, yaw: np.ndarray, half: np.ndarray, R_w
     return rects, valid, zmin
 
 
-def spherical_rects(center_rel: np.ndarray, yaw: np.ndarray, half: np.ndarray, R_world_sensor: np.ndarray,
-                    elevations: np.ndarray, az0: float, az_step: float, n_az: int) -> tuple[list[list[tuple[int, int, int, int]]], np.ndarray]:
+def spherical_rects(
+    center_rel: np.ndarray,
+    yaw: np.ndarray,
+    half: np.ndarray,
+    R_world_sensor: np.ndarray,
+    elevations: np.ndarray,
+    az0: float,
+    az_step: float,
+    n_az: int,
+) -> tuple[list[list[tuple[int, int, int, int]]], np.ndarray]:
     """Grid rectangles that can see each primitive, for a spinning LiDAR.
 
     The grid's rows are the beams (``elevations`` in rad, strictly decreasing) and its columns the
@@ -235,8 +255,9 @@ def _box_t(dx, dy, idz, aidz, ox, oy, oz, c, s, hx, hy, hz):
     return near, far
 
 
-def trace_primitives(grid: RayGrid, prims: Primitives, rects: list, tmin: np.ndarray, zbuf: np.ndarray,
-                     pid: np.ndarray) -> int:
+def trace_primitives(
+    grid: RayGrid, prims: Primitives, rects: list, tmin: np.ndarray, zbuf: np.ndarray, pid: np.ndarray
+) -> int:
     """Intersect the rays with the primitives, updating ``zbuf`` (nearest t) and ``pid`` in place.
 
     Args:
@@ -253,7 +274,15 @@ def trace_primitives(grid: RayGrid, prims: Primitives, rects: list, tmin: np.nda
     # box-frame ray origin: R(yaw)^T (0 - centre)
     ox = -(cy_ * rel[:, 0] + sy_ * rel[:, 1])
     oy = sy_ * rel[:, 0] - cy_ * rel[:, 1]
-    cols = [prims.shape.tolist(), rel.tolist(), prims.half.tolist(), cy_.tolist(), sy_.tolist(), ox.tolist(), oy.tolist()]
+    cols = [
+        prims.shape.tolist(),
+        rel.tolist(),
+        prims.half.tolist(),
+        cy_.tolist(),
+        sy_.tolist(),
+        ox.tolist(),
+        oy.tolist(),
+    ]
     with np.errstate(divide="ignore", invalid="ignore"):
         return _trace_loop(grid, rects, tmin, zbuf, pid, cols)
 

@@ -46,7 +46,9 @@ def _rays_cached(key: tuple) -> np.ndarray:
 def camera_rays(rig: Rig, offset: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
     """(3, H, W) float32 camera-frame rays ``K^-1 (u + du, v + dv, 1)`` (z component 1)."""
     k = rig.K
-    return _rays_cached((rig.width, rig.height, k[0, 0], k[1, 1], k[0, 2], k[1, 2], k[0, 1], float(offset[0]), float(offset[1])))
+    return _rays_cached(
+        (rig.width, rig.height, k[0, 0], k[1, 1], k[0, 2], k[1, 2], k[0, 1], float(offset[0]), float(offset[1]))
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,8 +103,9 @@ class Geometry:
     hood: np.ndarray  # (H, W) bool
 
 
-def trace_camera(world: World, rig: Rig, world_from_cam: np.ndarray, t: float, rays: np.ndarray,
-                 prims: Primitives | None = None) -> Geometry:
+def trace_camera(
+    world: World, rig: Rig, world_from_cam: np.ndarray, t: float, rays: np.ndarray, prims: Primitives | None = None
+) -> Geometry:
     """Cast the camera rays ``rays`` (3, H, W) from pose ``world_from_cam`` at time ``t``."""
     R = world_from_cam[:3, :3]
     origin = world_from_cam[:3, 3].astype(np.float64)
@@ -122,8 +125,17 @@ def trace_camera(world: World, rig: Rig, world_from_cam: np.ndarray, t: float, r
         pid = np.where(hood.mask, -2, pid).astype(np.int32)
     trace_primitives(grid, prims, rect_lists, zmin, zbuf, pid)
     flat_z = zbuf.reshape(-1)
-    ground = trace_ground(origin, grid.dx.reshape(-1), grid.dy.reshape(-1), grid.dz.reshape(-1), flat_z, world.road,
-                          world.xs, s_cam, scene.max_depth)
+    ground = trace_ground(
+        origin,
+        grid.dx.reshape(-1),
+        grid.dy.reshape(-1),
+        grid.dz.reshape(-1),
+        flat_z,
+        world.road,
+        world.xs,
+        s_cam,
+        scene.max_depth,
+    )
     flat_z[ground.index] = ground.t
     pid.reshape(-1)[ground.index] = -1
     return Geometry(grid=grid.lean(), zbuf=zbuf, pid=pid, ground=ground, prims=prims, hood=hood.mask & (pid == -2))
@@ -142,9 +154,20 @@ def shade_camera(world: World, rig: Rig, geo: Geometry) -> tuple[np.ndarray, np.
     step = max(1, _SHADE_BAND // w) * w
     for lo in range(0, h * w, step):
         hi = min(lo + step, h * w)
-        rgb[lo:hi], plain[lo:hi] = shade_hits((dx[lo:hi], dy[lo:hi], dz[lo:hi]), g.origin, zb[lo:hi], pid[lo:hi],
-                                              geo.ground.band(lo, hi), geo.prims, world.materials, world.bank,
-                                              world.lighting, world.road, world.xs, 1.0 / float(rig.K[0, 0]))
+        rgb[lo:hi], plain[lo:hi] = shade_hits(
+            (dx[lo:hi], dy[lo:hi], dz[lo:hi]),
+            g.origin,
+            zb[lo:hi],
+            pid[lo:hi],
+            geo.ground.band(lo, hi),
+            geo.prims,
+            world.materials,
+            world.bank,
+            world.lighting,
+            world.road,
+            world.xs,
+            1.0 / float(rig.K[0, 0]),
+        )
     rgb = rgb.reshape(h, w, 3)
     plain = plain.reshape(h, w)
     if geo.hood.any():

@@ -107,8 +107,13 @@ class Rig:
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 8:
                 raise ValueError(f"Rig.{name}: expected an int >= 8, got {v!r}")
             object.__setattr__(self, name, int(v))
-        for name, shape in (("P_rect_02", (3, 4)), ("P_rect_03", (3, 4)), ("R_rect_00", (3, 3)),
-                            ("T_cam0_velo", (4, 4)), ("T_velo_imu", (4, 4))):
+        for name, shape in (
+            ("P_rect_02", (3, 4)),
+            ("P_rect_03", (3, 4)),
+            ("R_rect_00", (3, 3)),
+            ("T_cam0_velo", (4, 4)),
+            ("T_velo_imu", (4, 4)),
+        ):
             object.__setattr__(self, name, _check(name, getattr(self, name), shape))
         if not np.allclose(self.P_rect_02[:, :3], self.P_rect_03[:, :3]):
             raise ValueError("Rig: P_rect_02 and P_rect_03 must share K (their left 3x3 blocks differ)")
@@ -127,7 +132,9 @@ class Rig:
         return all(np.array_equal(getattr(self, f.name), getattr(other, f.name)) for f in fields(self))
 
     def __hash__(self) -> int:
-        return hash((self.width, self.height, self.hood, self.velo_height, self.P_rect_02.tobytes(), self.P_rect_03.tobytes()))
+        return hash(
+            (self.width, self.height, self.hood, self.velo_height, self.P_rect_02.tobytes(), self.P_rect_03.tobytes())
+        )
 
     # ------------------------------------------------------------------ derived geometry
     @property
@@ -191,8 +198,13 @@ class Rig:
         The normalisation is Cityscapes' full 2048x1024 frame (the evaluation crops the bottom quarter,
         where the ego car's hood is); the camera sits ~1.22 m above the road behind the windscreen.
         """
-        k = np.array([[2262.0 / 2048 * width, 0.0, 1097.0 / 2048 * width],
-                      [0.0, 2262.0 / 1024 * height, 513.1 / 1024 * height], [0.0, 0.0, 1.0]])
+        k = np.array(
+            [
+                [2262.0 / 2048 * width, 0.0, 1097.0 / 2048 * width],
+                [0.0, 2262.0 / 1024 * height, 513.1 / 1024 * height],
+                [0.0, 0.0, 1.0],
+            ]
+        )
         return cls._build(width, height, k, baseline, hood=True, velo_height=1.30)
 
     @classmethod

@@ -134,8 +134,9 @@ class RoadCurve:
         d = np.asarray(d, dtype=np.float64)
         return np.stack([x - d * np.sin(th), y + d * np.cos(th)], axis=-1)
 
-    def project(self, px: np.ndarray, py: np.ndarray, s_guess: np.ndarray | float, iters: int = 8,
-                tol: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
+    def project(
+        self, px: np.ndarray, py: np.ndarray, s_guess: np.ndarray | float, iters: int = 8, tol: float = 0.02
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Road coordinates (s, d) of world points by Newton's method on the foot-point condition.
 
         Solves ``(p - C(s)) . T(s) = 0``; its derivative is ``-(1 - kappa d)``. Steps are clamped to
@@ -182,14 +183,25 @@ class RoadCurve:
         if self.cross_streets.size == 0:
             return np.zeros(s.shape, dtype=bool)
         j = np.clip(np.searchsorted(self.cross_streets, s), 1, self.cross_streets.size) - 1
-        near = np.minimum(np.abs(s - self.cross_streets[j]),
-                          np.abs(s - self.cross_streets[np.minimum(j + 1, self.cross_streets.size - 1)]))
+        near = np.minimum(
+            np.abs(s - self.cross_streets[j]),
+            np.abs(s - self.cross_streets[np.minimum(j + 1, self.cross_streets.size - 1)]),
+        )
         return near < self.cross_half_width + margin
 
 
-def build_curve(rng: np.random.Generator, length: float, *, start_straight: float, straight_length: tuple[float, float],
-                turn_angle_deg: tuple[float, float], min_turn_radius: float, cross_street_spacing: float,
-                cross_half_width: float, ds: float = 0.5) -> RoadCurve:
+def build_curve(
+    rng: np.random.Generator,
+    length: float,
+    *,
+    start_straight: float,
+    straight_length: tuple[float, float],
+    turn_angle_deg: tuple[float, float],
+    min_turn_radius: float,
+    cross_street_spacing: float,
+    cross_half_width: float,
+    ds: float = 0.5,
+) -> RoadCurve:
     """Draw a road of at least ``length`` metres: straights alternating with smooth turns.
 
     Args:
@@ -246,5 +258,12 @@ def build_curve(rng: np.random.Generator, length: float, *, start_straight: floa
     c, sn = np.cos(theta), np.sin(theta)
     x = np.concatenate([[0.0], np.cumsum(0.5 * (c[1:] + c[:-1]) * ds)])
     y = np.concatenate([[0.0], np.cumsum(0.5 * (sn[1:] + sn[:-1]) * ds)])
-    return RoadCurve(s0=0.0, ds=ds, xy=np.stack([x, y], axis=1), theta=theta, kappa=kappa,
-                     cross_streets=np.array(sorted(cross)), cross_half_width=cross_half_width)
+    return RoadCurve(
+        s0=0.0,
+        ds=ds,
+        xy=np.stack([x, y], axis=1),
+        theta=theta,
+        kappa=kappa,
+        cross_streets=np.array(sorted(cross)),
+        cross_half_width=cross_half_width,
+    )

@@ -211,9 +211,15 @@ class Drive:
         prims = geo.prims
         instance = np.where(obj, prims.instance[safe] if len(prims) else 0, 0).astype(np.int32)
         dynamic = obj & (prims.moving[safe] if len(prims) else False)
-        return Frame(rgb=np.clip(np.rint(rgb), 0, 255).astype(np.uint8), depth=geo.zbuf.copy(),
-                     sky=~np.isfinite(geo.zbuf), dynamic=np.asarray(dynamic, bool), textureless=plain,
-                     instance=instance, hood=geo.hood.copy())
+        return Frame(
+            rgb=np.clip(np.rint(rgb), 0, 255).astype(np.uint8),
+            depth=geo.zbuf.copy(),
+            sky=~np.isfinite(geo.zbuf),
+            dynamic=np.asarray(dynamic, bool),
+            textureless=plain,
+            instance=instance,
+            hood=geo.hood.copy(),
+        )
 
     def lidar(self, i: int) -> np.ndarray:
         """(M, 4) float32 x, y, z, reflectance in the velodyne frame at frame ``i`` (see ``lidar.scan``)."""
@@ -261,4 +267,3 @@ class Drive:
     def flow_valid(self, i: int, j: int) -> np.ndarray:
         """(H, W) bool: the flow's end point is in view and not occluded in frame j."""
         return self._flow(i, j)[1].copy()
-

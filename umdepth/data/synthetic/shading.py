@@ -19,9 +19,24 @@ from dataclasses import dataclass
 import numpy as np
 
 from umdepth.data.synthetic.ground import GROUND_KERB, GROUND_ROAD, GROUND_TOP, GroundHits
-from umdepth.data.synthetic.materials import (GROUND_ASPHALT, GROUND_KERB as MAT_KERB, GROUND_MARKING, GROUND_SIDEWALK,
-                                              GROUND_YARD, KIND_FACADE, KIND_FOLIAGE, KIND_VEHICLE, P_ALT, P_BASE,
-                                              P_CONTRAST, P_KIND, P_PARAMS, P_TEX, P_TEXEL, MaterialTable)
+from umdepth.data.synthetic.materials import (
+    GROUND_ASPHALT,
+    GROUND_MARKING,
+    GROUND_SIDEWALK,
+    GROUND_YARD,
+    KIND_FACADE,
+    KIND_FOLIAGE,
+    KIND_VEHICLE,
+    P_ALT,
+    P_BASE,
+    P_CONTRAST,
+    P_KIND,
+    P_PARAMS,
+    P_TEX,
+    P_TEXEL,
+    MaterialTable,
+)
+from umdepth.data.synthetic.materials import GROUND_KERB as MAT_KERB
 from umdepth.data.synthetic.primitives import SHAPE_BOX, SHAPE_CYLINDER, SHAPE_SPHERE, Primitives
 from umdepth.data.synthetic.road import CrossSection, RoadCurve
 from umdepth.data.synthetic.textures import TextureBank
@@ -49,8 +64,14 @@ class Lighting:
     max_depth: float
 
     @staticmethod
-    def from_angles(azimuth_deg: float, elevation_deg: float, ambient: float, sun_strength: float, haze_start: float,
-                    max_depth: float) -> "Lighting":
+    def from_angles(
+        azimuth_deg: float,
+        elevation_deg: float,
+        ambient: float,
+        sun_strength: float,
+        haze_start: float,
+        max_depth: float,
+    ) -> "Lighting":
         az, el = np.deg2rad(azimuth_deg), np.deg2rad(elevation_deg)
         sun = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], np.float32)
         return Lighting(sun, ambient, sun_strength, haze_start, max_depth)
@@ -74,7 +95,7 @@ def _hash01(*keys: np.ndarray) -> np.ndarray:
     h ^= h >> np.uint32(15)
     h *= np.uint32(0x2C1B3C6D)
     h ^= h >> np.uint32(12)
-    return h.astype(np.float32) * np.float32(2.0 ** -32)
+    return h.astype(np.float32) * np.float32(2.0**-32)
 
 
 HAZE_TEXTURELESS = 0.95  # surfaces hazed at least this much count as texture-less
@@ -112,8 +133,9 @@ class _ObjectHits:
     v: np.ndarray
 
 
-def _object_geometry(prims: Primitives, k: np.ndarray, t: np.ndarray, dx: np.ndarray, dy: np.ndarray, dz: np.ndarray,
-                     origin: np.ndarray) -> _ObjectHits:
+def _object_geometry(
+    prims: Primitives, k: np.ndarray, t: np.ndarray, dx: np.ndarray, dy: np.ndarray, dz: np.ndarray, origin: np.ndarray
+) -> _ObjectHits:
     """Local coordinates, face and world normal of hits at parameters ``t`` along rays ``d`` on primitives ``k``."""
     tab = np.empty((len(prims), 9), np.float32)
     tab[:, 0:3] = prims.center - origin
@@ -157,15 +179,23 @@ def _object_geometry(prims: Primitives, k: np.ndarray, t: np.ndarray, dx: np.nda
     return _ObjectHits(lx, ly, lz, hx, hy, hz, axis, sign, nx, ny, nz, u, v)
 
 
-def object_normals(prims: Primitives, k: np.ndarray, t: np.ndarray, dx: np.ndarray, dy: np.ndarray, dz: np.ndarray,
-                   origin: np.ndarray) -> np.ndarray:
+def object_normals(
+    prims: Primitives, k: np.ndarray, t: np.ndarray, dx: np.ndarray, dy: np.ndarray, dz: np.ndarray, origin: np.ndarray
+) -> np.ndarray:
     """(M, 3) float32 world normals of the hits at ``t`` along rays ``d`` (from ``origin``) on primitives ``k``."""
     g = _object_geometry(prims, k, t, dx, dy, dz, origin)
     return np.stack([g.nx, g.ny, g.nz], axis=1)
 
 
-def _facade(albedo: np.ndarray, mt: np.ndarray, mat_id: np.ndarray, along: np.ndarray, up: np.ndarray, fp: np.ndarray,
-            axis: np.ndarray) -> np.ndarray:
+def _facade(
+    albedo: np.ndarray,
+    mt: np.ndarray,
+    mat_id: np.ndarray,
+    along: np.ndarray,
+    up: np.ndarray,
+    fp: np.ndarray,
+    axis: np.ndarray,
+) -> np.ndarray:
     """Window grid (glass, frames) on the vertical faces of facade materials; returns the new albedo."""
     floor_h, win_w, win_h, spacing = (mt[:, P_PARAMS + j] for j in range(4))
     fl = np.floor(up / floor_h)
@@ -186,7 +216,7 @@ def _facade(albedo: np.ndarray, mt: np.ndarray, mat_id: np.ndarray, along: np.nd
     frame_cov *= axis != 2  # roofs have no windows
     glass_cov *= axis != 2
     lit = _hash01(mat_id, fl, wi, axis)
-    glass = mt[:, P_ALT:P_ALT + 3] * (0.55 + 1.1 * lit)[:, None]
+    glass = mt[:, P_ALT : P_ALT + 3] * (0.55 + 1.1 * lit)[:, None]
     frame = albedo * 0.6 + 0.3
     col = albedo + (frame - albedo) * frame_cov[:, None]
     col += (glass - col) * glass_cov[:, None]
@@ -213,8 +243,10 @@ def _vehicle(albedo: np.ndarray, mt: np.ndarray, g: _ObjectHits, fp: np.ndarray,
     w = np.mod(lx + hx, pitch)
     pillar = coverage(np.minimum(w, pitch - w), 0.07, fp)
     glass = np.where(tall & side, coverage(lz - (hz - 0.55), 0.33, fp) * (1.0 - pillar), glass)
-    glass = np.where(tall & endf, coverage(lz - (hz - 0.6), 0.42, fp) * coverage(ly, hy - 0.12, fp), glass).astype(np.float32)
-    alt = mt[:, P_ALT:P_ALT + 3]
+    glass = np.where(tall & endf, coverage(lz - (hz - 0.6), 0.42, fp) * coverage(ly, hy - 0.12, fp), glass).astype(
+        np.float32
+    )
+    alt = mt[:, P_ALT : P_ALT + 3]
     col = albedo + (alt * 1.2 - albedo) * dark[:, None]
     col += (alt * (1.0 + 0.5 * tex)[:, None] - col) * glass[:, None]
     e = np.flatnonzero(body & endf)  # lights and a plate on the ends of the body
@@ -253,8 +285,10 @@ def _ground_materials(g: GroundHits, xs: CrossSection, road: RoadCurve) -> tuple
     dist_kerb = np.minimum(np.abs(g.d - xs.kerb_right), np.abs(g.d - xs.kerb_left))
     if road.cross_streets.size:
         j = np.clip(np.searchsorted(road.cross_streets, g.s), 1, road.cross_streets.size) - 1
-        near_c = np.minimum(np.abs(g.s - road.cross_streets[j]),
-                            np.abs(g.s - road.cross_streets[np.minimum(j + 1, road.cross_streets.size - 1)]))
+        near_c = np.minimum(
+            np.abs(g.s - road.cross_streets[j]),
+            np.abs(g.s - road.cross_streets[np.minimum(j + 1, road.cross_streets.size - 1)]),
+        )
         beyond = (g.d < xs.kerb_right) | (g.d > xs.kerb_left)
         dist_kerb = np.where(beyond, np.minimum(dist_kerb, np.abs(near_c - road.cross_half_width)), dist_kerb)
     outer = (g.d < xs.kerb_right - xs.sidewalk_width) | (g.d > xs.kerb_left + xs.sidewalk_width)
@@ -268,7 +302,9 @@ def _ground_materials(g: GroundHits, xs: CrossSection, road: RoadCurve) -> tuple
     return m, u, v
 
 
-def _sidewalk_tiles(albedo: np.ndarray, grout_col: np.ndarray, s: np.ndarray, d: np.ndarray, fp: np.ndarray) -> np.ndarray:
+def _sidewalk_tiles(
+    albedo: np.ndarray, grout_col: np.ndarray, s: np.ndarray, d: np.ndarray, fp: np.ndarray
+) -> np.ndarray:
     """40 cm paving tiles with per-tile brightness and grout lines, in road coordinates."""
     ts = 0.4
     gs = np.mod(s, ts).astype(np.float32)
@@ -282,9 +318,20 @@ def _sidewalk_tiles(albedo: np.ndarray, grout_col: np.ndarray, s: np.ndarray, d:
     return a
 
 
-def shade_hits(dirs: tuple[np.ndarray, np.ndarray, np.ndarray], origin: np.ndarray, zbuf: np.ndarray, pid: np.ndarray,
-               ground: GroundHits, prims: Primitives, mats: MaterialTable, bank: TextureBank, light: Lighting,
-               road: RoadCurve, xs: CrossSection, pix_angle: float) -> tuple[np.ndarray, np.ndarray]:
+def shade_hits(
+    dirs: tuple[np.ndarray, np.ndarray, np.ndarray],
+    origin: np.ndarray,
+    zbuf: np.ndarray,
+    pid: np.ndarray,
+    ground: GroundHits,
+    prims: Primitives,
+    mats: MaterialTable,
+    bank: TextureBank,
+    light: Lighting,
+    road: RoadCurve,
+    xs: CrossSection,
+    pix_angle: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """Colour every ray of a grid.
 
     Args:
@@ -329,7 +376,7 @@ def shade_hits(dirs: tuple[np.ndarray, np.ndarray, np.ndarray], origin: np.ndarr
     mt = mats.packed[m]
     inv_texel = 1.0 / mt[:, P_TEXEL]
     tex = bank.lookup(mt[:, P_TEX].astype(np.int32), u * inv_texel, v * inv_texel, fp * inv_texel)
-    albedo = mt[:, P_BASE:P_BASE + 3] * (1.0 + mt[:, P_CONTRAST] * tex)[:, None]
+    albedo = mt[:, P_BASE : P_BASE + 3] * (1.0 + mt[:, P_CONTRAST] * tex)[:, None]
     # ---- patterns
     kind = mt[:, P_KIND]
     f = np.flatnonzero(kind[:no] == KIND_FACADE)
@@ -343,8 +390,8 @@ def shade_hits(dirs: tuple[np.ndarray, np.ndarray, np.ndarray], origin: np.ndarr
     fo = np.flatnonzero(kind == KIND_FOLIAGE)
     if fo.size:
         w = np.clip(0.5 + 1.2 * tex[fo] * mt[fo, P_CONTRAST], 0.0, 1.0)[:, None]
-        base = mt[fo, P_BASE:P_BASE + 3]
-        albedo[fo] = base + (mt[fo, P_ALT:P_ALT + 3] - base) * w
+        base = mt[fo, P_BASE : P_BASE + 3]
+        albedo[fo] = base + (mt[fo, P_ALT : P_ALT + 3] - base) * w
     if ng:
         road_px = np.flatnonzero(ground.kind == GROUND_ROAD)
         if road_px.size:

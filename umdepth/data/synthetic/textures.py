@@ -18,7 +18,9 @@ TEX_ASPHALT, TEX_PLASTER, TEX_FOLIAGE, TEX_STREAKS, TEX_GRAIN = range(5)
 N_TEXTURES = 5
 
 
-def _spectral_noise(rng: np.random.Generator, n: int, beta: float, stretch: tuple[float, float] = (1.0, 1.0)) -> np.ndarray:
+def _spectral_noise(
+    rng: np.random.Generator, n: int, beta: float, stretch: tuple[float, float] = (1.0, 1.0)
+) -> np.ndarray:
     fy = np.fft.fftfreq(n)[:, None] * stretch[0]
     fx = np.fft.fftfreq(n)[None, :] * stretch[1]
     f = np.sqrt(fx * fx + fy * fy)
@@ -44,7 +46,9 @@ def make_textures(seed: int, size: int = 256) -> np.ndarray:
     out[TEX_ASPHALT] = _normalise(grain + stones + 0.6 * _spectral_noise(rng, size, 2.0))
     out[TEX_PLASTER] = _normalise(_spectral_noise(rng, size, 1.3) + 0.4 * _spectral_noise(rng, size, 0.4))
     out[TEX_FOLIAGE] = _normalise(np.tanh(1.5 * _spectral_noise(rng, size, 1.1)))
-    out[TEX_STREAKS] = _normalise(_spectral_noise(rng, size, 1.1, stretch=(1.0, 6.0)) + 0.3 * _spectral_noise(rng, size, 0.3))
+    out[TEX_STREAKS] = _normalise(
+        _spectral_noise(rng, size, 1.1, stretch=(1.0, 6.0)) + 0.3 * _spectral_noise(rng, size, 0.3)
+    )
     out[TEX_GRAIN] = _normalise(_spectral_noise(rng, size, 0.4))
     return out
 

@@ -27,13 +27,34 @@ from umdepth.data.synthetic.scene_config import SceneConfig
 from umdepth.data.synthetic.textures import TEX_GRAIN, TEX_STREAKS
 from umdepth.data.synthetic.trajectory import EgoMotion
 
-__all__ = ["Traffic", "build_traffic", "MOVING_SPEED", "MODE_LANE", "MODE_FOLLOW", "MODE_CROSS", "MODE_PARKED",
-           "PART_BODY", "PART_CABIN", "PART_TALL"]
+__all__ = [
+    "Traffic",
+    "build_traffic",
+    "MOVING_SPEED",
+    "MODE_LANE",
+    "MODE_FOLLOW",
+    "MODE_CROSS",
+    "MODE_PARKED",
+    "PART_BODY",
+    "PART_CABIN",
+    "PART_TALL",
+]
 
 MODE_LANE, MODE_FOLLOW, MODE_CROSS, MODE_PARKED = range(4)
 PART_BODY, PART_CABIN, PART_TALL = 0, 1, 2
-_PAINT = np.array([[0.90, 0.90, 0.88], [0.70, 0.71, 0.73], [0.12, 0.12, 0.13], [0.65, 0.10, 0.10], [0.15, 0.25, 0.55],
-                   [0.30, 0.45, 0.30], [0.85, 0.70, 0.20], [0.45, 0.30, 0.20], [0.35, 0.38, 0.42]])
+_PAINT = np.array(
+    [
+        [0.90, 0.90, 0.88],
+        [0.70, 0.71, 0.73],
+        [0.12, 0.12, 0.13],
+        [0.65, 0.10, 0.10],
+        [0.15, 0.25, 0.55],
+        [0.30, 0.45, 0.30],
+        [0.85, 0.70, 0.20],
+        [0.45, 0.30, 0.20],
+        [0.35, 0.38, 0.42],
+    ]
+)
 MOVING_SPEED = 0.05  # m/s: a vehicle slower than this is not "dynamic"
 
 
@@ -93,10 +114,18 @@ class Traffic:
         v = self.part_vehicle
         c, s = np.cos(yaw[v]), np.sin(yaw[v])
         lc = self.part_center
-        center = np.stack([xy[v, 0] + c * lc[:, 0] - s * lc[:, 1], xy[v, 1] + s * lc[:, 0] + c * lc[:, 1], lc[:, 2]], axis=1)
-        return Primitives(shape=np.full(v.size, SHAPE_BOX, np.int8), center=center, yaw=yaw[v], half=self.part_half.copy(),
-                          material=self.part_material.copy(), instance=self.instance[v],
-                          moving=speed[v] > MOVING_SPEED)
+        center = np.stack(
+            [xy[v, 0] + c * lc[:, 0] - s * lc[:, 1], xy[v, 1] + s * lc[:, 0] + c * lc[:, 1], lc[:, 2]], axis=1
+        )
+        return Primitives(
+            shape=np.full(v.size, SHAPE_BOX, np.int8),
+            center=center,
+            yaw=yaw[v],
+            half=self.part_half.copy(),
+            material=self.part_material.copy(),
+            instance=self.instance[v],
+            moving=speed[v] > MOVING_SPEED,
+        )
 
 
 def _states(road, ego, mode, lane_d, s_ref, speed, l_ref, yaw_offset, t):
@@ -173,17 +202,35 @@ class _Builder:
             h_body = rng.uniform(0.65, 0.85)
             z0 = 0.22
             h_cab = rng.uniform(0.45, 0.6)
-            body = self.mats.add(KIND_VEHICLE, paint, alt=glass, tex=tex, texel=texel, contrast=contrast, params=(PART_BODY, 0, 0, 0))
-            cab = self.mats.add(KIND_VEHICLE, paint, alt=glass, tex=tex, texel=texel, contrast=contrast, params=(PART_CABIN, 0, 0, 0))
+            body = self.mats.add(
+                KIND_VEHICLE, paint, alt=glass, tex=tex, texel=texel, contrast=contrast, params=(PART_BODY, 0, 0, 0)
+            )
+            cab = self.mats.add(
+                KIND_VEHICLE, paint, alt=glass, tex=tex, texel=texel, contrast=contrast, params=(PART_CABIN, 0, 0, 0)
+            )
             self.parts.append((v, (0.0, 0.0, z0 + 0.5 * h_body), (0.5 * length, 0.5 * width, 0.5 * h_body), body))
             cab_len = rng.uniform(0.45, 0.6) * length
-            self.parts.append((v, (-0.08 * length, 0.0, z0 + h_body + 0.5 * h_cab), (0.5 * cab_len, 0.5 * width - 0.06, 0.5 * h_cab), cab))
+            self.parts.append(
+                (
+                    v,
+                    (-0.08 * length, 0.0, z0 + h_body + 0.5 * h_cab),
+                    (0.5 * cab_len, 0.5 * width - 0.06, 0.5 * h_cab),
+                    cab,
+                )
+            )
         else:
             width = rng.uniform(1.9, 2.05) if kind == "van" else rng.uniform(2.35, 2.5)
             height = rng.uniform(1.8, 2.3) if kind == "van" else rng.uniform(2.7, 3.2)
             z0 = 0.25 if kind == "van" else 0.35
-            mat = self.mats.add(KIND_VEHICLE, paint, alt=glass, tex=tex, texel=texel, contrast=contrast,
-                                params=(PART_TALL, 1.2 if kind == "van" else 1.6, 0, 0))
+            mat = self.mats.add(
+                KIND_VEHICLE,
+                paint,
+                alt=glass,
+                tex=tex,
+                texel=texel,
+                contrast=contrast,
+                params=(PART_TALL, 1.2 if kind == "van" else 1.6, 0, 0),
+            )
             self.parts.append((v, (0.0, 0.0, z0 + 0.5 * height), (0.5 * length, 0.5 * width, 0.5 * height), mat))
 
     def kind(self, allow_bus: bool = True) -> tuple[str, float]:
@@ -199,16 +246,32 @@ class _Builder:
         cols = list(zip(*self.rows)) if n else [[] for _ in range(7)]
         parts = list(zip(*self.parts)) if self.parts else [[], [], [], []]
         return Traffic(
-            mode=np.array(cols[0], dtype=np.int8), instance=np.arange(1, n + 1, dtype=np.int32),
-            lane_d=np.array(cols[1], dtype=np.float64), s_ref=np.array(cols[2], dtype=np.float64),
-            speed=np.array(cols[3], dtype=np.float64), l_ref=np.array(cols[4], dtype=np.float64),
-            yaw_offset=np.array(cols[5], dtype=np.float64), length=np.array(cols[6], dtype=np.float64),
-            part_vehicle=np.array(parts[0], dtype=np.int64), part_center=np.array(parts[1], dtype=np.float64).reshape(-1, 3),
-            part_half=np.array(parts[2], dtype=np.float64).reshape(-1, 3), part_material=np.array(parts[3], dtype=np.int32))
+            mode=np.array(cols[0], dtype=np.int8),
+            instance=np.arange(1, n + 1, dtype=np.int32),
+            lane_d=np.array(cols[1], dtype=np.float64),
+            s_ref=np.array(cols[2], dtype=np.float64),
+            speed=np.array(cols[3], dtype=np.float64),
+            l_ref=np.array(cols[4], dtype=np.float64),
+            yaw_offset=np.array(cols[5], dtype=np.float64),
+            length=np.array(cols[6], dtype=np.float64),
+            part_vehicle=np.array(parts[0], dtype=np.int64),
+            part_center=np.array(parts[1], dtype=np.float64).reshape(-1, 3),
+            part_half=np.array(parts[2], dtype=np.float64).reshape(-1, 3),
+            part_material=np.array(parts[3], dtype=np.int32),
+        )
 
 
-def build_traffic(rng: np.random.Generator, road: RoadCurve, xs: CrossSection, ego: EgoMotion, scene: SceneConfig,
-                  mats: MaterialBuilder, t_end: float, s_lo: float, s_hi: float) -> Traffic:
+def build_traffic(
+    rng: np.random.Generator,
+    road: RoadCurve,
+    xs: CrossSection,
+    ego: EgoMotion,
+    scene: SceneConfig,
+    mats: MaterialBuilder,
+    t_end: float,
+    s_lo: float,
+    s_hi: float,
+) -> Traffic:
     """Draw the drive's vehicles.
 
     Args:
@@ -247,7 +310,9 @@ def build_traffic(rng: np.random.Generator, road: RoadCurve, xs: CrossSection, e
             kind, length = b.kind(allow_bus=False)
             t_x = ego.time_at(float(sc) - rng.uniform(25.0, 45.0))
             v = rng.uniform(5.0, 9.0) * rng.choice([-1.0, 1.0])
-            if b.try_add((MODE_CROSS, np.sign(v) * 0.5 * road.cross_half_width, float(sc), v, -v * t_x, 0.0, length), kind):
+            if b.try_add(
+                (MODE_CROSS, np.sign(v) * 0.5 * road.cross_half_width, float(sc), v, -v * t_x, 0.0, length), kind
+            ):
                 break
     # oncoming: meet the ego at a random time of the drive
     for _ in range(count(scene.oncoming_per_100m) if oncoming else 0):

@@ -75,8 +75,14 @@ class SpeedProfile:
         return full[k] + part
 
 
-def draw_speed_profile(rng: np.random.Generator, t_start: float, t_end: float, speed_range: tuple[float, float],
-                       period: float, max_accel: float) -> SpeedProfile:
+def draw_speed_profile(
+    rng: np.random.Generator,
+    t_start: float,
+    t_end: float,
+    speed_range: tuple[float, float],
+    period: float,
+    max_accel: float,
+) -> SpeedProfile:
     """Random speed targets every ``period`` s covering [t_start, t_end], acceleration <= ``max_accel``."""
     n = int(np.ceil((t_end - t_start) / period)) + 2
     knots = np.empty(n)

@@ -26,7 +26,7 @@ import numpy as np
 
 from umdepth.atomic import save_npz
 from umdepth.data.kitti_calib import read_kitti_raw_calib
-from umdepth.data.splits import CityscapesSplitLine, SplitLine, SIDE_TO_CAMERA, format_split_line
+from umdepth.data.splits import SIDE_TO_CAMERA, CityscapesSplitLine, SplitLine, format_split_line
 from umdepth.data.velodyne import generate_depth_map, velodyne_path
 
 __all__ = [
@@ -67,7 +67,9 @@ class FrameTruth:
     hood: np.ndarray | None = None
 
 
-def save_frame_truth(path: str | os.PathLike[str], frame: Any, flow: np.ndarray | None = None, flow_valid: np.ndarray | None = None) -> None:
+def save_frame_truth(
+    path: str | os.PathLike[str], frame: Any, flow: np.ndarray | None = None, flow_valid: np.ndarray | None = None
+) -> None:
     """Write the sidecar of one frame atomically.
 
     Args:
@@ -159,15 +161,25 @@ def gather_truth(items: Sequence[tuple[str, str | os.PathLike[str]]], out_path: 
     )
 
 
-def gather_kitti_truth(root: str | os.PathLike[str], split_lines: Sequence[SplitLine], out_path: str | os.PathLike[str]) -> None:
+def gather_kitti_truth(
+    root: str | os.PathLike[str], split_lines: Sequence[SplitLine], out_path: str | os.PathLike[str]
+) -> None:
     """``truth.npz`` of a KITTI-raw split; names are the canonical split lines (10-digit frames)."""
     gather_truth(
-        [(format_split_line(ln, 10), kitti_truth_path(root, ln.folder, ln.frame, SIDE_TO_CAMERA[ln.side])) for ln in split_lines],
+        [
+            (format_split_line(ln, 10), kitti_truth_path(root, ln.folder, ln.frame, SIDE_TO_CAMERA[ln.side]))
+            for ln in split_lines
+        ],
         out_path,
     )
 
 
-def gather_cityscapes_truth(root: str | os.PathLike[str], split: str, split_lines: Sequence[CityscapesSplitLine], out_path: str | os.PathLike[str]) -> None:
+def gather_cityscapes_truth(
+    root: str | os.PathLike[str],
+    split: str,
+    split_lines: Sequence[CityscapesSplitLine],
+    out_path: str | os.PathLike[str],
+) -> None:
     """``truth.npz`` of a Cityscapes split; names are ``<city>_<seq>_<frame>``."""
     gather_truth([(ln.name, cityscapes_truth_path(root, split, ln)) for ln in split_lines], out_path)
 
@@ -208,7 +220,10 @@ def lidar_gt_agreement(root: str | os.PathLike[str], split_lines: Sequence[Split
         calibs.setdefault(date, read_kitti_raw_calib(root / date, imu=False))
         cam = 2 if ln.side == "l" else 3
         dense = load_frame_truth(kitti_truth_path(root, ln.folder, ln.frame, SIDE_TO_CAMERA[ln.side])).depth
-        maps = {k: generate_depth_map(calibs[date], velodyne_path(root, ln.folder, ln.frame), cam, vel, pixel_offset=off) for k, (vel, off) in variants.items()}
+        maps = {
+            k: generate_depth_map(calibs[date], velodyne_path(root, ln.folder, ln.frame), cam, vel, pixel_offset=off)
+            for k, (vel, off) in variants.items()
+        }
         for k, m in maps.items():
             on = (m > 0) & np.isfinite(dense)
             abs_err[k].append(np.abs(m[on] - dense[on]))

@@ -16,7 +16,14 @@ from typing import Any
 
 import numpy as np
 
-from umdepth.data.cityscapes import CityscapesCamera, camera_path, disparity_path, image_path, write_camera, write_disparity
+from umdepth.data.cityscapes import (
+    CityscapesCamera,
+    camera_path,
+    disparity_path,
+    image_path,
+    write_camera,
+    write_disparity,
+)
 from umdepth.data.images import write_image
 from umdepth.data.splits import CityscapesSplitLine, format_cityscapes_split_line
 from umdepth.data.synthetic.config import SyntheticCityscapesConfig
@@ -52,7 +59,14 @@ def cityscapes_camera_from_rig(rig: Any) -> CityscapesCamera:
         "y": y,
         "z": z,
     }
-    return CityscapesCamera(fx=float(K[0, 0]), fy=float(K[1, 1]), u0=float(K[0, 2]), v0=float(K[1, 2]), baseline=float(rig.baseline), extrinsic=extrinsic)
+    return CityscapesCamera(
+        fx=float(K[0, 0]),
+        fy=float(K[1, 1]),
+        u0=float(K[0, 2]),
+        v0=float(K[1, 2]),
+        baseline=float(rig.baseline),
+        extrinsic=extrinsic,
+    )
 
 
 def depth_to_disparity(depth: np.ndarray, fx: float, baseline: float) -> np.ndarray:
@@ -70,7 +84,9 @@ def cityscapes_snippets(config: SyntheticCityscapesConfig) -> list[tuple[str, st
     return out
 
 
-def _frame_outputs(root: Path, split: str, line: CityscapesSplitLine, annotated: bool, config: SyntheticCityscapesConfig) -> list[tuple[str, Path]]:
+def _frame_outputs(
+    root: Path, split: str, line: CityscapesSplitLine, annotated: bool, config: SyntheticCityscapesConfig
+) -> list[tuple[str, Path]]:
     out = [("image", image_path(root, split, line))]
     if annotated:
         out += [("camera", camera_path(root, split, line)), ("disparity", disparity_path(root, split, line))]
@@ -119,7 +135,9 @@ def write_cityscapes(
     manifest_config = {"seed": seed, "scene": to_dict(scene), "cityscapes": to_dict(config)}
     snippets = cityscapes_snippets(config)
     total = len(snippets) * config.frames_per_sequence
-    test_lines = [CityscapesSplitLine(city, s, config.annotated_frame) for split, city, s in snippets if split == "test"]
+    test_lines = [
+        CityscapesSplitLine(city, s, config.annotated_frame) for split, city, s in snippets if split == "test"
+    ]
 
     def outputs(split: str, city: str, s: int) -> list[tuple[tuple[str, Path], ...]]:
         return [
@@ -144,7 +162,9 @@ def write_cityscapes(
         if not any(missing):
             continue
         key = f"{split}/{city}_{s:06d}"
-        drives[key] = make_drive(scene, rig, config.frames_per_sequence, derive_seed(seed, "cityscapes", key), fps=config.fps)
+        drives[key] = make_drive(
+            scene, rig, config.frames_per_sequence, derive_seed(seed, "cityscapes", key), fps=config.fps
+        )
         tasks += [FrameTask(_render_cityscapes_frame, key, i, outs) for i, outs in enumerate(missing) if outs]
     written = render_frames(tasks, drives, workers=workers, progress=progress, desc="render Cityscapes")
     written += write_text_checked(split_file, split_text)

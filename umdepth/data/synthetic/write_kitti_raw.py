@@ -118,7 +118,9 @@ def check_manifest(root: Path, layout: str, config: dict[str, Any]) -> bool:
     path = root / MANIFEST
     if not path.is_file():
         if root.is_dir() and any(root.iterdir()):
-            raise LayoutError(f"{root}: folder is not empty but has no {MANIFEST}; refusing to write a synthetic {layout} layout into it")
+            raise LayoutError(
+                f"{root}: folder is not empty but has no {MANIFEST}; refusing to write a synthetic {layout} layout into it"
+            )
         return False
     try:
         manifest = json.loads(path.read_text(encoding="utf-8"))
@@ -127,7 +129,9 @@ def check_manifest(root: Path, layout: str, config: dict[str, Any]) -> bool:
     if manifest.get("layout") != layout:
         raise LayoutError(f"{path}: folder holds a {manifest.get('layout')!r} layout, not {layout!r}")
     if manifest.get("format_version") != FORMAT_VERSION:
-        raise LayoutError(f"{path}: layout format version {manifest.get('format_version')!r}, this code writes {FORMAT_VERSION}; write to another folder")
+        raise LayoutError(
+            f"{path}: layout format version {manifest.get('format_version')!r}, this code writes {FORMAT_VERSION}; write to another folder"
+        )
     old, new = manifest.get("config"), _canonical(config)
     if old != new:
         raise LayoutError(
@@ -138,7 +142,10 @@ def check_manifest(root: Path, layout: str, config: dict[str, Any]) -> bool:
 
 
 def write_manifest(root: Path, layout: str, config: dict[str, Any], *, complete: bool) -> None:
-    write_json(root / MANIFEST, {"layout": layout, "format_version": FORMAT_VERSION, "config": _canonical(config), "complete": complete})
+    write_json(
+        root / MANIFEST,
+        {"layout": layout, "format_version": FORMAT_VERSION, "config": _canonical(config), "complete": complete},
+    )
 
 
 @dataclass(frozen=True)
@@ -193,7 +200,9 @@ def _pool_context() -> mp.context.BaseContext:
     return mp.get_context("spawn")  # pragma: no cover - platforms without fork
 
 
-def render_frames(tasks: Sequence[FrameTask], drives: dict[str, Any], *, workers: int, progress: bool, desc: str) -> int:
+def render_frames(
+    tasks: Sequence[FrameTask], drives: dict[str, Any], *, workers: int, progress: bool, desc: str
+) -> int:
     """Run frame tasks in a pool of ``workers`` processes (``<= 1``: in this process); returns files written."""
     if not tasks:
         return 0
@@ -210,7 +219,9 @@ def render_frames(tasks: Sequence[FrameTask], drives: dict[str, Any], *, workers
                 bar.update()
         else:
             chunk = max(1, min(8, len(tasks) // (4 * workers)))
-            with ProcessPoolExecutor(max_workers=workers, mp_context=_pool_context(), initializer=_init_worker, initargs=(drives,)) as pool:
+            with ProcessPoolExecutor(
+                max_workers=workers, mp_context=_pool_context(), initializer=_init_worker, initargs=(drives,)
+            ) as pool:
                 for n in pool.map(_run_task, tasks, chunksize=chunk):
                     written += n
                     bar.update()
@@ -239,7 +250,9 @@ def check_text(path: Path, text: str) -> bool:
     if not path.is_file():
         return False
     if path.read_text(encoding="utf-8") != text:
-        raise LayoutError(f"{path}: exists with other content than this config's split; nothing was changed: use another splits folder or remove it yourself")
+        raise LayoutError(
+            f"{path}: exists with other content than this config's split; nothing was changed: use another splits folder or remove it yourself"
+        )
     return True
 
 
@@ -253,7 +266,9 @@ def write_text_checked(path: Path, text: str) -> int:
 
 def _split_texts(config: SyntheticKittiRawConfig, splits_dir: Path, seed: int) -> dict[Path, str]:
     return {
-        splits_dir / f"{name}_files.txt": "".join(format_split_line(ln, 10 if name == "test" else 0) + "\n" for ln in lines)
+        splits_dir / f"{name}_files.txt": "".join(
+            format_split_line(ln, 10 if name == "test" else 0) + "\n" for ln in lines
+        )
         for name, lines in kitti_raw_splits(config, seed).items()
     }
 
@@ -279,8 +294,14 @@ def kitti_raw_calib_from_rig(rig: Any, calib_time: str) -> tuple[CamToCamCalib, 
         t_rect = np.linalg.solve(K, P[:, 3])
         cams.append(
             CameraCalib(
-                S=np.array([w, h]), K=K.copy(), D=np.zeros(5), R=np.eye(3), T=R_rect.T @ t_rect,
-                S_rect=np.array([w, h]), R_rect=R_rect.copy(), P_rect=P.copy(),
+                S=np.array([w, h]),
+                K=K.copy(),
+                D=np.zeros(5),
+                R=np.eye(3),
+                T=R_rect.T @ t_rect,
+                S_rect=np.array([w, h]),
+                R_rect=R_rect.copy(),
+                P_rect=P.copy(),
             )  # fmt: skip
         )
     cam_to_cam = CamToCamCalib(calib_time=calib_time, corner_dist=9.95e-2, cameras=tuple(cams))  # type: ignore[arg-type]
@@ -306,7 +327,11 @@ def kitti_raw_drives(config: SyntheticKittiRawConfig) -> list[DrivePlan]:
     """Every drive of the layout; the test drives are the last drives of the dates, taken round-robin."""
     order = [(k, d) for k in reversed(range(config.drives_per_date)) for d in range(len(config.dates))]
     test = set(order[: config.test_drives])
-    return [DrivePlan(date, k + 1, (k, d) in test) for d, date in enumerate(config.dates) for k in range(config.drives_per_date)]
+    return [
+        DrivePlan(date, k + 1, (k, d) in test)
+        for d, date in enumerate(config.dates)
+        for k in range(config.drives_per_date)
+    ]
 
 
 def kitti_raw_splits(config: SyntheticKittiRawConfig, seed: int) -> dict[str, list[SplitLine]]:
@@ -339,7 +364,9 @@ def kitti_raw_splits(config: SyntheticKittiRawConfig, seed: int) -> dict[str, li
     return {"train": train, "val": val, "test": test}
 
 
-def _kitti_frame_outputs(root: Path, plan: DrivePlan, i: int, config: SyntheticKittiRawConfig) -> list[tuple[str, Path]]:
+def _kitti_frame_outputs(
+    root: Path, plan: DrivePlan, i: int, config: SyntheticKittiRawConfig
+) -> list[tuple[str, Path]]:
     d = root / plan.folder
     out = [("image_02", d / "image_02" / "data" / f"{i:010d}.png")]
     if config.stereo:
@@ -416,8 +443,12 @@ def _write_drive_metadata(root: Path, plan: DrivePlan, drive: Any, config: Synth
     if has_lidar:
         half_scan = int(0.5e9 / config.fps)  # the scanner turns once per frame; the camera fires mid-sweep
         written += _write_if_missing(d / "velodyne_points" / "timestamps.txt", lambda p: write_timestamps(p, stamps))
-        written += _write_if_missing(d / "velodyne_points" / "timestamps_start.txt", lambda p: write_timestamps(p, stamps - half_scan))
-        written += _write_if_missing(d / "velodyne_points" / "timestamps_end.txt", lambda p: write_timestamps(p, stamps + half_scan))
+        written += _write_if_missing(
+            d / "velodyne_points" / "timestamps_start.txt", lambda p: write_timestamps(p, stamps - half_scan)
+        )
+        written += _write_if_missing(
+            d / "velodyne_points" / "timestamps_end.txt", lambda p: write_timestamps(p, stamps + half_scan)
+        )
     oxts_dir = d / "oxts"
     written += _write_if_missing(oxts_dir / "timestamps.txt", lambda p: write_timestamps(p, stamps))
     written += _write_if_missing(oxts_dir / "dataformat.txt", write_oxts_dataformat)
@@ -429,7 +460,9 @@ def _write_drive_metadata(root: Path, plan: DrivePlan, drive: Any, config: Synth
         T_enu = enu_from_world(T_world_imu[0], heading=float(rng.uniform(-np.pi, np.pi)))
         # a base position in Karlsruhe, different per drive
         lat0, lon0 = 49.0069 + rng.uniform(-0.02, 0.02), 8.4037 + rng.uniform(-0.03, 0.03)
-        packets = poses_to_oxts(T_enu @ T_world_imu, np.asarray(drive.timestamps, dtype=np.float64), lat0=lat0, lon0=lon0, alt0=115.0)
+        packets = poses_to_oxts(
+            T_enu @ T_world_imu, np.asarray(drive.timestamps, dtype=np.float64), lat0=lat0, lon0=lon0, alt0=115.0
+        )
         for p, packet in zip(packet_paths, packets):
             written += _write_if_missing(p, lambda q, pk=packet: write_oxts_packet(q, pk))
     return written
@@ -510,7 +543,9 @@ def write_kitti_raw(
         frame_outputs = [_missing(_kitti_frame_outputs(root, plan, i, config)) for i in range(config.frames_per_drive)]
         if not any(frame_outputs) and all(p.is_file() for p in _drive_metadata_files(root, plan, config)):
             continue  # complete drive: not even its trajectory is rebuilt
-        drive = make_drive(scene, rig, config.frames_per_drive, derive_seed(seed, "kitti_raw", plan.folder), fps=config.fps)
+        drive = make_drive(
+            scene, rig, config.frames_per_drive, derive_seed(seed, "kitti_raw", plan.folder), fps=config.fps
+        )
         written += _write_drive_metadata(root, plan, drive, config, seed)
         if any(frame_outputs):
             drives[plan.folder] = drive

@@ -62,7 +62,9 @@ def _path_length(poses: np.ndarray) -> float:
 
 def _render_odometry_frame(drive: Any, i: int, outputs: dict[str, Path]) -> int:
     for kind, path in outputs.items():
-        write_image(path, drive.render(i, camera="image_02" if kind == "image_2" else "image_03").rgb, png_compression=PNG_LEVEL)
+        write_image(
+            path, drive.render(i, camera="image_02" if kind == "image_2" else "image_03").rgb, png_compression=PNG_LEVEL
+        )
     return len(outputs)
 
 
@@ -109,7 +111,9 @@ def write_odometry(
 
     rig = Rig.kitti_like(config.width, config.height)
     calib = odometry_calib_from_rig(rig)
-    drives = {seq: make_drive(scene, rig, n, derive_seed(seed, "odometry", seq), fps=config.fps) for seq, n in lengths.items()}
+    drives = {
+        seq: make_drive(scene, rig, n, derive_seed(seed, "odometry", seq), fps=config.fps) for seq, n in lengths.items()
+    }
     for seq in TEST_SEQUENCES:
         length = _path_length(np.asarray(drives[seq].poses))
         if length < config.min_test_path_m:
@@ -137,6 +141,12 @@ def write_odometry(
             outs = tuple((k, p) for k, p in _frame_outputs(root, seq, i, config.stereo) if not p.is_file())
             if outs:
                 tasks.append(FrameTask(_render_odometry_frame, f"{seq:02d}", i, outs))
-    written += render_frames(tasks, {f"{s:02d}": d for s, d in drives.items()}, workers=workers, progress=progress, desc="render KITTI odometry")
+    written += render_frames(
+        tasks,
+        {f"{s:02d}": d for s, d in drives.items()},
+        workers=workers,
+        progress=progress,
+        desc="render KITTI odometry",
+    )
     write_manifest(root, "kitti_odometry", manifest_config, complete=True)
     return WriteSummary(root, total, len(tasks), written, time.perf_counter() - t0)

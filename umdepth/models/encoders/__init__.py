@@ -24,7 +24,7 @@ def build_encoder(cfg: EncoderConfig) -> Encoder:
     if cfg.is_resnet:
         from umdepth.models.encoders.resnet import ResNetEncoder
 
-        depth = int(cfg.name[len("resnet"):])
+        depth = int(cfg.name[len("resnet") :])
         encoder = ResNetEncoder(depth, width=cfg.width, num_input_images=cfg.num_input_images, input_norm=norm)
     else:
         from umdepth.models.encoders.groupmamba import GroupMambaEncoder

@@ -87,7 +87,9 @@ class Encoder(nn.Module, ABC):
     def level_of(self, reduction: int) -> int:
         """Index of the level with stride ``reduction`` (e.g. ``level_of(4)``)."""
         if reduction not in self.reductions:
-            raise ValueError(f"reduction: {type(self).__name__} has levels at strides {list(self.reductions)}, got {reduction}")
+            raise ValueError(
+                f"reduction: {type(self).__name__} has levels at strides {list(self.reductions)}, got {reduction}"
+            )
         return self.reductions.index(reduction)
 
     def normalize(self, x: Tensor) -> Tensor:
@@ -141,7 +143,9 @@ class Encoder(nn.Module, ABC):
         """
         self._check_level(level)
         if len(feats) < level + 1:
-            raise ValueError(f"feats: expected at least {level + 1} levels to resume after level {level}, got {len(feats)}")
+            raise ValueError(
+                f"feats: expected at least {level + 1} levels to resume after level {level}, got {len(feats)}"
+            )
         f = feats[level]
         if f.dim() != 4 or f.shape[1] != self.channels[level]:
             raise ValueError(f"feats[{level}]: expected (B, {self.channels[level]}, h, w), got {tuple(f.shape)}")

@@ -37,7 +37,16 @@ from torch import Tensor, nn
 from umdepth.models.encoders.base import Encoder, InputNorm
 from umdepth.models.scan import ScanImpl, selective_scan
 
-__all__ = ["GroupMambaEncoder", "GroupMambaLayer", "GroupMambaBlock", "SS2D", "Stem", "DownSamples", "PVT2FFN", "DropPath"]
+__all__ = [
+    "GroupMambaEncoder",
+    "GroupMambaLayer",
+    "GroupMambaBlock",
+    "SS2D",
+    "Stem",
+    "DownSamples",
+    "PVT2FFN",
+    "DropPath",
+]
 
 _NUM_GROUPS = 4
 
@@ -108,7 +117,15 @@ class SS2D(nn.Module):
     module holds the parameters and the per-token projections.
     """
 
-    def __init__(self, d_model: int, d_state: int = 1, d_conv: int = 3, dt_min: float = 1e-3, dt_max: float = 0.1, dt_init_floor: float = 1e-4) -> None:
+    def __init__(
+        self,
+        d_model: int,
+        d_state: int = 1,
+        d_conv: int = 3,
+        dt_min: float = 1e-3,
+        dt_max: float = 0.1,
+        dt_init_floor: float = 1e-4,
+    ) -> None:
         super().__init__()
         d = d_model  # expand (ssm_ratio) 1: d_inner == d_model
         self.d_model = d
@@ -123,7 +140,9 @@ class SS2D(nn.Module):
         dt_std = self.dt_rank**-0.5
         self.dt_projs_weight = nn.Parameter(torch.empty(1, d, self.dt_rank).uniform_(-dt_std, dt_std))  # (1, d, R)
         # Bias = softplus^-1(dt) with dt log-uniform in [dt_min, dt_max] (floored): Δ starts in that range.
-        dt = torch.exp(torch.rand(d) * (math.log(dt_max) - math.log(dt_min)) + math.log(dt_min)).clamp(min=dt_init_floor)
+        dt = torch.exp(torch.rand(d) * (math.log(dt_max) - math.log(dt_min)) + math.log(dt_min)).clamp(
+            min=dt_init_floor
+        )
         self.dt_projs_bias = nn.Parameter((dt + torch.log(-torch.expm1(-dt)))[None])  # (1, d)
         self.A_logs = nn.Parameter(torch.log(torch.arange(1, d_state + 1, dtype=torch.float32)).repeat(d, 1))  # (d, N)
         self.Ds = nn.Parameter(torch.ones(d))
@@ -190,9 +209,14 @@ class GroupMambaLayer(nn.Module):
         A = -torch.exp(torch.cat([br.A_logs for br in branches], dim=0).float())  # (C, N)
         D = torch.cat([br.Ds for br in branches]).float()
         bias = torch.cat([br.dt_projs_bias[0] for br in branches]).float()
-        ys = selective_scan(u, dt, A, Bs, Cs, D, bias, delta_softplus=True, impl=self.scan_impl, layout="tokens")  # (B, L, C) fp32
+        ys = selective_scan(
+            u, dt, A, Bs, Cs, D, bias, delta_softplus=True, impl=self.scan_impl, layout="tokens"
+        )  # (B, L, C) fp32
         d = c // _NUM_GROUPS
-        outs = [br.finish(from_direction(ys[..., k * d : (k + 1) * d], k, h, w), p[4]) for k, (br, p) in enumerate(zip(branches, parts))]
+        outs = [
+            br.finish(from_direction(ys[..., k * d : (k + 1) * d], k, h, w), p[4])
+            for k, (br, p) in enumerate(zip(branches, parts))
+        ]
         out = torch.cat(outs, dim=-1) * self.skip_scale * y  # gated by the normalised input
         out = out * ca[:, None, None, :]  # channel modulation
         return self.proj(self.norm(out))  # the same LayerNorm again, as the official layer
@@ -226,7 +250,9 @@ class _DWConv(nn.Module):
 class GroupMambaBlock(nn.Module):
     """``x + drop(attn(x))``; ``x + drop(mlp(norm2(x)))`` on (B, H, W, C) tokens (official ``Block_mamba``)."""
 
-    def __init__(self, dim: int, mlp_ratio: float, drop_path: float = 0.0, d_state: int = 1, scan_impl: ScanImpl = "fast") -> None:
+    def __init__(
+        self, dim: int, mlp_ratio: float, drop_path: float = 0.0, d_state: int = 1, scan_impl: ScanImpl = "fast"
+    ) -> None:
         super().__init__()
         self.norm2 = nn.LayerNorm(dim, eps=1e-6)
         self.attn = GroupMambaLayer(dim, d_state=d_state, scan_impl=scan_impl)
@@ -312,14 +338,18 @@ class GroupMambaEncoder(Encoder):
     ) -> None:
         super().__init__(num_input_images=num_input_images, input_norm=input_norm)
         if not (len(dims) == len(depths) == len(mlp_ratios) == 4):
-            raise ValueError(f"dims, depths, mlp_ratios: expected 4 stages each, got {len(dims)}, {len(depths)}, {len(mlp_ratios)}")
+            raise ValueError(
+                f"dims, depths, mlp_ratios: expected 4 stages each, got {len(dims)}, {len(depths)}, {len(mlp_ratios)}"
+            )
         self.channels = tuple(int(d) for d in dims)
         self.reductions = (4, 8, 16, 32)
         rates = torch.linspace(0, drop_path, sum(depths)).tolist()
         cur = 0
         for i, (dim, depth, ratio) in enumerate(zip(self.channels, depths, mlp_ratios)):
             embed = Stem(3 * num_input_images, stem_channels, dim) if i == 0 else DownSamples(self.channels[i - 1], dim)
-            blocks = nn.ModuleList(GroupMambaBlock(dim, ratio, rates[cur + j], d_state, scan_impl) for j in range(depth))
+            blocks = nn.ModuleList(
+                GroupMambaBlock(dim, ratio, rates[cur + j], d_state, scan_impl) for j in range(depth)
+            )
             cur += depth
             self.add_module(f"patch_embed{i + 1}", embed)
             self.add_module(f"block{i + 1}", blocks)
@@ -348,5 +378,7 @@ class GroupMambaEncoder(Encoder):
         """
         self._check_level(level)
         if feature.dim() != 4 or feature.shape[1] != self.channels[level]:
-            raise ValueError(f"feature: expected (B, {self.channels[level]}, h, w) for level {level}, got {tuple(feature.shape)}")
+            raise ValueError(
+                f"feature: expected (B, {self.channels[level]}, h, w) for level {level}, got {tuple(feature.shape)}"
+            )
         return self._stage_norm(level, feature.permute(0, 2, 3, 1))

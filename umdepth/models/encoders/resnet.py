@@ -68,7 +68,9 @@ class ResNetEncoder(Encoder):
 
     checkpoint_ignored_prefixes = ("fc.",)
 
-    def __init__(self, depth: int = 18, *, width: float = 1.0, num_input_images: int = 1, input_norm: InputNorm = "monodepth2") -> None:
+    def __init__(
+        self, depth: int = 18, *, width: float = 1.0, num_input_images: int = 1, input_norm: InputNorm = "monodepth2"
+    ) -> None:
         super().__init__(num_input_images=num_input_images, input_norm=input_norm)
         if depth not in RESNET_LAYERS:
             raise ValueError(f"depth: expected one of {sorted(RESNET_LAYERS)}, got {depth}")

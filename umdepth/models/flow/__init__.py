@@ -10,7 +10,16 @@ from umdepth.models.flow.base import FlowConfig, FlowProvider, check_flow, check
 from umdepth.models.flow.dis import DISFlow
 from umdepth.models.flow.oracle import FlowTruth, OracleFlow
 
-__all__ = ["FlowConfig", "FlowProvider", "DISFlow", "OracleFlow", "FlowTruth", "build_flow_provider", "check_flow", "check_image_pair"]
+__all__ = [
+    "FlowConfig",
+    "FlowProvider",
+    "DISFlow",
+    "OracleFlow",
+    "FlowTruth",
+    "build_flow_provider",
+    "check_flow",
+    "check_image_pair",
+]
 
 
 def build_flow_provider(cfg: FlowConfig, truth: FlowTruth | None = None) -> FlowProvider:
@@ -29,8 +38,12 @@ def build_flow_provider(cfg: FlowConfig, truth: FlowTruth | None = None) -> Flow
         return DISFlow(cfg.dis_preset)
     if cfg.method == "oracle":
         if truth is None:
-            raise ValueError("truth: flow.method 'oracle' needs the synthetic world's truth (an object with flow(i, j)), got None")
+            raise ValueError(
+                "truth: flow.method 'oracle' needs the synthetic world's truth (an object with flow(i, j)), got None"
+            )
         return OracleFlow(truth)
     from umdepth.models.flow.rpknet import RPKNetFlow
 
-    return RPKNetFlow(cfg.rpknet_weights, iters=cfg.rpknet_iters, group_norm_groups=cfg.rpknet_group_norm_groups, device=cfg.device)
+    return RPKNetFlow(
+        cfg.rpknet_weights, iters=cfg.rpknet_iters, group_norm_groups=cfg.rpknet_group_norm_groups, device=cfg.device
+    )

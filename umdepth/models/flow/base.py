@@ -57,5 +57,3 @@ class FlowProvider(ABC):
     def __call__(self, img_t: np.ndarray, img_ref: np.ndarray, *, frames: tuple[int, int] | None = None) -> np.ndarray:
         h, w = check_image_pair(img_t, img_ref)
         return check_flow(self.compute(img_t, img_ref, frames), h, w, type(self).__name__)
-
-

@@ -32,7 +32,9 @@ class OracleFlow(FlowProvider):
 
     def __init__(self, truth: FlowTruth) -> None:
         if not callable(getattr(truth, "flow", None)):
-            raise TypeError(f"truth: expected an object with a flow(i, j) method (a synthetic Drive), got {type(truth).__name__}")
+            raise TypeError(
+                f"truth: expected an object with a flow(i, j) method (a synthetic Drive), got {type(truth).__name__}"
+            )
         self.truth = truth
 
     def compute(self, img_t: np.ndarray, img_ref: np.ndarray, frames: tuple[int, int] | None) -> np.ndarray:

@@ -66,7 +66,14 @@ class RPKNetFlow(FlowProvider):
 
     name = "rpknet"
 
-    def __init__(self, weights: str | os.PathLike[str] | None, *, iters: int = 32, group_norm_groups: int = 4, device: str = "cpu") -> None:
+    def __init__(
+        self,
+        weights: str | os.PathLike[str] | None,
+        *,
+        iters: int = 32,
+        group_norm_groups: int = 4,
+        device: str = "cpu",
+    ) -> None:
         if weights is None or not str(weights):
             raise FileNotFoundError("weights: RPKNet needs a checkpoint path (flow.rpknet_weights), got none")
         path = Path(weights)

@@ -23,7 +23,17 @@ from torch import Tensor, nn
 from umdepth.models.encoders.resnet import BasicBlock as _UmdepthBasicBlock
 from umdepth.models.encoders.resnet import ResNetEncoder
 
-__all__ = ["BasicBlock", "Bottleneck", "ResNet", "model_urls", "resnet18", "resnet34", "resnet50", "resnet101", "resnet152"]
+__all__ = [
+    "BasicBlock",
+    "Bottleneck",
+    "ResNet",
+    "model_urls",
+    "resnet18",
+    "resnet34",
+    "resnet50",
+    "resnet101",
+    "resnet152",
+]
 
 _NO_WEIGHTS = (
     "ImageNet weights are not available from umdepth's torchvision stand-in (umdepth.peers): nothing can be downloaded "
@@ -32,7 +42,14 @@ _NO_WEIGHTS = (
 
 
 def _only_defaults(owner: str, **given: Any) -> None:
-    defaults = {"groups": 1, "base_width": 64, "width_per_group": 64, "dilation": 1, "norm_layer": None, "dilated_stages": False}
+    defaults = {
+        "groups": 1,
+        "base_width": 64,
+        "width_per_group": 64,
+        "dilation": 1,
+        "norm_layer": None,
+        "dilated_stages": False,
+    }
     odd = {k: v for k, v in given.items() if v != defaults[k]}
     if odd:
         raise NotImplementedError(f"{owner}: umdepth's torchvision stand-in supports only the plain ResNets, got {odd}")
@@ -43,8 +60,17 @@ class BasicBlock(_UmdepthBasicBlock):
 
     expansion = 1
 
-    def __init__(self, inplanes: int, planes: int, stride: int = 1, downsample: nn.Module | None = None, groups: int = 1,
-                 base_width: int = 64, dilation: int = 1, norm_layer: Any = None) -> None:
+    def __init__(
+        self,
+        inplanes: int,
+        planes: int,
+        stride: int = 1,
+        downsample: nn.Module | None = None,
+        groups: int = 1,
+        base_width: int = 64,
+        dilation: int = 1,
+        norm_layer: Any = None,
+    ) -> None:
         _only_defaults("BasicBlock", groups=groups, base_width=base_width, dilation=dilation, norm_layer=norm_layer)
         super().__init__(inplanes, planes, stride)
         if downsample is not None:  # torchvision's _make_layer builds the projection; it replaces the block's own
@@ -57,8 +83,17 @@ class Bottleneck(nn.Module):
 
     expansion = 4
 
-    def __init__(self, inplanes: int, planes: int, stride: int = 1, downsample: nn.Module | None = None, groups: int = 1,
-                 base_width: int = 64, dilation: int = 1, norm_layer: Any = None) -> None:
+    def __init__(
+        self,
+        inplanes: int,
+        planes: int,
+        stride: int = 1,
+        downsample: nn.Module | None = None,
+        groups: int = 1,
+        base_width: int = 64,
+        dilation: int = 1,
+        norm_layer: Any = None,
+    ) -> None:
         super().__init__()
         _only_defaults("Bottleneck", groups=groups, base_width=base_width, dilation=dilation, norm_layer=norm_layer)
         out = planes * self.expansion
@@ -83,11 +118,25 @@ class Bottleneck(nn.Module):
 class ResNet(nn.Module):
     """torchvision's ``ResNet(block, layers, num_classes=1000, ...)``: stem, four stages, global pool, ``fc``."""
 
-    def __init__(self, block: type[nn.Module], layers: list[int], num_classes: int = 1000, zero_init_residual: bool = False,
-                 groups: int = 1, width_per_group: int = 64, replace_stride_with_dilation: Any = None, norm_layer: Any = None) -> None:
+    def __init__(
+        self,
+        block: type[nn.Module],
+        layers: list[int],
+        num_classes: int = 1000,
+        zero_init_residual: bool = False,
+        groups: int = 1,
+        width_per_group: int = 64,
+        replace_stride_with_dilation: Any = None,
+        norm_layer: Any = None,
+    ) -> None:
         super().__init__()
-        _only_defaults("ResNet", groups=groups, width_per_group=width_per_group, dilated_stages=any(replace_stride_with_dilation or ()),
-                       norm_layer=norm_layer)
+        _only_defaults(
+            "ResNet",
+            groups=groups,
+            width_per_group=width_per_group,
+            dilated_stages=any(replace_stride_with_dilation or ()),
+            norm_layer=norm_layer,
+        )
         if len(layers) != 4:
             raise ValueError(f"ResNet: layers: expected 4 block counts, got {list(layers)}")
         self.inplanes = 64
@@ -107,11 +156,19 @@ class ResNet(nn.Module):
         ResNetEncoder._init_weights(self)  # type: ignore[arg-type]  # umdepth's ResNet init, on this module tree
         if zero_init_residual:
             for m in self.modules():
-                last = getattr(m, "bn3", None) if isinstance(m, Bottleneck) else getattr(m, "bn2", None) if isinstance(m, BasicBlock) else None
+                last = (
+                    getattr(m, "bn3", None)
+                    if isinstance(m, Bottleneck)
+                    else getattr(m, "bn2", None)
+                    if isinstance(m, BasicBlock)
+                    else None
+                )
                 if last is not None:
                     nn.init.zeros_(last.weight)
 
-    def _make_layer(self, block: type[nn.Module], planes: int, blocks: int, stride: int = 1, dilate: bool = False) -> nn.Sequential:
+    def _make_layer(
+        self, block: type[nn.Module], planes: int, blocks: int, stride: int = 1, dilate: bool = False
+    ) -> nn.Sequential:
         if dilate:
             raise NotImplementedError("ResNet._make_layer: dilation is not supported by umdepth's torchvision stand-in")
         out = planes * block.expansion  # type: ignore[attr-defined]
@@ -148,7 +205,9 @@ class _NoWeights(Mapping[str, str]):
 model_urls: Mapping[str, str] = _NoWeights()
 
 
-def _resnet(name: str, block: type[nn.Module], layers: list[int], pretrained: bool, weights: Any, kwargs: dict[str, Any]) -> ResNet:
+def _resnet(
+    name: str, block: type[nn.Module], layers: list[int], pretrained: bool, weights: Any, kwargs: dict[str, Any]
+) -> ResNet:
     if pretrained or weights is not None:
         raise RuntimeError(f"{name}(pretrained=True): {_NO_WEIGHTS}")
     kwargs.pop("progress", None)
