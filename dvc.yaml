@@ -211,6 +211,18 @@ stages:
       - data.synthetic.kitti_raw
       - models.teacher
       - models.pose
+      - training.defaults.train
+      - training.defaults.augment
+      - training.defaults.objective.terms
+      - training.defaults.objective.weights.photometric
+      - training.defaults.objective.weights.smoothness
+      - training.defaults.objective.scales
+      - training.defaults.objective.alpha
+      - training.defaults.objective.ssim_window
+      - training.defaults.objective.photometric_mask
+      - training.defaults.objective.automask_noise
+      - training.defaults.objective.smoothness_scale_decay
+      - training.defaults.objective.padding_mode
       - training.teacher
     outs:
       - artifacts/train_teacher/train_log.jsonl:
@@ -291,6 +303,7 @@ stages:
       - data.synthetic.kitti_raw
       - models
       - flow_cache
+      - training.defaults
       - training.student
     outs:
       - artifacts/train_student/seed${item.seed}/train_log.jsonl:
@@ -372,6 +385,7 @@ stages:
       - data.synthetic.kitti_raw
       - models
       - flow_cache
+      - training.defaults
       - training.student
       - baselines.${item.name}
     outs:
@@ -454,6 +468,7 @@ stages:
       - data.synthetic.kitti_raw
       - models
       - flow_cache
+      - training.defaults
       - training.student
       - ablations.${item.row}
     outs:
@@ -541,6 +556,7 @@ stages:
       - data.synthetic.odometry
       - models
       - flow_cache
+      - training.defaults
       - training.odometry
     outs:
       - artifacts/train_odometry/train_log.jsonl:
@@ -622,6 +638,7 @@ stages:
       - data.synthetic.cityscapes
       - models
       - flow_cache
+      - training.defaults
       - training.cityscapes
     outs:
       - artifacts/train_cityscapes/train_log.jsonl:
@@ -699,6 +716,7 @@ stages:
         - data.synthetic.scene
         - data.synthetic.cityscapes
         - models
+        - training.defaults
         - training.cityscapes
         - baselines.${item}
       outs:
@@ -775,6 +793,18 @@ stages:
         - data.synthetic
         - models.teacher
         - models.pose
+        - training.defaults.train
+        - training.defaults.augment
+        - training.defaults.objective.terms
+        - training.defaults.objective.weights.photometric
+        - training.defaults.objective.weights.smoothness
+        - training.defaults.objective.scales
+        - training.defaults.objective.alpha
+        - training.defaults.objective.ssim_window
+        - training.defaults.objective.photometric_mask
+        - training.defaults.objective.automask_noise
+        - training.defaults.objective.smoothness_scale_decay
+        - training.defaults.objective.padding_mode
         - training.teacher
       outs:
         - artifacts/train_teacher_${item}/train_log.jsonl:
@@ -849,6 +879,7 @@ stages:
       - data.synthetic
       - models
       - flow_cache
+      - training.defaults
       - training.student
     outs:
       - artifacts/train_hires/student_${item.res}/seed${item.seed}/train_log.jsonl:
@@ -922,6 +953,7 @@ stages:
       - data.kitti_raw
       - data.synthetic
       - models
+      - training.defaults
       - training.student
       - baselines.${item.name}
     outs:

@@ -220,96 +220,8 @@ flow_cache:
   workers: 0  # DataLoader processes that read and resize the frames (the provider runs in the main process)
 # one section per training run (resolution, schedule, objective, step, validation)
 training:
-  # train_teacher: KITTI raw, Monodepth2-like
-  teacher:
-    height: 64  # training height (multiple of 32; paper: 192)
-    width: 192  # training width (multiple of 32; paper: 640)
-    # length, Adam, schedule, checkpoints (freeze_at must be null: teacher and pose both train)
-    train:
-      epochs: 6  # passes over the schedule (paper: 20 KITTI, 5 Cityscapes)
-      steps_per_epoch: null  # optimiser steps per epoch; null = len(train set) // global batch (batch_size x processes)
-      max_steps: null  # cap on the total steps (smoke runs); the schedule fractions scale with the capped length
-      batch_size: 4  # images per step PER PROCESS (paper: 12); under torchrun the global batch is batch_size x WORLD_SIZE
-      lr: 0.0001  # Adam learning rate (paper: 1e-4)
-      teacher_lr: null  # Adam lr of the freeze_groups (teacher + pose) while they train; null = lr (ManyDepth: one lr for all)
-      betas: [0.9, 0.999]  # Adam betas
-      weight_decay: 0.0  # Adam L2 weight decay (ManyDepth: 0)
-      adam_impl: fused  # Adam's implementation: fused (one kernel per parameter; 3x faster on CPU) or for_loop (torch's per-tensor loop, as earlier runs; rounding differs by ~1 ulp)
-      lr_decay_factor: 0.1  # lr multiplier for the final part of the run (paper: 0.1)
-      lr_decay_at: 0.75  # fraction of the run after which lr is multiplied by lr_decay_factor (paper: last 5 of 20 epochs = 0.75; 1 = never)
-      freeze_at: null  # fraction of the run from which the freeze_groups (teacher + pose) stop training (ManyDepth: epoch 15 of 20); null = never
-      freeze_groups: [teacher, pose]  # parameter groups frozen at freeze_at
-      checkpoint_every: 100  # steps between checkpoints (one is always written at the end)
-      keep_last: 3  # checkpoints kept; older ones are deleted after a newer one is complete
-      seed: 0  # seed of weights init, data order, augmentation and every other random draw
-      threads: 2  # torch intra-op threads; a run is bit-identical on CPU for the same seed and threads
-      deterministic: true  # torch.use_deterministic_algorithms (strict on CPU, warn-only on CUDA) and cuDNN determinism
-      device: auto  # auto = cuda when available
-      precision: fp32  # bf16 = autocast of the forward pass and loss (weights and optimiser stay fp32)
-      channels_last: false  # channels-last memory format for the model and the 4-D inputs
-      retain_freed_memory: true  # keep freed CPU memory for reuse (glibc: no mmap per large tensor; the 192x640 student step 1.07-1.36x faster on CPU, no change at the embedded size; results unchanged)
-      num_workers: 0  # DataLoader worker processes (results do not depend on it)
-      grad_clip: null  # max global gradient norm; null = no clipping
-      log_every: 5  # steps between metric logs (loss/<term>, lr, images_per_s)
-      val_every: 100  # steps between validations; null = only at the end
-      progress: false  # tqdm bar on a terminal (never under CI); false: plain lines there too
-      progress_every_s: 10.0  # longest silence between plain progress lines (no bar: a pipe, CI, DVC's log, progress false), seconds; the last step always gets one; null = no lines
-      sync_batchnorm: false  # under torchrun with >1 process: BatchNorm statistics over the global batch (SyncBatchNorm, CUDA only); false = per process, as monodepth2/ManyDepth
-      find_unused_parameters: false  # under torchrun: let DDP skip trainable parameters unused in a step (needed e.g. with student_step.teacher_loss: false); the teacher freeze needs no such switch
-      dist_timeout_s: 1800.0  # under torchrun: how long a process waits for the others (process 0 validates and writes checkpoints meanwhile)
-    # automasked photometric (eqs. 4-5) + smoothness (eq. 6)
-    objective:
-      terms: [photometric, smoothness]  # enabled terms; an ablation removes names here
-      # term weights
-      weights:
-        photometric: 1.0  # weight of L_ph
-        smoothness: 0.001  # lambda_sm of eq. (9) (further / 2^s per scale)
-        consistency: 1.0  # weight of L_consistency (1 in eq. (9))
-        triplet: 0.1  # lambda_tri of eq. (17)
-        uncertainty: 1.0  # lambda_u of eq. (17)
-      scales: [0, 1, 2, 3]  # decoder scales s (resolution / 2^s); S = len(scales)
-      alpha: 0.85  # SSIM weight of eq. (4)
-      ssim_window: box3  # box3: monodepth2's 3x3 box SSIM; gaussian11: kornia's (comparison only)
-      photometric_mask: automask  # automask: single-frame teacher; consistency: (1 - M) of eq. (9) for the student
-      automask_noise: 1.0e-05  # tie-break noise of the identity error (0: deterministic)
-      consistency_threshold: 1.0  # threshold of eq. (7)
-      consistency_teacher: scale0  # D_hat of eq. (8) at scale s: scale0 = the full-resolution teacher at every scale (the paper's one D_hat); same_scale = the teacher's scale-s depth upsampled as the student's (ManyDepth)
-      smoothness_scale_decay: true  # weight the smoothness of scale s by 1 / 2^s (ManyDepth)
-      padding_mode: border  # grid_sample padding of the warp
-      # isolated triplet loss switches
-      triplet:
-        kernel_size: 5  # k: window side (odd); the paper leaves it open, TriDepth uses 5
-        margin: 0.65  # m0 of eq. (15), in the units of distance (TriDepth tuned 0.65 on the Euclidean one)
-        distance: squared  # squared: ||f_i - f_j||^2 of eqs. (13)-(14) (paper); euclidean: ||f_i - f_j|| = sqrt(2 - 2 cos) (TriDepth)
-        negative: mean  # mean negative distance (paper) or hardest negative (TriDepth)
-        count_rule: greater_than_k  # |P+| > k and |P-| > k (paper) or >= k - 1 (TriDepth)
-        anchor_in_positives: false  # count the anchor itself as a positive (TriDepth)
-        out_of_image: exclude  # window pixels outside the image: excluded, or zero-feature negatives (TriDepth)
-        scale_weighting: mean  # mean over feature levels (paper) or sum of L_s / 2^s (TriDepth)
-        recompute: true  # recompute gathered windows in backward (memory O(k N C) instead of O(k^2 N C))
-      uncertainty_residual: gradient  # gradient: eq. (16)'s residual carries gradient, so L_u re-weights the photometric error on depth by 1/sigma^2 (paper); detached: L_u trains only sigma^2
-    source_ids: [-1, 1]  # source frames of the photometric loss (monodepth2: -1, +1)
-    # flip + colour jitter of the training items
-    augment:
-      colour_prob: 0.5  # probability of colour jitter per item
-      flip_prob: 0.5  # probability of a horizontal flip per item
-      brightness: 0.2  # brightness factor drawn from [1-b, 1+b]
-      contrast: 0.2  # contrast factor drawn from [1-c, 1+c]
-      saturation: 0.2  # saturation factor drawn from [1-s, 1+s]
-      hue: 0.1  # hue shift drawn from [-h, h] (fraction of the circle)
-    # val-split scoring during training (null: none)
-    validation:
-      protocol: eigen  # evaluation preset (umdepth.evaluation.depth_eval_config); synthetic dense truth: dense
-      gt_key: depth_gt  # item key of the GT map (truth_depth: the synthetic sidecar)
-      median_scaling: true  # per-image median scaling (monocular models)
-      max_items: null  # score this many items, evenly spaced over the split (null: all)
-      batch_size: 4  # images per forward pass
-      network: teacher  # which depth network of the system is scored
-      lookup_id: -1  # the student's lookup frame id (the val items must carry it)
-  # train_student (and every ablation / the ManyDepth-like baseline): KITTI raw
-  student:
-    height: 64  # training height (multiple of 32; paper: 192 KITTI, 128 Cityscapes)
-    width: 192  # training width (multiple of 32; paper: 640 KITTI, 416 Cityscapes)
+  # knobs every run shares unless its own section below sets them (teacher: not the student-only ones)
+  defaults:
     # length, Adam, schedule, teacher freeze (ManyDepth: freeze_at 0.75), checkpoints
     train:
       epochs: 2  # passes over the schedule (paper: 20 KITTI, 5 Cityscapes)
@@ -374,14 +286,6 @@ training:
         scale_weighting: mean  # mean over feature levels (paper) or sum of L_s / 2^s (TriDepth)
         recompute: true  # recompute gathered windows in backward (memory O(k N C) instead of O(k^2 N C))
       uncertainty_residual: gradient  # gradient: eq. (16)'s residual carries gradient, so L_u re-weights the photometric error on depth by 1/sigma^2 (paper); detached: L_u trains only sigma^2
-    # source / lookup / flow frames, motion-mask floor, triplet scales, teacher loss
-    step:
-      source_ids: [-1, 1]  # source frames of the photometric loss (ManyDepth: -1, +1)
-      lookup_id: -1  # frame id of the cost volume's lookup frame (ManyDepth: -1; Cityscapes: -1 with frame_stride 2)
-      flow_source: -1  # frame id of the cached flow and rigid flow of eqs. (10)-(12) (paper: t -> t-1)
-      motion_min_threshold: null  # absolute floor (pixels) on tau of eq. (12); null = the paper's per-image mean
-      triplet_scales: [1, 2, 3]  # decoder scales whose features enter eq. (15) (TriDepth: H/2, H/4, H/8)
-      teacher_loss: true  # train teacher + pose on their own objective until the freeze (ManyDepth: yes; off: they get no gradient, the student's loss never trains them)
     # ManyDepth's matching augmentation
     matching:
       static_camera_prob: 0.25  # P(lookup := current frame) per item (ManyDepth: 0.25)
@@ -394,6 +298,45 @@ training:
       contrast: 0.2  # contrast factor drawn from [1-c, 1+c]
       saturation: 0.2  # saturation factor drawn from [1-s, 1+s]
       hue: 0.1  # hue shift drawn from [-h, h] (fraction of the circle)
+  # train_teacher: KITTI raw, Monodepth2-like
+  teacher:
+    height: 64  # training height (multiple of 32; paper: 192)
+    width: 192  # training width (multiple of 32; paper: 640)
+    # length, Adam, schedule, checkpoints (freeze_at must be null: teacher and pose both train)
+    train:
+      epochs: 6  # passes over the schedule (paper: 20 KITTI, 5 Cityscapes)
+      max_steps: null  # cap on the total steps (smoke runs); the schedule fractions scale with the capped length
+      lr: 0.0001  # Adam learning rate (paper: 1e-4)
+      teacher_lr: null  # Adam lr of the freeze_groups (teacher + pose) while they train; null = lr (ManyDepth: one lr for all)
+      freeze_at: null  # fraction of the run from which the freeze_groups (teacher + pose) stop training (ManyDepth: epoch 15 of 20); null = never
+      checkpoint_every: 100  # steps between checkpoints (one is always written at the end)
+      val_every: 100  # steps between validations; null = only at the end
+    # automasked photometric (eqs. 4-5) + smoothness (eq. 6)
+    objective:
+      terms: [photometric, smoothness]  # enabled terms; an ablation removes names here
+      photometric_mask: automask  # automask: single-frame teacher; consistency: (1 - M) of eq. (9) for the student
+    source_ids: [-1, 1]  # source frames of the photometric loss (monodepth2: -1, +1)
+    # val-split scoring during training (null: none)
+    validation:
+      protocol: eigen  # evaluation preset (umdepth.evaluation.depth_eval_config); synthetic dense truth: dense
+      gt_key: depth_gt  # item key of the GT map (truth_depth: the synthetic sidecar)
+      median_scaling: true  # per-image median scaling (monocular models)
+      max_items: null  # score this many items, evenly spaced over the split (null: all)
+      batch_size: 4  # images per forward pass
+      network: teacher  # which depth network of the system is scored
+      lookup_id: -1  # the student's lookup frame id (the val items must carry it)
+  # train_student (and every ablation / the ManyDepth-like baseline): KITTI raw
+  student:
+    height: 64  # training height (multiple of 32; paper: 192 KITTI, 128 Cityscapes)
+    width: 192  # training width (multiple of 32; paper: 640 KITTI, 416 Cityscapes)
+    # source / lookup / flow frames, motion-mask floor, triplet scales, teacher loss
+    step:
+      source_ids: [-1, 1]  # source frames of the photometric loss (ManyDepth: -1, +1)
+      lookup_id: -1  # frame id of the cost volume's lookup frame (ManyDepth: -1; Cityscapes: -1 with frame_stride 2)
+      flow_source: -1  # frame id of the cached flow and rigid flow of eqs. (10)-(12) (paper: t -> t-1)
+      motion_min_threshold: null  # absolute floor (pixels) on tau of eq. (12); null = the paper's per-image mean
+      triplet_scales: [1, 2, 3]  # decoder scales whose features enter eq. (15) (TriDepth: H/2, H/4, H/8)
+      teacher_loss: true  # train teacher + pose on their own objective until the freeze (ManyDepth: yes; off: they get no gradient, the student's loss never trains them)
     # val-split scoring during training (null: none)
     validation:
       protocol: eigen  # evaluation preset (umdepth.evaluation.depth_eval_config); synthetic dense truth: dense
@@ -411,68 +354,10 @@ training:
     width: 192  # training width (multiple of 32; paper: 640 KITTI, 416 Cityscapes)
     # length, Adam, schedule, teacher freeze (ManyDepth: freeze_at 0.75), checkpoints
     train:
-      epochs: 2  # passes over the schedule (paper: 20 KITTI, 5 Cityscapes)
-      steps_per_epoch: null  # optimiser steps per epoch; null = len(train set) // global batch (batch_size x processes)
       max_steps: 32  # cap on the total steps (smoke runs); the schedule fractions scale with the capped length
-      batch_size: 4  # images per step PER PROCESS (paper: 12); under torchrun the global batch is batch_size x WORLD_SIZE
-      lr: 0.001  # Adam learning rate (paper: 1e-4)
-      teacher_lr: 0.0001  # Adam lr of the freeze_groups (teacher + pose) while they train; null = lr (ManyDepth: one lr for all)
-      betas: [0.9, 0.999]  # Adam betas
-      weight_decay: 0.0  # Adam L2 weight decay (ManyDepth: 0)
-      adam_impl: fused  # Adam's implementation: fused (one kernel per parameter; 3x faster on CPU) or for_loop (torch's per-tensor loop, as earlier runs; rounding differs by ~1 ulp)
-      lr_decay_factor: 0.1  # lr multiplier for the final part of the run (paper: 0.1)
-      lr_decay_at: 0.75  # fraction of the run after which lr is multiplied by lr_decay_factor (paper: last 5 of 20 epochs = 0.75; 1 = never)
       freeze_at: 0.75  # fraction of the run from which the freeze_groups (teacher + pose) stop training (ManyDepth: epoch 15 of 20); null = never
-      freeze_groups: [teacher, pose]  # parameter groups frozen at freeze_at
       checkpoint_every: 16  # steps between checkpoints (one is always written at the end)
-      keep_last: 3  # checkpoints kept; older ones are deleted after a newer one is complete
-      seed: 0  # seed of weights init, data order, augmentation and every other random draw
-      threads: 2  # torch intra-op threads; a run is bit-identical on CPU for the same seed and threads
-      deterministic: true  # torch.use_deterministic_algorithms (strict on CPU, warn-only on CUDA) and cuDNN determinism
-      device: auto  # auto = cuda when available
-      precision: fp32  # bf16 = autocast of the forward pass and loss (weights and optimiser stay fp32)
-      channels_last: false  # channels-last memory format for the model and the 4-D inputs
-      retain_freed_memory: true  # keep freed CPU memory for reuse (glibc: no mmap per large tensor; the 192x640 student step 1.07-1.36x faster on CPU, no change at the embedded size; results unchanged)
-      num_workers: 0  # DataLoader worker processes (results do not depend on it)
-      grad_clip: null  # max global gradient norm; null = no clipping
-      log_every: 5  # steps between metric logs (loss/<term>, lr, images_per_s)
       val_every: null  # steps between validations; null = only at the end
-      progress: false  # tqdm bar on a terminal (never under CI); false: plain lines there too
-      progress_every_s: 10.0  # longest silence between plain progress lines (no bar: a pipe, CI, DVC's log, progress false), seconds; the last step always gets one; null = no lines
-      sync_batchnorm: false  # under torchrun with >1 process: BatchNorm statistics over the global batch (SyncBatchNorm, CUDA only); false = per process, as monodepth2/ManyDepth
-      find_unused_parameters: false  # under torchrun: let DDP skip trainable parameters unused in a step (needed e.g. with student_step.teacher_loss: false); the teacher freeze needs no such switch
-      dist_timeout_s: 1800.0  # under torchrun: how long a process waits for the others (process 0 validates and writes checkpoints meanwhile)
-    # the student objective, eq. (17) (its terms: the full model; ablations replace them)
-    objective:
-      terms: [photometric, smoothness, consistency, triplet, uncertainty]  # enabled terms; an ablation removes names here
-      # term weights
-      weights:
-        photometric: 1.0  # weight of L_ph
-        smoothness: 0.001  # lambda_sm of eq. (9) (further / 2^s per scale)
-        consistency: 1.0  # weight of L_consistency (1 in eq. (9))
-        triplet: 0.1  # lambda_tri of eq. (17)
-        uncertainty: 1.0  # lambda_u of eq. (17)
-      scales: [0, 1, 2, 3]  # decoder scales s (resolution / 2^s); S = len(scales)
-      alpha: 0.85  # SSIM weight of eq. (4)
-      ssim_window: box3  # box3: monodepth2's 3x3 box SSIM; gaussian11: kornia's (comparison only)
-      photometric_mask: consistency  # automask: single-frame teacher; consistency: (1 - M) of eq. (9) for the student
-      automask_noise: 1.0e-05  # tie-break noise of the identity error (0: deterministic)
-      consistency_threshold: 1.0  # threshold of eq. (7)
-      consistency_teacher: scale0  # D_hat of eq. (8) at scale s: scale0 = the full-resolution teacher at every scale (the paper's one D_hat); same_scale = the teacher's scale-s depth upsampled as the student's (ManyDepth)
-      smoothness_scale_decay: true  # weight the smoothness of scale s by 1 / 2^s (ManyDepth)
-      padding_mode: border  # grid_sample padding of the warp
-      # isolated triplet loss switches
-      triplet:
-        kernel_size: 5  # k: window side (odd); the paper leaves it open, TriDepth uses 5
-        margin: 0.65  # m0 of eq. (15), in the units of distance (TriDepth tuned 0.65 on the Euclidean one)
-        distance: squared  # squared: ||f_i - f_j||^2 of eqs. (13)-(14) (paper); euclidean: ||f_i - f_j|| = sqrt(2 - 2 cos) (TriDepth)
-        negative: mean  # mean negative distance (paper) or hardest negative (TriDepth)
-        count_rule: greater_than_k  # |P+| > k and |P-| > k (paper) or >= k - 1 (TriDepth)
-        anchor_in_positives: false  # count the anchor itself as a positive (TriDepth)
-        out_of_image: exclude  # window pixels outside the image: excluded, or zero-feature negatives (TriDepth)
-        scale_weighting: mean  # mean over feature levels (paper) or sum of L_s / 2^s (TriDepth)
-        recompute: true  # recompute gathered windows in backward (memory O(k N C) instead of O(k^2 N C))
-      uncertainty_residual: gradient  # gradient: eq. (16)'s residual carries gradient, so L_u re-weights the photometric error on depth by 1/sigma^2 (paper); detached: L_u trains only sigma^2
     # source / lookup / flow frames, motion-mask floor, triplet scales, teacher loss
     step:
       source_ids: [-1, 1]  # source frames of the photometric loss (ManyDepth: -1, +1)
@@ -481,18 +366,6 @@ training:
       motion_min_threshold: null  # absolute floor (pixels) on tau of eq. (12); null = the paper's per-image mean
       triplet_scales: [1, 2, 3]  # decoder scales whose features enter eq. (15) (TriDepth: H/2, H/4, H/8)
       teacher_loss: true  # train teacher + pose on their own objective until the freeze (ManyDepth: yes; off: they get no gradient, the student's loss never trains them)
-    # ManyDepth's matching augmentation
-    matching:
-      static_camera_prob: 0.25  # P(lookup := current frame) per item (ManyDepth: 0.25)
-      zero_cost_volume_prob: 0.25  # P(zero cost volume) per item (ManyDepth: 0.25, the zeroed pose)
-    # flip + colour jitter of the training items
-    augment:
-      colour_prob: 0.5  # probability of colour jitter per item
-      flip_prob: 0.5  # probability of a horizontal flip per item
-      brightness: 0.2  # brightness factor drawn from [1-b, 1+b]
-      contrast: 0.2  # contrast factor drawn from [1-c, 1+c]
-      saturation: 0.2  # saturation factor drawn from [1-s, 1+s]
-      hue: 0.1  # hue shift drawn from [-h, h] (fraction of the circle)
     validation: null  # val-split scoring during training (null: none)
     init_from_teacher: true  # initialise teacher + pose from the train_teacher stage's weights (else their own init, as ManyDepth)
     init_student_from_kitti: false  # Cityscapes runs: initialise the student from the KITTI run of seed 0 (train_student, or the baseline's train_baseline) instead of its own init (embedded Cityscapes: a pretrained start in place of ImageNet weights)
@@ -502,68 +375,10 @@ training:
     width: 192  # training width (multiple of 32; paper: 640 KITTI, 416 Cityscapes)
     # length, Adam, schedule, teacher freeze (ManyDepth: freeze_at 0.75), checkpoints
     train:
-      epochs: 2  # passes over the schedule (paper: 20 KITTI, 5 Cityscapes)
-      steps_per_epoch: null  # optimiser steps per epoch; null = len(train set) // global batch (batch_size x processes)
       max_steps: 32  # cap on the total steps (smoke runs); the schedule fractions scale with the capped length
-      batch_size: 4  # images per step PER PROCESS (paper: 12); under torchrun the global batch is batch_size x WORLD_SIZE
-      lr: 0.001  # Adam learning rate (paper: 1e-4)
-      teacher_lr: 0.0001  # Adam lr of the freeze_groups (teacher + pose) while they train; null = lr (ManyDepth: one lr for all)
-      betas: [0.9, 0.999]  # Adam betas
-      weight_decay: 0.0  # Adam L2 weight decay (ManyDepth: 0)
-      adam_impl: fused  # Adam's implementation: fused (one kernel per parameter; 3x faster on CPU) or for_loop (torch's per-tensor loop, as earlier runs; rounding differs by ~1 ulp)
-      lr_decay_factor: 0.1  # lr multiplier for the final part of the run (paper: 0.1)
-      lr_decay_at: 0.75  # fraction of the run after which lr is multiplied by lr_decay_factor (paper: last 5 of 20 epochs = 0.75; 1 = never)
       freeze_at: 0.75  # fraction of the run from which the freeze_groups (teacher + pose) stop training (ManyDepth: epoch 15 of 20); null = never
-      freeze_groups: [teacher, pose]  # parameter groups frozen at freeze_at
       checkpoint_every: 16  # steps between checkpoints (one is always written at the end)
-      keep_last: 3  # checkpoints kept; older ones are deleted after a newer one is complete
-      seed: 0  # seed of weights init, data order, augmentation and every other random draw
-      threads: 2  # torch intra-op threads; a run is bit-identical on CPU for the same seed and threads
-      deterministic: true  # torch.use_deterministic_algorithms (strict on CPU, warn-only on CUDA) and cuDNN determinism
-      device: auto  # auto = cuda when available
-      precision: fp32  # bf16 = autocast of the forward pass and loss (weights and optimiser stay fp32)
-      channels_last: false  # channels-last memory format for the model and the 4-D inputs
-      retain_freed_memory: true  # keep freed CPU memory for reuse (glibc: no mmap per large tensor; the 192x640 student step 1.07-1.36x faster on CPU, no change at the embedded size; results unchanged)
-      num_workers: 0  # DataLoader worker processes (results do not depend on it)
-      grad_clip: null  # max global gradient norm; null = no clipping
-      log_every: 5  # steps between metric logs (loss/<term>, lr, images_per_s)
       val_every: null  # steps between validations; null = only at the end
-      progress: false  # tqdm bar on a terminal (never under CI); false: plain lines there too
-      progress_every_s: 10.0  # longest silence between plain progress lines (no bar: a pipe, CI, DVC's log, progress false), seconds; the last step always gets one; null = no lines
-      sync_batchnorm: false  # under torchrun with >1 process: BatchNorm statistics over the global batch (SyncBatchNorm, CUDA only); false = per process, as monodepth2/ManyDepth
-      find_unused_parameters: false  # under torchrun: let DDP skip trainable parameters unused in a step (needed e.g. with student_step.teacher_loss: false); the teacher freeze needs no such switch
-      dist_timeout_s: 1800.0  # under torchrun: how long a process waits for the others (process 0 validates and writes checkpoints meanwhile)
-    # the student objective, eq. (17) (its terms: the full model; ablations replace them)
-    objective:
-      terms: [photometric, smoothness, consistency, triplet, uncertainty]  # enabled terms; an ablation removes names here
-      # term weights
-      weights:
-        photometric: 1.0  # weight of L_ph
-        smoothness: 0.001  # lambda_sm of eq. (9) (further / 2^s per scale)
-        consistency: 1.0  # weight of L_consistency (1 in eq. (9))
-        triplet: 0.1  # lambda_tri of eq. (17)
-        uncertainty: 1.0  # lambda_u of eq. (17)
-      scales: [0, 1, 2, 3]  # decoder scales s (resolution / 2^s); S = len(scales)
-      alpha: 0.85  # SSIM weight of eq. (4)
-      ssim_window: box3  # box3: monodepth2's 3x3 box SSIM; gaussian11: kornia's (comparison only)
-      photometric_mask: consistency  # automask: single-frame teacher; consistency: (1 - M) of eq. (9) for the student
-      automask_noise: 1.0e-05  # tie-break noise of the identity error (0: deterministic)
-      consistency_threshold: 1.0  # threshold of eq. (7)
-      consistency_teacher: scale0  # D_hat of eq. (8) at scale s: scale0 = the full-resolution teacher at every scale (the paper's one D_hat); same_scale = the teacher's scale-s depth upsampled as the student's (ManyDepth)
-      smoothness_scale_decay: true  # weight the smoothness of scale s by 1 / 2^s (ManyDepth)
-      padding_mode: border  # grid_sample padding of the warp
-      # isolated triplet loss switches
-      triplet:
-        kernel_size: 5  # k: window side (odd); the paper leaves it open, TriDepth uses 5
-        margin: 0.65  # m0 of eq. (15), in the units of distance (TriDepth tuned 0.65 on the Euclidean one)
-        distance: squared  # squared: ||f_i - f_j||^2 of eqs. (13)-(14) (paper); euclidean: ||f_i - f_j|| = sqrt(2 - 2 cos) (TriDepth)
-        negative: mean  # mean negative distance (paper) or hardest negative (TriDepth)
-        count_rule: greater_than_k  # |P+| > k and |P-| > k (paper) or >= k - 1 (TriDepth)
-        anchor_in_positives: false  # count the anchor itself as a positive (TriDepth)
-        out_of_image: exclude  # window pixels outside the image: excluded, or zero-feature negatives (TriDepth)
-        scale_weighting: mean  # mean over feature levels (paper) or sum of L_s / 2^s (TriDepth)
-        recompute: true  # recompute gathered windows in backward (memory O(k N C) instead of O(k^2 N C))
-      uncertainty_residual: gradient  # gradient: eq. (16)'s residual carries gradient, so L_u re-weights the photometric error on depth by 1/sigma^2 (paper); detached: L_u trains only sigma^2
     # source / lookup / flow frames, motion-mask floor, triplet scales, teacher loss
     step:
       source_ids: [-1, 1]  # source frames of the photometric loss (ManyDepth: -1, +1)
@@ -572,18 +387,6 @@ training:
       motion_min_threshold: null  # absolute floor (pixels) on tau of eq. (12); null = the paper's per-image mean
       triplet_scales: [1, 2, 3]  # decoder scales whose features enter eq. (15) (TriDepth: H/2, H/4, H/8)
       teacher_loss: true  # train teacher + pose on their own objective until the freeze (ManyDepth: yes; off: they get no gradient, the student's loss never trains them)
-    # ManyDepth's matching augmentation
-    matching:
-      static_camera_prob: 0.25  # P(lookup := current frame) per item (ManyDepth: 0.25)
-      zero_cost_volume_prob: 0.25  # P(zero cost volume) per item (ManyDepth: 0.25, the zeroed pose)
-    # flip + colour jitter of the training items
-    augment:
-      colour_prob: 0.5  # probability of colour jitter per item
-      flip_prob: 0.5  # probability of a horizontal flip per item
-      brightness: 0.2  # brightness factor drawn from [1-b, 1+b]
-      contrast: 0.2  # contrast factor drawn from [1-c, 1+c]
-      saturation: 0.2  # saturation factor drawn from [1-s, 1+s]
-      hue: 0.1  # hue shift drawn from [-h, h] (fraction of the circle)
     validation: null  # val-split scoring during training (null: none)
     init_from_teacher: true  # initialise teacher + pose from the train_teacher stage's weights (else their own init, as ManyDepth)
     init_student_from_kitti: true  # Cityscapes runs: initialise the student from the KITTI run of seed 0 (train_student, or the baseline's train_baseline) instead of its own init (embedded Cityscapes: a pretrained start in place of ImageNet weights)

@@ -16,24 +16,19 @@ models:
     cost_volume: {num_depth_bins: 8}
   flow: {dis_preset: ultrafast}
 training:
+  defaults:
+    train: {max_steps: 2, batch_size: 2, checkpoint_every: 1, log_every: 1, val_every: null, threads: 1}
   teacher:
     height: 64
     width: 128
-    train: {epochs: 1, max_steps: 3, batch_size: 2, checkpoint_every: 2, log_every: 1, val_every: 2, threads: 1}
+    train: {epochs: 1, max_steps: 3, checkpoint_every: 2, val_every: 2}
     validation: {max_items: 2, batch_size: 2}
   student:
     height: 64
     width: 128
-    train: {max_steps: 2, batch_size: 2, checkpoint_every: 1, log_every: 1, val_every: null, threads: 1}
     validation: {max_items: 2, batch_size: 2}
-  odometry:
-    height: 64
-    width: 128
-    train: {max_steps: 2, batch_size: 2, checkpoint_every: 1, log_every: 1, val_every: null, threads: 1}
-  cityscapes:
-    height: 64
-    width: 128
-    train: {max_steps: 2, batch_size: 2, checkpoint_every: 1, log_every: 1, val_every: null, threads: 1}
+  odometry: {height: 64, width: 128}
+  cityscapes: {height: 64, width: 128}
 # Mappings of rows are replaced as a whole: every row is listed (the ResNet rows at the smoke width).
 ablations:
   no_flow: {model: {}, terms: [photometric, smoothness, consistency, uncertainty]}

@@ -13,6 +13,7 @@ from umdepth.config import (
     apply_profile,
     available_profiles,
     load_params,
+    merge_onto_defaults,
     profile_params,
     render_params_yaml,
 )
@@ -31,7 +32,7 @@ def test_every_profile_instantiates_and_round_trips(name, tmp_path):
     params = profile_params(name, REPO / "params.yaml")
     assert params.profile == name
     text = render_params_yaml(params)
-    assert from_dict(Params, yaml.safe_load(text)) == params
+    assert from_dict(Params, merge_onto_defaults(Params, yaml.safe_load(text))) == params
 
 
 def test_embedded_profile_is_the_dataclass_defaults():
@@ -164,3 +165,11 @@ def test_malformed_yaml_names_file(tmp_path):
         load_params(path)
     with pytest.raises(ConfigError, match="file not found"):
         load_params(tmp_path / "missing.yaml")
+
+
+def test_docs_params_md_is_generated_from_the_embedded_defaults():
+    from umdepth.config import render_params_doc
+
+    assert (REPO / "docs" / "params.md").read_text() == render_params_doc(Params()), (
+        "docs/params.md is stale: regenerate it with `umdepth config doc > docs/params.md`"
+    )

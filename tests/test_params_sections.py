@@ -6,6 +6,7 @@ Configs only (and the smoke profile's tiny networks, built but never run), so th
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import pytest
 import yaml
@@ -41,7 +42,7 @@ def test_every_profile_is_available_and_round_trips_through_params_yaml(profiles
     assert set(PROFILES) <= set(available_profiles())
     for name, params in profiles.items():
         text = render_params_yaml(params)
-        assert from_dict(Params, yaml.safe_load(text)) == params, name
+        assert from_dict(Params, merge_onto_defaults(Params, yaml.safe_load(text))) == params, name
         path = tmp_path / f"{name}.yaml"
         assert apply_profile(name, path) == params
         assert load_params(path) == params
@@ -221,3 +222,69 @@ def test_params_yaml_of_the_repository_is_the_embedded_profile():
 
 def test_the_embedded_defaults_are_the_dataclass_defaults():
     assert profile_params("embedded") == dataclasses.replace(Params(), profile="embedded")
+
+
+def test_params_yaml_writes_the_shared_training_knobs_once_and_each_run_only_its_own():
+    raw = yaml.safe_load(render_params_yaml(Params()))["training"]
+    assert set(raw) == {"defaults", "teacher", "student", "odometry", "cityscapes"}
+    assert set(raw["defaults"]) == {"train", "objective", "matching", "augment"}
+    # the teacher's section holds no student-only knob, and only what differs from the defaults
+    assert "triplet" not in raw["teacher"].get("objective", {})
+    assert set(raw["teacher"]["objective"]) == {"terms", "photometric_mask"}
+    assert raw["teacher"]["train"]["freeze_at"] is None and "batch_size" not in raw["teacher"]["train"]
+    # a run's resolution, frames and validation are its own, written in full
+    for run in ("teacher", "student", "odometry", "cityscapes"):
+        assert {"height", "width", "validation"} <= set(raw[run])
+    assert "step" in raw["student"] and "step" not in raw["defaults"]
+
+
+def test_a_student_only_knob_in_training_defaults_leaves_the_teacher_alone():
+    edited = {"training": {"defaults": {"objective": {"triplet": {"margin": 0.3}, "alpha": 0.5}}}}
+    params = from_dict(Params, merge_onto_defaults(Params, edited))
+    base = Params()
+    assert params.training.teacher.objective.triplet == base.training.teacher.objective.triplet
+    assert params.training.teacher.objective.alpha == 0.5  # a shared knob reaches the teacher
+    for run in ("student", "odometry", "cityscapes"):
+        objective = getattr(params.training, run).objective
+        assert objective.triplet.margin == 0.3 and objective.alpha == 0.5
+
+
+def test_a_runs_own_section_wins_over_training_defaults():
+    edited = {"training": {"defaults": {"train": {"lr": 0.5}}, "odometry": {"train": {"lr": 0.25}}}}
+    params = from_dict(Params, merge_onto_defaults(Params, edited))
+    assert params.training.student.train.lr == 0.5 and params.training.teacher.train.lr == 0.5
+    assert params.training.odometry.train.lr == 0.25
+
+
+@pytest.mark.parametrize(
+    ("defaults", "match"),
+    [
+        ({"height": 96}, r"training\.defaults\.height: not a shared knob .*training\.<run>\.height"),
+        ({"train": {"lrr": 1.0}}, r"training\.defaults\.train\.lrr: unknown key"),
+        ({"train": {"batch_size": 0}}, r"training\.defaults\.train\.batch_size: expected"),
+        ([1, 2], r"training\.defaults: expected a mapping"),
+    ],
+)
+def test_bad_training_defaults_are_named_by_their_key(defaults, match):
+    with pytest.raises(ConfigError, match=match):
+        from_dict(Params, merge_onto_defaults(Params, {"training": {"defaults": defaults}}))
+
+
+def test_the_dvc_stages_list_exactly_what_each_run_reads_of_training():
+    from umdepth.config.objective import TEACHER_OBJECTIVE_KEYS
+
+    stages = yaml.safe_load((Path(__file__).resolve().parents[1] / "dvc.yaml").read_text())["stages"]
+    teacher = [p for p in stages["train_teacher"]["params"] if str(p).startswith("training.")]
+    assert teacher == [
+        "training.defaults.train",
+        "training.defaults.augment",
+        *(f"training.defaults.objective.{k}" for k in TEACHER_OBJECTIVE_KEYS),
+        "training.teacher",
+    ]
+    for stage, run in (
+        ("train_student", "student"),
+        ("train_odometry", "odometry"),
+        ("train_cityscapes", "cityscapes"),
+    ):
+        listed = [p for p in stages[stage]["params"] if str(p).startswith("training.")]
+        assert listed == ["training.defaults", f"training.{run}"], stage

@@ -54,7 +54,9 @@ from umdepth.config.sections import (
     TrainingSection,
     VariantConfig,
     default_ablations,
+    expand_training_defaults,
     parse_resolution,
+    training_layout,
 )
 from umdepth.config.tracking import TrackingConfig
 from umdepth.config.training import FlowCacheConfig
@@ -71,6 +73,7 @@ __all__ = [
     "merge_onto_defaults",
     "apply_profile",
     "render_params_yaml",
+    "render_params_doc",
     "available_profiles",
     "ConfigError",
     "PROFILE_DIR",
@@ -216,6 +219,11 @@ def merge_onto_defaults(cls: type, overlay: Mapping[str, Any], defaults: Any = N
     then rejects them with their dotted path.
     """
     default_obj = defaults if defaults is not None else cls()
+    if cls is TrainingSection:
+        try:
+            overlay = expand_training_defaults(overlay)
+        except ConfigError as exc:
+            raise ConfigError(f"training.{exc}") from None
     hints = typing.get_type_hints(cls)
     out = to_dict(default_obj)
     for key, value in overlay.items():
@@ -349,16 +357,27 @@ def profile_params(
         raise ConfigError(f"{overlay_path}: {exc}") from None
 
 
-def _emit(obj: Any, indent: int, lines: list[str]) -> None:
+def _emit(obj: Any, indent: int, lines: list[str], mask: Mapping[str, Any] | None = None) -> None:
+    """YAML lines of the dataclass ``obj``, one comment line per key; ``mask`` (nested, ``True`` = all)
+    limits them to some fields."""
     pad = "  " * indent
     for fld in dataclasses.fields(obj):
+        if mask is not None and fld.name not in mask:
+            continue
+        sub_mask = None if mask is None or mask[fld.name] is True else mask[fld.name]
         value = getattr(obj, fld.name)
         doc = fld.metadata.get("doc", "") if fld.metadata else ""
+        if isinstance(value, TrainingSection):
+            if doc:
+                lines.append(f"{pad}# {doc}")
+            lines.append(f"{pad}{fld.name}:")
+            _emit_training(value, indent + 1, lines)
+            continue
         if dataclasses.is_dataclass(value):
             if doc:
                 lines.append(f"{pad}# {doc}")
             lines.append(f"{pad}{fld.name}:")
-            _emit(value, indent + 1, lines)
+            _emit(value, indent + 1, lines, sub_mask)
             continue
         if isinstance(value, dict) and value and all(dataclasses.is_dataclass(v) for v in value.values()):
             if doc:  # a mapping of sections (the ablation rows): one block per entry
@@ -375,6 +394,25 @@ def _emit(obj: Any, indent: int, lines: list[str]) -> None:
         lines.append(f"{pad}{fld.name}: {text}" + (f"  # {doc}" if doc else ""))
 
 
+def _emit_training(section: TrainingSection, indent: int, lines: list[str]) -> None:
+    """``training``: the shared knobs once under ``defaults``, then each run with only what is its own."""
+    pad = "  " * indent
+    defaults, masks = training_layout(section)
+    lines.append(
+        f"{pad}# knobs every run shares unless its own section below sets them (teacher: not the student-only ones)"
+    )
+    lines.append(f"{pad}defaults:")
+    _emit(section.student, indent + 1, lines, {k: True for k in defaults})
+    for fld in dataclasses.fields(section):
+        doc = fld.metadata.get("doc", "") if fld.metadata else ""
+        if doc:
+            lines.append(f"{pad}# {doc}")
+        mask = masks[fld.name]
+        lines.append(f"{pad}{fld.name}:" + ("" if mask else " {}"))
+        if mask:
+            _emit(getattr(section, fld.name), indent + 1, lines, mask)
+
+
 def render_params_yaml(params: Params) -> str:
     """``params.yaml`` text for ``params``: every knob explicit, each with its documentation."""
     lines = [
@@ -386,13 +424,59 @@ def render_params_yaml(params: Params) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _doc_rows(obj: Any, prefix: str, rows: list[tuple[str, str, str]], keys: Sequence[str] | None = None) -> None:
+    for fld in dataclasses.fields(obj):
+        if keys is not None and fld.name not in keys:
+            continue
+        value = getattr(obj, fld.name)
+        doc = fld.metadata.get("doc", "") if fld.metadata else ""
+        dotted = f"{prefix}{fld.name}"
+        if isinstance(value, TrainingSection):
+            defaults, _ = training_layout(value)
+            _doc_rows(value.student, f"{dotted}.defaults.", rows, list(defaults))
+            for run in (f.name for f in dataclasses.fields(value)):
+                own = [f.name for f in dataclasses.fields(getattr(value, run)) if f.name not in defaults]
+                _doc_rows(getattr(value, run), f"{dotted}.{run}.", rows, own)
+        elif dataclasses.is_dataclass(value):
+            _doc_rows(value, f"{dotted}.", rows)
+        elif isinstance(value, dict) and value and all(dataclasses.is_dataclass(v) for v in value.values()):
+            for key, section in value.items():
+                _doc_rows(section, f"{dotted}.{key}.", rows)
+        else:
+            text = yaml.safe_dump(to_dict(value), default_flow_style=True, width=10_000).strip()
+            rows.append((dotted, text.removesuffix("...").strip(), doc))
+
+
+def render_params_doc(params: Params) -> str:
+    """``docs/params.md``: every key of ``params.yaml`` with its value in ``params`` and its documentation."""
+    rows: list[tuple[str, str, str]] = []
+    _doc_rows(params, "", rows)
+    lines = [
+        "# params.yaml keys",
+        "",
+        f"Generated by `umdepth config doc` from the `{params.profile}` profile (the dataclasses of `umdepth/config/`).",
+        "`training.defaults` holds the knobs every training run shares; `training.<run>` holds the run's own keys and",
+        "overrides any shared one (the teacher reads only the photometric part of the objective: "
+        "`umdepth.config.sections.RUN_READS`).",
+        "Set a key with `dvc exp run -S KEY=VALUE`; a key that is not written in params.yaml (an override of a shared",
+        "knob for one run) is added with `dvc exp run -S '+KEY=VALUE'`.",
+        "",
+        "| key | value | meaning |",
+        "|---|---|---|",
+    ]
+    for key, value, doc in rows:
+        cell = value.replace("|", "\\|")
+        lines.append(f"| `{key}` | `{cell}` | {doc.replace('|', '/')} |")
+    return "\n".join(lines) + "\n"
+
+
 def apply_profile(name: str, params_path: str | os.PathLike[str] = "params.yaml") -> Params:
     """Write the complete params of profile ``name`` to ``params_path`` (atomically)."""
     from umdepth.atomic import write_text
 
     params = profile_params(name, params_path)
     text = render_params_yaml(params)
-    if from_dict(Params, yaml.safe_load(text)) != params:  # the emitter must round-trip exactly
+    if from_dict(Params, merge_onto_defaults(Params, yaml.safe_load(text))) != params:  # must round-trip exactly
         raise RuntimeError("internal error: rendered params.yaml does not parse back to the same params")
     write_text(params_path, text)
     return params

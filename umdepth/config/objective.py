@@ -7,7 +7,15 @@ from typing import Literal
 
 from umdepth.config.schema import ConfigError, spec
 
-__all__ = ["TermName", "TERM_NAMES", "SSIMWindow", "LossWeights", "ObjectiveConfig", "TripletConfig"]
+__all__ = [
+    "TermName",
+    "TERM_NAMES",
+    "TEACHER_OBJECTIVE_KEYS",
+    "SSIMWindow",
+    "LossWeights",
+    "ObjectiveConfig",
+    "TripletConfig",
+]
 
 Distance = Literal["squared", "euclidean"]
 
@@ -97,6 +105,22 @@ class LossWeights:
     consistency: float = spec(1.0, min=0.0, doc="weight of L_consistency (1 in eq. (9))")
     triplet: float = spec(0.1, min=0.0, doc="lambda_tri of eq. (17)")
     uncertainty: float = spec(1.0, min=0.0, doc="lambda_u of eq. (17)")
+
+
+#: The objective keys the single-frame teacher reads (automasked photometric + smoothness, eqs. (4)-(6));
+#: the others (consistency, triplet, uncertainty) exist only in the student runs' objective.
+TEACHER_OBJECTIVE_KEYS: tuple[str, ...] = (
+    "terms",
+    "weights.photometric",
+    "weights.smoothness",
+    "scales",
+    "alpha",
+    "ssim_window",
+    "photometric_mask",
+    "automask_noise",
+    "smoothness_scale_decay",
+    "padding_mode",
+)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -42,7 +42,7 @@ from umdepth.config.models import (
     TeacherConfig,
     with_overrides,
 )
-from umdepth.config.objective import TERM_NAMES, ObjectiveConfig, TermName
+from umdepth.config.objective import TEACHER_OBJECTIVE_KEYS, TERM_NAMES, ObjectiveConfig, TermName
 from umdepth.config.schema import ConfigError, spec
 from umdepth.config.training import (
     AugmentConfig,
@@ -57,6 +57,10 @@ __all__ = [
     "TeacherRunConfig",
     "StudentRunConfig",
     "TrainingSection",
+    "TRAINING_DEFAULTS",
+    "RUN_READS",
+    "expand_training_defaults",
+    "training_layout",
     "VariantConfig",
     "BaselinesSection",
     "EvaluationSection",
@@ -311,6 +315,133 @@ class TrainingSection:
         ),
         doc="train_cityscapes (and its ManyDepth-like baseline): the student recipe on Cityscapes (paper: 416x128, 5 epochs)",
     )
+
+
+#: The key of ``training`` that holds the knobs shared by the runs, written once (``training.defaults``).
+TRAINING_DEFAULTS = "defaults"
+
+#: The shared sections. Resolution and frames (``height``, ``width``, ``step``) stay per run: they belong to the
+#: run's dataset (the paper trains Cityscapes at 416x128), and ``prepare_flow`` reads them per run.
+_STUDENT_READS = ("train", "objective", "matching", "augment")
+
+#: What each run takes from ``training.defaults`` (dotted prefixes of its section). The teacher has no cost
+#: volume, no matching augmentation and only the photometric part of the objective, so editing a triplet or
+#: consistency knob in ``training.defaults`` leaves its config, its params hash and its DVC stage alone. A
+#: run's own keys (resolution, ``step``, ``validation``, the teacher's ``source_ids``, ``init_*``) are never shared.
+RUN_READS: dict[str, tuple[str, ...]] = {
+    "teacher": ("train", "augment", *(f"objective.{k}" for k in TEACHER_OBJECTIVE_KEYS)),
+    "student": _STUDENT_READS,
+    "odometry": _STUDENT_READS,
+    "cityscapes": _STUDENT_READS,
+}
+
+
+def _pick(mapping: Mapping[str, Any], prefixes: tuple[str, ...]) -> dict[str, Any]:
+    """The part of the nested ``mapping`` under the dotted ``prefixes``."""
+    out: dict[str, Any] = {}
+    for prefix in prefixes:
+        *parents, leaf = prefix.split(".")
+        node: Any = mapping
+        for key in parents:
+            node = node.get(key) if isinstance(node, Mapping) else None
+        if not isinstance(node, Mapping) or leaf not in node:
+            continue
+        target = out
+        for key in parents:
+            target = target.setdefault(key, {})
+        target[leaf] = node[leaf]
+    return out
+
+
+def _deep_merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
+    """``top`` over ``base``: mappings merge key by key, anything else is replaced."""
+    out = dict(base)
+    for key, value in top.items():
+        both = isinstance(value, Mapping) and isinstance(out.get(key), Mapping)
+        out[key] = _deep_merge(out[key], value) if both else value
+    return out
+
+
+def expand_training_defaults(training: Mapping[str, Any]) -> dict[str, Any]:
+    """The ``training`` mapping with ``training.defaults`` merged under each run's own section.
+
+    A run takes from the defaults what :data:`RUN_READS` says it reads; its own section wins. Precedence,
+    lowest first: the run's dataclass default, ``training.defaults``, ``training.<run>``.
+
+    Raises:
+        ConfigError: ``training.defaults`` is not a mapping, names a key no run reads, or holds a value
+            that is not valid for the student runs (named by its dotted key under ``training.defaults``).
+    """
+    out = dict(training)
+    shared = out.pop(TRAINING_DEFAULTS, None)
+    if shared is None:
+        return out
+    if not isinstance(shared, Mapping):
+        raise ConfigError(f"{TRAINING_DEFAULTS}: expected a mapping of the knobs the runs share, got {shared!r}")
+    for key in shared:
+        if key not in _STUDENT_READS:
+            raise ConfigError(
+                f"{TRAINING_DEFAULTS}.{key}: not a shared knob (shared: {', '.join(_STUDENT_READS)}; "
+                f"per-run keys go in training.<run>.{key})"
+            )
+    from umdepth.config.schema import from_dict
+
+    try:  # checked once against the student run's schema, so an error names training.defaults, not each run
+        from_dict(StudentRunConfig, _deep_merge(_plain(StudentRunConfig()), shared))
+    except ConfigError as exc:
+        raise ConfigError(f"{TRAINING_DEFAULTS}.{exc}") from None
+    for run, reads in RUN_READS.items():
+        own = out.get(run) or {}
+        if not isinstance(own, Mapping):
+            raise ConfigError(f"{run}: expected a mapping, got {own!r}")
+        out[run] = _deep_merge(_pick(shared, reads), own)
+    return out
+
+
+def _plain(obj: Any) -> Any:
+    from umdepth.config.schema import to_dict
+
+    return to_dict(obj)
+
+
+_SAME = object()
+
+
+def _diff(full: Any, base: Any) -> Any:
+    """The part of ``full`` that differs from ``base`` (nested mappings), :data:`_SAME` when nothing does."""
+    if isinstance(full, Mapping) and isinstance(base, Mapping):
+        out = {k: d for k, v in full.items() if (d := _diff(v, base.get(k, _SAME))) is not _SAME}
+        return out or _SAME
+    return _SAME if full == base else full
+
+
+def _mask(delta: Any) -> Any:
+    """``True`` for a leaf, a nested mask for a mapping."""
+    return {k: _mask(v) for k, v in delta.items()} if isinstance(delta, Mapping) and delta else True
+
+
+def training_layout(section: TrainingSection) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+    """How ``params.yaml`` writes ``section``: the shared knobs once, then what each run holds of its own.
+
+    Returns:
+        ``(defaults, masks)``: ``defaults`` the ``training.defaults`` mapping (the student run's values of
+        the shared keys), ``masks[run]`` the nested field mask of ``training.<run>``: its own keys in full,
+        and of the shared ones only those whose value differs from what it would take from the defaults.
+        Parsing the written file (:func:`expand_training_defaults`) gives ``section`` back exactly.
+    """
+    defaults = _pick(_plain(section.student), _STUDENT_READS)
+    masks: dict[str, dict[str, Any]] = {}
+    for run, reads in RUN_READS.items():
+        cfg = getattr(section, run)
+        full = _plain(cfg)
+        baseline = _deep_merge(_plain(getattr(TrainingSection(), run)), _pick(defaults, reads))
+        delta = _diff(full, baseline)
+        mask = {} if delta is _SAME else _mask(delta)
+        for fld in dataclasses.fields(cfg):
+            if fld.name not in _STUDENT_READS:  # a run's own keys are always written in full
+                mask[fld.name] = True
+        masks[run] = mask
+    return defaults, masks
 
 
 @dataclass(frozen=True)
