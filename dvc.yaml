@@ -38,6 +38,7 @@ stages:
       - umdepth/data
       - umdepth/paths.py
       - umdepth/schema.py
+      - umdepth/seeding.py
       - umdepth/stages/__init__.py
       - umdepth/stages/entry.py
       - umdepth/tracking.py
@@ -64,6 +65,7 @@ stages:
       - umdepth/data
       - umdepth/paths.py
       - umdepth/schema.py
+      - umdepth/seeding.py
       - umdepth/stages/__init__.py
       - umdepth/stages/entry.py
       - umdepth/tracking.py
@@ -90,6 +92,7 @@ stages:
       - umdepth/data
       - umdepth/paths.py
       - umdepth/schema.py
+      - umdepth/seeding.py
       - umdepth/stages/__init__.py
       - umdepth/stages/entry.py
       - umdepth/tracking.py
@@ -121,6 +124,7 @@ stages:
         - umdepth/models/flow
         - umdepth/paths.py
         - umdepth/schema.py
+        - umdepth/seeding.py
         - umdepth/stages/__init__.py
         - umdepth/stages/common.py
         - umdepth/stages/entry.py
@@ -181,6 +185,7 @@ stages:
       - umdepth/models/weights.py
       - umdepth/paths.py
       - umdepth/schema.py
+      - umdepth/seeding.py
       - umdepth/stages/__init__.py
       - umdepth/stages/common.py
       - umdepth/stages/entry.py
@@ -271,6 +276,7 @@ stages:
       - umdepth/models/weights.py
       - umdepth/paths.py
       - umdepth/schema.py
+      - umdepth/seeding.py
       - umdepth/stages/__init__.py
       - umdepth/stages/common.py
       - umdepth/stages/entry.py
@@ -353,6 +359,7 @@ stages:
       - umdepth/models/weights.py
       - umdepth/paths.py
       - umdepth/schema.py
+      - umdepth/seeding.py
       - umdepth/stages/__init__.py
       - umdepth/stages/common.py
       - umdepth/stages/entry.py
@@ -436,6 +443,7 @@ stages:
       - umdepth/models/weights.py
       - umdepth/paths.py
       - umdepth/schema.py
+      - umdepth/seeding.py
       - umdepth/stages/__init__.py
       - umdepth/stages/common.py
       - umdepth/stages/entry.py
@@ -522,6 +530,7 @@ stages:
       - umdepth/models/weights.py
       - umdepth/paths.py
       - umdepth/schema.py
+      - umdepth/seeding.py
       - umdepth/stages/__init__.py
       - umdepth/stages/common.py
       - umdepth/stages/entry.py
@@ -605,6 +614,7 @@ stages:
       - umdepth/models/weights.py
       - umdepth/paths.py
       - umdepth/schema.py
+      - umdepth/seeding.py
       - umdepth/stages/__init__.py
       - umdepth/stages/common.py
       - umdepth/stages/entry.py
@@ -685,6 +695,7 @@ stages:
         - umdepth/models/weights.py
         - umdepth/paths.py
         - umdepth/schema.py
+        - umdepth/seeding.py
         - umdepth/stages/__init__.py
         - umdepth/stages/common.py
         - umdepth/stages/entry.py
@@ -765,6 +776,7 @@ stages:
         - umdepth/models/weights.py
         - umdepth/paths.py
         - umdepth/schema.py
+        - umdepth/seeding.py
         - umdepth/stages/__init__.py
         - umdepth/stages/common.py
         - umdepth/stages/entry.py
@@ -849,6 +861,7 @@ stages:
       - umdepth/models/weights.py
       - umdepth/paths.py
       - umdepth/schema.py
+      - umdepth/seeding.py
       - umdepth/stages/__init__.py
       - umdepth/stages/common.py
       - umdepth/stages/entry.py
@@ -925,6 +938,7 @@ stages:
       - umdepth/models/weights.py
       - umdepth/paths.py
       - umdepth/schema.py
+      - umdepth/seeding.py
       - umdepth/stages/__init__.py
       - umdepth/stages/common.py
       - umdepth/stages/entry.py
@@ -985,6 +999,7 @@ stages:
         - umdepth/models
         - umdepth/paths.py
         - umdepth/schema.py
+        - umdepth/seeding.py
         - umdepth/stages/__init__.py
         - umdepth/stages/common.py
         - umdepth/stages/entry.py
@@ -1035,6 +1050,7 @@ stages:
       - umdepth/models
       - umdepth/paths.py
       - umdepth/schema.py
+      - umdepth/seeding.py
       - umdepth/stages/__init__.py
       - umdepth/stages/common.py
       - umdepth/stages/entry.py
@@ -1086,6 +1102,7 @@ stages:
       - umdepth/models
       - umdepth/paths.py
       - umdepth/schema.py
+      - umdepth/seeding.py
       - umdepth/stages/__init__.py
       - umdepth/stages/common.py
       - umdepth/stages/entry.py
@@ -1137,6 +1154,7 @@ stages:
       - umdepth/models
       - umdepth/paths.py
       - umdepth/schema.py
+      - umdepth/seeding.py
       - umdepth/stages/__init__.py
       - umdepth/stages/common.py
       - umdepth/stages/entry.py
@@ -1187,6 +1205,7 @@ stages:
         - umdepth/models
         - umdepth/paths.py
         - umdepth/schema.py
+        - umdepth/seeding.py
         - umdepth/stages/__init__.py
         - umdepth/stages/common.py
         - umdepth/stages/entry.py
@@ -1239,6 +1258,7 @@ stages:
       - umdepth/models
       - umdepth/paths.py
       - umdepth/schema.py
+      - umdepth/seeding.py
       - umdepth/stages/__init__.py
       - umdepth/stages/common.py
       - umdepth/stages/entry.py

@@ -19,8 +19,9 @@ from umdepth.data.kitti_raw import KittiRawDataset, image_path
 from umdepth.data.synthetic.config import SyntheticCityscapesConfig, SyntheticKittiRawConfig, SyntheticOdometryConfig
 from umdepth.data.synthetic.scene_config import SceneConfig
 from umdepth.data.synthetic.write_cityscapes import write_cityscapes
-from umdepth.data.synthetic.write_kitti_raw import derive_seed, write_kitti_raw
+from umdepth.data.synthetic.write_kitti_raw import write_kitti_raw
 from umdepth.data.synthetic.write_odometry import write_odometry
+from umdepth.seeding import derive_seed
 
 H, W = 64, 128
 RAW = SyntheticKittiRawConfig(

@@ -51,7 +51,6 @@ from umdepth.training.student_step import (
     StudentItems,
     StudentStepConfig,
     make_student_step,
-    run_student_training,
 )
 from umdepth.training.student_system import build_student_system, init_from_teacher_run
 from umdepth.training.teacher_step import TeacherSystem
@@ -73,10 +72,12 @@ def run_objective(run: str) -> ObjectiveConfig:
 
 
 H, W = 64, 64  # the smallest size whose stride-32 level (2 x 2) the reflection padding accepts
-RAW = SyntheticKittiRawConfig(dates=("2011_09_26",), drives_per_date=2, frames_per_drive=5, width=128, height=64, test_drives=1,
-                              val_fraction=0.0, stereo=False, lidar="none", truth="test", truth_flow=False)  # fmt: skip
-CITY = SyntheticCityscapesConfig(train_cities=("aachen",), val_cities=("frankfurt",), test_cities=("berlin",), sequences_per_city=1,
-                                 frames_per_sequence=5, annotated_frame=2, width=128, height=64)  # fmt: skip
+RAW = SyntheticKittiRawConfig(dates=("2011_09_26",), drives_per_date=2, frames_per_drive=5, width=128, height=64,
+                              test_drives=1, val_fraction=0.0, stereo=False, lidar="none", truth="test",
+                              truth_flow=False)  # fmt: skip
+CITY = SyntheticCityscapesConfig(train_cities=("aachen",), val_cities=("frankfurt",), test_cities=("berlin",),
+                                 sequences_per_city=1, frames_per_sequence=5, annotated_frame=2, width=128,
+                                 height=64)  # fmt: skip
 NO_MATCHING = MatchingAugmentationConfig(static_camera_prob=0.0, zero_cost_volume_prob=0.0)
 
 
@@ -278,7 +279,8 @@ def test_student_loss_never_trains_the_pose_net(world):
     ref, _ = build_objective(teacher_cfg)(ObjectiveInputs(
         target=batch[("color", 0, 0)], sources={f: batch[("color", f, 0)] for f in (-1, 1)}, poses=poses,
         K=batch[("K", 0)], inv_K=batch[("inv_K", 0)],
-        depth={s: teacher_out[s].depth for s in teacher_cfg.scales}, disp={s: teacher_out[s].disp for s in teacher_cfg.scales},
+        depth={s: teacher_out[s].depth for s in teacher_cfg.scales},
+        disp={s: teacher_out[s].disp for s in teacher_cfg.scales},
     ))  # fmt: skip
     ref.backward()
     want_pose, want_teacher = _grads(system.pose), _grads(system.teacher)
@@ -491,35 +493,35 @@ def test_cityscapes_wiring_lookup_is_frame_minus_two(tmp_path):
         progress=False,
     )
     assert provider.calls == len(ds)
-    teacher, pose, student = tiny_configs()
-    val = CityscapesDataset(
-        tmp_path / "cs", "test", H, W, frame_ids=(0, -1), split_lines=tmp_path / "cs_splits" / "test_files.txt"
-    )
-    result = run_student_training(
-        train_set=ds, out_dir=tmp_path / "run", stage="train_cityscapes", train_cfg=run_cfg(steps_per_epoch=2, batch_size=1, freeze_at=None),
-        teacher_cfg=teacher, pose_cfg=pose, student_cfg=student, flow_cache=tmp_path / "flow",
-        val_set=val, val_cfg=ValidationConfig(protocol="cityscapes", batch_size=2),
-    )  # fmt: skip
-    assert (
-        result.steps == 2
-        and np.isfinite(result.train_terms["loss/triplet"])
-        and np.isfinite(result.val_metrics["abs_rel"])
-    )
-    assert result.val_metrics["n_images"] == len(val)
-    # the stage's model.pt carries its model description: `umdepth predict` rebuilds the student from it
+
+
+def test_the_cityscapes_stage_trains_from_its_prepared_folders_and_writes_a_predictable_model(tmp_path, monkeypatch):
+    """train_cityscapes through the stage's own path (prepare, flow cache, student run), in a fresh
+    repository folder: its model.pt carries the model description `umdepth predict` rebuilds the student from."""
+    from umdepth.commands.prepare_cmd import run_prepare
+    from umdepth.config import profile_params, render_params_yaml
+    from umdepth.stages.flow import run_prepare_flow
+    from umdepth.stages.train import run_train_cityscapes
+
+    (tmp_path / ".dvc").mkdir()
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("UMDEPTH_REPO_ROOT", str(tmp_path))
+    overrides = [
+        "tracking.enabled=false",
+        "training.cityscapes.init_from_teacher=false",
+        "training.cityscapes.init_student_from_kitti=false",
+        "training.cityscapes.train.max_steps=2",
+    ]
+    params = profile_params("smoke", Path(__file__).resolve().parents[1] / "params.yaml", overrides)
+    (tmp_path / "params.yaml").write_text(render_params_yaml(params))
+    run_prepare("cityscapes", progress=False)
+    run_prepare_flow(params, "cityscapes")
+    result = run_train_cityscapes(params)
+    assert result.steps == 2 and np.isfinite(result.train_terms["loss/triplet"])
     predictor = DepthPredictor.from_checkpoint(result.weights)
-    frame = (val[0][("color", 0, 0)].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+    cfg = params.training.cityscapes
+    frame = np.zeros((cfg.height, cfg.width, 3), np.uint8)
     assert predictor.network == "student" and predictor(frame, frame).depth.shape == frame.shape[:2]
-    with pytest.raises(ConfigError, match="flow_cache"):
-        run_student_training(
-            train_set=ds,
-            out_dir=tmp_path / "x",
-            stage="s",
-            train_cfg=run_cfg(),
-            teacher_cfg=teacher,
-            pose_cfg=pose,
-            student_cfg=student,
-        )
 
 
 def test_depth_range_calibrates_to_the_teacher_before_a_step_zero_freeze(world):

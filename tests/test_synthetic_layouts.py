@@ -23,9 +23,10 @@ from umdepth.data.synthetic.config import (
 )
 from umdepth.data.synthetic.scene_config import SceneConfig
 from umdepth.data.synthetic.write_cityscapes import write_cityscapes
-from umdepth.data.synthetic.write_kitti_raw import MANIFEST, LayoutError, derive_seed, kitti_raw_drives, write_kitti_raw
+from umdepth.data.synthetic.write_kitti_raw import MANIFEST, LayoutError, kitti_raw_drives, write_kitti_raw
 from umdepth.data.synthetic.write_odometry import write_odometry
 from umdepth.schema import ConfigError, from_dict
+from umdepth.seeding import derive_seed
 
 SCENE = SceneConfig()
 RAW = SyntheticKittiRawConfig(

@@ -26,8 +26,6 @@ are read when OpenMP starts (before ``import torch``), so they can only be advis
 from __future__ import annotations
 
 import contextlib
-import hashlib
-import json
 import os
 import random
 from collections.abc import Iterator
@@ -39,6 +37,7 @@ import torch
 import torch.utils.deterministic  # noqa: F401  (the fill_uninitialized_memory switch)
 
 from umdepth import allocator
+from umdepth.seeding import derive_seed
 
 __all__ = [
     "derive_seed",
@@ -53,17 +52,6 @@ __all__ = [
     "rng_fork",
     "worker_init_fn",
 ]
-
-
-def derive_seed(seed: int, *keys: int | str) -> int:
-    """A 63-bit seed derived from ``seed`` and ``keys``, stable across processes and versions.
-
-    Python's ``hash`` is salted per process, so it cannot be used; a SHA-256 of the JSON of the
-    parts is stable and mixes well (``derive_seed(0, "epoch", 1)`` and ``(0, "epoch", 2)`` are
-    unrelated).
-    """
-    blob = json.dumps([int(seed), *keys], separators=(",", ":")).encode()
-    return int.from_bytes(hashlib.sha256(blob).digest()[:8], "little") >> 1
 
 
 def seed_everything(seed: int) -> None:
@@ -178,9 +166,10 @@ def configure(
     share = cores_per_process()
     if threads > share:
         advice.append(
-            f"train.threads is {threads} but this process has {share} core(s) to itself: the threads share cores and wait "
-            f"for each other (bf16 weight gradients of the paper-size teacher 25x slower with 8 threads on 2 cores, measured); "
-            f"set train.threads: {share} (results depend on the thread count, so a resumed run keeps its value)"
+            f"train.threads is {threads} but this process has {share} core(s) to itself: the threads share cores "
+            "and wait for each other (bf16 weight gradients of the paper-size teacher 25x slower with 8 threads on "
+            f"2 cores, measured); set train.threads: {share} (results depend on the thread count, so a resumed run "
+            "keeps its value)"
         )
     if (
         threads > 1
@@ -189,7 +178,8 @@ def configure(
     ):
         advice.append(
             "set GOMP_SPINCOUNT=10000 before starting Python (with OMP_WAIT_POLICY=PASSIVE and no spin, every "
-            "parallel op waits for sleeping threads to wake: a 2.3x slower step measured on 2 cores; the Makefile sets it)"
+            "parallel op waits for sleeping threads to wake: a 2.3x slower step measured on 2 cores; "
+            "the Makefile sets it)"
         )
     return DeterminismSettings(**{**before.__dict__, "advice": tuple(advice)})
 

@@ -27,11 +27,12 @@ One step, ManyDepth's recipe with UM-Depth's additions (paper numbering, see pap
    the decoder. Until the freeze, the teacher's own objective (automasked photometric + smoothness,
    as the teacher stage) is added, logged as ``teacher/photometric`` and ``teacher/smoothness``.
 
-An ablation removes a term from ``ObjectiveConfig.terms`` (its ``terms`` in ``params.yaml``'s ``ablations``); a removed term is
-never computed, and neither is what only it needs (no motion mask without ``triplet``). The model-side
-switches (prompt, uncertainty head, refinement, encoder, plain decoder) are the student's model config
-(the row's ``model`` overrides; :meth:`umdepth.config.sections.VariantConfig.objective_config` and
-``student_config`` give a row's objective and student).
+An ablation removes a term from ``ObjectiveConfig.terms`` (its ``terms`` in ``params.yaml``'s
+``ablations``); a removed term is never computed, and neither is what only it needs (no motion mask
+without ``triplet``). The model-side switches (prompt, uncertainty head, refinement, encoder, plain
+decoder) are the student's model config (the row's ``model`` overrides;
+:meth:`umdepth.config.sections.VariantConfig.objective_config` and ``student_config`` give a row's
+objective and student).
 """
 
 from __future__ import annotations
@@ -61,7 +62,6 @@ __all__ = [
     "matching_flags",
     "StudentItems",
     "make_student_step",
-    "run_student_training",
 ]
 
 
@@ -114,7 +114,8 @@ class StudentItems(Dataset):
             h, w = getattr(dataset, "height", None), getattr(dataset, "width", None)
             if h is not None and (h, w) != (self.cache.height, self.cache.width):
                 raise ConfigError(
-                    f"flow_cache: {self.cache.directory} holds flow at {self.cache.height}x{self.cache.width}, the dataset's images are {h}x{w}"
+                    f"flow_cache: {self.cache.directory} holds flow at {self.cache.height}x{self.cache.width}, "
+                    f"the dataset's images are {h}x{w}"
                 )
         self.seed, self.matching, self.augment_matching = int(seed), matching, bool(augment_matching)
         self.epoch = 0
@@ -139,7 +140,8 @@ class StudentItems(Dataset):
         if self.cache is not None:
             if "name" not in item:
                 raise KeyError(
-                    f"StudentItems: item {index} of {type(self.dataset).__name__} has no 'name' (the flow cache is keyed by it)"
+                    f"StudentItems: item {index} of {type(self.dataset).__name__} has no 'name' "
+                    "(the flow cache is keyed by it)"
                 )
             flip = bool(item.get("do_flip", False))
             for f in self.cache.source_ids:
@@ -178,7 +180,8 @@ def _check_compatible(system: StudentSystem, objective: Objective, cfg: StudentS
         raise ConfigError(f"objective.scales: the student decoder gives scales {sorted(scales)}, not {missing}")
     if "uncertainty" in terms and not (isinstance(decoder, PBUHRNet) and decoder.config.uncertainty):
         raise ConfigError(
-            "objective.terms: 'uncertainty' needs a student with an uncertainty head (decoder pbu_hrnet, pbu.uncertainty: true)"
+            "objective.terms: 'uncertainty' needs a student with an uncertainty head "
+            "(decoder pbu_hrnet, pbu.uncertainty: true)"
         )
     if "triplet" in terms:
         bad = [s for s in cfg.triplet_scales if s not in scales]
@@ -189,11 +192,13 @@ def _check_compatible(system: StudentSystem, objective: Objective, cfg: StudentS
         bad = [s for s in objective.config.scales if s not in teacher_scales]
         if bad:
             raise ConfigError(
-                f"objective.consistency_teacher: 'same_scale' compares each scale with the teacher's, which gives scales {sorted(teacher_scales)}, not {bad}"
+                "objective.consistency_teacher: 'same_scale' compares each scale with the teacher's, "
+                f"which gives scales {sorted(teacher_scales)}, not {bad}"
             )
     if objective.config.photometric_mask != "consistency" and "consistency" in terms:
         raise ConfigError(
-            "objective.photometric_mask: the student's photometric term is masked by (1 - M) of eq. (9): expected 'consistency'"
+            "objective.photometric_mask: the student's photometric term is masked by (1 - M) of eq. (9): "
+            "expected 'consistency'"
         )
 
 
@@ -320,101 +325,3 @@ def make_student_step(
         return total, logged
 
     return step
-
-
-def run_student_training(
-    *,
-    train_set: Dataset,
-    out_dir: str | os.PathLike[str],
-    stage: str,
-    train_cfg: Any,
-    teacher_cfg: Any,
-    pose_cfg: Any,
-    student_cfg: Any,
-    objective_cfg: ObjectiveConfig | None = None,
-    step_cfg: StudentStepConfig | None = None,
-    matching: MatchingAugmentationConfig = MatchingAugmentationConfig(),
-    flow_cache: str | os.PathLike[str] | None = None,
-    teacher_weights: str | os.PathLike[str] | None = None,
-    val_set: Dataset | None = None,
-    val_cfg: Any = None,
-    params: Mapping[str, Any] | None = None,
-    intrinsics: Any = None,
-    tracker: Any = None,
-    resume: Any = "auto",
-) -> Any:
-    """One student stage end to end (``train_student``, ``train_ablation@*``, ``train_odometry``, ``train_cityscapes``).
-
-    Seeds, builds the :class:`StudentSystem`, initialises teacher + pose from ``teacher_weights``
-    (when given), wraps ``train_set`` in :class:`StudentItems` (matching flags from ``train_cfg.seed``,
-    flow from ``flow_cache``), and calls :func:`umdepth.training.train` with the step of
-    :func:`make_student_step`, the validator of :func:`umdepth.training.validation.make_depth_validator`
-    (when ``val_set`` is given) and ``params`` extended by ``"model"`` = the model description (so
-    ``umdepth predict`` can rebuild the network from ``<out_dir>/model.pt``).
-
-    Args:
-        train_set: the training items (a sequence dataset with ``is_train=True``); its
-            ``height``/``width`` are recorded as the training resolution.
-        out_dir: the stage's output folder (checkpoints/, model.pt, metrics.json).
-        stage: the stage name (checkpoint compatibility).
-        train_cfg: :class:`umdepth.training.TrainConfig`.
-        teacher_cfg, pose_cfg, student_cfg: the architecture sections.
-        objective_cfg: student objective (default UM-Depth; see :meth:`umdepth.config.sections.VariantConfig.objective_config`).
-        step_cfg, matching: :class:`StudentStepConfig`, :class:`MatchingAugmentationConfig`.
-        flow_cache: the ``prepare_flow`` folder (required when the objective has ``triplet``).
-        teacher_weights: the ``train_teacher`` stage's ``model.pt`` (None: teacher trained from its
-            own initialisation, as ManyDepth does).
-        val_set, val_cfg: validation items and :class:`umdepth.training.validation.ValidationConfig`.
-        params: the stage's params sections (plain mapping), hashed into the checkpoints.
-        intrinsics: the training camera's normalised K for inference (default KITTI's fixed K).
-        tracker, resume: passed to :func:`umdepth.training.train`.
-
-    Returns:
-        :class:`umdepth.training.TrainResult`.
-    """
-    from umdepth.schema import to_dict
-    from umdepth.training.determinism import seed_everything
-    from umdepth.training.loop import train
-    from umdepth.training.student_system import (
-        build_student_system,
-        calibrate_depth_range,
-        init_from_teacher_run,
-        model_description,
-    )
-    from umdepth.training.validation import make_depth_validator
-
-    objective_cfg = objective_cfg or ObjectiveConfig()
-    step_cfg = step_cfg or StudentStepConfig()
-    if "triplet" in objective_cfg.terms and flow_cache is None:
-        raise ConfigError(
-            "flow_cache: the objective has the triplet term, which reads the cached optical flow: give the prepare_flow folder"
-        )
-    seed_everything(derive_seed(train_cfg.seed, "init"))  # the weight init is part of the seeded run
-    system = build_student_system(teacher_cfg, pose_cfg, student_cfg)
-    if teacher_weights is not None:
-        init_from_teacher_run(system, teacher_weights)
-        calibrate_depth_range(system, train_set)  # the range starts at the trained teacher's scale
-    cache = None if "triplet" not in objective_cfg.terms else flow_cache
-    items = StudentItems(train_set, cache, seed=train_cfg.seed, matching=matching)
-    description = model_description(
-        "student", teacher=teacher_cfg, pose=pose_cfg, student=student_cfg,
-        height=int(getattr(train_set, "height")), width=int(getattr(train_set, "width")),
-        intrinsics=intrinsics, lookup_offset=step_cfg.lookup_id,
-    )  # fmt: skip
-    run_params = dict(params) if params is not None else {"train": to_dict(train_cfg)}
-    run_params.update(model=description, objective=to_dict(objective_cfg), student_step=to_dict(step_cfg), matching=to_dict(matching),
-                      teacher_weights=None if teacher_weights is None else os.fspath(teacher_weights))  # fmt: skip
-    validate = make_depth_validator(val_set, val_cfg) if val_set is not None else None
-    step = make_student_step(system, objective_cfg, step_cfg=step_cfg)
-    return train(
-        system,
-        step,
-        items,
-        train_cfg,
-        out_dir,
-        stage=stage,
-        params=run_params,
-        tracker=tracker,
-        validate=validate,
-        resume=resume,
-    )

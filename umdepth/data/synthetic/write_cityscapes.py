@@ -34,12 +34,12 @@ from umdepth.data.synthetic.write_kitti_raw import (
     WriteSummary,
     check_manifest,
     check_text,
-    derive_seed,
     render_frames,
     write_manifest,
     write_text_checked,
 )
 from umdepth.schema import to_dict
+from umdepth.seeding import derive_seed
 
 __all__ = ["cityscapes_camera_from_rig", "depth_to_disparity", "cityscapes_snippets", "write_cityscapes"]
 

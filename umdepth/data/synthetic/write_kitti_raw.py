@@ -14,7 +14,6 @@ Every writer is deterministic and idempotent:
 
 from __future__ import annotations
 
-import hashlib
 import json
 import multiprocessing as mp
 import os
@@ -44,11 +43,11 @@ from umdepth.data.synthetic.config import SyntheticKittiRawConfig
 from umdepth.data.synthetic.truth import kitti_truth_path, save_frame_truth
 from umdepth.data.velodyne import velodyne_path, write_velodyne_bin
 from umdepth.schema import to_dict
+from umdepth.seeding import derive_seed
 
 __all__ = [
     "LayoutError",
     "WriteSummary",
-    "derive_seed",
     "check_manifest",
     "write_manifest",
     "render_frames",
@@ -91,12 +90,6 @@ class WriteSummary:
 # --------------------------------------------------------------------------- shared machinery
 
 
-def derive_seed(seed: int, *keys: object) -> int:
-    """A stable 31-bit seed for (seed, keys...) (sha256: identical across processes and runs)."""
-    digest = hashlib.sha256(repr((int(seed),) + tuple(str(k) for k in keys)).encode()).digest()
-    return int.from_bytes(digest[:4], "little") & 0x7FFFFFFF
-
-
 def _canonical(obj: Any) -> Any:
     return json.loads(json.dumps(obj, sort_keys=True))
 
@@ -119,7 +112,8 @@ def check_manifest(root: Path, layout: str, config: dict[str, Any]) -> bool:
     if not path.is_file():
         if root.is_dir() and any(root.iterdir()):
             raise LayoutError(
-                f"{root}: folder is not empty but has no {MANIFEST}; refusing to write a synthetic {layout} layout into it"
+                f"{root}: folder is not empty but has no {MANIFEST}; "
+                f"refusing to write a synthetic {layout} layout into it"
             )
         return False
     try:
@@ -130,7 +124,8 @@ def check_manifest(root: Path, layout: str, config: dict[str, Any]) -> bool:
         raise LayoutError(f"{path}: folder holds a {manifest.get('layout')!r} layout, not {layout!r}")
     if manifest.get("format_version") != FORMAT_VERSION:
         raise LayoutError(
-            f"{path}: layout format version {manifest.get('format_version')!r}, this code writes {FORMAT_VERSION}; write to another folder"
+            f"{path}: layout format version {manifest.get('format_version')!r}, this code writes {FORMAT_VERSION}; "
+            "write to another folder"
         )
     old, new = manifest.get("config"), _canonical(config)
     if old != new:
@@ -251,7 +246,8 @@ def check_text(path: Path, text: str) -> bool:
         return False
     if path.read_text(encoding="utf-8") != text:
         raise LayoutError(
-            f"{path}: exists with other content than this config's split; nothing was changed: use another splits folder or remove it yourself"
+            f"{path}: exists with other content than this config's split; nothing was changed: "
+            "use another splits folder or remove it yourself"
         )
     return True
 

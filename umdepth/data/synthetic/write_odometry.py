@@ -27,11 +27,11 @@ from umdepth.data.synthetic.write_kitti_raw import (
     LayoutError,
     WriteSummary,
     check_manifest,
-    derive_seed,
     render_frames,
     write_manifest,
 )
 from umdepth.schema import to_dict
+from umdepth.seeding import derive_seed
 
 __all__ = ["SEQUENCES", "TEST_SEQUENCES", "odometry_calib_from_rig", "camera0_poses", "write_odometry"]
 
@@ -40,7 +40,10 @@ TEST_SEQUENCES = (9, 10)
 
 
 def odometry_calib_from_rig(rig: Any) -> OdometryCalib:
-    """``calib.txt`` of a rig: P0/P1 grey (``K [I | 0]``, ``K [I | -b 0 0]``), P2/P3 colour, Tr = velo -> rectified cam 0."""
+    """``calib.txt`` of a rig: P0/P1 grey (``K [I | 0]``, ``K [I | -b 0 0]``), P2/P3 colour.
+
+    Tr = velo -> rectified cam 0.
+    """
     K = rig.K
     P0 = K @ np.hstack([np.eye(3), np.zeros((3, 1))])
     P1 = K @ np.hstack([np.eye(3), np.array([[-GREY_BASELINE], [0.0], [0.0]])])
@@ -119,7 +122,8 @@ def write_odometry(
         if length < config.min_test_path_m:
             raise LayoutError(
                 f"odometry.test_frames: sequence {seq:02d} drives {length:.0f} m in {lengths[seq]} frames, less than "
-                f"min_test_path_m = {config.min_test_path_m:.0f} m (the devkit's shortest segment is 100 m); raise test_frames"
+                f"min_test_path_m = {config.min_test_path_m:.0f} m (the devkit's shortest segment is 100 m); "
+                "raise test_frames"
             )
     root.mkdir(parents=True, exist_ok=True)
     write_manifest(root, "kitti_odometry", manifest_config, complete=False)
