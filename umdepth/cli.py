@@ -21,6 +21,7 @@ _COMMANDS = {
     "evaluate": "umdepth.evaluation.cli",
     "predict": "umdepth.inference.cli",
     "report": "umdepth.reporting.cli",
+    "tracking": "umdepth.commands.tracking_cmd",
 }
 
 

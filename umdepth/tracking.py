@@ -3,6 +3,10 @@
 - Default store: ``sqlite:///<repo>/mlflow.db`` with artifacts in ``<repo>/mlartifacts``, where
   ``<repo>`` is the DVC root (:func:`umdepth.paths.repo_root`), so queued DVC experiments, which
   run in temporary copies, still land in the repository's store.
+- Artifacts stay in the store's own folder. MLflow stores an experiment's artifact location as an
+  absolute path, so a copied or moved checkout would keep writing into the original's folder: when
+  the experiment of a sqlite store points outside the folder of that store, runs go to the experiment
+  ``<name>@<hash of the folder>`` instead (created with its artifacts beside the store), with a warning.
 - ``MLFLOW_TRACKING_URI`` (or ``tracking.uri`` in params) overrides the default.
 - The sqlite schema is created once, under a file lock, before any run writes (concurrent first
   writers would otherwise race on MLflow's schema migration).
@@ -26,9 +30,11 @@ import json
 import os
 import subprocess
 import urllib.error
+import urllib.parse
 import urllib.request
+import warnings
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any, Iterable, Iterator, Mapping
 
 from umdepth.config.tracking import TrackingConfig
 from umdepth.paths import repo_root
@@ -43,6 +49,9 @@ __all__ = [
     "params_hash",
     "git_commit",
     "mlflow_client",
+    "checkout_experiment_name",
+    "find_experiment",
+    "runs_url",
 ]
 
 # Set before mlflow is imported anywhere in the process.
@@ -67,10 +76,14 @@ def tracking_uri(cfg: TrackingConfig | None = None, root: Path | None = None) ->
     return f"sqlite:///{(root or repo_root()) / 'mlflow.db'}"
 
 
+def _store_dir(uri: str) -> Path | None:
+    """The folder of a sqlite store (the checkout, for the default store); None for other stores."""
+    return Path(uri[len("sqlite:///") :]).parent if uri.startswith("sqlite:///") else None
+
+
 def _artifact_root(uri: str) -> str | None:
-    if uri.startswith("sqlite:///"):
-        return (Path(uri[len("sqlite:///") :]).parent / "mlartifacts").as_uri()
-    return None
+    folder = _store_dir(uri)
+    return (folder.resolve() / "mlartifacts").as_uri() if folder is not None else None
 
 
 def _probe(uri: str, timeout: float) -> None:
@@ -166,7 +179,8 @@ _READ_ONLY_HINT = (
 
 @contextlib.contextmanager
 def _mlflow_errors(what: str) -> Iterator[None]:
-    """MLflow, SQLAlchemy and the file system raise many types: each becomes a :class:`TrackingError` naming the call."""
+    """MLflow, SQLAlchemy and the file system raise many types: each becomes a :class:`TrackingError` naming
+    the call."""
     try:
         yield
     except TrackingError:
@@ -188,17 +202,85 @@ def mlflow_client(cfg: TrackingConfig | None = None) -> Any:
         return MlflowClient(tracking_uri=uri)
 
 
-def _experiment_id(client: Any, name: str, uri: str) -> str:
+def _local_path(location: str) -> Path | None:
+    """The folder of a ``file:`` (or plain path) artifact location; None for remote ones (s3:, mlflow-artifacts:)."""
+    parsed = urllib.parse.urlparse(location)
+    if parsed.scheme == "file":
+        return Path(urllib.request.url2pathname(parsed.path))
+    if parsed.scheme == "":
+        return Path(location)
+    return None
+
+
+def _outside(location: str, folder: Path) -> bool:
+    path = _local_path(location)
+    return path is not None and not path.resolve().is_relative_to(folder.resolve())
+
+
+def checkout_experiment_name(name: str, folder: Path) -> str:
+    """``<name>@<8 hex digits of the folder's path>``: the experiment of a copied or moved store's folder."""
+    return f"{name}@{hashlib.sha256(str(folder.resolve()).encode()).hexdigest()[:8]}"
+
+
+_WARNED: set[tuple[str, str]] = set()
+
+
+def find_experiment(client: Any, name: str, uri: str, *, create: bool = False) -> tuple[str | None, str]:
+    """``(experiment id, name)`` of the experiment runs of ``name`` go to in the store ``uri``.
+
+    That is ``name`` itself, unless the store is a sqlite file whose experiment ``name`` keeps its artifacts
+    outside the store's folder (the folder was copied or moved: writing there would change the original
+    checkout); then it is :func:`checkout_experiment_name`, with its artifacts in ``<folder>/mlartifacts``.
+    The id is None when that experiment does not exist and ``create`` is false.
+    """
+    folder = _store_dir(uri)
     exp = client.get_experiment_by_name(name)
+    if folder is not None and exp is not None and _outside(exp.artifact_location, folder):
+        own = checkout_experiment_name(name, folder)
+        if (uri, name) not in _WARNED:
+            _WARNED.add((uri, name))
+            warnings.warn(
+                f"MLflow experiment {name!r} of {uri} keeps its artifacts in {exp.artifact_location}, outside "
+                f"{folder.resolve()} (the store was copied or moved): this checkout logs to experiment {own!r}, "
+                f"with its artifacts in {folder.resolve() / 'mlartifacts'}",
+                UserWarning,
+                stacklevel=3,
+            )
+        name, exp = own, client.get_experiment_by_name(own)
     if exp is not None:
-        return exp.experiment_id
+        return exp.experiment_id, name
+    if not create:
+        return None, name
+    root = _artifact_root(uri)
     try:
-        return client.create_experiment(name, artifact_location=_artifact_root(uri) and f"{_artifact_root(uri)}/{name}")
+        return client.create_experiment(name, artifact_location=root and f"{root}/{name}"), name
     except Exception:  # another process created it between the two calls
         exp = client.get_experiment_by_name(name)
         if exp is None:
             raise
-        return exp.experiment_id
+        return exp.experiment_id, name
+
+
+def runs_url(cfg: TrackingConfig, *, host: str = "127.0.0.1", port: int = 5000) -> str:
+    """The link to the runs table of the configured experiment in the MLflow UI.
+
+    ``http://<host>:<port>/#/experiments/<id>/runs`` for a local store browsed with ``mlflow ui`` (MLflow 3
+    opens an experiment without ``/runs`` on its GenAI page); a tracking server's own address otherwise.
+
+    Raises:
+        TrackingError: the store or the experiment does not exist yet (no stage has logged a run).
+    """
+    uri = tracking_uri(cfg)
+    folder = _store_dir(uri)
+    if folder is not None and not Path(uri[len("sqlite:///") :]).is_file():
+        raise TrackingError(f"no MLflow store at {uri} yet: run a stage first (e.g. `dvc repro`)")
+    client = mlflow_client(cfg)
+    with _mlflow_errors("experiment lookup"):
+        exp_id, name = find_experiment(client, cfg.experiment, uri)
+    if exp_id is None:
+        raise TrackingError(f"no MLflow experiment {name!r} in {uri} yet: run a stage first (e.g. `dvc repro`)")
+    base = uri.rstrip("/") if uri.startswith(("http://", "https://")) else f"http://{host}:{port}"
+    return f"{base}/#/experiments/{exp_id}/runs"
 
 
 def _process_alive(host: str | None, pid: str | None) -> bool:
@@ -236,9 +318,10 @@ def _close_killed(client: Any, experiment_id: str, stage: str) -> list[str]:
 class Tracker:
     """Logging handle of one run; every method is a no-op when tracking is disabled."""
 
-    def __init__(self, client: Any | None, run_id: str | None):
+    def __init__(self, client: Any | None, run_id: str | None, *, log_model: bool = True):
         self._client = client
         self.run_id = run_id
+        self._log_model = log_model
 
     @property
     def active(self) -> bool:
@@ -281,6 +364,24 @@ class Tracker:
             with _mlflow_errors("log_artifact"):
                 self._client.log_artifact(self.run_id, str(Path(path).resolve()), artifact_path)
 
+    def log_files(self, files: Iterable[str | os.PathLike[str]], root: str | os.PathLike[str]) -> None:
+        """Log each file under its folder relative to ``root`` (``reports/figures/a.png`` -> ``figures/a.png``)."""
+        base = Path(root).resolve()
+        for file in files:
+            parent = Path(file).resolve().parent.relative_to(base).as_posix()
+            self.log_artifact(file, None if parent == "." else parent)
+
+    def log_model(self, weights: str | os.PathLike[str]) -> None:
+        """Log a run's final weights and their ``.json`` provenance sidecar under ``weights/``.
+
+        A no-op unless ``tracking.log_model`` (the default) is true.
+        """
+        if not (self.active and self._log_model):
+            return
+        sidecar = Path(weights).with_suffix(".json")
+        for file in (Path(weights), *((sidecar,) if sidecar.is_file() else ())):
+            self.log_artifact(file, "weights")
+
 
 def _source_name() -> str:
     """The stage entry that runs (``pipelines/train_teacher.py``), else the program."""
@@ -317,12 +418,13 @@ def start_run(
     client = mlflow_client(cfg)
     uri = tracking_uri(cfg)
     with _mlflow_errors("experiment lookup"):
-        exp_id = _experiment_id(client, cfg.experiment, uri)
+        exp_id, _ = find_experiment(client, cfg.experiment, uri, create=True)
     with _mlflow_errors("search_runs"):
         killed = _close_killed(client, exp_id, stage)
     if killed:
         print(
-            f"{stage}: MLflow run(s) {', '.join(killed)} of this stage were left RUNNING by a killed process: marked KILLED",
+            f"{stage}: MLflow run(s) {', '.join(killed)} of this stage were left RUNNING by a killed process: "
+            "marked KILLED",
             flush=True,
         )
     commit = git_commit()
@@ -342,7 +444,7 @@ def start_run(
     all_tags.update({k: str(v) for k, v in (tags or {}).items()})
     with _mlflow_errors("create_run"):
         run_id = client.create_run(exp_id, run_name=run_name or stage, tags=all_tags).info.run_id
-    tracker = Tracker(client, run_id)
+    tracker = Tracker(client, run_id, log_model=cfg.log_model)
     status = "FAILED"
     try:
         if params:

@@ -131,20 +131,18 @@ def rows_from_artifacts(artifacts: str | Path = "artifacts") -> list[CompareRow]
 
 def rows_from_mlflow(tracking: Any, *, profile: str | None = None) -> list[CompareRow]:
     """The newest finished ``evaluate@`` run per (artifact, profile) of the tracking store."""
-    from umdepth.tracking import mlflow_client
+    from umdepth.tracking import find_experiment, mlflow_client, tracking_uri
 
     client = mlflow_client(tracking)
-    exp = client.get_experiment_by_name(tracking.experiment)
-    if exp is None:
+    exp_id, _ = find_experiment(client, tracking.experiment, tracking_uri(tracking))  # a copied store: its own
+    if exp_id is None:
         return []
     query = "tags.`umdepth.stage` LIKE 'evaluate@%' and attributes.status = 'FINISHED'"
     if profile:
         query += f" and tags.`umdepth.profile` = '{profile}'"
     seen: set[tuple[str, str]] = set()
     rows = []
-    for run in client.search_runs(
-        [exp.experiment_id], query, order_by=["attributes.start_time DESC"], max_results=5000
-    ):
+    for run in client.search_runs([exp_id], query, order_by=["attributes.start_time DESC"], max_results=5000):
         tags = run.data.tags
         artifact = tags.get("umdepth.artifact") or tags["umdepth.stage"].split("@", 1)[1]
         key = (artifact, tags.get("umdepth.profile", ""))
@@ -211,7 +209,8 @@ def check_metrics(rows: Sequence[CompareRow], metrics: Sequence[str]) -> None:
     if unknown:
         names = ", ".join(repr(m) for m in unknown)
         raise UnknownMetricError(
-            f"unknown metric{'s' if len(unknown) > 1 else ''} {names} (none of the {len(rows)} rows has {'them' if len(unknown) > 1 else 'it'}); "
+            f"unknown metric{'s' if len(unknown) > 1 else ''} {names} "
+            f"(none of the {len(rows)} rows has {'them' if len(unknown) > 1 else 'it'}); "
             f"available: {', '.join(available) or 'none'}"
         )
 

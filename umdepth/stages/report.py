@@ -33,10 +33,10 @@ def run_report(params: Params, *, artifacts: str | Path = ARTIFACTS, out: str | 
     ) as tracker:
         result = build_report(mapping, artifacts, out)
         tracker.log_metrics({"report/not_run": result.not_run, "report/warnings": len(result.warnings)})
-        for name in ("tables.md", "README.md"):
-            tracker.log_artifact(out / name)
+        tracker.log_files(result.files, out)
     print(
-        f"report: {len(result.files)} files in {out}; {result.not_run} measured row(s) not run, {len(result.warnings)} warning(s)"
+        f"report: {len(result.files)} files in {out}; {result.not_run} measured row(s) not run, "
+        f"{len(result.warnings)} warning(s)"
     )
     for w in result.warnings:
         print(f"  warning: {w}")

@@ -1,5 +1,6 @@
 """The training stages: ``train_teacher``, ``train_student``, ``train_baseline``, ``train_ablation``,
-``train_cityscapes`` (``train_odometry``: :mod:`umdepth.stages.train_odometry`) (+ ``train_cityscapes_baseline`` and the extra KITTI resolutions).
+``train_cityscapes`` (``train_odometry``: :mod:`umdepth.stages.train_odometry`) (+ ``train_cityscapes_baseline``
+and the extra KITTI resolutions).
 
 Every stage builds its networks and step from the params sections, calls the one training loop
 (:func:`umdepth.training.train`) and leaves the run folder of :mod:`umdepth.stages.runs`. On top of
@@ -237,11 +238,13 @@ def _fit(
         write_json(run.directory / "checkpoints" / FINISHED_MARKER, {"step": result.steps, "params_hash": phash})
         tracker.log_metrics({"stage_seconds": seconds})
         tracker.log_artifact(tlog.path)
+        tracker.log_model(result.weights)
     resumed = f" (resumed at step {result.resumed_from})" if result.resumed_from else ""
     print(
         f"{run.stage}: trained {trained} of {result.steps} steps{resumed} in {seconds:.1f} s -> {run.directory}"
         + (
-            f"; val abs_rel untrained {untrained['abs_rel']:.4f}, trained {result.val_metrics.get('abs_rel', float('nan')):.4f}"
+            f"; val abs_rel untrained {untrained['abs_rel']:.4f}, "
+            f"trained {result.val_metrics.get('abs_rel', float('nan')):.4f}"
             if untrained
             else ""
         )
