@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import json
 import subprocess
 import sys
 
@@ -20,16 +21,67 @@ def test_every_declared_user_error_exists():
 def test_all_subcommands_are_registered():
     parser = cli.build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
-    assert {"config", "prepare", "evaluate", "predict", "report"} <= set(sub.choices)
+    assert {"config", "prepare", "evaluate", "predict", "report", "tracking"} <= set(sub.choices)
 
 
 def test_bad_param_value_exits_2_naming_the_key(tmp_path, capsys):
     params = tmp_path / "params.yaml"
     params.write_text("data:\n  synthetic:\n    kitti_raw:\n      frames_per_drive: ten\n")
-    assert cli.main(["config", "check", "--params", str(params)]) == 2
+    assert cli.main(["config", "show", "--params", str(params)]) == 2
     err = capsys.readouterr().err
     assert 'data.synthetic.kitti_raw.frames_per_drive: expected int, got "ten"' in err
     assert "Traceback" not in err
+
+
+def test_config_check_reports_every_error_of_the_params_file(tmp_path, capsys):
+    params = tmp_path / "params.yaml"
+    params.write_text(
+        "tracking:\n  experimnt: x\n  probe_timeout_s: 100\n"
+        "data:\n  synthetic:\n    kitti_raw:\n      frames_per_drive: ten\n"
+    )
+    assert cli.main(["config", "check", "--params", str(params)]) == 1
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err.splitlines() == [
+        f'{params}: data.synthetic.kitti_raw.frames_per_drive: expected int, got "ten"',
+        f"{params}: tracking.experimnt: unknown key (known keys of tracking: enabled, experiment, log_model, "
+        "probe_timeout_s, uri)",
+        f"{params}: tracking.probe_timeout_s: expected float >= 0.1 and <= 60.0, got 100.0",
+        f"{params}: 3 error(s)",
+    ]
+    params.write_text("tracking:\n  experiment: x\n")
+    assert cli.main(["config", "check", "--params", str(params)]) == 0
+    assert capsys.readouterr().out == f"{params}: ok (profile embedded)\n"
+
+
+def test_config_show_prints_one_key_with_its_doc(tmp_path, capsys):
+    params = tmp_path / "params.yaml"
+    params.write_text("tracking:\n  experiment: mine\n")
+    assert cli.main(["config", "show", "tracking.experiment", "--params", str(params)]) == 0
+    assert capsys.readouterr().out == "# MLflow experiment name\ntracking.experiment: mine\n"
+    assert cli.main(["config", "show", "tracking", "--json", "--params", str(params)]) == 0
+    assert json.loads(capsys.readouterr().out)["experiment"] == "mine"
+    assert (
+        cli.main(
+            ["config", "show", "tracking.probe_timeout_s", "-S", "tracking.probe_timeout_s=7", "--params", str(params)]
+        )
+        == 0
+    )
+    assert capsys.readouterr().out.splitlines()[-1] == "tracking.probe_timeout_s: 7.0"
+
+
+def test_config_show_refuses_an_unknown_key_and_lists_that_level(tmp_path, capsys):
+    params = tmp_path / "params.yaml"
+    params.write_text("profile: embedded\n")
+    assert cli.main(["config", "show", "tracking.experimnt", "--params", str(params)]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err.strip() == (
+        f"umdepth config: error: {params}: tracking.experimnt: unknown key 'experimnt' "
+        "(keys of tracking: enabled, experiment, log_model, probe_timeout_s, uri)"
+    )
+    assert cli.main(["config", "show", "tracking.experiment.name", "--params", str(params)]) == 2
+    assert "tracking.experiment is a value, it has no keys" in capsys.readouterr().err
 
 
 def test_missing_pose_file_exits_2(tmp_path, capsys):

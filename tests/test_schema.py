@@ -7,6 +7,7 @@ from typing import Literal
 
 import pytest
 
+from umdepth.config.schema import collect_errors
 from umdepth.schema import ConfigError, from_dict, replace_path, spec, to_dict
 
 
@@ -105,3 +106,52 @@ def test_validate_hook_is_prefixed():
 
     with pytest.raises(ConfigError, match=r"^sec.hi: expected > lo \(5\), got 1$"):
         from_dict(V, {"lo": 5}, "sec")
+
+
+def test_collect_errors_reports_every_problem_with_its_dotted_key():
+    data = {
+        "flag": "yes",  # wrong type
+        "colour": "red",  # unknown key
+        "inner": {"frames_per_drive": 2, "sizes": [1, 0, "x"], "pair": [1]},  # range; range and type; length
+        "weights": {"a": 1, "b": "heavy"},
+    }
+    assert collect_errors(Outer, data, "data") == [
+        "data.colour: unknown key (known keys of data: flag, inner, name, weights)",
+        'data.flag: expected bool (true/false), got "yes"',
+        "data.inner.frames_per_drive: expected int >= 3, got 2",
+        'data.inner.sizes[2]: expected int, got "x"',
+        "data.inner.pair: expected list of 2 [int, float], got 1 items [1]",
+        'data.weights.b: expected float, got "heavy"',
+    ]
+    # the first of them is what from_dict raises
+    assert _err({"colour": "red", "flag": "yes"}) == collect_errors(Outer, {"colour": "red", "flag": "yes"}, "data")[0]
+    assert collect_errors(Outer, {"inner": {"frames_per_drive": 4}}) == []
+    assert collect_errors(Outer, 3) == ["<root>: expected a mapping (Outer), got 3"]
+
+
+@dataclass(frozen=True)
+class Ordered:
+    lo: int = 0
+    hi: int = 1
+
+    def validate(self):
+        if self.lo >= self.hi:
+            raise ConfigError(f"hi: expected > lo ({self.lo}), got {self.hi}")
+
+
+@dataclass(frozen=True)
+class Sections:
+    a: Ordered = spec(default_factory=Ordered)
+    b: Ordered = spec(default_factory=Ordered)
+    rows: dict[str, Ordered] = spec(default_factory=dict)
+    maybe: Ordered | None = spec(None)
+
+
+def test_collect_errors_runs_a_validate_hook_once_its_fields_are_valid():
+    data = {"a": {"lo": 5}, "b": {"lo": "x", "hi": 0}, "rows": {"r": {"lo": 3}}, "maybe": {"lo": 2, "hi": "y"}}
+    assert collect_errors(Sections, data) == [
+        "a.hi: expected > lo (5), got 1",
+        'b.lo: expected int, got "x"',  # b's hook does not run on a section that is not built
+        "rows.r.hi: expected > lo (3), got 1",
+        'maybe.hi: expected int, got "y"',
+    ]

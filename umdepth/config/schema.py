@@ -7,6 +7,8 @@ and what was expected, e.g.::
 
     data.synthetic.frames_per_drive: expected int >= 3, got "ten"
 
+:func:`collect_errors` walks every section instead and returns all such messages (``umdepth config check``).
+
 Supported annotations: ``int``, ``float``, ``bool``, ``str``, ``Literal[...]``, ``X | None``,
 ``tuple[X, ...]``, ``tuple[X, Y]``, ``dict[str, X]`` and nested section dataclasses.
 """
@@ -18,7 +20,7 @@ import types
 from collections.abc import Mapping
 from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_hints
 
-__all__ = ["ConfigError", "spec", "from_dict", "to_dict", "replace_path"]
+__all__ = ["ConfigError", "spec", "from_dict", "collect_errors", "to_dict", "replace_path"]
 
 T = TypeVar("T")
 _MISSING = dataclasses.MISSING
@@ -78,7 +80,20 @@ def _bounds_text(meta: Mapping[str, Any]) -> str:
     return " and ".join(parts)
 
 
-def _convert(value: Any, tp: Any, path: str) -> Any:
+class _Invalid:
+    """The value of a section (or of a list / mapping of sections) whose errors were collected."""
+
+    def __repr__(self) -> str:
+        return "<invalid>"
+
+
+_INVALID: Any = _Invalid()
+
+
+def _convert(value: Any, tp: Any, path: str, errors: list[str] | None = None) -> Any:
+    """``value`` as ``tp``; with ``errors``, problems inside nested sections are appended there (see
+    :func:`collect_errors`) and the section's value is ``_INVALID``; a problem of ``value`` itself always raises.
+    """
     origin = get_origin(tp)
     if tp is Any:
         return value
@@ -86,14 +101,14 @@ def _convert(value: Any, tp: Any, path: str) -> Any:
         args = get_args(tp)
         if value is None and type(None) in args:
             return None
-        errors = []
-        for arg in args:
-            if arg is type(None):
-                continue
+        options = [a for a in args if a is not type(None)]
+        if len(options) == 1 and errors is not None:  # ``X | None``: X's own errors, not the union's
+            return _convert(value, options[0], path, errors)
+        for arg in options:
             try:
                 return _convert(value, arg, path)
-            except ConfigError as exc:
-                errors.append(exc)
+            except ConfigError:
+                pass
         raise ConfigError(f"{path}: expected {_type_name(tp)}, got {_fmt(value)}")
     if origin is Literal:
         if any(a == value and type(a) is type(value) for a in get_args(tp)):
@@ -102,21 +117,25 @@ def _convert(value: Any, tp: Any, path: str) -> Any:
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, Mapping):
             raise ConfigError(f"{path}: expected {_type_name(tp)}, got {_fmt(value)}")
-        return from_dict(tp, value, path)
+        return _from_dict(tp, value, path, errors)
     if origin is tuple:
         args = get_args(tp)
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{path}: expected {_type_name(tp)}, got {_fmt(value)}")
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(v, args[0], f"{path}[{i}]") for i, v in enumerate(value))
-        if len(value) != len(args):
+            items = [(v, args[0]) for v in value]
+        elif len(value) != len(args):
             raise ConfigError(f"{path}: expected {_type_name(tp)}, got {len(value)} items {_fmt(list(value))}")
-        return tuple(_convert(v, a, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+        else:
+            items = list(zip(value, args))
+        out = _each(((f"{path}[{i}]", v, a) for i, (v, a) in enumerate(items)), errors)
+        return _INVALID if any(v is _INVALID for v in out) else tuple(out)
     if origin is dict:
         key_tp, val_tp = get_args(tp)
         if not isinstance(value, Mapping):
             raise ConfigError(f"{path}: expected {_type_name(tp)}, got {_fmt(value)}")
-        return {str(k): _convert(v, val_tp, f"{path}.{k}") for k, v in value.items()}
+        out = _each(((f"{path}.{k}", v, val_tp) for k, v in value.items()), errors)
+        return _INVALID if any(v is _INVALID for v in out) else dict(zip(map(str, value), out))
     if tp is bool:
         if isinstance(value, bool):
             return value
@@ -134,6 +153,20 @@ def _convert(value: Any, tp: Any, path: str) -> Any:
             return value
         raise ConfigError(f"{path}: expected str, got {_fmt(value)}")
     raise TypeError(f"{path}: unsupported annotation {tp!r} in a config section")
+
+
+def _each(items: Any, errors: list[str] | None) -> list[Any]:
+    """Convert ``(path, value, type)`` items; with ``errors``, a bad item is recorded and the others still checked."""
+    out = []
+    for path, value, tp in items:
+        try:
+            out.append(_convert(value, tp, path, errors))
+        except ConfigError as exc:
+            if errors is None:
+                raise
+            errors.append(str(exc))
+            out.append(_INVALID)
+    return out
 
 
 def _check(value: Any, tp: Any, meta: Mapping[str, Any], path: str) -> None:
@@ -157,40 +190,76 @@ def from_dict(cls: type[T], data: Mapping[str, Any] | None, path: str = "") -> T
     """Build the frozen dataclass ``cls`` from ``data``; missing keys take the field defaults.
 
     Raises:
-        ConfigError: on an unknown key, a missing required key, a wrong type or a value out of
-            range; the message starts with the dotted key path.
+        ConfigError: on the first unknown key, missing required key, wrong type or value out of
+            range; the message starts with the dotted key path (:func:`collect_errors` lists them all).
     """
+    return _from_dict(cls, data, path, None)
+
+
+def collect_errors(cls: type, data: Mapping[str, Any] | None, path: str = "") -> list[str]:
+    """Every problem :func:`from_dict` would raise for ``data``, one message each, in field order.
+
+    Each section is checked independently: an unknown key, a wrong type and a value out of range in
+    three sections give three messages. A section's ``validate`` hook runs only once its own fields
+    are valid (it needs the built section), so cross-field messages follow the field messages they
+    do not depend on.
+    """
+    errors: list[str] = []
+    try:
+        _from_dict(cls, data, path, errors)
+    except ConfigError as exc:  # the root itself is not a mapping
+        errors.append(str(exc))
+    return errors
+
+
+def _from_dict(cls: type[T], data: Mapping[str, Any] | None, path: str, errors: list[str] | None) -> T:
     data = {} if data is None else data
     prefix = f"{path}." if path else ""
     if not isinstance(data, Mapping):
         raise ConfigError(f"{path or '<root>'}: expected a mapping ({cls.__name__}), got {_fmt(data)}")
     hints = get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        known = ", ".join(sorted(fields))
-        raise ConfigError(f"{prefix}{unknown[0]}: unknown key (known keys of {path or '<root>'}: {known})")
+    failed = False
+    known = ", ".join(sorted(fields))
+    for key in sorted(set(data) - set(fields), key=str):
+        message = f"{prefix}{key}: unknown key (known keys of {path or '<root>'}: {known})"
+        if errors is None:
+            raise ConfigError(message)
+        errors.append(message)
+        failed = True
     kwargs: dict[str, Any] = {}
     for name, fld in fields.items():
         key_path = f"{prefix}{name}"
-        if name in data:
-            value = _convert(data[name], hints[name], key_path)
-        elif fld.default is not _MISSING:
-            value = fld.default
-        elif fld.default_factory is not _MISSING:  # type: ignore[misc]
-            value = fld.default_factory()  # type: ignore[misc]
-        else:
-            raise ConfigError(f"{key_path}: required key is missing (expected {_type_name(hints[name])})")
-        if name in data:
-            _check(value, hints[name], fld.metadata, key_path)
+        try:
+            if name in data:
+                value = _convert(data[name], hints[name], key_path, errors)
+                if value is not _INVALID:
+                    _check(value, hints[name], fld.metadata, key_path)
+            elif fld.default is not _MISSING:
+                value = fld.default
+            elif fld.default_factory is not _MISSING:  # type: ignore[misc]
+                value = fld.default_factory()  # type: ignore[misc]
+            else:
+                raise ConfigError(f"{key_path}: required key is missing (expected {_type_name(hints[name])})")
+        except ConfigError as exc:
+            if errors is None:
+                raise
+            errors.append(str(exc))
+            value = _INVALID
+        failed = failed or value is _INVALID
         kwargs[name] = value
+    if failed:
+        return _INVALID
     obj = cls(**kwargs)
     post = getattr(obj, "validate", None)
     if callable(post):
         try:
             post()
         except ConfigError as exc:
-            raise ConfigError(f"{prefix}{exc}") from None
+            if errors is None:
+                raise ConfigError(f"{prefix}{exc}") from None
+            errors.append(f"{prefix}{exc}")
+            return _INVALID
     return obj
 
 
