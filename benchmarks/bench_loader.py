@@ -72,8 +72,9 @@ def synthetic_kitti_world(
     """
     syn = params.data.synthetic
     raw = dataclasses.replace(
-        syn.kitti_raw, dates=syn.kitti_raw.dates[:1], drives_per_date=drives, frames_per_drive=frames_per_drive, test_drives=1,
-        stereo=False, truth_flow=False, height=height or syn.kitti_raw.height, width=width or syn.kitti_raw.width,
+        syn.kitti_raw, dates=syn.kitti_raw.dates[:1], drives_per_date=drives, frames_per_drive=frames_per_drive,
+        test_drives=1, stereo=False, truth_flow=False, height=height or syn.kitti_raw.height,
+        width=width or syn.kitti_raw.width,
     )  # fmt: skip
     key = repr(raw)
     if key in _WORLD:

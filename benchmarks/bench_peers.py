@@ -149,7 +149,8 @@ class _Worker:
         line = self._read()
         if not line.startswith("ready "):
             raise RuntimeError(
-                f"bench_peers: worker {self.name!r} ({' '.join(self.cmd)}) did not start (said {line!r}; its stderr is above)"
+                f"bench_peers: worker {self.name!r} ({' '.join(self.cmd)}) did not start "
+                f"(said {line!r}; its stderr is above)"
             )
         self.info.update(json.loads(line[len("ready ") :]))
 
@@ -235,7 +236,8 @@ class _Pool:
             ratio = r.get("paired_ratio_official_over_ours")
             text = f"{ratio['median']:.2f} [{ratio['q25']:.2f}-{ratio['q75']:.2f}]" if ratio else "baseline"
             print(
-                f"  {r['variant']:<42} params {r['parameters'] or 0:>11,} (trained {r['trained_parameters'] or 0:>11,})  "
+                f"  {r['variant']:<42} params {r['parameters'] or 0:>11,} "
+                f"(trained {r['trained_parameters'] or 0:>11,})  "
                 f"step {r['median_step_s'] or float('nan'):8.3f} s  ratio {text}"
             )
 

@@ -19,13 +19,14 @@ Variants are the loop's own switches, ``train.precision`` and ``train.channels_l
 run's :class:`~umdepth.training.TrainConfig` with them replaced): ``fp32`` (contiguous), ``bf16``
 (autocast), ``bf16+cl`` (autocast + channels_last), and ``fp32 NaN-fill (before)``: fp32 with
 ``torch.utils.deterministic.fill_uninitialized_memory`` back on, as every step ran before
-:func:`~umdepth.training.determinism.configure` turned it off (its ratio < 1 is that change's gain). One timed call is one loop step, built from
-:mod:`umdepth.training.loop`'s pieces in the loop's order (the loop has no per-step function to
-call): ``to_device(batch, channels_last=...)``, ``torch.autocast(..., enabled=precision == "bf16")``
-around the step function, the finite-loss check, ``zero_grad`` / ``backward`` / Adam
-(:func:`~umdepth.training.schedule.build_optimizer` over the model's parameter groups) / the
-``LambdaLR`` schedule, under the run's ``configure(threads, deterministic)``. The step is one
-before the teacher freeze (the first 3/4 of a student run; after it the teacher is not trained).
+:func:`~umdepth.training.determinism.configure` turned it off (its ratio < 1 is that change's gain). One
+timed call is one loop step, built from :mod:`umdepth.training.loop`'s pieces in the loop's order (the
+loop has no per-step function to call): ``to_device(batch, channels_last=...)``,
+``torch.autocast(..., enabled=precision == "bf16")`` around the step function, the finite-loss check,
+``zero_grad`` / ``backward`` / Adam (:func:`~umdepth.training.schedule.build_optimizer` over the model's
+parameter groups) / the ``LambdaLR`` schedule, under the run's ``configure(threads, deterministic)``.
+The step is one before the teacher freeze (the first 3/4 of a student run; after it the teacher is not
+trained).
 
 Inputs are synthetic (:func:`synthetic_batch`): smooth random textures panning by a few pixels
 between frames, KITTI's normalised K, all frames valid, no matching augmentation, and a cached flow
@@ -262,9 +263,10 @@ def _tiny_models(params: Params) -> Any:
     teacher = with_overrides(m.teacher, {"encoder.width": 0.0625, "decoder_channels": [4, 4, 8, 8, 16]})
     pose = with_overrides(m.pose, {"encoder.width": 0.0625, "hidden_channels": 8})
     student = with_overrides(m.student, {
-        "encoder.name": "groupmamba", "encoder.stem_channels": 8, "encoder.dims": [16, 16, 16, 16], "encoder.depths": [1, 1, 1, 1],
-        "encoder.mlp_ratios": None, "pbu.channels": [4, 4, 8, 8, 8, 8], "pbu.n_bins": 8, "pbu.bin_width_hidden": 8, "pbu.bin_logit_hidden": 8,
-        "pbu.prompt_size": [2, 4], "pbu.refine_hidden": 16, "plain_channels": [4, 4, 8, 8, 16], "cost_volume.num_depth_bins": 8,
+        "encoder.name": "groupmamba", "encoder.stem_channels": 8, "encoder.dims": [16, 16, 16, 16],
+        "encoder.depths": [1, 1, 1, 1], "encoder.mlp_ratios": None, "pbu.channels": [4, 4, 8, 8, 8, 8], "pbu.n_bins": 8,
+        "pbu.bin_width_hidden": 8, "pbu.bin_logit_hidden": 8, "pbu.prompt_size": [2, 4], "pbu.refine_hidden": 16,
+        "plain_channels": [4, 4, 8, 8, 16], "cost_volume.num_depth_bins": 8,
     })  # fmt: skip
     return dataclasses.replace(m, teacher=teacher, pose=pose, student=student)
 
@@ -349,7 +351,8 @@ class LoopStep:
                 if self.non_finite is None:
                     self.non_finite = str(exc)
                     print(
-                        f"[bench] WARNING {self.setup.name} precision={cfg.precision} channels_last={cfg.channels_last}: {exc} "
+                        f"[bench] WARNING {self.setup.name} precision={cfg.precision} "
+                        f"channels_last={cfg.channels_last}: {exc} "
                         "(the loop would stop here; timing goes on)",
                         file=sys.stderr,
                         flush=True,

@@ -149,7 +149,8 @@ def print_table(records: list[dict[str, Any]]) -> str:
             continue
         for row in rec["variants"]:
             lines.append(
-                f"{rec['case']:<44} {row['variant']:<28} {row['median_s'] * 1e3:>10.2f} {row['speedup_vs_baseline']:>10.2f}"
+                f"{rec['case']:<44} {row['variant']:<28} {row['median_s'] * 1e3:>10.2f} "
+                f"{row['speedup_vs_baseline']:>10.2f}"
             )
         if rec.get("target"):
             lines.append(f"{'':<44} target: {rec['target']}")

@@ -1,8 +1,9 @@
-"""A training step in its own process, for :mod:`benchmarks.bench_step_settings` (OpenMP reads its settings once per process).
+"""A training step in its own process, for :mod:`benchmarks.bench_step_settings` (OpenMP reads its settings once
+per process).
 
-``python -m benchmarks.step_worker MODEL [--size embedded|paper|tiny] [--before] [--bf16-cl] [--default-malloc]`` builds the loop step of
-``MODEL`` (:func:`benchmarks.bench_training.build_setup`: the embedded size of params.yaml, 1 x 192 x 640 with
-the paper profile, or tiny networks at 1 x 64 x 64; fp32 contiguous, or with ``--bf16-cl`` the loop's
+``python -m benchmarks.step_worker MODEL [--size embedded|paper|tiny] [--before] [--bf16-cl] [--default-malloc]``
+builds the loop step of ``MODEL`` (:func:`benchmarks.bench_training.build_setup`: the embedded size of params.yaml,
+1 x 192 x 640 with the paper profile, or tiny networks at 1 x 64 x 64; fp32 contiguous, or with ``--bf16-cl`` the loop's
 ``precision: bf16`` + ``channels_last: true``), prints ``ready``, then answers each ``step`` line on
 stdin with ``done <seconds>`` after one loop step; it exits on ``quit`` or at the end of stdin (so it
 never outlives the bench). ``--default-malloc``: ``train.retain_freed_memory: false`` (:mod:`umdepth.allocator`).
@@ -23,7 +24,8 @@ import time
 
 
 def _restore_earlier_kernels() -> None:
-    """The refiner's dilated conv and SSIM's contiguous box filter as before (the NaN fill: ``LoopStep(nan_fill=True)``)."""
+    """The refiner's dilated conv and SSIM's contiguous box filter as before (the NaN fill:
+    ``LoopStep(nan_fill=True)``)."""
     import torch
     import torch.nn.functional as F
 

@@ -1,4 +1,7 @@
-"""DVC stage `train_odometry` (pose net + trajectories of the test sequences): see :mod:`umdepth.stages.train_odometry`."""
+"""DVC stage `train_odometry` (pose net + trajectories of the test sequences).
+
+See :mod:`umdepth.stages.train_odometry`.
+"""
 
 from umdepth.stages.entry import run_stage
 
