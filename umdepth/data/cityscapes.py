@@ -3,7 +3,8 @@
 Layout (``<split>`` is ``train``/``val``/``test``, names are ``<city>_<seq:06d>_<frame:06d>``)::
 
     <root>/leftImg8bit_sequence/<split>/<city>/<name>_leftImg8bit.png   (30-frame snippets)
-    <root>/camera/<split>/<city>/<name>_camera.json   {"extrinsic": {"baseline", ...}, "intrinsic": {"fx", "fy", "u0", "v0"}}
+    <root>/camera/<split>/<city>/<name>_camera.json
+        {"extrinsic": {"baseline", ...}, "intrinsic": {"fx", "fy", "u0", "v0"}}
     <root>/disparity/<split>/<city>/<name>_disparity.png   uint16 p: disparity = (p - 1) / 256 for p > 0, 0 = invalid
 
 The annotated frame of each snippet (its 20th frame, ``_000019`` for the first snippets of a city)

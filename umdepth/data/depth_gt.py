@@ -106,11 +106,13 @@ def load_depth_gt(path: str | os.PathLike[str]) -> DepthGT:
     n = len(arrays["names"])
     if arrays["shapes"].shape != (n, 2) or arrays["offsets"].shape != (n + 1,):
         raise DepthGTError(
-            f"{path}: inconsistent GT artifact (names {n}, shapes {arrays['shapes'].shape}, offsets {arrays['offsets'].shape})"
+            f"{path}: inconsistent GT artifact (names {n}, shapes {arrays['shapes'].shape}, "
+            f"offsets {arrays['offsets'].shape})"
         )
     if int(arrays["offsets"][-1]) != arrays["index"].size or arrays["index"].size != arrays["depth"].size:
         raise DepthGTError(
-            f"{path}: inconsistent GT artifact (offsets end {int(arrays['offsets'][-1])}, index {arrays['index'].size}, depth {arrays['depth'].size})"
+            f"{path}: inconsistent GT artifact (offsets end {int(arrays['offsets'][-1])}, "
+            f"index {arrays['index'].size}, depth {arrays['depth'].size})"
         )
     return DepthGT(
         names=tuple(str(s) for s in arrays["names"]),

@@ -174,10 +174,9 @@ class KittiOdometryDataset(MonoSequenceDataset):
         if not d.is_dir():
             raise FileNotFoundError(f"{d}: odometry sequence folder not found")
         n = len(read_times(d / "times.txt"))
-        if not odometry_image_path(self.root, seq, n - 1, self.side, self.img_ext).is_file():
-            raise FileNotFoundError(
-                f"{odometry_image_path(self.root, seq, n - 1, self.side, self.img_ext)}: last image of the {n} frames of times.txt not found"
-            )
+        last = odometry_image_path(self.root, seq, n - 1, self.side, self.img_ext)
+        if not last.is_file():
+            raise FileNotFoundError(f"{last}: last image of the {n} frames of times.txt not found")
         return n
 
     def __len__(self) -> int:

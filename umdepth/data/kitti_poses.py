@@ -108,12 +108,14 @@ def read_pose_file(path: str | os.PathLike[str]) -> PoseFile:
             off = float(np.abs(R.T @ R - np.eye(3)).max())
             if off > ROTATION_TOLERANCE:
                 raise PoseFileError(
-                    f"{path}:{lineno}: the pose's rotation block is not orthonormal (max |R^T R - I| = {off:.3g} > {ROTATION_TOLERANCE:g}): "
+                    f"{path}:{lineno}: the pose's rotation block is not orthonormal "
+                    f"(max |R^T R - I| = {off:.3g} > {ROTATION_TOLERANCE:g}): "
                     f"expected 12 numbers r11 r12 r13 tx r21 r22 r23 ty r31 r32 r33 tz of a rigid camera-to-world pose"
                 )
             if np.linalg.det(R) < 0:
                 raise PoseFileError(
-                    f"{path}:{lineno}: the pose's rotation block is a reflection (det {np.linalg.det(R):.3f}), not a rotation"
+                    f"{path}:{lineno}: the pose's rotation block is a reflection (det {np.linalg.det(R):.3f}), "
+                    "not a rotation"
                 )
             rows.append(values)
     if not rows:
@@ -182,7 +184,8 @@ def write_kitti_poses(path: str | os.PathLike[str], poses: np.ndarray, frames: n
             or (f.size and (f[0] < 0 or np.any(np.diff(f) <= 0)))
         ):
             raise PoseFileError(
-                f"{path}: frames must be {arr.shape[0]} increasing non-negative integers, one per pose; got {f.dtype} {f.shape}"
+                f"{path}: frames must be {arr.shape[0]} increasing non-negative integers, one per pose; "
+                f"got {f.dtype} {f.shape}"
             )
         index = [f"{int(i)} " for i in f]
     flat = arr[:, :3, :].reshape(-1, 12)

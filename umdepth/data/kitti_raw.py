@@ -73,7 +73,10 @@ def item_generator(seed: int, epoch: int, index: int) -> torch.Generator:
 
 
 def resize_nearest(m: np.ndarray, size: tuple[int, int] | None) -> np.ndarray:
-    """Nearest-neighbour resize of an (H, W) map to ``size`` (H, W); None keeps it (as monodepth2's order-0 GT resize)."""
+    """Nearest-neighbour resize of an (H, W) map to ``size`` (H, W).
+
+    None keeps it (as monodepth2's order-0 GT resize).
+    """
     if size is None or tuple(m.shape[:2]) == tuple(size):
         return m
     src = m.astype(np.uint8) if m.dtype == bool else m
@@ -85,8 +88,8 @@ class MonoSequenceDataset(Dataset):
     """Shared item machinery of the sequence datasets (subclasses say where frames live).
 
     Subclasses implement ``__len__``, :meth:`frame_path` (path of frame ``fid`` of item ``index``),
-    :meth:`intrinsics` (normalised K of the item, given the size of frame 0 as read) and may override :meth:`read_frame` (e.g. a crop)
-    and :meth:`extras` (GT, poses, truth).
+    :meth:`intrinsics` (normalised K of the item, given the size of frame 0 as read) and may override
+    :meth:`read_frame` (e.g. a crop) and :meth:`extras` (GT, poses, truth).
 
     Args:
         height, width: size of scale 0.
@@ -301,7 +304,8 @@ class KittiRawDataset(MonoSequenceDataset):
             ]
             if missing:
                 raise FileNotFoundError(
-                    f"{missing[0]}: image named by the split not found ({len(missing)} of {len(self.lines)} split lines lack their image)"
+                    f"{missing[0]}: image named by the split not found "
+                    f"({len(missing)} of {len(self.lines)} split lines lack their image)"
                 )
 
     def __len__(self) -> int:

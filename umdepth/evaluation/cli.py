@@ -118,9 +118,8 @@ def load_predictions(path: str | os.PathLike[str], pred_kind: str | None = None)
                 out["names"] = tuple(str(s) for s in z["names"]) if "names" in z.files else None
                 out["uncert"] = z["uncert"] if "uncert" in z.files else None
                 if pred_kind is not None and pred_kind != out["kind"]:
-                    raise EvaluationInputError(
-                        f"{path}: --pred-kind {pred_kind} but the file holds '{'disp' if out['kind'] == 'disparity' else 'depth'}'"
-                    )
+                    held = "disp" if out["kind"] == "disparity" else "depth"
+                    raise EvaluationInputError(f"{path}: --pred-kind {pred_kind} but the file holds '{held}'")
     except EvaluationInputError:
         raise
     except Exception as exc:  # bad zip / header / pickle-only arrays
@@ -159,11 +158,13 @@ def run_odometry(args: argparse.Namespace) -> int:
     pred = est.poses
     if not est.indexed and gt.shape[0] != pred.shape[0]:
         raise EvaluationInputError(
-            f"{args.pred} has {pred.shape[0]} poses but {args.gt} has {gt.shape[0]}: trajectories must have equal length"
+            f"{args.pred} has {pred.shape[0]} poses but {args.gt} has {gt.shape[0]}: "
+            "trajectories must have equal length"
         )
     if est.indexed and est.frames[-1] >= gt.shape[0]:
         raise EvaluationInputError(
-            f"{args.pred} holds frame {int(est.frames[-1])} but {args.gt} has {gt.shape[0]} poses (frames 0-{gt.shape[0] - 1})"
+            f"{args.pred} holds frame {int(est.frames[-1])} but {args.gt} has {gt.shape[0]} poses "
+            f"(frames 0-{gt.shape[0] - 1})"
         )
     cfg = from_dict(
         OdometryEvalConfig,
@@ -177,9 +178,11 @@ def run_odometry(args: argparse.Namespace) -> int:
         else f"{m['n_frames']} of {m['n_gt_frames']} frames"
     )
     text = (
-        f"{Path(args.pred).name} vs {Path(args.gt).name} ({frames}, {m['gt_path_length']:.1f} m, align {m['align']}, scale {m['scale']:.4f})\n"
+        f"{Path(args.pred).name} vs {Path(args.gt).name} ({frames}, {m['gt_path_length']:.1f} m, "
+        f"align {m['align']}, scale {m['scale']:.4f})\n"
         f"  t_err {m['t_err']:.2f} %   r_err {m['r_err']:.2f} deg/100m   ATE {m['ate']:.2f} m   "
-        f"RPE {m['rpe_trans']:.4f} m, {m['rpe_rot']:.4f} deg   5-frame ATE {m['ate_5frame']:.4f} ± {m['ate_5frame_std']:.4f} m"
+        f"RPE {m['rpe_trans']:.4f} m, {m['rpe_rot']:.4f} deg   "
+        f"5-frame ATE {m['ate_5frame']:.4f} ± {m['ate_5frame_std']:.4f} m"
         + "".join(f"\n  warning: {w}" for w in m["warnings"])
     )
     _emit(m, args, text)
@@ -302,7 +305,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     dp.add_argument(
         "--allow-resize",
         action="store_true",
-        help="resize predictions whose aspect ratio is more than 1%% off the GT's (e.g. 1024x320, or 416x128 for Cityscapes) instead of refusing them",
+        help=(
+            "resize predictions whose aspect ratio is more than 1%% off the GT's "
+            "(e.g. 1024x320, or 416x128 for Cityscapes) instead of refusing them"
+        ),
     )
     dp.add_argument("--per-image", metavar="CSV", help="also write per-image errors as CSV")
     dp.add_argument("--json", action="store_true", help="print the metrics as one JSON line")

@@ -202,7 +202,10 @@ def check_prediction_shapes(
         th = kept_height(h, cfg)
         if (ph, pw) == (th, w) or min(ph, pw, th, w) <= 0:
             continue
-        what = f"{name}: prediction {i} has (h, w) = ({ph}, {pw}) (array {tuple(pred.shape)}) but its ground truth has (H, W) = ({th}, {w})"
+        what = (
+            f"{name}: prediction {i} has (h, w) = ({ph}, {pw}) (array {tuple(pred.shape)}) "
+            f"but its ground truth has (H, W) = ({th}, {w})"
+        )
         if th != h:
             what += f" (the evaluated top {th} of {h} rows)"
         if ph != pw and th != w and (ph > pw) != (th > w):
@@ -377,7 +380,8 @@ def protocol_pixels(
         good = np.isfinite(pred_depth) & (pred_depth > 0)
         if not good.all():
             raise EvaluationInputError(
-                f"pred[{i}]: {int(np.sum(~good))} valid GT pixels get a non-positive or non-finite predicted depth (disparity <= 0?)"
+                f"pred[{i}]: {int(np.sum(~good))} valid GT pixels get a non-positive or non-finite predicted depth "
+                "(disparity <= 0?)"
             )
         # In-place float32 arithmetic mirrors the reference (pred float32, GT and ratio float64).
         if cfg.pred_depth_scale_factor != 1.0:

@@ -111,7 +111,8 @@ def warp_image(
     """
     if src.ndim != 4 or src.shape[0] != depth.shape[0]:
         raise ValueError(
-            f"warp_image: src: expected shape (B, C, H, W) with B = depth batch {depth.shape[0]}, got {tuple(src.shape)}"
+            f"warp_image: src: expected shape (B, C, H, W) with B = depth batch {depth.shape[0]}, "
+            f"got {tuple(src.shape)}"
         )
     points = backproject(depth, inv_K)
     pix, z = project(points, K, T_src_from_tgt)

@@ -44,9 +44,11 @@ def _run(args: argparse.Namespace) -> int:
     if summary.metric_scale is None:
         units = "relative depth (network units, not metres: --scale or --scale-from for metres)"
     else:
-        units = f"metres (x {summary.metric_scale:.6g} per network unit{f', from {args.scale_from}' if args.scale_from else ''})"
+        source = f", from {args.scale_from}" if args.scale_from else ""
+        units = f"metres (x {summary.metric_scale:.6g} per network unit{source})"
     print(
-        f"{summary.frames} frame(s) with the {summary.network} network, {units} -> {summary.out_dir} ({len(summary.files)} files)"
+        f"{summary.frames} frame(s) with the {summary.network} network, {units} -> {summary.out_dir} "
+        f"({len(summary.files)} files)"
     )
     return 0
 
@@ -56,10 +58,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "predict",
         help="depth of an image folder or a video with a trained checkpoint",
-        description="Monocular self-supervised depth has no metric scale. By default writes <name>_depth_relative.npz "
-        "(depth and disparity in the network's own units, [log_variance]) and <name>_preview.png (magma on disparity) per "
-        "frame. With a metric scale (--scale, or --scale-from a depth evaluation's metrics.json) writes metres: "
-        "<name>_depth.npz and <name>_depth.png (uint16, metres * 256, the KITTI convention).",
+        description=(
+            "Monocular self-supervised depth has no metric scale. By default writes <name>_depth_relative.npz "
+            "(depth and disparity in the network's own units, [log_variance]) and <name>_preview.png "
+            "(magma on disparity) per frame. With a metric scale (--scale, or --scale-from a depth evaluation's "
+            "metrics.json) writes metres: <name>_depth.npz and <name>_depth.png (uint16, metres * 256, the KITTI "
+            "convention)."
+        ),
     )
     p.add_argument("input", help="a folder of images (sorted by name = frame order) or a video file")
     p.add_argument("--checkpoint", required=True, help="model.pt of a training stage (or a step_*.pt checkpoint)")

@@ -135,13 +135,15 @@ class DepthPredictor:
             raise PredictError(f"network: expected auto, teacher or student, got {network!r}")
         if self.network == "student" and not isinstance(system, StudentSystem):
             raise PredictError(
-                "network: 'student' needs a student checkpoint; this one holds a single-frame teacher (use --network teacher)"
+                "network: 'student' needs a student checkpoint; this one holds a single-frame teacher "
+                "(use --network teacher)"
             )
         self.height = int(height or description["height"])
         self.width = int(width or description["width"])
         if self.height % 32 or self.width % 32:
             raise PredictError(
-                f"height/width: the networks need multiples of 32 (five stride-2 levels), got {self.height}x{self.width}"
+                f"height/width: the networks need multiples of 32 (five stride-2 levels), "
+                f"got {self.height}x{self.width}"
             )
         self.device = torch.device(device)
         self.system = system.to(self.device).eval()
@@ -361,7 +363,8 @@ def scale_from_metrics(
     p = Path(path)
     if not p.is_file():
         raise PredictError(
-            f"{p}: no such file (expected the metrics.json of a depth evaluation, artifacts/evaluate/<model>/metrics.json)"
+            f"{p}: no such file "
+            "(expected the metrics.json of a depth evaluation, artifacts/evaluate/<model>/metrics.json)"
         )
     try:
         m = json.loads(p.read_text(encoding="utf-8"))
@@ -369,7 +372,8 @@ def scale_from_metrics(
         raise PredictError(f"{p}: not a JSON file ({exc})") from None
     if not isinstance(m, dict) or "ratio_median" not in m:
         raise PredictError(
-            f"{p}: no 'ratio_median' (expected the metrics.json of a depth evaluation, artifacts/evaluate/<model>/metrics.json)"
+            f"{p}: no 'ratio_median' "
+            "(expected the metrics.json of a depth evaluation, artifacts/evaluate/<model>/metrics.json)"
         )
     ratio, factor, median_scaling = (
         m["ratio_median"],
@@ -388,7 +392,8 @@ def scale_from_metrics(
         )
     if params_hash is not None and m.get("params_hash") not in (None, params_hash):
         raise PredictError(
-            f"{p}: measured the training run with params hash {m['params_hash']}; the checkpoint holds run {params_hash}"
+            f"{p}: measured the training run with params hash {m['params_hash']}; "
+            f"the checkpoint holds run {params_hash}"
         )
     return float(factor * ratio) if median_scaling else float(factor)
 
@@ -452,7 +457,8 @@ def predict_frames(
     for name, image in tqdm(frames, total=total, desc="predict", unit="frame", disable=not progress):
         if previous is not None and previous.shape != image.shape:
             raise PredictError(
-                f"{name}: frame size {image.shape[:2]} differs from the previous frame's {previous.shape[:2]} (a sequence has one size)"
+                f"{name}: frame size {image.shape[:2]} differs from the previous frame's {previous.shape[:2]} "
+                "(a sequence has one size)"
             )
         result = predictor(image, previous if predictor.uses_previous else None)
         written += _write_outputs(out, name, result, formats, preview, depth_scale)
@@ -474,7 +480,8 @@ def _formats(formats: Sequence[str] | None, preview: bool, depth_scale: float | 
     if "png16" in formats and depth_scale is None:
         raise PredictError(
             "format png16 is the KITTI depth map (metres * 256) and needs metres: give the metric scale with "
-            "--scale FACTOR or --scale-from artifacts/evaluate/<model>/metrics.json (without one, npz holds relative depth)"
+            "--scale FACTOR or --scale-from artifacts/evaluate/<model>/metrics.json "
+            "(without one, npz holds relative depth)"
         )
     return tuple(formats)
 

@@ -62,7 +62,8 @@ def consistency_mask(
     _check_depth("consistency_mask", "teacher_depth", teacher_depth)
     if cost_volume_depth.shape[0] != teacher_depth.shape[0]:
         raise ValueError(
-            f"consistency_mask: cost_volume_depth batch {cost_volume_depth.shape[0]} != teacher_depth batch {teacher_depth.shape[0]}"
+            f"consistency_mask: cost_volume_depth batch {cost_volume_depth.shape[0]} "
+            f"!= teacher_depth batch {teacher_depth.shape[0]}"
         )
     d_cv = cost_volume_depth.to(teacher_depth.dtype)
     if d_cv.shape[-2:] != teacher_depth.shape[-2:]:

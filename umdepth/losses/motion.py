@@ -2,7 +2,8 @@ r"""Motion mask from optical vs rigid flow (eqs. (10)-(12)).
 
 .. math::
 
-    M_{flow} = \lVert F_{t \to t-1} - \hat F_{t \to t-1} \rVert_2 > \tau, \qquad \tau = \mathrm{mean}_{image}\lVert F - \hat F\rVert_2
+    M_{flow} = \lVert F_{t \to t-1} - \hat F_{t \to t-1} \rVert_2 > \tau, \qquad
+    \tau = \mathrm{mean}_{image}\lVert F - \hat F\rVert_2
 
 ``F`` is the optical flow of the (frozen) flow teacher (eq. (10)), ``F_hat`` the rigid flow of the teacher's
 depth and pose (eq. (11), :func:`umdepth.geometry.rigid_flow`), both target -> source in pixels.

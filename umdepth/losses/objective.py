@@ -153,8 +153,8 @@ class _Context:
         assert isinstance(td, Tensor)
         if s != 0:
             raise ValueError(
-                f"objective: term {term!r} with consistency_teacher 'same_scale' needs ObjectiveInputs.teacher_depth as scale -> depth, "
-                f"got one map"
+                f"objective: term {term!r} with consistency_teacher 'same_scale' needs "
+                "ObjectiveInputs.teacher_depth as scale -> depth, got one map"
             )
         return td
 
@@ -268,8 +268,8 @@ def _uncertainty(ctx: _Context) -> Tensor:
     scales = [s for s in ctx.cfg.scales if s in log_var]
     if not scales:
         raise ValueError(
-            f"objective: term 'uncertainty' needs ObjectiveInputs.log_variance at one of scales {list(ctx.cfg.scales)}, "
-            f"got {sorted(log_var)}"
+            "objective: term 'uncertainty' needs ObjectiveInputs.log_variance at one of scales "
+            f"{list(ctx.cfg.scales)}, got {sorted(log_var)}"
         )
     losses, maps = [], []
     gradient = ctx.cfg.uncertainty_residual == "gradient"
@@ -297,7 +297,10 @@ _TERM_FUNCTIONS: dict[str, Callable[[_Context], Tensor]] = {
 
 
 class Objective:
-    """Callable objective of eqs. (9) and (17) holding only the enabled terms (see module docstring). Stateless between calls."""
+    """Callable objective of eqs. (9) and (17) holding only the enabled terms (see module docstring).
+
+    Stateless between calls.
+    """
 
     def __init__(self, config: ObjectiveConfig) -> None:
         config.validate()  # a config built directly (not through from_dict) is checked here

@@ -336,7 +336,8 @@ def photometric_loss(
             identity = identity_errors(identity_sources, target, **kw)  # type: ignore[arg-type]
         elif len(identity) != len(identity_sources):
             raise ValueError(
-                f"photometric_loss: identity: expected one error per identity source ({len(identity_sources)}), got {len(identity)}"
+                f"photometric_loss: identity: expected one error per identity source ({len(identity_sources)}), "
+                f"got {len(identity)}"
             )
         residual, keep = automask(reprojection, identity, noise_std=noise_std, generator=generator)
         w = keep.to(residual.dtype)

@@ -46,7 +46,8 @@ def smoothness_loss(disp: Tensor, image: Tensor, *, normalise: bool = True) -> T
         raise ValueError(f"smoothness_loss: disp: expected shape (B, 1, H, W), got {tuple(disp.shape)}")
     if image.ndim != 4 or image.shape[0] != disp.shape[0] or image.shape[-2:] != disp.shape[-2:]:
         raise ValueError(
-            f"smoothness_loss: image: expected shape (B, C, {disp.shape[2]}, {disp.shape[3]}) with B = {disp.shape[0]}, "
+            f"smoothness_loss: image: expected shape (B, C, {disp.shape[2]}, {disp.shape[3]}) "
+            f"with B = {disp.shape[0]}, "
             f"got {tuple(image.shape)}"
         )
     d = normalise_disparity(disp) if normalise else disp

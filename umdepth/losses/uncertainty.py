@@ -64,7 +64,8 @@ def uncertainty_loss(
     """
     if residual.shape != log_variance.shape:
         raise ValueError(
-            f"uncertainty_loss: residual {tuple(residual.shape)} and log_variance {tuple(log_variance.shape)} must have one shape"
+            f"uncertainty_loss: residual {tuple(residual.shape)} and log_variance {tuple(log_variance.shape)} "
+            "must have one shape"
         )
     # at least float32 (bf16/fp16 inputs are promoted; float64 stays float64)
     dtype = torch.promote_types(log_variance.dtype, torch.float32)

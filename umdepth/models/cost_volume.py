@@ -241,7 +241,8 @@ class AdaptiveDepthRange(nn.Module):
         lo, hi = self._widened_statistics(teacher_depth)
         if not lo < hi:  # an EMA step may pass through such a batch; a range set at once may not
             raise ValueError(
-                f"teacher_depth: the widened range ({float(lo):.4g}, {float(hi):.4g}) is empty (constant depth below the floor?)"
+                f"teacher_depth: the widened range ({float(lo):.4g}, {float(hi):.4g}) is empty "
+                "(constant depth below the floor?)"
             )
         self.min_depth.fill_(float(lo))
         self.max_depth.fill_(float(hi))

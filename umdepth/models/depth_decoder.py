@@ -136,7 +136,8 @@ def select_scales(configured: Sequence[int], asked: Sequence[int] | None, owner:
     unknown = sorted(set(asked) - set(configured))
     if unknown or not asked:
         raise ValueError(
-            f"{owner} scales: expected a non-empty subset of the configured scales {sorted(configured)}, got {list(asked)}"
+            f"{owner} scales: expected a non-empty subset of the configured scales {sorted(configured)}, "
+            f"got {list(asked)}"
         )
     return tuple(sorted(set(asked)))
 

@@ -228,7 +228,8 @@ class PBUHRNet(nn.Module):
         if self.uses_depth_range:
             if depth_range is None:
                 raise ValueError(
-                    "PBUHRNet: bin_range 'cost_volume' needs depth_range=(d_min, d_max) (the Student passes its matching range)"
+                    "PBUHRNet: bin_range 'cost_volume' needs depth_range=(d_min, d_max) "
+                    "(the Student passes its matching range)"
                 )
             lo, hi = float(depth_range[0]), float(depth_range[1])
         centres = bin_centres(self.bin_widths(bottleneck), lo, hi)  # (B, n) fp32

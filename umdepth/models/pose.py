@@ -86,13 +86,15 @@ class PoseNet(nn.Module):
         """Args: two (B, 3, H, W) frames in temporal order, values in [0, 1]."""
         if earlier.shape != later.shape or earlier.dim() != 4:
             raise ValueError(
-                f"earlier/later: expected equal (B, 3, H, W) shapes, got {tuple(earlier.shape)} and {tuple(later.shape)}"
+                f"earlier/later: expected equal (B, 3, H, W) shapes, "
+                f"got {tuple(earlier.shape)} and {tuple(later.shape)}"
             )
         return self.decoder(self.encoder(torch.cat([earlier, later], dim=1))[-1])
 
 
 def pose_source_from_target(pose_net: PoseNet, target: Tensor, source: Tensor, source_offset: int) -> Tensor:
-    """``T_source_from_target`` (B, 4, 4), the ``T_{t->s}`` of eq. (2), for a source frame at ``source_offset`` (-1, +1, ...) from the target.
+    """``T_source_from_target`` (B, 4, 4), the ``T_{t->s}`` of eq. (2), for a source frame at ``source_offset``
+    (-1, +1, ...) from the target.
 
     Frames enter the pose net in temporal order; a source before the target gets the inverted matrix
     (monodepth2's rule, see the module docstring).

@@ -37,7 +37,8 @@ class PromptGenerator(nn.Module):
         super().__init__()
         if prompt_len < 1 or prompt_channels < 1 or min(prompt_size) < 1:
             raise ValueError(
-                f"prompt_len/prompt_channels/prompt_size: expected positive values, got {prompt_len}, {prompt_channels}, {prompt_size}"
+                "prompt_len/prompt_channels/prompt_size: expected positive values, "
+                f"got {prompt_len}, {prompt_channels}, {prompt_size}"
             )
         # PromptIR draws its prompt bank from U[0, 1); the maps carry no prior information.
         self.bank = nn.Parameter(torch.rand(prompt_len, prompt_channels, *prompt_size))

@@ -58,7 +58,8 @@ def read_state_dict(path: str | os.PathLike[str]) -> dict[str, Tensor]:
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(
-            f"weights file {str(p)!r} does not exist (pretrained weights are loaded from a path you give, never downloaded)"
+            f"weights file {str(p)!r} does not exist "
+            "(pretrained weights are loaded from a path you give, never downloaded)"
         )
     try:
         obj = torch.load(p, map_location="cpu", weights_only=True)
@@ -74,7 +75,8 @@ def read_state_dict(path: str | os.PathLike[str]) -> dict[str, Tensor]:
                 obj = inner
     if not isinstance(obj, Mapping) or not obj:
         raise WeightsError(
-            f"weights file {str(p)!r}: expected a state dict (mapping of parameter name to tensor), got {type(obj).__name__}"
+            f"weights file {str(p)!r}: expected a state dict (mapping of parameter name to tensor), "
+            f"got {type(obj).__name__}"
         )
     bad = [str(k) for k, v in obj.items() if not isinstance(v, Tensor)]
     if bad:

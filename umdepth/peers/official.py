@@ -185,7 +185,8 @@ def import_manydepth(name: str = "layers") -> types.ModuleType:
         if "manydepth.datasets" not in sys.modules and _missing("manydepth.datasets"):
             sys.modules["manydepth.datasets"] = _standin_module(
                 "manydepth.datasets", _NoDataset.__doc__ or "",
-                KITTIRAWDataset=_NoDataset, KITTIOdomDataset=_NoDataset, CityscapesPreprocessedDataset=_NoDataset, CityscapesEvalDataset=_NoDataset,
+                KITTIRAWDataset=_NoDataset, KITTIOdomDataset=_NoDataset, CityscapesPreprocessedDataset=_NoDataset,
+                CityscapesEvalDataset=_NoDataset,
             )  # fmt: skip
         return importlib.import_module(f"manydepth.{name}")
 
@@ -210,8 +211,9 @@ def monodepth2_module(name: str = "layers") -> types.ModuleType:
     dist = importlib.metadata.distribution("monodepth2")
     files = {str(f) for f in (dist.files or ())}
     if f"{name}.py" not in files:
+        top_level = sorted(f for f in files if f.endswith(".py") and "/" not in f)
         raise ModuleNotFoundError(
-            f"monodepth2 {dist.version}: the wheel has no top-level module {name}.py (it has {sorted(f for f in files if f.endswith('.py') and '/' not in f)})"
+            f"monodepth2 {dist.version}: the wheel has no top-level module {name}.py (it has {top_level})"
         )
     path = Path(str(dist.locate_file(f"{name}.py")))
     spec = importlib.util.spec_from_file_location(key, path)

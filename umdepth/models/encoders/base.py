@@ -108,7 +108,8 @@ class Encoder(nn.Module, ABC):
         r = self.reductions[-1]
         if x.shape[2] % r or x.shape[3] % r:
             raise ValueError(
-                f"{type(self).__name__} input: H and W must be multiples of {r} (the deepest stride), got {tuple(x.shape[2:])}"
+                f"{type(self).__name__} input: H and W must be multiples of {r} (the deepest stride), "
+                f"got {tuple(x.shape[2:])}"
             )
 
     def _check_level(self, level: int, arg: str = "level") -> None:
