@@ -22,9 +22,9 @@ dict that ``torch.load(weights_only=True)`` reads (tensors, numbers, strings, li
 
 Under torchrun only process 0 writes (:mod:`umdepth.training.distributed`); every process reads
 the file process 0 picked. Atomic writes (:func:`umdepth.atomic.torch_save`) mean our own writes
-are never half-written, even under ``kill -9``. The digest catches what atomicity cannot: a file truncated or damaged by a
-user's copy, which ``torch.load`` may read without an error (a flipped byte inside a tensor loads
-silently). :func:`find_latest` skips such files with a warning.
+are never half-written, even under ``kill -9``. The digest catches what atomicity cannot: a file
+truncated or damaged by a user's copy, which ``torch.load`` may read without an error (a flipped
+byte inside a tensor loads silently). :func:`find_latest` skips such files with a warning.
 """
 
 from __future__ import annotations

@@ -89,12 +89,14 @@ class TrainSampler(torch.utils.data.Sampler):
             )
         if num_replicas < 1 or block < 1 or not 0 <= rank < num_replicas:
             raise ValueError(
-                f"expected num_replicas >= 1, block >= 1 and 0 <= rank < num_replicas, got {num_replicas}, {block}, {rank}"
+                "expected num_replicas >= 1, block >= 1 and 0 <= rank < num_replicas, "
+                f"got {num_replicas}, {block}, {rank}"
             )
         chunk = num_replicas * block
         if num_replicas > 1 and (start % chunk or stop % chunk):
             raise ValueError(
-                f"start, stop: expected multiples of num_replicas * block = {chunk} (whole global steps), got {start}, {stop}"
+                f"start, stop: expected multiples of num_replicas * block = {chunk} (whole global steps), "
+                f"got {start}, {stop}"
             )
         self.num_items, self.samples_per_epoch, self.seed = num_items, samples_per_epoch, seed
         self.start, self.stop = start, stop

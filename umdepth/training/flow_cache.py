@@ -100,7 +100,8 @@ def item_name(dataset: Any, index: int) -> str:
     extras = getattr(dataset, "extras", None)
     if not callable(extras):
         raise FlowCacheError(
-            f"flow cache: {type(dataset).__name__} has neither item_name(index) nor extras(index, augmentation) giving a 'name'"
+            f"flow cache: {type(dataset).__name__} has neither item_name(index) nor extras(index, augmentation) "
+            "giving a 'name'"
         )
     out = extras(index, NO_AUGMENTATION)
     if "name" not in out:
@@ -239,7 +240,8 @@ def compute_flow_cache(
     if old is not None and {k: old.get(k) for k in settings} != settings:
         diff = {k: (old.get(k), v) for k, v in settings.items() if old.get(k) != v}
         raise FlowCacheError(
-            f"{out / MANIFEST}: the folder holds a flow cache of other settings (was, now): {diff}; remove the folder to recompute"
+            f"{out / MANIFEST}: the folder holds a flow cache of other settings (was, now): {diff}; "
+            "remove the folder to recompute"
         )
 
     names = [item_name(dataset, i) for i in range(len(dataset))]
@@ -319,11 +321,13 @@ class FlowCache:
         manifest = _read_manifest(self.directory)
         if manifest is None:
             raise FlowCacheError(
-                f"{self.directory / MANIFEST}: no flow cache here (run compute_flow_cache, the prepare_flow stage, first)"
+                f"{self.directory / MANIFEST}: no flow cache here "
+                "(run compute_flow_cache, the prepare_flow stage, first)"
             )
         if not manifest.get("complete"):
             raise FlowCacheError(
-                f"{self.directory / MANIFEST}: the flow cache is incomplete (its computation was interrupted); run compute_flow_cache again to finish it"
+                f"{self.directory / MANIFEST}: the flow cache is incomplete (its computation was interrupted); "
+                "run compute_flow_cache again to finish it"
             )
         self.manifest = manifest
         self.height, self.width = int(manifest["height"]), int(manifest["width"])

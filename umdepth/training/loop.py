@@ -200,7 +200,8 @@ def _finite_values(
     """
     if not isinstance(total, torch.Tensor) or total.dim() != 0:
         raise TypeError(
-            f"step_fn: expected a scalar loss tensor as the first return value, got {type(total).__name__} {getattr(total, 'shape', '')}"
+            "step_fn: expected a scalar loss tensor as the first return value, "
+            f"got {type(total).__name__} {getattr(total, 'shape', '')}"
         )
     if "total" in terms:
         raise ValueError("step_fn: the term name 'total' is reserved (the loop logs the total as loss/total)")
@@ -218,7 +219,8 @@ def _finite_values(
         where = f"the last good checkpoint is {last_checkpoint}" if last_checkpoint else "no checkpoint was written yet"
         over = f" (means over {processes} processes)" if processes > 1 else ""
         raise NonFiniteLossError(
-            f"stage {stage}: non-finite loss at step {step} (epoch {epoch}) in term(s) {', '.join(bad)} ({shown}){over}; "
+            f"stage {stage}: non-finite loss at step {step} (epoch {epoch}) "
+            f"in term(s) {', '.join(bad)} ({shown}){over}; "
             f"the run stopped before applying it, {where}",
             step=step,
             terms=bad,
@@ -428,7 +430,8 @@ def _restore(
     message = None
     if then_world != world.world_size:
         message = (
-            f"{latest.path}: written by a run of {then_world} process(es) (global batch {then_world * cfg.batch_size}), "
+            f"{latest.path}: written by a run of {then_world} process(es) "
+            f"(global batch {then_world * cfg.batch_size}), "
             f"this run has {world.world_size} (global batch {run.global_batch}); the data order, the epoch length and "
             f"the schedule depend on the global batch: launch with torchrun --nproc_per_node {then_world}"
         )
@@ -625,7 +628,8 @@ def train(
         tracker.set_tags(support.tags())
         if not support.native:
             warnings.warn(
-                f"stage {stage}: train.precision is bf16, but this {support.device} has no native bf16 ({support.detail}): "
+                f"stage {stage}: train.precision is bf16, but this {support.device} has no native bf16 "
+                f"({support.detail}): "
                 "PyTorch emulates it, which is slower than fp32 here; set train.precision: fp32 (e.g. the embedded "
                 "or paper-fp32 profile) for the fastest run on this machine",
                 UserWarning,

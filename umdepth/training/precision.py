@@ -45,7 +45,10 @@ def _cpu_flags(cpuinfo: str | None = None) -> set[str]:
 
 
 def bf16_support(device: torch.device | str = "cpu", *, cpuinfo: str | None = None) -> Bf16Support:
-    """Native bf16 on ``device``: CUDA capability >= 8.0, or a CPU with AVX512-BF16 / AMX-BF16 (oneDNN's own check first)."""
+    """Native bf16 on ``device``: CUDA capability >= 8.0, or a CPU with AVX512-BF16 / AMX-BF16.
+
+    oneDNN's own check comes first.
+    """
     dev = torch.device(device)
     if dev.type == "cuda":
         major, minor = torch.cuda.get_device_capability(dev)

@@ -129,7 +129,8 @@ def resolve_param_groups(
         for p in params:
             if id(p) not in names:
                 raise ValueError(
-                    f"param_groups[{group!r}]: holds a parameter (shape {tuple(p.shape)}) that is not a parameter of the model"
+                    f"param_groups[{group!r}]: holds a parameter (shape {tuple(p.shape)}) "
+                    "that is not a parameter of the model"
                 )
             if id(p) in seen:
                 raise ValueError(f"param_groups: {names[id(p)]} is in both {seen[id(p)]!r} and {group!r}")

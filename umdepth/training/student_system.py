@@ -134,7 +134,8 @@ def init_from_teacher_run(system: StudentSystem, path: str | os.PathLike[str]) -
     pose = _sub_state(state, "pose.")
     if not depth or not pose:
         raise CheckpointError(
-            f"{p}: expected teacher weights with 'depth.*' (or 'teacher.*') and 'pose.*' keys, got keys like {sorted(state)[:3]}"
+            f"{p}: expected teacher weights with 'depth.*' (or 'teacher.*') and 'pose.*' keys, "
+            f"got keys like {sorted(state)[:3]}"
         )
     _load_part(system.teacher, depth, p, "teacher")
     _load_part(system.pose, pose, p, "pose")
@@ -315,7 +316,8 @@ def system_from_description(description: Mapping[str, Any]) -> nn.Module:
 
     if not isinstance(description, Mapping) or description.get("version") != _DESCRIPTION_VERSION:
         raise ConfigError(
-            f"model: expected a model description of version {_DESCRIPTION_VERSION} (umdepth.training.student_system.model_description)"
+            f"model: expected a model description of version {_DESCRIPTION_VERSION} "
+            "(umdepth.training.student_system.model_description)"
         )
     network = description.get("network")
     teacher = _without_weights(from_dict(TeacherConfig, description.get("teacher"), "model.teacher"))

@@ -37,7 +37,8 @@ def _first(batch: Mapping[Any, Any], key: Any) -> Tensor:
         return batch[key]
     except KeyError:
         raise KeyError(
-            f"validation: the val items have no key {key!r} (build the val dataset with the frame ids the network needs)"
+            f"validation: the val items have no key {key!r} "
+            "(build the val dataset with the frame ids the network needs)"
         ) from None
 
 
@@ -57,7 +58,10 @@ def student_disparity(system: StudentSystem, batch: Mapping[Any, Any], *, lookup
 
 
 def teacher_disparity(system: nn.Module, batch: Mapping[Any, Any]) -> Tensor:
-    """(B, 1, H, W) ``1 / D`` of the single-frame teacher (``system.teacher``, or ``system.depth`` of a TeacherSystem)."""
+    """(B, 1, H, W) ``1 / D`` of the single-frame teacher.
+
+    The teacher is ``system.teacher``, or ``system.depth`` of a TeacherSystem.
+    """
     net = getattr(system, "teacher", None)
     net = getattr(system, "depth", None) if net is None else net
     if net is None:
@@ -78,7 +82,8 @@ def _collate(gt_key: str) -> Callable[[Sequence[Mapping[Any, Any]]], tuple[dict[
         missing = [i for i, it in enumerate(items) if gt_key not in it]
         if missing:
             raise KeyError(
-                f"validation: val item has no GT key {gt_key!r} (KITTI raw: depth_gt='velodyne' or a GT artifact; Cityscapes: load_gt; synthetic: truth_depth)"
+                f"validation: val item has no GT key {gt_key!r} (KITTI raw: depth_gt='velodyne' or a GT artifact; "
+                "Cityscapes: load_gt; synthetic: truth_depth)"
             )
         # GT maps differ in size between KITTI dates: keep them as a list
         gts = [np.asarray(it[gt_key], dtype=np.float32).reshape(np.asarray(it[gt_key]).shape[-2:]) for it in items]
