@@ -80,7 +80,8 @@ def _killed_writer(target) -> None:
 
     code = (
         "import os, signal, sys\nfrom umdepth.atomic import atomic_open\n"
-        "with atomic_open(sys.argv[1], 'wb') as fh:\n    fh.write(b'half')\n    fh.flush()\n    os.kill(os.getpid(), signal.SIGKILL)\n"
+        "with atomic_open(sys.argv[1], 'wb') as fh:\n    fh.write(b'half')\n    fh.flush()\n"
+        "    os.kill(os.getpid(), signal.SIGKILL)\n"
     )
     assert subprocess.run([sys.executable, "-c", code, str(target)], check=False).returncode == -9
 

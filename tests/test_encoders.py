@@ -304,7 +304,8 @@ def test_scan_directions_explicit_order_and_roundtrip():
 
 
 def _layer_by_hand(layer: GroupMambaLayer, x: torch.Tensor) -> torch.Tensor:
-    """The Modulated Group Mamba layer written out per group, each scanned on its own (G = 1) with index permutations."""
+    """The Modulated Group Mamba layer written out per group, each scanned on its own (G = 1) with index
+    permutations."""
     b, h, w, c = x.shape
     d = c // 4
     y = layer.norm(x)

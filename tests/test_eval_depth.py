@@ -377,7 +377,10 @@ def test_other_aspect_ratio_is_refused_unless_a_resize_is_asked_for():
     wide = rng.uniform(0.02, 0.3, (2, 192, 512)).astype(np.float32)
     with pytest.raises(
         EvaluationInputError,
-        match=r"preds\.npz: prediction 0 has \(h, w\) = \(192, 512\) \(array \(2, 192, 512\)\) but its ground truth has \(H, W\) = \(375, 1242\); .*aspect ratios .* differ by 19\.5 % .*allow_resize",
+        match=(
+            r"preds\.npz: prediction 0 has \(h, w\) = \(192, 512\) \(array \(2, 192, 512\)\) "
+            r"but its ground truth has \(H, W\) = \(375, 1242\); .*aspect ratios .* differ by 19\.5 % .*allow_resize"
+        ),
     ):
         evaluate_depth(maps, wide, allow_resize=False, name="preds.npz")
     assert math.isfinite(evaluate_depth(maps, wide, allow_resize=True).metrics["abs_rel"])
@@ -398,7 +401,10 @@ def test_a_transposed_prediction_is_refused_even_with_resize():
     for allow in (False, True):
         with pytest.raises(
             EvaluationInputError,
-            match=r"prediction 0 has \(h, w\) = \(640, 192\) .* ground truth has \(H, W\) = \(375, 1242\); .*transposed",
+            match=(
+                r"prediction 0 has \(h, w\) = \(640, 192\) .* ground truth has \(H, W\) = \(375, 1242\); "
+                r".*transposed"
+            ),
         ):
             evaluate_depth(maps, transposed, allow_resize=allow)
 

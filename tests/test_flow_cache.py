@@ -28,8 +28,9 @@ from umdepth.training.flow_cache import (
 )
 from umdepth.training.student_step import StudentItems
 
-RAW = SyntheticKittiRawConfig(dates=("2011_09_26",), drives_per_date=2, frames_per_drive=4, width=128, height=64, test_drives=1,
-                              val_fraction=0.0, stereo=False, lidar="none", truth="test", truth_flow=False)  # fmt: skip
+RAW = SyntheticKittiRawConfig(dates=("2011_09_26",), drives_per_date=2, frames_per_drive=4, width=128, height=64,
+                              test_drives=1, val_fraction=0.0, stereo=False, lidar="none", truth="test",
+                              truth_flow=False)  # fmt: skip
 
 
 class Recording(FlowProvider):
@@ -126,8 +127,8 @@ def test_other_settings_are_refused_and_native_resolution_resizes(world, tmp_pat
     with pytest.raises(FlowCacheError, match="other settings"):
         compute_flow_cache(ds, Recording(), tmp_path / "a", config=FlowCacheConfig(dtype="float32"), progress=False)
     provider = Recording()
-    compute_flow_cache(ds, provider, tmp_path / "b", config=FlowCacheConfig(resolution="native", dtype="float32"), progress=False,
-                       frames_of=lambda i, f: (ds.lines[i].frame, ds.lines[i].frame + f))  # fmt: skip
+    compute_flow_cache(ds, provider, tmp_path / "b", config=FlowCacheConfig(resolution="native", dtype="float32"),
+                       progress=False, frames_of=lambda i, f: (ds.lines[i].frame, ds.lines[i].frame + f))  # fmt: skip
     assert provider.calls[0] == ((64, 128), (ds.lines[0].frame, ds.lines[0].frame - 1))  # native size, frames handed on
     flow = FlowCache(tmp_path / "b").load(ds[0]["name"], -1)
     assert np.allclose(flow[..., 0], 0.75) and np.allclose(flow[..., 1], -0.25)  # halved with the image

@@ -178,7 +178,9 @@ def test_smoothness_scale_decay_and_precomputed_colour():
         )
         for s in range(4)
     ]
-    torch.testing.assert_close(decayed["smoothness"], torch.stack([loss / 2**s for s, loss in enumerate(per_scale)]).mean())
+    torch.testing.assert_close(
+        decayed["smoothness"], torch.stack([loss / 2**s for s, loss in enumerate(per_scale)]).mean()
+    )
 
 
 def test_missing_input_names_the_field():

@@ -84,7 +84,8 @@ def test_static_camera_cost_volume_is_uninformative(tz):
     hit = ((static.lowest_cost_depth - true).abs() < 0.1)[conf].float().mean().item()
     corr = _corr(static.lowest_cost_depth[conf], true[conf])
     print(
-        f"static camera ({T[0, :3, 3].tolist()}): {hit:.1%} within a bin of the true depth (chance 3.1%), corr {corr:+.2f}"
+        f"static camera ({T[0, :3, 3].tolist()}): {hit:.1%} within a bin of the true depth (chance 3.1%), "
+        f"corr {corr:+.2f}"
     )
     assert hit < 0.1
     assert abs(corr) < (0.35 if tz else 0.15)

@@ -65,7 +65,8 @@ def test_dis_on_synthetic_world_pair():
     err = np.sqrt(((flow - true) ** 2).sum(-1))
     epe, epe_textured = float(err[valid].mean()), float(err[valid & ~cur.textureless].mean())
     print(
-        f"DIS medium on a rendered pair: EPE {epe:.2f} px ({epe_textured:.2f} textured) over {valid.mean():.0%} valid px, "
+        f"DIS medium on a rendered pair: EPE {epe:.2f} px ({epe_textured:.2f} textured) "
+        f"over {valid.mean():.0%} valid px, "
         f"true flow up to {np.abs(true[valid]).max():.1f} px"
     )
     assert epe < 2.5

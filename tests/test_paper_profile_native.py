@@ -184,9 +184,10 @@ def available_gib() -> float:
 def dryrun_overlay(with_hires: bool = True) -> dict:
     """``paper`` with two steps of batch 2, no ImageNet weight files, the CPU flow and one seed.
 
-    ``with_hires=False`` leaves out the 1024x320 runs (``report.extra_resolutions: []``). On a CPU without native bf16 the base is ``paper-fp32`` (``paper`` in exact fp32): emulated bf16
-    autocast made the 2x192x640 teacher step ~20x slower than fp32 (106 s vs 5.2 s forward + backward,
-    AVX2-only AMD EPYC, 2 threads), which would turn this dry run into hours.
+    ``with_hires=False`` leaves out the 1024x320 runs (``report.extra_resolutions: []``). On a CPU without native bf16
+    the base is ``paper-fp32`` (``paper`` in exact fp32): emulated bf16 autocast made the 2x192x640 teacher step ~20x
+    slower than fp32 (106 s vs 5.2 s forward + backward, AVX2-only AMD EPYC, 2 threads), which would turn this dry run
+    into hours.
     """
     cpus = max(1, len(os.sched_getaffinity(0)))
     train = {
@@ -273,7 +274,10 @@ def _run(cmd: list[str], root: Path, *, timeout: float = 3600, log: Path | None 
 
 
 def _stage_order(root: Path) -> list[str]:
-    """Every stage of the graph, each after the stages it depends on (`dvc repro --dry` stops at the first missing dep)."""
+    """Every stage of the graph, each after the stages it depends on.
+
+    `dvc repro --dry` stops at the first missing dep.
+    """
     code = (
         "import networkx as nx; from dvc.repo import Repo; "
         "print('\\n'.join(s.addressing for s in reversed(list(nx.topological_sort(Repo('.').index.graph)))))"
@@ -298,7 +302,10 @@ def _step_times(root: Path) -> dict[str, dict[str, float]]:
 
 @pytest.fixture(scope="module")
 def dryrun(tmp_path_factory):
-    """Render the native-size world into a copy, run every stage once; the copy's bulky outputs are removed afterwards."""
+    """Render the native-size world into a copy, run every stage once.
+
+    The copy's bulky outputs are removed afterwards.
+    """
     pytest.importorskip("dvc")
     base = tmp_path_factory.mktemp("paper_native")
     root, logs = base / "repo", base / "logs"

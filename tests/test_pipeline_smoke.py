@@ -5,9 +5,9 @@ value of the artifact it names, that the paper rows are the published data, that
 is a no-op, and that changing one ablation's override re-runs only that row, its evaluation and the
 report.
 
-The graph itself (one `dvc repro` of 31 stages, a few minutes on 2 cores) and the report checks run in the default test run: CI
-runs the whole graph. The re-run checks (another ~1.5 min) and `umdepth compare` are marked slow
-(`make test-slow`).
+The graph itself (one `dvc repro` of 31 stages, a few minutes on 2 cores) and the report checks run in
+the default test run: CI runs the whole graph. The re-run checks (another ~1.5 min) and `umdepth compare`
+are marked slow (`make test-slow`).
 """
 
 from __future__ import annotations

@@ -53,14 +53,18 @@ def checkpoints(tmp_path_factory):
     base = tmp_path_factory.mktemp("ckpt")
     seed_everything(0)
     teacher = TeacherSystem(build_teacher(TEACHER), build_pose(POSE))
-    save_weights(base / "teacher.pt", teacher.state_dict(),
-                 {"stage": "train_teacher", "config": {"model": model_description("teacher", teacher=TEACHER, pose=POSE, height=64, width=64)}})  # fmt: skip
+    teacher_meta = {
+        "stage": "train_teacher",
+        "config": {"model": model_description("teacher", teacher=TEACHER, pose=POSE, height=64, width=64)},
+    }
+    save_weights(base / "teacher.pt", teacher.state_dict(), teacher_meta)
     student = build_student_system(TEACHER, POSE, STUDENT)
-    save_weights(base / "student.pt", student.state_dict(),
-                 {"stage": "train_student", "config": {"model": model_description("student", teacher=TEACHER, pose=POSE, student=STUDENT, height=64, width=64)}})  # fmt: skip
-    save_weights(base / "teacher_run.pt", teacher.state_dict(),
-                 {"stage": "train_teacher", "config": {"model": model_description("teacher", teacher=TEACHER, pose=POSE, height=64, width=64)}},
-                 provenance={"stage": "train_teacher", "params_hash": "def456"})  # fmt: skip
+    student_model = model_description("student", teacher=TEACHER, pose=POSE, student=STUDENT, height=64, width=64)
+    save_weights(
+        base / "student.pt", student.state_dict(), {"stage": "train_student", "config": {"model": student_model}}
+    )
+    provenance = {"stage": "train_teacher", "params_hash": "def456"}
+    save_weights(base / "teacher_run.pt", teacher.state_dict(), teacher_meta, provenance=provenance)
     save_weights(base / "bare.pt", teacher.state_dict(), {"stage": "train_teacher", "config": {}})
     return base
 

@@ -183,8 +183,8 @@ def run(name, *, bn, noise, stop_at=None, unused=False, nan_at=None, **kw):
         if end.step == stop_at:
             raise Stop()
     try:
-        res = loop_module.train(model, T.make_step(model, noise, nan_at), T.PairSet(), T.cfg(**kw), out / name, stage="train_ddp",
-                                tracker=tracker, validate=validate, callbacks=[stop])
+        res = loop_module.train(model, T.make_step(model, noise, nan_at), T.PairSet(), T.cfg(**kw), out / name,
+                                stage="train_ddp", tracker=tracker, validate=validate, callbacks=[stop])
     except Stop:
         return None
     torch.save(model.state_dict(), out / f"{{name}}_rank{{rank}}.pt")

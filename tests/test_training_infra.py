@@ -719,7 +719,8 @@ def test_configure_sets_torchs_determinism_flag_without_importing_inductor():
     code = (
         "import sys, torch\nfrom umdepth.training.determinism import configure, restore_settings\n"
         "before = configure(threads=1, deterministic=True)\n"
-        "assert torch.are_deterministic_algorithms_enabled() and not torch.is_deterministic_algorithms_warn_only_enabled()\n"
+        "assert torch.are_deterministic_algorithms_enabled()\n"
+        "assert not torch.is_deterministic_algorithms_warn_only_enabled()\n"
         "assert not torch.utils.deterministic.fill_uninitialized_memory\n"  # the NaN fill of every torch.empty: off
         "restore_settings(before)\nassert not torch.are_deterministic_algorithms_enabled()\n"
         "assert torch.utils.deterministic.fill_uninitialized_memory\n"
@@ -753,7 +754,8 @@ import ctypes, sys, torch
 from umdepth.training.determinism import configure
 
 class MallInfo2(ctypes.Structure):
-    _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")]
+    _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks",
+                                               "uordblks", "fordblks", "keepcost")]
 
 libc = ctypes.CDLL("libc.so.6")
 if not hasattr(libc, "mallinfo2"):
