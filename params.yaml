@@ -107,6 +107,7 @@ tracking:
   enabled: true  # log runs to MLflow
   experiment: umdepth  # MLflow experiment name
   uri: null  # tracking URI; null = sqlite:///<repo>/mlflow.db (MLFLOW_TRACKING_URI wins)
+  log_model: true  # log each training run's model.pt and model.json as MLflow artifacts (weights/)
   probe_timeout_s: 3.0  # timeout of the reachability probe of a remote server
 # architectures shared by every run
 models:
