@@ -1,9 +1,11 @@
 """Report additions: best-per-column bold in comparable blocks (tables.tex, booktabs, structure), the
 motion-mask table, the uncertainty-map and motion-mask figures and their README captions, and the
-evaluate stage's mask functions (M_flow of eqs. (10)-(12) as training builds it, agreement, resizing).
+evaluate stage's mask functions (M_flow of eqs. (10)-(12) as training builds it, agreement, resizing), the
+bar whiskers, the qualitative figure's layout and images, the uncertainty figure's one sigma^2 scale and the
+motion table's zeros and empty sets.
 
-pdflatex is not installed here: the LaTeX is checked structurally (braces, environments, math
-delimiters, booktabs rules, ASCII only, the bold cells)."""
+The LaTeX is checked structurally here (braces, environments, math delimiters, booktabs rules, ASCII only,
+the bold cells); tests/test_report_latex.py compiles it with pdflatex."""
 
 from __future__ import annotations
 
@@ -33,7 +35,7 @@ from umdepth.reporting.mapping import (
 from umdepth.reporting.paper_tex import brace_balance_errors, find_tables, strip_comments
 from umdepth.reporting.published import PublishedRow, PublishedTable
 from umdepth.reporting.resolve import PAPER_ROW, resolve_tables
-from umdepth.reporting.tables import best_cells, latex_escape, render_latex
+from umdepth.reporting.tables import best_cells, latex_escape, render_latex, render_markdown
 from umdepth.stages.evaluate import mask_agreement, motion_maps, resize_mask
 
 # ---- best per column, within comparable blocks ------------------------------------------------------
@@ -98,7 +100,8 @@ def test_best_cells_per_block_with_ties_and_direction(bold_tree):
     assert bold_rows("abs_rel") == [1, 2, 3, 5, 6]
     # a1 (higher): Ours in group 1, C in group 2; measured: 1 - abs_rel, so T and M tie again at 0.800
     assert bold_rows("a1") == [2, 3, 5, 6]
-    # sq_rel printed "1.0" in every published row: all tie -> all bold; measured 5 * abs_rel: M (1.000 < T's 1.002) alone
+    # sq_rel printed "1.0" in every published row: all tie -> all bold;
+    # measured 5 * abs_rel: M (1.000 < T's 1.002) alone
     assert bold_rows("sq_rel") == [0, 1, 2, 3, 4, 6]
 
 
@@ -128,7 +131,7 @@ def test_unranked_columns_and_lone_rows_are_never_bold(tmp_path):
     assert best_cells(lone) == set()
 
 
-# ---- LaTeX structure (pdflatex is not available here) ---------------------------------------------
+# ---- LaTeX structure (compiled by tests/test_report_latex.py) ----------------------------------------
 
 
 def _math_delimiters_balanced(tex: str) -> list[int]:
@@ -136,8 +139,16 @@ def _math_delimiters_balanced(tex: str) -> list[int]:
     return [n for n, line in enumerate(strip_comments(tex).splitlines(), 1) if len(re.findall(r"(?<!\\)\$", line)) % 2]
 
 
+# A column spec with one level of nested braces: >{\raggedright\arraybackslash}p{3.4cm}
+_SPEC = r"\{((?:[^{}]|\{[^{}]*\})*)\}"
+
+
+def _tabular_specs(tex: str) -> list[str]:
+    return re.findall(r"\\begin\{tabular\}" + _SPEC, tex)
+
+
 def _tabular_bodies(tex: str) -> list[str]:
-    return re.findall(r"\\begin\{tabular\}\{[^}]*\}(.*?)\\end\{tabular\}", tex, flags=re.S)
+    return [m[1] for m in re.findall(r"\\begin\{tabular\}" + _SPEC + r"(.*?)\\end\{tabular\}", tex, flags=re.S)]
 
 
 def test_latex_structure_booktabs_and_bold(bold_tree):
@@ -146,7 +157,7 @@ def test_latex_structure_booktabs_and_bold(bold_tree):
     assert brace_balance_errors(tex) == []
     assert _math_delimiters_balanced(tex) == []
     assert tex.isascii()
-    assert r"\hline" not in tex and "|" not in re.search(r"\\begin\{tabular\}\{([^}]*)\}", tex).group(1)
+    assert r"\hline" not in tex and "|" not in _tabular_specs(tex)[0]
     (body,) = _tabular_bodies(tex)
     rules = re.findall(r"\\(toprule|midrule|bottomrule)", body)
     # top, after the header, between the 4 blocks (3), bottom
@@ -268,7 +279,8 @@ def _batch(b, h, w, valid=True):
 
 
 def test_motion_maps_marks_the_moving_patch():
-    """Static camera (rigid flow 0); optical flow 5 px on a 2x2 patch: tau = the mean residual, only the patch moves (eq. (12))."""
+    """Static camera (rigid flow 0); optical flow 5 px on a 2x2 patch: tau = the mean residual, only the patch
+    moves (eq. (12))."""
     h, w = 6, 8
     flow = torch.zeros(1, 2, h, w)
     flow[0, 0, 2:4, 3:5] = 5.0
@@ -294,7 +306,8 @@ def test_motion_maps_marks_the_moving_patch():
 
 @pytest.fixture(scope="module")
 def fig_tree(tmp_path_factory):
-    """The student with sigma^2, M_u, sparsification curves and motion arrays; an ablation without an uncertainty head."""
+    """The student with sigma^2, M_u, sparsification curves and motion arrays; an ablation without an
+    uncertainty head."""
     from umdepth.data.images import write_image
 
     root = tmp_path_factory.mktemp("figs")
@@ -414,3 +427,189 @@ def test_default_mapping_declares_motion_rows_and_map_figures(tmp_path):
     bad = replace(m, figures=replace(m.figures, motion_masks=(QualitativeSpec("x", ("a", "b"), ("one",)),)))
     with pytest.raises(Exception, match=r"figures\.motion_masks\[0\]\.labels"):
         bad.validate()
+
+
+# ---- bars: whiskers only where seeds measured a spread --------------------------------------------
+
+
+def _errorbars(fig) -> list:
+    from matplotlib.container import ErrorbarContainer
+
+    return [c for ax in fig.axes for c in ax.containers if isinstance(c, ErrorbarContainer)]
+
+
+def _table_iv(root, seeds: tuple[int, ...]):
+    rows = (
+        MeasuredRow("IV", "Full", "student", "synthetic-KITTI", seeds=seeds),
+        MeasuredRow("IV", "No flow", "ablation_no_flow", "synthetic-KITTI", seeds=seeds, reference="Full"),
+    )
+    (t,) = resolve_tables(ReportMapping(rows), ArtifactStore(root / "artifacts"), {}, [])
+    return t
+
+
+def test_bars_draw_no_whiskers_for_single_seed_rows(tmp_path):
+    from umdepth.reporting.figures import bars_plot, seed_summary
+
+    _metrics(tmp_path, "student@seed0", 0.2)
+    _metrics(tmp_path, "ablation_no_flow@seed0", 0.3)
+    t = _table_iv(tmp_path, (0,))
+    fig = bars_plot(t)
+    assert _errorbars(fig) == []
+    assert seed_summary(t) == "one seed per row: no whiskers, no spread measured"
+    assert seed_summary(t) in fig._suptitle.get_text()
+    labels = [x.get_text() for x in fig.axes[0].get_xticklabels()]
+    assert labels == ["Full\nsynthetic-KITTI 40×12, n=1", "No flow\nsynthetic-KITTI 40×12, n=1"]
+
+
+def test_bars_whiskers_are_the_seed_std_of_rows_with_two_or_more(tmp_path):
+    from umdepth.reporting.figures import bars_plot, seed_summary
+
+    for k, v in enumerate((0.10, 0.12, 0.14)):  # std 0.02
+        _metrics(tmp_path, f"student@seed{k}", v, seed=k)
+    _metrics(tmp_path, "ablation_no_flow@seed0", 0.3)  # one seed of three: no whisker
+    t = _table_iv(tmp_path, (0, 1, 2))
+    fig = bars_plot(t)
+    abs_rel = _errorbars(fig)[0]  # first panel: abs_rel
+    (segments,) = [c.get_segments() for c in abs_rel.lines[2]]
+    assert len(segments) == 1  # only the three-seed row
+    (x0, lo), (x1, hi) = segments[0]
+    assert x0 == x1 == 0 and lo == pytest.approx(0.12 - 0.02) and hi == pytest.approx(0.12 + 0.02)
+    assert seed_summary(t) == "whiskers: ± std over the seeds of rows with two or more, none on rows with one seed"
+    assert [x.get_text().rsplit(", ", 1)[1] for x in fig.axes[0].get_xticklabels()] == ["n=3", "n=1"]
+
+
+# ---- qualitative: evenly spaced images, horizontal row titles, colour bars -------------------------
+
+
+def test_figure_images_spread_consecutive_choices():
+    from umdepth.reporting.figures import figure_images
+
+    assert figure_images((0, 1, 2), 8)[0] == [0, 3, 7]  # j * (N - 1) // (k - 1)
+    assert figure_images((2, 3), 10)[0] == [0, 9]
+    assert figure_images((0, 1, 2), 3) == ([0, 1, 2], "")  # nothing more stored: as configured
+    assert figure_images((5, 1), 8) == ([5, 1], "")  # chosen by hand: kept
+    assert figure_images((0, 9), 4) == ([0], "")  # out of range: dropped (the figure warns)
+    assert "evenly spaced over the 8 stored" in figure_images((0, 1, 2), 8)[1]
+
+
+@pytest.fixture(scope="module")
+def eight_tree(tmp_path_factory):
+    """Eight stored predictions (long KITTI-like split lines) of two models, with dense GT and inputs."""
+    from umdepth.data.images import write_image
+
+    root = tmp_path_factory.mktemp("eight")
+    a = root / "artifacts"
+    n, h, w = 8, 12, 40
+    rng = np.random.default_rng(2)
+    (a / "prepare_data").mkdir(parents=True)
+    np.save(a / "prepare_data/gt_depth.npy", np.full((n, h, w), 10.0, np.float32))
+    names = [f"2011_09_26/2011_09_26_drive_0002_sync {i:010d} l" for i in range(n)]
+    for i in range(n):
+        write_image(root / f"data/img{i}.png", (rng.random((h, w, 3)) * 255).astype(np.uint8))
+    for model, d in (("teacher", 0.1), ("student@seed0", 0.12)):
+        _metrics(root, model, 0.1)
+        save_npz(
+            a / f"evaluate/{model}/predictions.npz",
+            disp=np.full((n, h, w), d, np.float32) + rng.random((n, h, w)).astype(np.float32) * 0.01,
+            names=np.array(names),
+            image_paths=np.array([f"data/img{i}.png" for i in range(n)]),
+        )
+    return root
+
+
+def _overlap(a, b) -> bool:
+    return a.x0 < b.x1 and b.x0 < a.x1 and a.y0 < b.y1 and b.y0 < a.y1
+
+
+def test_qualitative_rows_are_spread_titled_horizontally_and_have_colour_bars(eight_tree):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from umdepth.reporting.figures import qualitative_plot
+
+    root = eight_tree
+    spec = QualitativeSpec("kitti", ("teacher", "student@seed0"), ("T", "S"), (0, 1, 2))
+    warnings: list[str] = []
+    fig, caption = qualitative_plot(spec, ArtifactStore(root / "artifacts"), root, warnings)
+    assert warnings == []
+    assert "test images [0, 3, 7] (evenly spaced over the 8 stored test predictions;" in caption
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    renderer = canvas.get_renderer()
+    titles = [sf._suptitle for sf in fig.subfigs if sf._suptitle is not None and sf._suptitle.get_text()]
+    assert [t.get_text().split(":")[0] for t in titles] == ["test image #0", "test image #3", "test image #7"]
+    assert titles[1].get_text().endswith("drive_0002_sync 0000000003 l")  # the whole split line
+    assert all(t.get_rotation() == 0 for t in titles)
+    boxes = [t.get_window_extent(renderer) for t in titles]
+    axes = fig.axes  # the subfigures' too
+    panels = [ax for ax in axes if ax.images]
+    assert len(panels) == 3 * 5  # input, 2 disparities, 2 errors per row
+    others = [ax.get_window_extent(renderer) for ax in panels] + [
+        ax.title.get_window_extent(renderer) for ax in panels if ax.title.get_text()
+    ]
+    for i, b in enumerate(boxes):
+        assert not any(_overlap(b, o) for o in others), titles[i].get_text()
+        assert not any(_overlap(b, c) for c in boxes[i + 1 :])
+    bars = [ax for ax in axes if getattr(ax, "_colorbar", None) is not None]
+    assert sorted(ax._colorbar.cmap.name for ax in bars) == ["inferno", "magma"]
+    (err_bar,) = [ax._colorbar for ax in bars if ax._colorbar.cmap.name == "inferno"]
+    assert (err_bar.vmin, err_bar.vmax) == (0.0, 0.3)
+
+
+# ---- uncertainty maps: one sigma^2 scale -----------------------------------------------------------
+
+
+def test_uncertainty_rows_share_one_sigma_scale_and_one_colour_bar(fig_tree):
+    from umdepth.reporting.map_figures import sigma_scale, uncertainty_plot
+
+    root, _ = fig_tree
+    spec = QualitativeSpec("kitti", ("student@seed0",), ("S",), (0, 1))
+    fig, caption = uncertainty_plot(spec, ArtifactStore(root / "artifacts"), root, [])
+    uncert = np.load(root / "artifacts/evaluate/student@seed0/predictions.npz")["uncert"]
+    pooled = np.log10(uncert.astype(np.float64)).ravel()
+    lo, hi = np.percentile(pooled, (1, 99))
+    assert sigma_scale([uncert[0], uncert[1]]) == pytest.approx((lo, hi))
+    sigma = [im for ax in fig.axes for im in ax.images if im.cmap.name == "viridis" and im.get_array().ndim == 2]
+    assert len(sigma) == 2 and all(im.get_clim() == pytest.approx((lo, hi)) for im in sigma)
+    bars = [ax._colorbar for ax in fig.axes if getattr(ax, "_colorbar", None) is not None]
+    assert sorted(b.cmap.name for b in bars) == ["inferno", "viridis"]  # one for sigma^2, one for the error
+    assert f"one colour scale for every row: {lo:.2f} to {hi:.2f}" in caption
+
+
+# ---- motion-mask table: zeros explained, empty sets n/a ----------------------------------------------
+
+
+def _motion_artifact(root, model: str, tp: int, fp: int, fn: int, pixels: int) -> None:
+    agreement = mask_agreement(
+        np.array([True] * (tp + fp) + [False] * (pixels - tp - fp)),
+        np.array([True] * tp + [False] * fp + [True] * fn + [False] * (pixels - tp - fp - fn)),
+    )
+    agreement = {k: (None if isinstance(v, float) and np.isnan(v) else v) for k, v in agreement.items()}
+    write_json(
+        root / f"evaluate/{model}/metrics.json",
+        {"motion_mask": agreement, "dataset": "d", "resolution": [4, 2]},
+    )
+
+
+def test_motion_table_explains_zeros_and_prints_empty_sets_as_na(tmp_path):
+    _motion_artifact(tmp_path, "off", tp=0, fp=300, fn=20, pixels=1000)  # marks pixels, none of them moving
+    _motion_artifact(tmp_path, "blank", tp=0, fp=0, fn=20, pixels=1000)  # marks none: precision empty
+    _motion_artifact(tmp_path, "still", tp=0, fp=0, fn=0, pixels=1000)  # nothing marked, nothing moving
+    rows = tuple(MeasuredRow("motion", m, m, "d") for m in ("off", "blank", "still"))
+    warnings: list[str] = []
+    (t,) = resolve_tables(ReportMapping(rows), ArtifactStore(tmp_path), {}, warnings)
+    text = {r.label: [c.text(3) for c in r.cells] for r in t.rows}
+    assert text["off"] == ["0.000", "0.000", "0.000", "0.300", "0.020"]
+    assert text["blank"] == ["0.000", "n/a", "0.000", "0.000", "0.020"]
+    assert text["still"] == ["n/a", "n/a", "n/a", "0.000", "0.000"]
+    assert not any("NaN" in w for w in warnings)  # an empty set is not a failure
+    notes = "\n".join(t.notes)
+    assert "n/a: an empty set" in notes
+    assert (
+        "'off': iou / precision / recall 0.000 is a measured zero, not an empty set: no pixel M_flow marks is truly "
+        "moving (TP = 0; FP = 300 marked pixels off the moving objects; FN = 20 moving pixels not marked; "
+        "1000 valid pixels of 1 images)." in notes
+    )
+    assert "'blank': iou / recall 0.000 is a measured zero" in notes and "M_flow marks no valid pixel" in notes
+    assert "'still': M_flow marks no valid pixel; no valid pixel of these images truly moves." in notes
+    md = render_markdown([t])
+    assert "| n/a |" in md and "NaN" not in md

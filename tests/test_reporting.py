@@ -87,12 +87,14 @@ def test_published_yaml_is_package_data_and_matches_the_table_columns():
 def test_published_yaml_rejects_unquoted_numbers(tmp_path):
     p = tmp_path / "pub.yaml"
     p.write_text(
-        "tables:\n  - {id: I, label: x, title: t, columns: [abs_rel], rows: [{method: A, data: K, source: s, values: [0.10]}]}\n"
+        "tables:\n  - {id: I, label: x, title: t, columns: [abs_rel],"
+        " rows: [{method: A, data: K, source: s, values: [0.10]}]}\n"
     )
     with pytest.raises(PublishedError, match=r"rows\[0\]\.values: expected numbers as printed"):
         load_published(p)
     p.write_text(
-        "tables:\n  - {id: I, label: x, title: t, columns: [abs_rel, rmse], rows: [{method: A, data: K, source: s, values: ['0.1']}]}\n"
+        "tables:\n  - {id: I, label: x, title: t, columns: [abs_rel, rmse],"
+        " rows: [{method: A, data: K, source: s, values: ['0.1']}]}\n"
     )
     with pytest.raises(PublishedError, match="1 values for 2 columns"):
         load_published(p)
@@ -676,3 +678,82 @@ def test_qualitative_spec_labels_must_match_models():
 def test_parse_rows_keeps_escaped_ampersand():
     (row,) = parse_tabular_rows(r"A \& B & 1 \\")
     assert row.cells == ("A & B", "1")
+
+
+# ---- metrics.json: the headline numbers --------------------------------------------------------
+
+
+def _headline(v: float) -> dict[str, float]:
+    """The headline depth numbers of a `_metrics` artifact with abs_rel ``v``."""
+    return {"abs_rel": v, "sq_rel": v * 5, "rmse": v * 40, "rmse_log": v * 1.5, "a1": 1 - v}
+
+
+def _leaves(node):
+    if isinstance(node, dict):
+        for v in node.values():
+            yield from _leaves(v)
+    else:
+        yield node
+
+
+def test_headline_metrics_json_layout_and_numbers(tree):
+    root, _, result = tree
+    path = root / "reports/metrics.json"
+    assert path in result.files
+    m = json.loads(path.read_text())
+    assert set(m) == {"kitti", "cityscapes", "odometry", "ablations"}
+    assert all(type(x) is float for x in _leaves(m))  # every leaf a number: one DVC metric column each
+    # Table I: manydepth not run -> left out; the teacher ran once -> its mean only
+    assert set(m["kitti"]) == {"teacher", "student"}
+    assert m["kitti"]["teacher"] == {"mean": _headline(0.12345)}
+    student = m["kitti"]["student"]
+    assert set(student) == {"mean", "seed0", "seed1", "seed2"}
+    for k, v in enumerate((0.10, 0.11, 0.12)):
+        assert student[f"seed{k}"] == _headline(v)  # each seed's own numbers, as its artifact holds them
+    assert student["mean"] == pytest.approx(_headline(0.11), abs=1e-12)
+    # Table II: the teacher's artifact is broken and manydepth missing (left out); rmse null (left out)
+    city = _headline(0.2)
+    del city["rmse"]
+    assert m["cityscapes"] == {"cityscapes_student": {"mean": city}}
+    # Table III: the odometry artifact's names, per sequence
+    assert m["odometry"] == {
+        "odometry": {
+            "mean": {
+                "09": {"t_err": 4.9012, "r_err": 1.75, "ate": 12.4},
+                "10": {"t_err": 7.5, "r_err": 2.333, "ate": 11.925},
+            }
+        }
+    }
+    # Table IV: a1 too (read from the artifact though the table has no a1 column); seed 2 of one row missing
+    abl = m["ablations"]
+    assert set(abl) == {"student", "ablation_no_flow", "ablation_no_prompt", "ablation_uncertainty_no_refine"}
+    assert abl["student"] == student
+    partial = abl["ablation_uncertainty_no_refine"]
+    assert set(partial) == {"mean", "seed0", "seed1"} and partial["seed1"] == _headline(0.134)
+    assert partial["mean"] == pytest.approx(_headline(0.132), abs=1e-12)
+    assert abl["ablation_no_prompt"]["mean"] == pytest.approx(_headline(0.152), abs=1e-12)
+
+
+def test_headline_rows_with_one_seed_have_only_the_mean(tmp_path):
+    from umdepth.reporting.headline import headline_metrics
+
+    _metrics(tmp_path, "student@seed0", 0.2)
+    _metrics(tmp_path, "ablation_no_flow@seed0", 0.3, a1=None)  # a null number is left out, not written
+    mapping = default_mapping(ReportConfig(seeds=(0,)))
+    no_a1 = _headline(0.3)
+    del no_a1["a1"]
+    assert headline_metrics(mapping, ArtifactStore(tmp_path / "artifacts")) == {
+        "kitti": {"student": {"mean": _headline(0.2)}},
+        "cityscapes": {},
+        "odometry": {},
+        "ablations": {"student": {"mean": _headline(0.2)}, "ablation_no_flow": {"mean": no_a1}},
+    }
+
+
+def test_region_table_note_says_which_truth_it_uses(tree):
+    root, _, result = tree
+    (regions,) = [t for t in result.tables if t.spec.id == "regions"]
+    note = regions.notes[0]
+    assert "dense truth" in note and "sparse LiDAR GT" in note and "rank the models differently" in note
+    md = (root / "reports/tables.md").read_text()
+    assert f"- {note}" in md.split(f"## {TABLES['regions'].title}", 1)[1].split("\n## ", 1)[0]

@@ -1,12 +1,15 @@
 """``build_report``: the report stage. Reads only ``artifacts/`` (and the packaged published YAML).
 
-Writes into ``out_dir`` (atomically, each file): ``tables.md``, ``tables.tex``, ``tables.csv``,
+Writes into ``out_dir`` (atomically, each file): ``tables.md``, ``tables.tex`` (a fragment to
+``\\input``), ``tables.csv``, ``tables.pdf`` (when ``pdflatex`` is on PATH: :mod:`.latex_pdf`),
+``metrics.json`` (the headline numbers per row, for ``dvc metrics``: :mod:`.headline`),
 ``figures/*.png``, ``mapping.yaml`` (the declared mapping used), ``plots/rows.json`` (one record per
 measured depth row, for ``dvc plots``) and ``README.md`` (the run: profile, dataset and resolution
 of every measured row, git commits, params hashes, every figure embedded with a caption naming what
 it shows and the artifacts it came from, warnings, and the SHA-256 of every artifact read). A
 partial pipeline still yields a report: what is missing is shown as "not run" and listed under the
-warnings.
+warnings. Everything is computed before the first write, so a build that fails (pdflatex rejecting
+the tables) leaves the previous report as it was.
 
 The ``report`` stage and ``umdepth report build`` both take :func:`report_mapping` of the params'
 ``report`` section and call :func:`build_report`: one code path, the same report.
@@ -23,7 +26,9 @@ from typing import Any
 
 from umdepth.atomic import remove_stale_temporaries, write_bytes, write_json, write_text
 from umdepth.reporting.artifacts import ArtifactStore
-from umdepth.reporting.figures import bars_figure, curves_figure, qualitative_figure, trajectory_figure
+from umdepth.reporting.figures import bars_figure, curves_figure, qualitative_figure, seed_summary, trajectory_figure
+from umdepth.reporting.headline import HEADLINE_FILE, headline_metrics, write_headline_metrics
+from umdepth.reporting.latex_pdf import compile_tables_pdf, find_pdflatex
 from umdepth.reporting.map_figures import motion_figure, uncertainty_figure
 from umdepth.reporting.mapping import ReportConfig, ReportMapping, default_mapping, mapping_to_yaml
 from umdepth.reporting.published import PublishedTable, load_published
@@ -38,10 +43,12 @@ __all__ = [
     "row_records",
     "FIGURES_DIR",
     "PLOTS_FILE",
+    "TABLES_PDF",
 ]
 
 FIGURES_DIR = "figures"
 PLOTS_FILE = Path("plots") / "rows.json"
+TABLES_PDF = "tables.pdf"
 _LOG = "train_log.jsonl"
 
 
@@ -102,6 +109,7 @@ class ReportResult:
     files: tuple[Path, ...]
     warnings: tuple[str, ...]
     tables: tuple[ResolvedTable, ...]
+    latex_log: str | None = None  # pdflatex's log of tables.pdf; None when pdflatex is not installed
 
     @property
     def not_run(self) -> int:
@@ -116,10 +124,6 @@ def _cell(text: object) -> str:
 def _alt(name: str) -> str:
     """Markdown image alt text: the figure's file stem (the caption above the image says the rest)."""
     return Path(name).stem
-
-
-def _evaluated(models: Sequence[str]) -> str:
-    return ", ".join(f"`evaluate/{m}/predictions.npz`" for m in models)
 
 
 def _readme(
@@ -169,8 +173,10 @@ def _readme(
         found = ", ".join(r.found) if r.found else "not run"
         res = (r.resolution or "?").replace("x", "×")
         lines.append(
-            f"| {t.spec.id} | {_cell(r.label)} | {_cell(r.dataset)} | {res} | {_cell(found)} ({len(r.found)}/{len(r.artifacts)}) | "
-            f"{_cell(vals('profile'))} | {_cell(vals('seed'))} | {_cell(vals('params_hash'))} | {_cell(vals('git_commit'))} |"
+            f"| {t.spec.id} | {_cell(r.label)} | {_cell(r.dataset)} | {res} | "
+            f"{_cell(found)} ({len(r.found)}/{len(r.artifacts)}) | "
+            f"{_cell(vals('profile'))} | {_cell(vals('seed'))} | {_cell(vals('params_hash'))} | "
+            f"{_cell(vals('git_commit'))} |"
         )
     lines += ["", f"## Figures ({len(captions or {})})", ""]
     for name, caption in sorted((captions or {}).items()):
@@ -209,7 +215,12 @@ def build_report(
         published: the paper's tables (default: the packaged YAML).
 
     Returns:
-        :class:`ReportResult` (files written, warnings, resolved tables). Missing artifacts never raise.
+        :class:`ReportResult` (files written, warnings, resolved tables, pdflatex's log). Missing
+        artifacts never raise.
+
+    Raises:
+        umdepth.reporting.latex_pdf.LatexBuildError: pdflatex is installed and fails on ``tables.tex``
+            (the message names its log and first error); no file of ``out_dir`` was written.
     """
     mapping.validate()
     root = Path(artifacts_root)
@@ -229,13 +240,9 @@ def build_report(
             figs[name], captions[name] = png, caption
 
     for q in mapping.figures.qualitative:
-        labels = ", ".join(q.labels or q.models)
-        add(
-            f"qualitative_{q.name}.png",
-            qualitative_figure(q, store, repo, warnings, mapping.figures.error_max),
-            f"Qualitative depth ({q.name}): input, predicted disparity of {labels} and their abs. rel. error against the GT "
-            f"(0–{mapping.figures.error_max:g}) on test images {list(q.images)} (from {_evaluated(q.models)} and the GT each `metrics.json` names).",
-        )
+        out_fig = qualitative_figure(q, store, repo, warnings, mapping.figures.error_max)
+        if out_fig is not None:
+            add(f"qualitative_{q.name}.png", *out_fig)
     for q in mapping.figures.uncertainty_maps:
         out_fig = uncertainty_figure(q, store, repo, warnings, mapping.figures.error_max)
         if out_fig is not None:
@@ -257,8 +264,8 @@ def build_report(
             add(
                 f"bars_{t.spec.id}.png",
                 bars_figure(t),
-                f"{t.spec.title}: bars of {', '.join(t.spec.bar_columns)} for the measured rows "
-                "(± std over seeds; from the `metrics.json` / `odometry.json` each row's Source names).",
+                f"{t.spec.title}: bars of {', '.join(t.spec.bar_columns)} for the measured rows, n = seeds per row; "
+                f"{seed_summary(t)} (from the `metrics.json` / `odometry.json` each row's Source names).",
             )
     traj_models = mapping.figures.trajectory_models
     if traj_models:
@@ -269,8 +276,33 @@ def build_report(
         add(
             "trajectories.png",
             trajectory_figure(traj_models, labels, store, warnings),
-            f"Odometry trajectories of {', '.join(labels)} on sequences 09 / 10, 7-DoF aligned to the GT, seen from above "
+            f"Odometry trajectories of {', '.join(labels)} on sequences 09 / 10, 7-DoF aligned to the GT, "
+            "seen from above "
             f"(from {', '.join(f'`evaluate/{m}/trajectories/`' for m in traj_models)}).",
+        )
+
+    preamble = (
+        "# UM-Depth report tables\n\nGenerated by `umdepth report build` from `artifacts/` "
+        "(see `README.md` for the run). "
+        "Published rows are the paper's numbers as printed, each with its source; measured rows name their dataset, "
+        "resolution and artifact. Measured values: 3 decimals as the paper (2 for odometry); mean ± std over seeds."
+    )
+    texts = {
+        "tables.md": render_markdown(tables, warnings, preamble),
+        "tables.tex": render_latex(tables, warnings),
+        "tables.csv": render_csv(tables),
+        "mapping.yaml": "# The declared mapping this report was built from "
+        "(umdepth report build --mapping accepts it).\n" + mapping_to_yaml(mapping),
+    }
+    headline = headline_metrics(mapping, store)
+    # The PDF first: if pdflatex rejects the tables, nothing of the previous report has been replaced yet.
+    pdflatex = find_pdflatex()
+    pdf = compile_tables_pdf(texts["tables.tex"], pdflatex) if pdflatex else None
+    if pdf is None:
+        stale = (out / TABLES_PDF).is_file()
+        print(
+            f"report: pdflatex not on PATH, {out / TABLES_PDF} not built"
+            + (" (the previous one removed: it would not match tables.tex)" if stale else "")
         )
 
     fig_dir = out / FIGURES_DIR
@@ -279,29 +311,23 @@ def build_report(
         write_bytes(fig_dir / name, png)
         files.append(fig_dir / name)
     if fig_dir.is_dir():
-        for stale in sorted(fig_dir.glob("*.png")):
-            if stale.name not in figs:
-                stale.unlink()
-
-    preamble = (
-        "# UM-Depth report tables\n\nGenerated by `umdepth report build` from `artifacts/` (see `README.md` for the run). "
-        "Published rows are the paper's numbers as printed, each with its source; measured rows name their dataset, "
-        "resolution and artifact. Measured values: 3 decimals as the paper (2 for odometry); mean ± std over seeds."
-    )
-    texts = {
-        "tables.md": render_markdown(tables, warnings, preamble),
-        "tables.tex": render_latex(tables, warnings),
-        "tables.csv": render_csv(tables),
-        "mapping.yaml": "# The declared mapping this report was built from (umdepth report build --mapping accepts it).\n"
-        + mapping_to_yaml(mapping),
-    }
+        for stale_fig in sorted(fig_dir.glob("*.png")):
+            if stale_fig.name not in figs:
+                stale_fig.unlink()
     for name, text in texts.items():
         write_text(out / name, text)
         files.append(out / name)
+    if pdf is not None:
+        write_bytes(out / TABLES_PDF, pdf.pdf)
+        files.append(out / TABLES_PDF)
+    elif (out / TABLES_PDF).is_file():
+        (out / TABLES_PDF).unlink()
+    write_headline_metrics(out / HEADLINE_FILE, headline)
+    files.append(out / HEADLINE_FILE)
     write_json(out / PLOTS_FILE, row_records(tables))
     files.append(out / PLOTS_FILE)
     from umdepth.tracking import git_commit
 
     write_text(out / "README.md", _readme(tables, warnings, files, out, store, git_commit(repo), captions))
     files.append(out / "README.md")
-    return ReportResult(out, tuple(files), tuple(warnings), tuple(tables))
+    return ReportResult(out, tuple(files), tuple(warnings), tuple(tables), None if pdf is None else pdf.log)

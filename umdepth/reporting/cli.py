@@ -5,7 +5,7 @@
   ``report`` section of ``--params`` (the params defaults when the file or the section is absent),
   exactly as the ``report`` stage builds it (:func:`umdepth.reporting.build.report_mapping`), so
   both write the same report. Exit 0 even with missing artifacts (they are "not run" cells and
-  warnings); ``--strict`` exits 1 then.
+  warnings); ``--strict`` exits 1 then; exit 2 when pdflatex is installed and rejects ``tables.tex``.
 - ``mapping``: print the mapping ``build`` would use, as YAML (a starting point for ``--mapping``).
 - ``published``: print the paper's published tables (from the packaged YAML) as Markdown.
 - ``check-paper``: compare the published YAML with the paper's LaTeX source; exit 1 on a difference.
@@ -52,6 +52,7 @@ def resolve_mapping(
 
 def _build(args: argparse.Namespace) -> int:
     from umdepth.reporting.build import build_report
+    from umdepth.reporting.latex_pdf import LatexBuildError
 
     mapping, where = resolve_mapping(args.mapping, args.params, args.overrides, args.artifacts)
     artifacts = Path(args.artifacts)
@@ -60,7 +61,11 @@ def _build(args: argparse.Namespace) -> int:
             f"umdepth report build: warning: {artifacts} does not exist; every measured row will be 'not run'",
             file=sys.stderr,
         )
-    result = build_report(mapping, artifacts, args.out)  # type: ignore[arg-type]
+    try:
+        result = build_report(mapping, artifacts, args.out)  # type: ignore[arg-type]
+    except LatexBuildError as exc:
+        print(f"umdepth report build: error: {exc}; the previous report in {args.out} is unchanged", file=sys.stderr)
+        return 2
     print(f"report: {len(result.files)} files in {result.out_dir} ({where})")
     for w in result.warnings:
         print(f"  warning: {w}")
@@ -110,7 +115,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rp = subparsers.add_parser("report", help="Tables I-IV and figures from artifacts/ (never typed by hand)")
     sub = rp.add_subparsers(dest="report_command", required=True, metavar="WHAT")
 
-    b = sub.add_parser("build", help="write tables.md/.tex/.csv, figures/*.png and README.md")
+    b = sub.add_parser("build", help="write tables.md/.tex/.csv(/.pdf), metrics.json, figures/*.png and README.md")
     b.add_argument("--artifacts", default="artifacts", help="the artifacts folder (default: artifacts)")
     b.add_argument("--out", default="reports", help="output folder (default: reports)")
     b.add_argument("--mapping", help="a mapping YAML (default: built from the params' report section)")

@@ -2,17 +2,19 @@
 
 Deterministic: figures are built on a bare :class:`matplotlib.figure.Figure` (the Agg renderer, no
 pyplot state, no GUI backend), PNG metadata carries no software/date stamp, inputs are read in a
-fixed order. Each function returns PNG bytes (or None when there is nothing to draw) and appends to
-``warnings`` what it could not find; the caller writes the bytes atomically
-(:func:`umdepth.atomic.write_bytes`).
+fixed order. Each function returns PNG bytes (the qualitative one with its caption; None when there
+is nothing to draw) and appends to ``warnings`` what it could not find; the caller writes the bytes
+atomically (:func:`umdepth.atomic.write_bytes`). The ``*_plot`` twins return the unrendered figure.
 
 - **Qualitative** (like the paper's Figs. "Qualitative results on KITTI" and the ablation figure):
-  one row per fixed test image: the input | the predicted disparity of each model (colour scale
-  from the map's minimum to its 95th percentile, as monodepth2 shows disparities) | the absolute
+  one row per test image (:func:`figure_images`: spread over the stored predictions), titled with
+  its index and split line, colour bars below: the input | the predicted disparity of each model
+  (colour scale from the map's minimum to its 95th percentile, as monodepth2 shows disparities) | the absolute
   relative error of each model where GT exists (the evaluation protocol of the model's
   ``metrics.json``: mask, crop, per-image median scaling; sparse LiDAR GT dilated 3×3 for visibility).
 - **Training curves**: one panel per training stage, every ``loss/*`` term against the step.
-- **Bars**: one panel per bar column of a table, one bar per measured row (± std over seeds).
+- **Bars**: one panel per bar column of a table, one bar per measured row (± std over seeds where a row
+  has two or more; the seed count of each row in its label).
 - **Trajectories** (like the paper's odometry figure): GT and each model's trajectory, 7-DoF aligned, x–z.
 """
 
@@ -40,6 +42,10 @@ __all__ = [
     "read_training_log",
     "curves_figure",
     "bars_figure",
+    "bars_plot",
+    "seed_summary",
+    "qualitative_plot",
+    "figure_images",
     "trajectory_figure",
     "TRAIN_LOG",
 ]
@@ -150,13 +156,53 @@ def _index_of(preds: dict[str, Any], name: str | None, fallback: int) -> int | N
     return fallback if fallback < preds["pred"].shape[0] else None
 
 
-def qualitative_figure(
-    spec: QualitativeSpec, store: ArtifactStore, repo_root: str | Path, warnings: list[str], error_max: float = 0.3
-) -> bytes | None:
-    """Input | prediction per model | error per model, one row per image of ``spec.images``.
+def figure_images(configured: Sequence[int], n_stored: int) -> tuple[list[int], str]:
+    """The test images a figure shows, and a note for its caption saying how they were chosen.
 
-    Returns None (with a warning) when no model of the figure has predictions.
+    The evaluation stores the first ``evaluation.figure_images`` test predictions, and consecutive
+    test images are near-identical frames of one drive. When the configured indices are consecutive
+    (``0, 1, 2``, the default) and more predictions are stored, the figure shows ``k`` images evenly
+    spaced over the stored ones instead: index ``j * (N - 1) // (k - 1)`` for ``j = 0 .. k - 1`` (N
+    stored); other indices are taken as given (those out of range dropped).
     """
+    k = len(configured)
+    consecutive = k >= 2 and list(configured) == list(range(configured[0], configured[0] + k))
+    if consecutive and n_stored > k:
+        chosen = [j * (n_stored - 1) // (k - 1) for j in range(k)]
+        return chosen, (
+            f"evenly spaced over the {n_stored} stored test predictions; the configured {list(configured)} are "
+            "consecutive, near-identical frames"
+        )
+    return [i for i in configured if i < n_stored], ""
+
+
+def _error_index(gt: Any, name: str | None, j: int) -> int | None:
+    if gt is None:
+        return None
+    gnames = getattr(gt, "names", None)
+    if gnames and name:
+        return gnames.index(name) if name in gnames else None
+    return j if j < len(gt) else None
+
+
+def _colour_bars(fig: Any, specs: Sequence[tuple[str, float, float, str, Sequence[tuple[float, str]]]]) -> None:
+    """Horizontal colour bars side by side in ``fig`` (a subfigure): (cmap, vmin, vmax, label, tick labels)."""
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+
+    axes = fig.subplots(1, len(specs), squeeze=False)[0]
+    for ax, (cmap, lo, hi, label, ticks) in zip(axes, specs):
+        cb = fig.colorbar(ScalarMappable(Normalize(lo, hi), cmap), cax=ax, orientation="horizontal")
+        cb.set_label(label, fontsize=7)
+        if ticks:
+            cb.set_ticks([t for t, _ in ticks], labels=[t for _, t in ticks])
+        cb.ax.tick_params(labelsize=6)
+
+
+def qualitative_plot(
+    spec: QualitativeSpec, store: ArtifactStore, repo_root: str | Path, warnings: list[str], error_max: float = 0.3
+) -> tuple[Figure, str] | None:
+    """:func:`qualitative_figure` as a matplotlib figure (not yet rendered) and its caption."""
     from umdepth.data.images import ImageError, read_rgb
 
     root = Path(repo_root)
@@ -168,8 +214,8 @@ def qualitative_figure(
         warnings.append(f"figure {fig_name}: not drawn, none of {list(spec.models)} has predictions.npz")
         return None
     n_avail = first["pred"].shape[0]
-    images = [i for i in spec.images if i < n_avail]
-    if len(images) < len(spec.images):
+    images, how = figure_images(spec.images, n_avail)
+    if not how and len(images) < len(spec.images):
         warnings.append(
             f"figure {fig_name}: images {[i for i in spec.images if i >= n_avail]} out of range ({n_avail} predictions)"
         )
@@ -180,12 +226,18 @@ def qualitative_figure(
     with_err = any(g is not None for g in gts)
     ncols = 1 + len(spec.models) * (2 if with_err else 1)
     h, w = first["pred"].shape[1:]
-    aspect = h / w
-    fig = Figure(figsize=(2.6 * ncols, 2.6 * aspect * len(images) + 0.6))
-    axes = fig.subplots(len(images), ncols, squeeze=False)
+    panel = 2.6
+    row_h = panel * h / w + 0.45  # the panels, the row's title above them (and the column titles on the first)
+    bar_h = 0.6
+    fig = Figure(figsize=(panel * ncols, row_h * len(images) + bar_h + 0.4), layout="constrained")
+    subs = fig.subfigures(len(images) + 1, 1, height_ratios=[row_h] * len(images) + [bar_h], squeeze=False)[:, 0]
     for r, i in enumerate(images):
         name = first["names"][i] if first.get("names") else None
-        ax = axes[r][0]
+        row = subs[r]
+        # One horizontal title per row (long split lines would overlap as rotated axis labels).
+        row.suptitle(f"test image #{i}" + (f": {name}" if name else ""), fontsize=7, x=0.0, ha="left")
+        axes = row.subplots(1, ncols, squeeze=False)[0]
+        ax = axes[0]
         try:
             # The input image: from the first model whose predictions name their inputs.
             src = next((q for q in preds if q is not None and q.get("image_paths")), None)
@@ -199,12 +251,11 @@ def qualitative_figure(
         except (FileNotFoundError, ImageError) as exc:
             warnings.append(f"figure {fig_name}: input of image {i}: {exc}")
             _note(ax, "input not available")
-        ax.set_ylabel(name or f"#{i}", fontsize=6)
         if r == 0:
             ax.set_title("input", fontsize=8)
         for k, (label, p, gt) in enumerate(zip(labels, preds, gts)):
-            ax_p = axes[r][1 + k]
-            ax_e = axes[r][1 + len(spec.models) + k] if with_err else None
+            ax_p = axes[1 + k]
+            ax_e = axes[1 + len(spec.models) + k] if with_err else None
             if r == 0:
                 ax_p.set_title(label, fontsize=8)
                 if ax_e is not None:
@@ -221,14 +272,7 @@ def qualitative_figure(
             ax_p.set_yticks([])
             if ax_e is None:
                 continue
-            gi = None
-            if gt is not None:
-                gnames = getattr(gt, "names", None)
-                gi = (
-                    (gnames.index(name) if name in gnames else None)
-                    if (gnames and name)
-                    else (j if j < len(gt) else None)
-                )
+            gi = _error_index(gt, name, j)
             if gi is None:
                 _note(ax_e, "no GT")
                 continue
@@ -237,9 +281,36 @@ def qualitative_figure(
             ax_e.imshow(_dilate_sparse(err), cmap="inferno", vmin=0.0, vmax=error_max, interpolation="nearest")
             ax_e.set_xticks([])
             ax_e.set_yticks([])
+    bars = [
+        ("magma", 0.0, 1.0, "disparity (each map: its minimum to its 95th percentile)", ((0.0, "min"), (1.0, "p95")))
+    ]
+    if with_err:
+        bars.append(("inferno", 0.0, error_max, "abs. rel. error |d - d*| / d* (grey: no GT)", ()))
+    _colour_bars(subs[-1], bars)
     fig.suptitle(f"{spec.name}: disparity (magma) and abs. rel. error (inferno, 0–{error_max:g})", fontsize=9)
-    fig.tight_layout()
-    return figure_png(fig)
+    label_text = ", ".join(labels)
+    chosen = f"test images {images}" + (f" ({how})" if how else "")
+    caption = (
+        f"Qualitative depth ({spec.name}): input, predicted disparity of {label_text} and their abs. rel. error "
+        f"against the GT (0–{error_max:g}, colour bars below) on {chosen} "
+        f"(from {', '.join(f'`evaluate/{m}/predictions.npz`' for m in spec.models)} "
+        "and the GT each `metrics.json` names)."
+    )
+    return fig, caption
+
+
+def qualitative_figure(
+    spec: QualitativeSpec, store: ArtifactStore, repo_root: str | Path, warnings: list[str], error_max: float = 0.3
+) -> tuple[bytes, str] | None:
+    """Input | prediction per model | error per model, one row per test image, colour bars below.
+
+    The images are :func:`figure_images` of ``spec.images`` (evenly spaced over the stored
+    predictions when the configured ones are consecutive); each row is titled with its index and
+    split line. Returns ``(PNG bytes, caption)``, or None (with a warning) when no model of the
+    figure has predictions.
+    """
+    out = qualitative_plot(spec, store, repo_root, warnings, error_max)
+    return None if out is None else (figure_png(out[0]), out[1])
 
 
 # ---- training curves --------------------------------------------------------------------------
@@ -324,37 +395,69 @@ def curves_figure(stages: Sequence[str], artifacts_root: str | Path, warnings: l
 # ---- bars ------------------------------------------------------------------------------------
 
 
-def bars_figure(table: ResolvedTable) -> bytes | None:
-    """Bars of the table's ``bar_columns`` for its measured rows (error bars: std over seeds).
+def _row_seeds(row: Any) -> int:
+    """Seeds behind a measured row's numbers (the most any of its cells aggregates)."""
+    return max((c.stats.n for c in row.cells if c.stats is not None), default=0)
 
-    Only measured rows: published numbers are on other data, and a bar chart would compare them silently.
-    """
+
+def seed_summary(table: ResolvedTable) -> str:
+    """What the whiskers of :func:`bars_figure` show, with the number of seeds (for its legend and caption)."""
+    counts = sorted({_row_seeds(r) for r in table.measured} - {0})
+    if not counts:
+        return "no measured values"
+    if counts[-1] < 2:
+        return "one seed per row: no whiskers, no spread measured"
+    if counts[0] == counts[-1]:
+        return f"whiskers: ± std over {counts[0]} seeds"
+    return "whiskers: ± std over the seeds of rows with two or more, none on rows with one seed"
+
+
+def bars_plot(table: ResolvedTable) -> Figure | None:
+    """:func:`bars_figure` as a matplotlib figure (not yet rendered)."""
     rows = list(table.measured)
     if not any(c.stats is not None for r in rows for c in r.cells):
         return None
     cols = [(k, c) for k, c in enumerate(table.spec.columns) if c.id in table.spec.bar_columns]
-    fig = Figure(figsize=(3.6 * len(cols), 3.4))
+    # wide enough for one slanted two-line label per row
+    fig = Figure(figsize=(max(3.6, 0.75 * len(rows) + 1.0) * len(cols), 4.0))
     axes = fig.subplots(1, len(cols), squeeze=False)[0]
     x = np.arange(len(rows))
     for ax, (k, col) in zip(axes, cols):
-        means = [r.cells[k].stats.mean if r.cells[k].stats else np.nan for r in rows]  # type: ignore[union-attr]
-        stds = [(r.cells[k].stats.std or 0.0) if r.cells[k].stats else 0.0 for r in rows]  # type: ignore[union-attr]
-        ax.bar(x, np.nan_to_num(means), yerr=stds, capsize=3, color="#4c72b0")
+        stats = [r.cells[k].stats for r in rows]
+        means = [s.mean if s is not None else np.nan for s in stats]
+        ax.bar(x, np.nan_to_num(means), color="#4c72b0")
+        # Whiskers only where a spread was measured: one seed has no std, and a zero-length whisker would claim one.
+        spread = [(xi, s.mean, s.std) for xi, s in zip(x, stats) if s is not None and s.n >= 2 and s.std is not None]
+        if spread:
+            xs, ms, sd = zip(*spread)
+            ax.errorbar(xs, ms, yerr=sd, fmt="none", ecolor="black", capsize=3, linewidth=1.0, label="± std over seeds")
+            ax.legend(fontsize=6, loc="upper right")
         for xi, m in zip(x, means):
             if not np.isfinite(m):
                 ax.text(xi, 0, "not run", rotation=90, ha="center", va="bottom", fontsize=6)
         ax.set_xticks(x)
         ax.set_xticklabels(
-            [f"{r.label}\n{r.dataset} {(r.resolution or '').replace('x', '×')}" for r in rows],
-            rotation=30,
+            [f"{r.label}\n{r.dataset} {(r.resolution or '').replace('x', '×')}, n={_row_seeds(r)}" for r in rows],
+            rotation=40,
             ha="right",
             fontsize=6,
         )
         ax.set_title(col.header, fontsize=8)
         ax.tick_params(axis="y", labelsize=7)
-    fig.suptitle(table.spec.title + " (measured rows)", fontsize=9)
+    fig.suptitle(f"{table.spec.title} (measured rows; {seed_summary(table)})", fontsize=8)
     fig.tight_layout()
-    return figure_png(fig)
+    return fig
+
+
+def bars_figure(table: ResolvedTable) -> bytes | None:
+    """Bars of the table's ``bar_columns`` for its measured rows, each labelled with its seed count ``n``.
+
+    Whiskers (± sample std over seeds) only on rows with two or more seeds; the title says which
+    (:func:`seed_summary`). Only measured rows: published numbers are on other data, and a bar chart
+    would compare them silently.
+    """
+    fig = bars_plot(table)
+    return None if fig is None else figure_png(fig)
 
 
 # ---- trajectories ----------------------------------------------------------------------------

@@ -6,7 +6,8 @@ artifacts (never typed), and names the artifacts it came from. Deterministic lik
 :mod:`umdepth.reporting.figures` (bare ``Figure``, no PNG software stamp, fixed order).
 
 - **Uncertainty maps**: one row per (model, image): input | disparity (magma, as the qualitative
-  figures) | predicted sigma^2 on a log10 scale | the refinement mask M_u of eq. (20) (white = refined;
+  figures) | predicted sigma^2 on a log10 scale, one colour scale and colour bar for every row
+  (:func:`sigma_scale`) | the refinement mask M_u of eq. (20) (white = refined;
   "no refinement" where the decoder does not refine) | absolute relative error against the model's
   GT (its ``metrics.json`` protocol). A last row holds the split's sparsification curves (error after
   removing the most uncertain fraction, solid; the oracle order by the true error, dashed) when the
@@ -29,10 +30,18 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from umdepth.reporting.artifacts import ArtifactStore
-from umdepth.reporting.figures import _dilate_sparse, _load_gt, _load_predictions, _note, error_map, figure_png
+from umdepth.reporting.figures import (
+    _dilate_sparse,
+    _load_gt,
+    _load_predictions,
+    _note,
+    error_map,
+    figure_images,
+    figure_png,
+)
 from umdepth.reporting.mapping import QualitativeSpec
 
-__all__ = ["uncertainty_figure", "motion_figure", "image_iou", "FigureOut"]
+__all__ = ["uncertainty_figure", "uncertainty_plot", "sigma_scale", "motion_figure", "image_iou", "FigureOut"]
 
 #: (PNG bytes, one-line caption)
 FigureOut = tuple[bytes, str]
@@ -111,22 +120,35 @@ def _candidates(
     return drawn, skipped
 
 
-def _images(spec: QualitativeSpec, n: int, warnings: list[str], fig_name: str, model: str) -> list[int]:
-    images = [i for i in spec.images if i < n]
-    if len(images) < len(spec.images):
+def _images(spec: QualitativeSpec, n: int, warnings: list[str], fig_name: str, model: str) -> tuple[list[int], str]:
+    """The images of ``model``'s rows (:func:`umdepth.reporting.figures.figure_images`) and how they were chosen."""
+    images, how = figure_images(spec.images, n)
+    if not how and len(images) < len(spec.images):
         warnings.append(
             f"figure {fig_name}: {model}: images {[i for i in spec.images if i >= n]} out of range ({n} predictions)"
         )
-    return images
+    return images, how
 
 
-def uncertainty_figure(
-    spec: QualitativeSpec, store: ArtifactStore, repo_root: str | Path, warnings: list[str], error_max: float = 0.3
-) -> FigureOut | None:
-    """Input | disparity | log10 sigma^2 | M_u | error per (model, image), and the sparsification curves.
+def _log_variance(uncert: np.ndarray) -> np.ndarray:
+    return np.log10(np.maximum(np.asarray(uncert, dtype=np.float64), 1e-12))
 
-    Returns None (with a warning) when no model of ``spec`` has an uncertainty head in its predictions.
+
+def sigma_scale(maps: Sequence[np.ndarray]) -> tuple[float, float]:
+    """The one log10 sigma^2 colour range of an uncertainty figure: the 1st-99th percentile of all its maps pooled.
+
+    One range for every row, so a colour means the same sigma^2 in each (rows scaled on their own
+    would show any model's map as equally confident).
     """
+    pooled = np.concatenate([_log_variance(m).ravel() for m in maps])
+    lo, hi = (float(v) for v in np.percentile(pooled, (1, 99)))
+    return lo, max(hi, lo + 1e-6)
+
+
+def uncertainty_plot(
+    spec: QualitativeSpec, store: ArtifactStore, repo_root: str | Path, warnings: list[str], error_max: float = 0.3
+) -> tuple[Figure, str] | None:
+    """:func:`uncertainty_figure` as a matplotlib figure (not yet rendered) and its caption."""
     root = Path(repo_root)
     fig_name = f"uncertainty_{spec.name}"
     drawn, skipped = _candidates(spec, store, warnings, fig_name, "uncert", "no uncertainty head")
@@ -137,6 +159,8 @@ def uncertainty_figure(
         return None
     rows: list[tuple[str, str, dict[str, Any], dict[str, np.ndarray], int]] = []
     extra: dict[str, dict[str, np.ndarray]] = {}
+    chosen: dict[str, list[int]] = {}
+    how = ""
     for model, label, preds in drawn:
         keys = (
             "uncert",
@@ -145,22 +169,24 @@ def uncertainty_figure(
             *(f"sparse_{k}_{m}" for k in ("curve", "oracle") for m in _SPARSE_METRICS),
         )
         extra[model] = _arrays(store, model, keys)
-        rows += [
-            (model, label, preds, extra[model], j)
-            for j in _images(spec, preds["pred"].shape[0], warnings, fig_name, model)
-        ]
+        images, how_m = _images(spec, preds["pred"].shape[0], warnings, fig_name, model)
+        chosen[label], how = images, how or how_m
+        rows += [(model, label, preds, extra[model], j) for j in images]
     if not rows:
         return None
     curves = [(label, extra[m]) for m, label, _ in drawn if "sparse_fractions" in extra[m]]
+    lo, hi = sigma_scale([arr["uncert"][j] for _, _, _, arr, j in rows])
     h, w = rows[0][2]["pred"].shape[1:]
     ncols = 5
     panel = 2.4
-    heights = [panel * h / w] * len(rows) + ([panel * 1.1] if curves else [])
-    fig = Figure(figsize=(panel * ncols + 0.8, sum(heights) + 0.8))
+    bar_h = 0.32
+    heights = [panel * h / w] * len(rows) + [bar_h] + ([panel * 1.1] if curves else [])
+    fig = Figure(figsize=(panel * ncols + 0.8, sum(heights) + 1.2))
     gs = fig.add_gridspec(len(heights), ncols, height_ratios=heights)
     gt_cache: dict[str, Any] = {}
-    titles = ("input", "disparity", r"$\log_{10}\sigma^2$", r"$M_u$ (eq. 20): refined", "abs. rel. error")
+    titles = ("input", "disparity", r"$\log_{10}\sigma^2$ (one scale)", r"$M_u$ (eq. 20): refined", "abs. rel. error")
     refined_share: dict[str, float] = {}
+    sigma_image = None
     for r, (model, label, preds, arr, j) in enumerate(rows):
         axes = [fig.add_subplot(gs[r, c]) for c in range(ncols)]
         if r == 0:
@@ -168,13 +194,9 @@ def uncertainty_figure(
                 ax.set_title(t, fontsize=8)
         name = preds["names"][j] if preds.get("names") else f"#{j}"
         _input(axes[0], preds, j, root, warnings, f"figure {fig_name}: {model} image {j}")
-        axes[0].set_ylabel(f"{label}\n{_short(name)}", fontsize=5)
+        axes[0].set_ylabel(f"{label}\n#{j} {_short(name)}", fontsize=5)
         _disparity(axes[1], preds, j)
-        log_var = np.log10(np.maximum(arr["uncert"][j].astype(np.float64), 1e-12))
-        lo, hi = (float(v) for v in np.percentile(log_var, (1, 99)))
-        im = axes[2].imshow(log_var, cmap="viridis", vmin=lo, vmax=max(hi, lo + 1e-6))
-        cb = fig.colorbar(im, ax=axes[2], fraction=0.046, pad=0.02)
-        cb.ax.tick_params(labelsize=5)
+        sigma_image = axes[2].imshow(_log_variance(arr["uncert"][j]), cmap="viridis", vmin=lo, vmax=hi)
         _off(axes[2])
         if "refine_mask" in arr:
             axes[3].imshow(
@@ -202,9 +224,23 @@ def uncertainty_figure(
             axes[4].set_facecolor("0.85")
             axes[4].imshow(_dilate_sparse(err), cmap="inferno", vmin=0.0, vmax=error_max, interpolation="nearest")
             _off(axes[4])
+    # The colour bars: sigma^2's one scale under its column, the error's under its own.
+    cb = fig.colorbar(sigma_image, cax=fig.add_subplot(gs[len(rows), 1:3]), orientation="horizontal")
+    cb.set_label(r"$\log_{10}\sigma^2$, every row (1st-99th percentile of all maps)", fontsize=6)
+    cb.ax.tick_params(labelsize=5)
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+
+    cb_e = fig.colorbar(
+        ScalarMappable(Normalize(0.0, error_max), "inferno"),
+        cax=fig.add_subplot(gs[len(rows), 4]),
+        orientation="horizontal",
+    )
+    cb_e.set_label("abs. rel. error", fontsize=6)
+    cb_e.ax.tick_params(labelsize=5)
     if curves:
         for k, metric in enumerate(_SPARSE_METRICS):
-            ax = fig.add_subplot(gs[len(rows), 0:2] if k == 0 else gs[len(rows), 3:5])
+            ax = fig.add_subplot(gs[len(rows) + 1, 0:2] if k == 0 else gs[len(rows) + 1, 3:5])
             for c, (label, arr) in enumerate(curves):
                 x = arr["sparse_fractions"]
                 colour = f"C{c}"
@@ -227,13 +263,17 @@ def uncertainty_figure(
             ax.tick_params(labelsize=6)
             ax.legend(fontsize=5)
     fig.suptitle(
-        f"{spec.name}: predicted uncertainty $\\sigma^2$ (eq. 16), refinement mask $M_u$ (eq. 20), error (inferno, 0–{error_max:g})",
+        f"{spec.name}: predicted uncertainty $\\sigma^2$ (eq. 16), refinement mask $M_u$ (eq. 20), "
+        f"error (inferno, 0–{error_max:g})",
         fontsize=8,
     )
     fig.tight_layout()
     sources = ", ".join(f"`evaluate/{m}/predictions.npz`" for m, _, _ in drawn)
+    images = next(iter(chosen.values()))
+    where = f"test images {images}" if all(v == images for v in chosen.values()) else f"test images {chosen}"
     parts = [
-        f"σ² (log10), M_u and abs. rel. error of {', '.join(label for _, label, _ in drawn)} on test images {list(spec.images)}"
+        f"σ² (log10, one colour scale for every row: {lo:.2f} to {hi:.2f}), M_u and abs. rel. error of "
+        f"{', '.join(label for _, label, _ in drawn)} on {where}" + (f" ({how})" if how else "")
     ]
     if refined_share:
         parts.append(
@@ -243,7 +283,19 @@ def uncertainty_figure(
         parts.append("with the test split's sparsification curves")
     if skipped:
         parts.append("not drawn: " + ", ".join(skipped))
-    return figure_png(fig), "; ".join(parts) + f" (from {sources})."
+    return fig, "; ".join(parts) + f" (from {sources})."
+
+
+def uncertainty_figure(
+    spec: QualitativeSpec, store: ArtifactStore, repo_root: str | Path, warnings: list[str], error_max: float = 0.3
+) -> FigureOut | None:
+    """Input | disparity | log10 sigma^2 | M_u | error per (model, image), colour bars, the sparsification curves.
+
+    sigma^2 has one colour scale for all rows (:func:`sigma_scale`) and one colour bar. Returns None
+    (with a warning) when no model of ``spec`` has an uncertainty head in its predictions.
+    """
+    out = uncertainty_plot(spec, store, repo_root, warnings, error_max)
+    return None if out is None else (figure_png(out[0]), out[1])
 
 
 def _fmt(v: Any, pct: bool = False) -> str:
@@ -269,6 +321,8 @@ def motion_figure(
         return None
     rows = []
     extra: dict[str, dict[str, np.ndarray]] = {}
+    shown: list[int] = []
+    how = ""
     for model, label, preds in drawn:
         extra[model] = _arrays(store, model, (*_MOTION_KEYS, "truth_dynamic"))
         missing = [k for k in _MOTION_KEYS if k not in extra[model]]
@@ -278,7 +332,9 @@ def motion_figure(
             )
             continue
         n = extra[model]["motion_mask"].shape[0]
-        rows += [(model, label, preds, extra[model], j) for j in _images(spec, n, warnings, fig_name, model)]
+        images, how_m = _images(spec, n, warnings, fig_name, model)
+        shown, how = images, how or how_m
+        rows += [(model, label, preds, extra[model], j) for j in images]
     if not rows:
         return None
     h, w = rows[0][3]["motion_mask"].shape[1:]
@@ -346,15 +402,20 @@ def motion_figure(
         agree = (metrics or {}).get("motion_mask") if status == "ok" else None
         if isinstance(agree, dict):
             parts.append(
-                f"{label}: IoU {_fmt(agree.get('iou'))}, precision {_fmt(agree.get('precision'))}, recall {_fmt(agree.get('recall'))} "
-                f"(marked moving {_fmt(agree.get('pred_fraction'), True)} of valid pixels, truly moving {_fmt(agree.get('truth_fraction'), True)}; "
-                f"{agree.get('n_images', '?')} images, flow {agree.get('flow_provider', '?')}; `evaluate/{model}/metrics.json`)"
+                f"{label}: IoU {_fmt(agree.get('iou'))}, precision {_fmt(agree.get('precision'))}, "
+                f"recall {_fmt(agree.get('recall'))} "
+                f"(marked moving {_fmt(agree.get('pred_fraction'), True)} of valid pixels, "
+                f"truly moving {_fmt(agree.get('truth_fraction'), True)}; "
+                f"{agree.get('n_images', '?')} images, flow {agree.get('flow_provider', '?')}; "
+                f"`evaluate/{model}/metrics.json`)"
             )
         else:
             parts.append(f"{label}: no truth agreement in `evaluate/{model}/metrics.json`")
     sources = ", ".join(f"`evaluate/{m}/predictions.npz`" for m, _, _ in drawn)
     text = (
-        f"Motion mask M_flow of eqs. (10)–(12) on test images {list(spec.images)} vs the truth's moving objects: "
+        f"Motion mask M_flow of eqs. (10)–(12) on test images {shown}"
+        + (f" ({how})" if how else "")
+        + " vs the truth's moving objects: "
         + "; ".join(parts)
     )
     if skipped:

@@ -121,6 +121,8 @@ class TableSpec:
     has_published: bool
     bar_columns: tuple[str, ...]
     note: str = ""  # printed under the table whenever it has rows
+    # True: a null (NaN) value is an empty set (a ratio with nothing to count), printed "n/a", not a failure.
+    nan_is_empty: bool = False
 
 
 _DEPTH = (
@@ -178,6 +180,10 @@ TABLES: dict[str, TableSpec] = {
         3,
         False,
         ("dynamic", "boundary", "textureless"),
+        "Every region, 'all' included, is scored against the synthetic world's dense truth (every pixel in the "
+        "depth range, no crop); Table I scores against the sparse LiDAR GT of the Eigen protocol (its crop, the "
+        "LiDAR points only). The two measure different pixels, so 'all' Abs Rel differs from Table I's and can "
+        "rank the models differently.",
     ),
     "motion": TableSpec(
         "motion",
@@ -187,8 +193,11 @@ TABLES: dict[str, TableSpec] = {
         3,
         False,
         ("iou", "precision", "recall"),
-        "Pooled over the valid pixels of the first evaluation.figure_images test images (the figure's); M_flow as training builds it "
-        "(the run's flow provider, its teacher depth and pose). 'Truly moving' is also the precision a random mask would reach.",
+        "Pooled over the valid pixels of the first evaluation.figure_images test images (the figure's); "
+        "M_flow as training builds it (the run's flow provider, its teacher depth and pose). "
+        "'Truly moving' is also the precision a random mask would reach. "
+        "n/a: an empty set (precision when M_flow marks no pixel, recall when no pixel truly moves, IoU when neither).",
+        nan_is_empty=True,
     ),
     "uncertainty": TableSpec(
         "uncertainty",
@@ -244,7 +253,12 @@ class QualitativeSpec:
         doc="evaluate/<model> folders holding predictions.npz (first seed artifact for seeded rows)"
     )
     labels: tuple[str, ...] = spec((), doc="column titles (default: the model names)")
-    images: tuple[int, ...] = spec((0, 1, 2), min=0, doc="fixed indices into the predictions")
+    images: tuple[int, ...] = spec(
+        (0, 1, 2),
+        min=0,
+        doc="indices into the stored predictions; consecutive ones are spread evenly over them "
+        "(umdepth.reporting.figures.figure_images)",
+    )
 
     def validate(self) -> None:
         if self.labels and len(self.labels) != len(self.models):
@@ -256,12 +270,14 @@ class FigureSpec:
     qualitative: tuple[QualitativeSpec, ...] = spec((), doc="qualitative figures")
     uncertainty_maps: tuple[QualitativeSpec, ...] = spec(
         (),
-        doc="figures/uncertainty_<name>.png: input | disparity | sigma^2 | M_u | error per model and image, + sparsification curves; "
+        doc="figures/uncertainty_<name>.png: input | disparity | sigma^2 | M_u | error per model and image, "
+        "+ sparsification curves; "
         "models whose predictions.npz has no 'uncert' (no uncertainty head) are skipped",
     )
     motion_masks: tuple[QualitativeSpec, ...] = spec(
         (),
-        doc="figures/motion_<name>.png: input | ||F - F_hat|| | M_flow | truth moving objects | agreement per model and image; "
+        doc="figures/motion_<name>.png: input | ||F - F_hat|| | M_flow | truth moving objects | agreement "
+        "per model and image; "
         "models whose predictions.npz has no 'motion_mask' are skipped",
     )
     curve_stages: tuple[str, ...] = spec((), doc="training stages whose loss curves are drawn (artifacts/<stage>/)")

@@ -26,13 +26,14 @@ __all__ = [
     "TABLE_ORDER",
     "PAPER_ROW",
     "with_blocks",
+    "motion_zero_notes",
 ]
 
 WITHIN_MARK = "†"
 #: How the report names the paper's own rows (``display`` in published_tables.yaml); each closes a block of its table.
 PAPER_ROW = "UM-Depth (paper)"
 TABLE_ORDER = ("I", "II", "III", "IV", "regions", "motion", "uncertainty")
-CellStatus = Literal["ok", "published", "not reported", "not run", "no key", "NaN", "unreadable"]
+CellStatus = Literal["ok", "published", "not reported", "not run", "no key", "NaN", "n/a", "unreadable"]
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,7 @@ class Cell:
     verdict: GapVerdict | None = None
 
     def text(self, decimals: int) -> str:
-        """The cell as shown: ``0.123``, ``0.123 ± 0.004``, ``…†`` within the seed spread, ``not run``."""
+        """The cell as shown: ``0.123``, ``0.123 ± 0.004``, ``…†`` within the seed spread, ``not run``, ``n/a``."""
         if self.status == "published":
             return str(self.printed)
         if self.status == "not reported":
@@ -142,7 +143,8 @@ def _measured_row(spec: TableSpec, row: MeasuredRow, store: ArtifactStore, warni
         )
     if missing:
         warnings.append(
-            f"{where}: {len(missing)} of {len(row.artifacts)} seed artifacts missing ({', '.join(missing)}); aggregated over the {len(found)} present"
+            f"{where}: {len(missing)} of {len(row.artifacts)} seed artifacts missing ({', '.join(missing)}); "
+            f"aggregated over the {len(found)} present"
         )
 
     prov = tuple(store.provenance(a, spec.file) for a in found)
@@ -183,10 +185,15 @@ def _measured_row(spec: TableSpec, row: MeasuredRow, store: ArtifactStore, warni
             ]
         ok = [lk.value for lk in looks if lk.status == "ok"]
         bad_looks = [lk for lk in looks if lk.status != "ok"]
+        if spec.nan_is_empty and not ok and bad_looks and all(lk.status == "NaN" for lk in bad_looks):
+            # an empty set (e.g. precision of a mask that marks nothing): the table's note says so
+            cells.append(Cell("n/a", n_expected=len(row.artifacts)))
+            continue
         if ok:
             if bad_looks:
                 warnings.append(
-                    f"{where}, {col.id}: {len(bad_looks)} seed(s) without a value ({bad_looks[0].message}); mean over {len(ok)}"
+                    f"{where}, {col.id}: {len(bad_looks)} seed(s) without a value ({bad_looks[0].message}); "
+                    f"mean over {len(ok)}"
                 )
             cells.append(Cell("ok", stats=aggregate(ok), n_expected=len(row.artifacts)))  # type: ignore[arg-type]
         else:
@@ -205,6 +212,72 @@ def _measured_row(spec: TableSpec, row: MeasuredRow, store: ArtifactStore, warni
         prov,
         row.reference,
     )
+
+
+_ZERO_RATIOS = ("iou", "precision", "recall")
+
+
+def _counts(row: ResolvedRow, store: ArtifactStore, file: str) -> dict[str, int] | None:
+    """``motion_mask`` tp / fp / fn / pixels / n_images summed over the row's found artifacts (None: one lacks them)."""
+    total = dict.fromkeys(("tp", "fp", "fn", "pixels", "n_images"), 0)
+    for a in row.found:
+        for k in total:
+            look = store.lookup(a, file, f"motion_mask.{k}")
+            if look.status != "ok" or look.value is None:
+                return None
+            total[k] += int(look.value)
+    return total
+
+
+def motion_zero_notes(table_rows: Sequence[ResolvedRow], spec: TableSpec, store: ArtifactStore) -> list[str]:
+    """Why a motion-mask cell prints 0.000: from the row's pixel counts (``motion_mask.tp`` / ``fp`` / ``fn``).
+
+    A ratio that prints 0.000 is a measured zero, not an empty set (that is NaN, printed n/a): IoU,
+    precision and recall are 0 exactly when no marked pixel is truly moving (TP = 0) while the mask or
+    the truth is not empty; a fraction prints 0.000 when under 0.05 % of the valid pixels (0: none).
+    """
+    notes = []
+    ids = [c.id for c in spec.columns]
+    for r in table_rows:
+        if r.kind != "measured":
+            continue
+        zero = {
+            cid: c.stats.mean
+            for cid, c in zip(ids, r.cells)
+            if c.status == "ok" and c.stats is not None and round(c.stats.mean, spec.decimals) == 0
+        }
+        if not zero:
+            continue
+        parts = []
+        ratios = [c for c in zero if c in _ZERO_RATIOS]
+        counts = _counts(r, store, spec.file) if ratios else None
+        if counts is not None:
+            tp = counts["tp"]
+            why = (
+                "no pixel M_flow marks is truly moving" if tp == 0 else f"TP = {tp} is under 0.05 % of the denominator"
+            )
+            seeds = f", summed over {len(r.found)} seeds" if len(r.found) > 1 else ""
+            parts.append(
+                f"{' / '.join(ratios)} 0.000 is a measured zero, not an empty set: {why} (TP = {tp}; FP = "
+                f"{counts['fp']} marked pixels off the moving objects; FN = {counts['fn']} moving pixels not marked; "
+                f"{counts['pixels']} valid pixels of {counts['n_images']} images{seeds})"
+            )
+        elif ratios:
+            parts.append(f"{' / '.join(ratios)} 0.000 is a measured zero (the artifact holds no pixel counts)")
+        if "pred_fraction" in zero:
+            parts.append(
+                "M_flow marks no valid pixel"
+                if zero["pred_fraction"] == 0
+                else "M_flow marks under 0.05 % of the valid pixels"
+            )
+        if "truth_fraction" in zero:
+            parts.append(
+                "no valid pixel of these images truly moves"
+                if zero["truth_fraction"] == 0
+                else "under 0.05 % of the valid pixels truly move"
+            )
+        notes.append(f"'{r.label}': " + "; ".join(parts) + ".")
+    return notes
 
 
 def _with_verdicts(rows: list[ResolvedRow], spec: TableSpec) -> tuple[list[ResolvedRow], list[str]]:
@@ -295,13 +368,16 @@ def resolve_tables(
             continue
         rows, notes = _with_verdicts(rows, spec)
         rows = with_blocks(rows)
+        if tid == "motion":
+            notes = [*notes, *motion_zero_notes(rows, spec, store)]
         if spec.note:
             notes = [spec.note, *notes]
         measured = [r for r in rows if r.kind == "measured"]
         datasets = sorted({r.dataset for r in measured})
         if len(datasets) > 1:
             warnings.append(
-                f"Table {tid}: measured rows on {len(datasets)} datasets ({', '.join(datasets)}); every row names its own"
+                f"Table {tid}: measured rows on {len(datasets)} datasets ({', '.join(datasets)}); "
+                "every row names its own"
             )
         profiles = sorted({str(p["profile"]) for r in measured for p in r.provenance if "profile" in p})
         if len(profiles) > 1:
@@ -310,7 +386,8 @@ def resolve_tables(
         if measured and published_data and any(d not in published_data for d in datasets):
             notes.insert(
                 0,
-                f"Published rows are the paper's numbers on {', '.join(published_data)}; measured rows are ours on the dataset each row names — "
+                f"Published rows are the paper's numbers on {', '.join(published_data)}; "
+                "measured rows are ours on the dataset each row names — "
                 "compare them only where the datasets match.",
             )
         tables.append(ResolvedTable(spec, tuple(rows), tuple(notes)))
