@@ -236,10 +236,8 @@ stages:
           persist: true
       - artifacts/train_teacher/model.json:  # provenance of model.pt (commit, params hash, steps): model.pt holds the weights alone
           persist: true
-    metrics:
       - artifacts/train_teacher/metrics.json:
           persist: true
-    plots:
       - artifacts/train_teacher/train_log.csv:
           persist: true
       - artifacts/train_teacher/val_log.csv:
@@ -318,10 +316,8 @@ stages:
           persist: true
       - artifacts/train_student/seed${item.seed}/model.json:  # provenance of model.pt (commit, params hash, steps): model.pt holds the weights alone
           persist: true
-    metrics:
       - artifacts/train_student/seed${item.seed}/metrics.json:
           persist: true
-    plots:
       - artifacts/train_student/seed${item.seed}/train_log.csv:
           persist: true
       - artifacts/train_student/seed${item.seed}/val_log.csv:
@@ -402,10 +398,8 @@ stages:
           persist: true
       - artifacts/train_baseline/${item.name}/seed${item.seed}/model.json:  # provenance of model.pt (commit, params hash, steps): model.pt holds the weights alone
           persist: true
-    metrics:
       - artifacts/train_baseline/${item.name}/seed${item.seed}/metrics.json:
           persist: true
-    plots:
       - artifacts/train_baseline/${item.name}/seed${item.seed}/train_log.csv:
           persist: true
       - artifacts/train_baseline/${item.name}/seed${item.seed}/val_log.csv:
@@ -486,10 +480,8 @@ stages:
           persist: true
       - artifacts/train_ablation/${item.row}/seed${item.seed}/model.json:  # provenance of model.pt (commit, params hash, steps): model.pt holds the weights alone
           persist: true
-    metrics:
       - artifacts/train_ablation/${item.row}/seed${item.seed}/metrics.json:
           persist: true
-    plots:
       - artifacts/train_ablation/${item.row}/seed${item.seed}/train_log.csv:
           persist: true
       - artifacts/train_ablation/${item.row}/seed${item.seed}/val_log.csv:
@@ -578,10 +570,8 @@ stages:
           persist: true
       - artifacts/train_odometry/trajectories:
           persist: true
-    metrics:
       - artifacts/train_odometry/metrics.json:
           persist: true
-    plots:
       - artifacts/train_odometry/train_log.csv:
           persist: true
 
@@ -657,10 +647,8 @@ stages:
           persist: true
       - artifacts/train_cityscapes/model.json:  # provenance of model.pt (commit, params hash, steps): model.pt holds the weights alone
           persist: true
-    metrics:
       - artifacts/train_cityscapes/metrics.json:
           persist: true
-    plots:
       - artifacts/train_cityscapes/train_log.csv:
           persist: true
 
@@ -737,10 +725,8 @@ stages:
             persist: true
         - artifacts/train_cityscapes_baseline/${item}/model.json:  # provenance of model.pt (commit, params hash, steps): model.pt holds the weights alone
             persist: true
-      metrics:
         - artifacts/train_cityscapes_baseline/${item}/metrics.json:
             persist: true
-      plots:
         - artifacts/train_cityscapes_baseline/${item}/train_log.csv:
             persist: true
 
@@ -825,7 +811,6 @@ stages:
             persist: true
         - artifacts/train_teacher_${item}/model.json:  # provenance of model.pt (commit, params hash, steps): model.pt holds the weights alone
             persist: true
-      metrics:
         - artifacts/train_teacher_${item}/metrics.json:
             persist: true
 
@@ -901,7 +886,6 @@ stages:
           persist: true
       - artifacts/train_hires/student_${item.res}/seed${item.seed}/model.json:  # provenance of model.pt (commit, params hash, steps): model.pt holds the weights alone
           persist: true
-    metrics:
       - artifacts/train_hires/student_${item.res}/seed${item.seed}/metrics.json:
           persist: true
 
@@ -977,7 +961,6 @@ stages:
           persist: true
       - artifacts/train_hires/${item.name}_${item.res}/seed${item.seed}/model.json:  # provenance of model.pt (commit, params hash, steps): model.pt holds the weights alone
           persist: true
-    metrics:
       - artifacts/train_hires/${item.name}_${item.res}/seed${item.seed}/metrics.json:
           persist: true
 
@@ -1029,7 +1012,6 @@ stages:
       outs:
         - artifacts/evaluate/${key}/${item.out}:
             persist: true
-      metrics:
         - artifacts/evaluate/${key}/${item.metrics}:
             persist: true
 
@@ -1080,7 +1062,6 @@ stages:
     outs:
       - artifacts/evaluate/student@seed${item.seed}/predictions.npz:
           persist: true
-    metrics:
       - artifacts/evaluate/student@seed${item.seed}/metrics.json:
           persist: true
 
@@ -1132,7 +1113,6 @@ stages:
     outs:
       - artifacts/evaluate/${item.name}@seed${item.seed}/predictions.npz:
           persist: true
-    metrics:
       - artifacts/evaluate/${item.name}@seed${item.seed}/metrics.json:
           persist: true
 
@@ -1184,7 +1164,6 @@ stages:
     outs:
       - artifacts/evaluate/ablation_${item.row}@seed${item.seed}/predictions.npz:
           persist: true
-    metrics:
       - artifacts/evaluate/ablation_${item.row}@seed${item.seed}/metrics.json:
           persist: true
 
@@ -1235,7 +1214,6 @@ stages:
       outs:
         - artifacts/evaluate/teacher_${item}/predictions.npz:
             persist: true
-      metrics:
         - artifacts/evaluate/teacher_${item}/metrics.json:
             persist: true
 
@@ -1288,7 +1266,6 @@ stages:
     outs:
       - artifacts/evaluate/${item.model}_${item.res}@seed${item.seed}/predictions.npz:
           persist: true
-    metrics:
       - artifacts/evaluate/${item.model}_${item.res}@seed${item.seed}/metrics.json:
           persist: true
 
@@ -1304,15 +1281,24 @@ stages:
       - umdepth/data/depth_gt.py
       - umdepth/data/images.py
       - umdepth/data/kitti_poses.py
-      - umdepth/evaluation
+      - umdepth/evaluation/__init__.py
+      - umdepth/evaluation/cli.py
+      - umdepth/evaluation/depth_metrics.py
+      - umdepth/evaluation/depth_protocol.py
+      - umdepth/evaluation/odometry.py
+      - umdepth/evaluation/regions.py
+      - umdepth/evaluation/uncertainty.py
       - umdepth/paths.py
       - umdepth/reporting/__init__.py
       - umdepth/reporting/artifacts.py
       - umdepth/reporting/build.py
       - umdepth/reporting/figures.py
+      - umdepth/reporting/headline.py
+      - umdepth/reporting/latex_pdf.py
       - umdepth/reporting/map_figures.py
       - umdepth/reporting/mapping.py
       - umdepth/reporting/paper_tex.py
+      - umdepth/reporting/plot_data.py
       - umdepth/reporting/published.py
       - umdepth/reporting/published_tables.yaml
       - umdepth/reporting/resolve.py
@@ -1328,6 +1314,11 @@ stages:
       - artifacts/evaluate
       - artifacts/train_teacher/train_log.jsonl
       - artifacts/train_student
+      - artifacts/train_baseline
+      - artifacts/train_ablation
+      - artifacts/train_odometry/train_log.jsonl
+      - artifacts/train_cityscapes/train_log.jsonl
+      - artifacts/train_cityscapes_baseline
     params:
       - report
     outs:
@@ -1343,31 +1334,57 @@ stages:
           persist: true
       - reports/figures:
           persist: true
-    plots:
-      - reports/plots/rows.json:
+      - reports/plots:  # dvc plots data: rows.json and the training curves per model family (plot_data.py)
           persist: true
-          template: bar_horizontal
-          x: abs_rel
-          y: row
+    metrics:
+      # the only metrics file: the headline numbers of every row (per seed and mean), committed as the
+      # reference `dvc metrics diff` and `dvc exp show` compare against; the per-artifact JSONs stay outputs
+      - reports/metrics.json:
+          cache: false
+          persist: true
 
+# One chart per model family (their total losses share no scale), the Table IV rows on their common
+# photometric term, validation, and the measured rows; by_run (.dvc/plots/by_run.json) colours by run.
 plots:
-  - training_loss:
-      title: Training loss (total)
-      template: linear
+  - reports/plots/loss_teacher.csv:
+      title: "Monodepth2-like teacher: training loss (total)"
+      template: by_run
       x: step
-      y:
-        artifacts/train_teacher/train_log.csv: loss/total
-        artifacts/train_odometry/train_log.csv: loss/total
-        artifacts/train_cityscapes/train_log.csv: loss/total
-  - validation_abs_rel:
-      title: Validation Abs Rel (step 0 = untrained)
-      template: linear
+      y: value
+      x_label: step
+      y_label: loss (total)
+  - reports/plots/loss_manydepth.csv:
+      title: "ManyDepth-like runs: training loss (total)"
+      template: by_run
       x: step
-      y:
-        artifacts/train_teacher/val_log.csv: val/abs_rel
-  - rows_abs_rel:
+      y: value
+      x_label: step
+      y_label: loss (total)
+  - reports/plots/loss_umdepth.csv:
+      title: "UM-Depth runs (every seed, Odometry, Cityscapes): training loss (total)"
+      template: by_run
+      x: step
+      y: value
+      x_label: step
+      y_label: loss (total, negative by eq. 16)
+  - reports/plots/loss_table_iv.csv:
+      title: "Table IV rows: photometric term (their totals differ by the terms each row has)"
+      template: by_run
+      x: step
+      y: value
+      x_label: step
+      y_label: photometric loss
+  - reports/plots/val_abs_rel.csv:
+      title: "Validation Abs Rel during training (step 0 = untrained)"
+      template: by_run
+      x: step
+      y: value
+      x_label: step
+      y_label: Abs Rel (val split)
+  - reports/plots/rows.json:
       title: Abs Rel per measured row (all tables)
       template: bar_horizontal
       x: abs_rel
-      y:
-        reports/plots/rows.json: row
+      y: row
+      x_label: Abs Rel
+      y_label: row

@@ -173,3 +173,10 @@ def test_docs_params_md_is_generated_from_the_embedded_defaults():
     assert (REPO / "docs" / "params.md").read_text() == render_params_doc(Params()), (
         "docs/params.md is stale: regenerate it with `umdepth config doc > docs/params.md`"
     )
+
+
+def test_config_doc_prints_the_params_documentation(capsys):
+    from umdepth.cli import main
+
+    assert main(["config", "doc", "--params", str(REPO / "params.yaml")]) == 0
+    assert capsys.readouterr().out == (REPO / "docs" / "params.md").read_text()

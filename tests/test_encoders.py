@@ -12,7 +12,7 @@ from umdepth.models.encoders.groupmamba import (
     GroupMambaLayer,
     from_direction,
     to_direction,
-)  # noqa: E402
+)
 from umdepth.models.encoders.resnet import ResNetEncoder
 from umdepth.models.scan import selective_scan_reference
 from umdepth.models.weights import WeightsError, load_weights, read_state_dict

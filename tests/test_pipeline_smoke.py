@@ -143,6 +143,77 @@ def test_dvc_plots_show_renders_with_the_offline_template_by_default(smoke_repo)
     assert html.count("vegaEmbed(") >= 3  # the training curves and per-row metric plots are there
 
 
+def _changed_stages(root) -> set[str]:
+    return set(json.loads(_run(["dvc", "status", "--json"], root) or "{}"))
+
+
+@pytest.mark.parametrize(
+    ("path", "expected"),
+    [
+        # table titles and row labels: only the report reads them
+        ("umdepth/reporting/mapping.py", lambda stage: stage == "report"),
+        # the depth protocol: the evaluations and the report; no training (its validation cannot change weights)
+        ("umdepth/evaluation/depth_protocol.py", lambda stage: stage == "report" or stage.startswith("evaluate")),
+    ],
+)
+def test_touching_one_module_marks_only_the_stages_whose_outputs_it_can_change(smoke_repo, path, expected):
+    root, _ = smoke_repo
+    source = root / path
+    text = source.read_text()
+    source.write_text(text + "\n# touched\n")
+    try:
+        changed = _changed_stages(root)
+    finally:
+        source.write_text(text)
+    assert changed and all(expected(stage) for stage in changed), sorted(changed)
+    if "evaluation" in path:
+        assert any(stage.startswith("evaluate") for stage in changed)
+    assert not _changed_stages(root)
+
+
+def test_a_student_only_objective_knob_in_training_defaults_leaves_the_teacher_stage_alone(smoke_repo):
+    root, _ = smoke_repo
+    params = root / "params.yaml"
+    text = params.read_text()
+    edited = text.replace("        margin: 0.65", "        margin: 0.5", 1)
+    assert edited != text
+    params.write_text(edited)
+    try:
+        changed = _changed_stages(root)
+    finally:
+        params.write_text(text)
+    assert "train_teacher" not in changed and "train_student@0" in changed and "train_odometry" in changed, changed
+    assert not _changed_stages(root)
+
+
+def test_metrics_diff_reads_the_committed_reference_and_exp_show_only_changed_stays_narrow(smoke_repo):
+    """reports/metrics.json is the one DVC metric; committed with dvc.lock it is the reference that
+    `dvc metrics diff` and `dvc exp show --only-changed` compare against."""
+    root, _ = smoke_repo
+    shown = json.loads(_run(["dvc", "metrics", "show", "--json"], root))
+    files = shown["workspace"]["data"]
+    assert list(files) == ["reports/metrics.json"], list(files)
+
+    def leaves(node):
+        return [x for v in node.values() for x in leaves(v)] if isinstance(node, dict) else [node]
+
+    values = leaves(files["reports/metrics.json"]["data"])
+    assert values and all(isinstance(v, (int, float)) for v in values)
+    git = ["git", "-c", "user.name=umdepth", "-c", "user.email=umdepth@localhost"]
+    _run(["git", "add", "-A"], root)
+    _run([*git, "commit", "-qm", "reference"], root)
+    assert json.loads(_run(["dvc", "metrics", "diff", "--json"], root)) == {}
+    try:
+        _run(["dvc", "exp", "run", "-S", "report.error_max=0.25"], root)
+        table = _run(["dvc", "exp", "show", "--only-changed", "--csv"], root)
+        header = next(csv.reader(io.StringIO(table)))
+        assert "report.error_max" in header and len(header) < 40, header
+    finally:  # back to the committed reference: params, lock and metrics from git, the outputs from the cache
+        _run(["git", "checkout", "--", "."], root)
+        _run(["dvc", "checkout", "-f"], root)
+    assert not _changed_stages(root)
+
+
 @pytest.mark.slow
 def test_second_repro_is_a_noop_and_one_ablation_change_reruns_only_its_row(smoke_repo):
     root, _ = smoke_repo
@@ -213,3 +284,38 @@ def test_a_failing_report_stage_leaves_every_report_file_in_place(smoke_repo):
         assert all(p.exists() for p in files)
     finally:
         params.write_text(text)
+
+
+@pytest.mark.slow
+def test_every_plot_renders_in_a_real_browser_with_its_axes_and_no_chart_twice(smoke_repo, tmp_path):
+    """`dvc plots show` opened in headless Chromium (Debian's `chromium`): one SVG chart per declared plot,
+    each with its title and both axis titles, no title twice, and a screenshot that is not blank."""
+    import re
+    import shutil
+    import subprocess
+
+    browser = shutil.which("chromium") or shutil.which("chromium-browser")
+    if browser is None:
+        pytest.skip("chromium is not installed (apt-get install chromium)")
+    root, _ = smoke_repo
+    _run(["dvc", "plots", "show", "-o", "dvc_plots"], root)
+    page = (root / "dvc_plots" / "index.html").as_uri()
+    flags = [browser, "--headless", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=20000"]
+    dom = subprocess.run([*flags, "--dump-dom", page], capture_output=True, text=True, timeout=120, check=True).stdout
+    declared = []
+    for entry in yaml.safe_load((root / "dvc.yaml").read_text())["plots"]:
+        ((name, props),) = entry.items()
+        declared.append(props)
+    svgs = re.findall(r"<svg.*?</svg>", dom, flags=re.S)
+    assert len(svgs) == len(declared), (len(svgs), len(declared))
+    titles = []
+    for svg in svgs:
+        text = " ".join(re.findall(r">([^<>]+)</text>", svg))
+        props = next(p for p in declared if p["title"].replace("&", "&amp;") in text)
+        titles.append(props["title"])
+        assert props["x_label"] in text and props["y_label"].replace("&", "&amp;") in text, props["title"]
+        assert svg.count("<path") > 3  # axes, ticks and the data marks
+    assert len(set(titles)) == len(titles) == len(declared)
+    shot = tmp_path / "plots.png"
+    subprocess.run([*flags, f"--screenshot={shot}", "--window-size=1400,4000", page], capture_output=True, timeout=120)
+    assert shot.is_file() and shot.stat().st_size > 20_000

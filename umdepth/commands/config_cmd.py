@@ -25,8 +25,10 @@ def add_params_args(p: argparse.ArgumentParser) -> None:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("config", help="show, check or switch the params (params.yaml is the single source of truth)")
-    p.add_argument("action", choices=("show", "check", "profiles", "apply-profile"))
+    p = sub.add_parser(
+        "config", help="show, check, document or switch the params (params.yaml is the single source of truth)"
+    )
+    p.add_argument("action", choices=("show", "check", "doc", "profiles", "apply-profile"))
     p.add_argument(
         "name",
         nargs="?",
@@ -106,6 +108,11 @@ def _run(args: argparse.Namespace) -> int:
     if args.action == "check":
         return _check_all(args)
     params = load_params(args.params, args.overrides)
+    if args.action == "doc":  # docs/params.md: every key, its value in this params file and its meaning
+        from umdepth.config import render_params_doc
+
+        print(render_params_doc(params), end="")
+        return 0
     if not args.name:
         data = params.to_dict()
         print(json.dumps(data, indent=2) if args.json else yaml.safe_dump(data, sort_keys=False), end="")

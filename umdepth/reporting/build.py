@@ -3,7 +3,8 @@
 Writes into ``out_dir`` (atomically, each file): ``tables.md``, ``tables.tex`` (a fragment to
 ``\\input``), ``tables.csv``, ``tables.pdf`` (when ``pdflatex`` is on PATH: :mod:`.latex_pdf`),
 ``metrics.json`` (the headline numbers per row, for ``dvc metrics``: :mod:`.headline`),
-``figures/*.png``, ``mapping.yaml`` (the declared mapping used), ``plots/rows.json`` (one record per
+``figures/*.png``, ``mapping.yaml`` (the declared mapping used), ``plots/*.csv`` (the training curves per
+model family, :mod:`.plot_data`), ``plots/rows.json`` (one record per
 measured depth row, for ``dvc plots``) and ``README.md`` (the run: profile, dataset and resolution
 of every measured row, git commits, params hashes, every figure embedded with a caption naming what
 it shows and the artifacts it came from, warnings, and the SHA-256 of every artifact read). A
@@ -31,6 +32,7 @@ from umdepth.reporting.headline import HEADLINE_FILE, headline_metrics, write_he
 from umdepth.reporting.latex_pdf import compile_tables_pdf, find_pdflatex
 from umdepth.reporting.map_figures import motion_figure, uncertainty_figure
 from umdepth.reporting.mapping import ReportConfig, ReportMapping, default_mapping, mapping_to_yaml
+from umdepth.reporting.plot_data import write_plot_data
 from umdepth.reporting.published import PublishedTable, load_published
 from umdepth.reporting.resolve import ResolvedTable, resolve_tables
 from umdepth.reporting.tables import render_csv, render_latex, render_markdown
@@ -326,6 +328,8 @@ def build_report(
     files.append(out / HEADLINE_FILE)
     write_json(out / PLOTS_FILE, row_records(tables))
     files.append(out / PLOTS_FILE)
+    for name in write_plot_data(root, out / PLOTS_FILE.parent):  # the training curves per model family
+        files.append(out / PLOTS_FILE.parent / name)
     from umdepth.tracking import git_commit
 
     write_text(out / "README.md", _readme(tables, warnings, files, out, store, git_commit(repo), captions))

@@ -347,7 +347,7 @@ def _student_common(
     models = params.models
     student_cfg = variant.student_config(models.student) if variant is not None else models.student
     objective_cfg = variant.objective_config(cfg.objective) if variant is not None else cfg.objective
-    seed_everything(derive_seed(cfg.train.seed, "init"))  # as run_student_training: the init is part of the seeded run
+    seed_everything(derive_seed(cfg.train.seed, "init"))  # the init is part of the seeded run
     system = build_student_system(models.teacher, models.pose, student_cfg)
     teacher_ref = None
     if teacher_weights is not None:
