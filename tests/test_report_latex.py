@@ -34,15 +34,15 @@ def test_captions_drop_the_table_number_and_keep_the_label(tree):  # noqa: F811
     assert any("A fragment to \\input{tables.tex}" in ln for ln in head)
     assert any("\\documentclass[twocolumn]{article}" in ln for ln in head)
     tables = find_tables(tex)
-    assert [t.label for t in tables] == [f"tab:umdepth_{t.spec.id}" for t in result.tables]
+    assert [t.label for t in tables] == [f"tab:umdepth_{t.spec.id}" for t in result.tables] + ["tab:umdepth_claims"]
     captions = {t.label: t.caption for t in tables}
     assert captions["tab:umdepth_I"] == "KITTI depth (Eigen split)"
     assert captions["tab:umdepth_IV"] == "ablations (KITTI)"
     assert not any(c.startswith("Table ") for c in captions.values())
     assert latex_caption(TABLES["III"].title) == "KITTI Odometry, sequences 09 / 10"
     assert latex_caption(TABLES["regions"].title) == TABLES["regions"].title  # no number to drop
-    # every table is full width and goes through the shrink-to-fit box
-    assert tex.count("\\begin{table*}") == len(result.tables) == tex.count("\\umdepthfit{\\begin{tabular}")
+    # every table, the claims' too, is full width and goes through the shrink-to-fit box
+    assert tex.count("\\begin{table*}") == len(result.tables) + 1 == tex.count("\\umdepthfit{\\begin{tabular}")
 
 
 @needs_pdflatex

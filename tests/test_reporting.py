@@ -454,7 +454,7 @@ def test_latex_is_structurally_sound(tree):
     root, _, result = tree
     tex = (root / "reports/tables.tex").read_text()
     assert brace_balance_errors(tex) == []
-    tables = find_tables(tex)
+    tables = [t for t in find_tables(tex) if t.label != "tab:umdepth_claims"]  # the claims: tests/test_report_claims.py
     assert len(tables) == len(result.tables)
     for t, resolved in zip(tables, result.tables):
         assert t.label == f"tab:umdepth_{resolved.spec.id}"

@@ -1,6 +1,7 @@
 """``build_report``: the report stage. Reads only ``artifacts/`` (and the packaged published YAML).
 
-Writes into ``out_dir`` (atomically, each file): ``tables.md``, ``tables.tex`` (a fragment to
+Writes into ``out_dir`` (atomically, each file): ``tables.md`` (with a section on the claims of the paper
+and their verdicts, :mod:`.claims`), ``tables.tex`` (a fragment to
 ``\\input``), ``tables.csv``, ``tables.pdf`` (when ``pdflatex`` is on PATH: :mod:`.latex_pdf`),
 ``metrics.json`` (the headline numbers per row, for ``dvc metrics``: :mod:`.headline`),
 ``figures/*.png``, ``mapping.yaml`` (the declared mapping used), ``plots/*.csv`` (the training curves per
@@ -27,6 +28,7 @@ from typing import Any
 
 from umdepth.atomic import remove_stale_temporaries, write_bytes, write_json, write_text
 from umdepth.reporting.artifacts import ArtifactStore
+from umdepth.reporting.claims import claims_csv_rows, claims_latex, claims_markdown, declare_claims, resolve_claims
 from umdepth.reporting.figures import bars_figure, curves_figure, qualitative_figure, seed_summary, trajectory_figure
 from umdepth.reporting.headline import HEADLINE_FILE, headline_metrics, write_headline_metrics
 from umdepth.reporting.latex_pdf import compile_tables_pdf, find_pdflatex
@@ -289,10 +291,11 @@ def build_report(
         "Published rows are the paper's numbers as printed, each with its source; measured rows name their dataset, "
         "resolution and artifact. Measured values: 3 decimals as the paper (2 for odometry); mean ± std over seeds."
     )
+    claims = resolve_claims(declare_claims(mapping), mapping, tables)
     texts = {
-        "tables.md": render_markdown(tables, warnings, preamble),
-        "tables.tex": render_latex(tables, warnings),
-        "tables.csv": render_csv(tables),
+        "tables.md": render_markdown(tables, warnings, preamble, [claims_markdown(claims)]),
+        "tables.tex": render_latex(tables, warnings, [claims_latex(claims)]),
+        "tables.csv": render_csv(tables, claims_csv_rows(claims)),
         "mapping.yaml": "# The declared mapping this report was built from "
         "(umdepth report build --mapping accepts it).\n" + mapping_to_yaml(mapping),
     }
