@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from umdepth.losses import consistency_loss, consistency_mask, flow_difference, motion_mask, smoothness_loss
+from umdepth.losses.motion import motion_score, motion_threshold
 
 
 # ---------------------------------------------------------------- smoothness (eq. 6)
@@ -168,3 +169,107 @@ def test_rigid_motion_is_motion_mask_on_the_teachers_rigid_flow():
         assert rigid_motion(flow, depth, K, torch.inverse(K), T).residual.dtype == torch.float32
     with pytest.raises(ValueError, match="network's grid"):
         rigid_motion(flow[..., :8], depth, K, torch.inverse(K), T)
+
+
+# ---------------------------------------------------------------- threshold rules of eq. (12)
+def _row(values, channel=0):
+    """(1, 2, 1, W) flow with ``values`` in one channel and 0 in the other."""
+    f = torch.zeros(1, 2, 1, len(values), dtype=torch.float64)
+    f[0, channel, 0] = torch.tensor(values, dtype=torch.float64)
+    return f
+
+
+def test_paper_rule_is_the_per_image_mean_with_a_strict_inequality_and_the_floor():
+    rigid = torch.zeros(1, 2, 1, 4, dtype=torch.float64)
+    flow = _row([0.0, 1.0, 2.0, 5.0])  # residuals 0, 1, 2, 5: mean 2
+    assert motion_mask(flow, rigid, rule="paper")[0, 0, 0].tolist() == [False, False, False, True]
+    assert motion_threshold(flow_difference(flow, rigid)).item() == 2.0
+    # the floor acts on the residual: tau = max(2, 1.5) marks the same pixel, a floor of 5 px marks none
+    assert motion_mask(flow, rigid, min_threshold=1.5)[0, 0, 0].tolist() == [False, False, False, True]
+    assert not motion_mask(flow, rigid, min_threshold=5.0).any()
+
+
+def test_relative_rule_hand_values():
+    # rigid flow |F_hat| = 9 on pixel 8, 0 elsewhere; residuals 5 on pixel 8 and 1 on pixel 9
+    rigid = _row([0.0] * 8 + [9.0, 0.0])
+    flow = rigid + _row([0.0] * 8 + [5.0, 1.0], channel=1)
+    residual = flow_difference(flow, rigid)
+    r = motion_score(residual, rigid, "relative")
+    assert r[0, 0, 0].tolist() == [0.0] * 8 + [0.5, 1.0]  # 5 / (9 + 1), 1 / (0 + 1)
+    # mean 0.15; population variance (8 * 0.15^2 + 0.35^2 + 0.85^2) / 10 = 0.1025
+    tau = 0.15 + 2.0 * math.sqrt(0.1025)
+    assert motion_threshold(r, rule="relative").item() == pytest.approx(tau, rel=1e-12)
+    assert motion_mask(flow, rigid, rule="relative")[0, 0, 0].tolist() == [False] * 9 + [True]
+    # the paper's rule marks both (residual mean 0.6): the large flow's error counts as motion there
+    assert motion_mask(flow, rigid, rule="paper")[0, 0, 0].tolist() == [False] * 8 + [True, True]
+    # the floor (pixels, on the residual) removes the 1-px pixel from the relative mask
+    assert not motion_mask(flow, rigid, rule="relative", min_threshold=1.0).any()
+
+
+def test_relative_rule_two_std_margin_keeps_a_wide_outlier_set_unmarked():
+    rigid = torch.zeros(1, 2, 1, 10, dtype=torch.float64)
+    one = _row([0.0] * 9 + [4.0])  # p = 0.1: tau = 0.4 + 2 * 4 * 0.3 = 2.8 < 4
+    three = _row([0.0] * 7 + [4.0] * 3)  # p = 0.3: tau = 1.2 + 2 * 4 * sqrt(0.21) = 4.87 > 4
+    assert motion_threshold(flow_difference(one, rigid), rule="relative").item() == pytest.approx(2.8)
+    assert motion_mask(one, rigid, rule="relative").sum() == 1
+    assert not motion_mask(three, rigid, rule="relative").any()
+    assert motion_mask(three, rigid, rule="relative", relative_stds=1.0).sum() == 3  # tau = 1.2 + 1.83
+    # a constant score has std 0 and nothing above its mean
+    assert not motion_mask(_row([2.0] * 10), rigid, rule="relative").any()
+
+
+def test_relative_rule_statistics_use_the_valid_pixels_only():
+    rigid = torch.zeros(1, 2, 1, 11, dtype=torch.float64)
+    flow = _row([0.0] * 9 + [4.0, math.inf])  # an out-of-view pixel with a non-finite flow
+    valid = torch.ones(1, 1, 1, 11, dtype=torch.bool)
+    valid[..., 10] = False
+    m = motion_mask(flow, rigid, rule="relative", valid=valid)
+    assert m[0, 0, 0].tolist() == [False] * 9 + [True, False]
+    assert motion_threshold(flow_difference(flow, rigid), valid, rule="relative").item() == pytest.approx(2.8)
+    empty = torch.zeros_like(valid)
+    assert not motion_mask(flow, rigid, rule="relative", valid=empty).any()
+
+
+def test_unknown_threshold_rule_is_an_error():
+    flow, rigid = torch.zeros(1, 2, 2, 2), torch.zeros(1, 2, 2, 2)
+    with pytest.raises(ValueError, match=r"motion_mask: rule: expected one of paper, relative, got 'median'"):
+        motion_mask(flow, rigid, rule="median")
+    with pytest.raises(ValueError, match=r"motion_threshold: rule: expected one of paper, relative"):
+        motion_threshold(torch.zeros(1, 1, 2, 2), rule="Paper")
+    with pytest.raises(ValueError, match=r"motion_score: rule: expected"):
+        motion_score(torch.zeros(1, 1, 2, 2), rigid, "mean")
+    with pytest.raises(ValueError, match=r"relative_stds must be >= 0"):
+        motion_mask(flow, rigid, rule="relative", relative_stds=-1.0)
+    from umdepth.config.training import StudentStepConfig
+    from umdepth.schema import ConfigError, from_dict
+
+    assert from_dict(StudentStepConfig, {"motion_threshold": "relative"}).motion_threshold == "relative"
+    with pytest.raises(ConfigError, match="motion_threshold"):
+        from_dict(StudentStepConfig, {"motion_threshold": "median"})
+
+
+def test_rigid_motion_relative_rule_matches_motion_mask():
+    from umdepth.geometry.flow import rigid_flow
+    from umdepth.losses import rigid_motion
+
+    torch.manual_seed(1)
+    b, h, w = 2, 12, 16
+    K = torch.eye(4).repeat(b, 1, 1)
+    K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2] = 10.0, 10.0, w / 2, h / 2
+    depth = 2.0 + torch.rand(b, 1, h, w)
+    T = torch.eye(4).repeat(b, 1, 1)
+    T[:, 2, 3] = 0.4  # the points recede in the source view: the rigid flow contracts, every pixel stays in view
+    rigid = rigid_flow(depth, K, torch.inverse(K), T)
+    flow = rigid + 0.05 * torch.randn(b, 2, h, w)
+    flow[:, :, 4:7, 6:9] += 3.0
+    m = rigid_motion(flow, depth, K, torch.inverse(K), T, rule="relative")
+    assert m.valid.all()
+    torch.testing.assert_close(m.mask, motion_mask(flow, rigid, rule="relative", valid=m.valid))
+    assert m.mask[:, 0, 4:7, 6:9].all() and m.mask.sum() == 2 * 9
+    score = m.residual / (torch.hypot(rigid[:, :1], rigid[:, 1:]) + 1.0)
+    torch.testing.assert_close(m.score, score)
+    torch.testing.assert_close(
+        m.tau, (score.double().mean((1, 2, 3)) + 2 * score.double().std((1, 2, 3), unbiased=False)).float()
+    )
+    paper = rigid_motion(flow, depth, K, torch.inverse(K), T, min_threshold=10.0)
+    assert not paper.mask.any() and (paper.tau == 10.0).all()  # the floor is the reported tau

@@ -277,7 +277,7 @@ def test_stereo_depths_agree_through_the_disparity(drive: Drive) -> None:
 
 # ---------------------------------------------------------------------------------------------- flow
 def test_true_flow_warps_frame_j_onto_frame_i(drive: Drive) -> None:
-    i, j = 20, 21
+    i, j = 10, 11
     flow, valid = drive.flow(i, j), drive.flow_valid(i, j)
     assert flow.shape == (H, W, 2) and flow.dtype == np.float32 and valid.dtype == bool
     fi, fj = drive.render(i), drive.render(j)
@@ -288,8 +288,9 @@ def test_true_flow_warps_frame_j_onto_frame_i(drive: Drive) -> None:
     static = valid & ~fi.dynamic & ~fi.sky
     assert valid.mean() > 0.6 and static.sum() > 1000
     assert err[static].mean() < 0.3 * zero[static].mean()
-    moving = valid & fi.dynamic
-    if moving.sum() > 20:  # object motion is in the flow too
+    # object motion is in the flow too (where it shows: a car at the ego's speed keeps its place in the image)
+    moving = valid & fi.dynamic & (np.hypot(flow[..., 0], flow[..., 1]) > 0.5)
+    if moving.sum() > 20:
         assert err[moving].mean() < 0.5 * zero[moving].mean()
     # occlusion: the identity pair is all valid with zero flow
     np.testing.assert_allclose(drive.flow(i, i), 0.0, atol=1e-9)

@@ -43,12 +43,15 @@ class SceneConfig:
     )
     bump_deg: float = spec(0.15, min=0.0, max=2.0, doc="amplitude of road-bump pitch and roll (deg)")
     # ---- traffic
-    oncoming_per_100m: float = spec(2.5, min=0.0, max=20.0, doc="oncoming vehicles met per 100 m of ego travel")
+    oncoming_per_100m: float = spec(5.0, min=0.0, max=20.0, doc="oncoming vehicles met per 100 m of ego travel")
     overtaking_per_100m: float = spec(1.0, min=0.0, max=10.0, doc="vehicles that overtake (or are overtaken) per 100 m")
     crossing_probability: float = spec(
         0.9, min=0.0, max=1.0, doc="chance that a vehicle crosses ahead at a cross street"
     )
     same_speed_vehicles: int = spec(1, min=0, max=2, doc="vehicles ahead that move exactly at the ego's speed")
+    same_speed_gap: tuple[float, float] = spec(
+        (8.0, 16.0), min=7.0, max=100.0, doc="(min, max) distance ahead (m) of the same-speed vehicle in the ego lane"
+    )
     parked_per_100m: float = spec(7.0, min=0.0, max=40.0, doc="parked vehicles per 100 m of street (both kerbs)")
     # ---- buildings and street furniture
     building_density: float = spec(0.85, min=0.0, max=1.0, doc="fraction of the frontage lined with buildings")
@@ -88,7 +91,8 @@ class SceneConfig:
 
     def validate(self) -> None:
         """Cross-field checks (ranges given as (min, max) must be ordered)."""
-        for name in ("straight_length", "turn_angle_deg", "speed_range", "building_height", "building_setback"):
+        ranges = ("straight_length", "turn_angle_deg", "speed_range", "building_height", "building_setback")
+        for name in (*ranges, "same_speed_gap"):
             lo, hi = getattr(self, name)
             if lo > hi:
                 raise ConfigError(f"{name}: expected (min, max) with min <= max, got {[lo, hi]}")

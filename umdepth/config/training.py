@@ -188,12 +188,21 @@ class StudentStepConfig:
     motion_min_threshold: float | None = spec(
         None, min=0.0, doc="absolute floor (pixels) on tau of eq. (12); null = the paper's per-image mean"
     )
+    motion_threshold: Literal["paper", "relative"] = spec(
+        "paper",
+        doc="tau of eq. (12): paper = per-image mean of ||F - F_hat||; "
+        "relative (extension) = ||F - F_hat|| / (||F_hat|| + 1) > mean + k std",
+    )
+    motion_relative_stds: float = spec(
+        2.0, min=0.0, max=10.0, doc="k of the relative rule's tau = mean + k std (measured best: 1; docs/decisions.md)"
+    )
     triplet_scales: tuple[int, ...] = spec(
         (1, 2, 3), min=0, max=3, doc="decoder scales whose features enter eq. (15) (TriDepth: H/2, H/4, H/8)"
     )
     teacher_loss: bool = spec(
         True,
-        doc="train teacher + pose on their own objective until the freeze (ManyDepth: yes; off: they get no gradient, the student's loss never trains them)",
+        doc="train teacher + pose on their own objective until the freeze "
+        "(ManyDepth: yes; off: they get no gradient, the student's loss never trains them)",
     )
 
     def validate(self) -> None:
@@ -203,7 +212,8 @@ class StudentStepConfig:
             raise ConfigError("lookup_id: expected a non-zero frame offset (the lookup is another frame), got 0")
         if self.flow_source not in self.source_ids:
             raise ConfigError(
-                f"flow_source: expected one of source_ids {list(self.source_ids)} (its pose gives the rigid flow), got {self.flow_source}"
+                f"flow_source: expected one of source_ids {list(self.source_ids)} "
+                f"(its pose gives the rigid flow), got {self.flow_source}"
             )
         if not self.triplet_scales:
             raise ConfigError("triplet_scales: expected at least one scale")

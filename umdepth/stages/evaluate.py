@@ -39,6 +39,7 @@ import torch
 
 from umdepth.atomic import save_npz, write_json
 from umdepth.config import Params
+from umdepth.evaluation.mechanisms import mask_agreement, resize_mask
 from umdepth.stages.common import cityscapes_test_dataset, kitti_split_dataset, manifest_of
 from umdepth.stages.runs import ModelSource, evaluate_dir, model_source, prepare_dir
 from umdepth.tracking import git_commit, start_run
@@ -169,68 +170,16 @@ def _collate(items: list[dict[Any, Any]]) -> Any:
     return torch.utils.data.default_collate(keep)
 
 
-def resize_mask(mask: np.ndarray, height: int, width: int) -> np.ndarray:
-    """(N, H, W) bool masks at (height, width): a pixel is set when at least half its area is.
-
-    Area majority (``INTER_AREA`` of the 0/1 map, >= 0.5) keeps a thin object's share of the pixels
-    when shrinking, which nearest-neighbour sampling would drop or keep by chance.
-    """
-    import cv2
-
-    m = np.asarray(mask, dtype=bool)
-    if m.ndim != 3:
-        raise ValueError(f"resize_mask: expected (N, H, W) masks, got shape {m.shape}")
-    if m.shape[1:] == (height, width):
-        return m.copy()
-    interp = cv2.INTER_AREA if height <= m.shape[1] and width <= m.shape[2] else cv2.INTER_LINEAR
-    return (
-        np.stack([cv2.resize(x.astype(np.float32), (width, height), interpolation=interp) >= 0.5 for x in m])
-        if len(m)
-        else np.zeros((0, height, width), bool)
-    )
-
-
-def mask_agreement(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) -> dict[str, float | int]:
-    """Pooled agreement of a predicted mask with a truth mask over the ``valid`` pixels of all images.
-
-    Args:
-        pred: (N, H, W) bool, e.g. the motion mask M_flow (True = moving).
-        truth: (N, H, W) bool, e.g. the truth's moving objects.
-        valid: (N, H, W) bool pixels where ``pred`` is defined (default: all).
-
-    Returns:
-        ``iou`` = TP / (TP + FP + FN), ``precision`` = TP / (TP + FP), ``recall`` = TP / (TP + FN)
-        (NaN when the denominator is 0), ``pred_fraction`` / ``truth_fraction`` (share of valid pixels
-        marked; the truth fraction is the precision of a random mask), ``tp``, ``fp``, ``fn``,
-        ``pixels`` (valid pixels) and ``n_images``.
-    """
-    p, t = np.asarray(pred, dtype=bool), np.asarray(truth, dtype=bool)
-    v = np.ones_like(p) if valid is None else np.asarray(valid, dtype=bool)
-    if not p.shape == t.shape == v.shape:
-        raise ValueError(f"mask_agreement: pred {p.shape}, truth {t.shape} and valid {v.shape} must have one shape")
-    tp, fp, fn = int((p & t & v).sum()), int((p & ~t & v).sum()), int((~p & t & v).sum())
-    n = int(v.sum())
-
-    def ratio(a: int, b: int) -> float:
-        return a / b if b else float("nan")
-
-    return {
-        "iou": ratio(tp, tp + fp + fn),
-        "precision": ratio(tp, tp + fp),
-        "recall": ratio(tp, tp + fn),
-        "pred_fraction": ratio(int((p & v).sum()), n),
-        "truth_fraction": ratio(int((t & v).sum()), n),
-        "tp": tp,
-        "fp": fp,
-        "fn": fn,
-        "pixels": n,
-        "n_images": int(p.shape[0]) if p.ndim == 3 else 1,
-    }
-
-
 @torch.no_grad()
 def motion_maps(
-    system: Any, batch: dict[Any, Any], flow: torch.Tensor, *, source_id: int = -1, min_threshold: float | None = None
+    system: Any,
+    batch: dict[Any, Any],
+    flow: torch.Tensor,
+    *,
+    source_id: int = -1,
+    min_threshold: float | None = None,
+    rule: str = "paper",
+    relative_stds: float = 2.0,
 ) -> dict[str, torch.Tensor]:
     """M_flow of eqs. (10)-(12) for a batch, built as the student's training step builds it.
 
@@ -244,7 +193,9 @@ def motion_maps(
         batch: items with ``("color", 0, 0)``, ``("color", source_id, 0)``, ``("K", 0)``, ``("inv_K", 0)``.
         flow: (B, 2, H, W) optical flow F_{t->s} of eq. (10), pixels, on the network's grid.
         source_id: the frame of the flow (the run's ``student_step.flow_source``).
-        min_threshold: the run's ``student_step.motion_min_threshold`` (None: tau = the per-image mean).
+        min_threshold: the run's ``student_step.motion_min_threshold`` (None: no floor).
+        rule: the run's ``student_step.motion_threshold`` (eq. (12): ``"paper"`` or ``"relative"``).
+        relative_stds: the run's ``student_step.motion_relative_stds`` (``k`` of the relative rule).
 
     Returns:
         ``mask`` (B, 1, H, W) bool (True = moving), ``valid`` (B, 1, H, W) bool, ``residual``
@@ -264,12 +215,17 @@ def motion_maps(
         pose,
         item_valid=batch.get(("valid", source_id)),
         min_threshold=min_threshold,
+        rule=rule,
+        relative_stds=relative_stds,
     )
     return {"mask": m.mask, "valid": m.valid, "residual": m.residual, "tau": m.tau}
 
 
-def _run_flow_settings(meta: dict[str, Any], params: Params) -> tuple[Any, str, int, float | None] | None:
-    """(flow config, flow resolution, flow source id, motion floor) of the run; None: no motion mask in its training."""
+def _run_flow_settings(meta: dict[str, Any], params: Params) -> tuple[Any, str, int, float | None, str, float] | None:
+    """(flow config, flow resolution, flow source id, motion floor, threshold rule, its k) of the run.
+
+    None: no motion mask in its training. A run stored before the rule existed used the paper's.
+    """
     from umdepth.models.flow.base import FlowConfig
     from umdepth.schema import from_dict
 
@@ -285,7 +241,8 @@ def _run_flow_settings(meta: dict[str, Any], params: Params) -> tuple[Any, str, 
     )
     resolution = str((flow.get("cache") or {}).get("resolution", params.flow_cache.resolution))
     step = config.get("student_step") or {}
-    return provider, resolution, int(step.get("flow_source", -1)), step.get("motion_min_threshold")
+    rule, k = str(step.get("motion_threshold", "paper")), float(step.get("motion_relative_stds", 2.0))
+    return provider, resolution, int(step.get("flow_source", -1)), step.get("motion_min_threshold"), rule, k
 
 
 def _motion_arrays(
@@ -308,10 +265,11 @@ def _motion_arrays(
     settings = _run_flow_settings(meta, params)
     if settings is None or n == 0:
         return {}, None
-    flow_cfg, resolution, source_id, floor = settings
+    flow_cfg, resolution, source_id, floor, rule, k = settings
     if flow_cfg.method == "oracle":
         print(
-            f"evaluate {src.artifact}: motion mask not computed (the oracle flow provider needs the synthetic truth's flow per frame pair)"
+            f"evaluate {src.artifact}: motion mask not computed "
+            "(the oracle flow provider needs the synthetic truth's flow per frame pair)"
         )
         return {}, None
     provider = build_flow_provider(flow_cfg)
@@ -338,6 +296,8 @@ def _motion_arrays(
             torch.from_numpy(flow.transpose(2, 0, 1).copy())[None].to(device),
             source_id=source_id,
             min_threshold=floor,
+            rule=rule,
+            relative_stds=k,
         )
         masks.append(maps["mask"][0, 0].cpu().numpy())
         valids.append(maps["valid"][0, 0].cpu().numpy())
@@ -357,6 +317,8 @@ def _motion_arrays(
             "flow_provider": str(getattr(provider, "name", flow_cfg.method)),
             "flow_source": source_id,
             "min_threshold": floor,
+            "rule": rule,
+            "relative_stds": k,
             "images": "figure images (the first evaluation.figure_images test items)",
         }
     return arrays, agreement

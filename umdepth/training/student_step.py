@@ -217,7 +217,7 @@ def make_student_step(
             :meth:`~umdepth.config.sections.VariantConfig.objective_config` gives each ablation's).
         teacher_objective_cfg: the teacher's own objective until the freeze (default
             ``ObjectiveConfig.teacher()``: automasked photometric + smoothness).
-        step_cfg: source / lookup / flow frames, motion-mask floor, triplet scales.
+        step_cfg: source / lookup / flow frames, motion-mask rule and floor, triplet scales.
 
     Returns:
         ``step(batch, ctx) -> (total, terms)``; ``terms`` holds every enabled student term under its
@@ -287,6 +287,8 @@ def make_student_step(
                 poses[f].detach(),
                 item_valid=batch.get(("flow_valid", 0, f)),
                 min_threshold=cfg.motion_min_threshold,
+                rule=cfg.motion_threshold,
+                relative_stds=cfg.motion_relative_stds,
             ).mask
 
         # 5. the objective(s)

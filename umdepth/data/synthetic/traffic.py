@@ -298,7 +298,7 @@ def build_traffic(
         lane = lanes_same[min(k, len(lanes_same) - 1)]
         for _ in range(10):
             kind, length = b.kind(allow_bus=False)
-            gap = rng.uniform(12.0, 22.0) if lane == 0.0 else rng.uniform(6.0, 18.0)
+            gap = rng.uniform(*scene.same_speed_gap) if lane == 0.0 else rng.uniform(6.0, 18.0)
             gap += 16.0 * (k if lane == 0.0 else 0)
             if b.try_add((MODE_FOLLOW, lane, gap, 0.0, 0.0, 0.0, length), kind):
                 break

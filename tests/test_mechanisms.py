@@ -1,0 +1,236 @@
+"""Upper bounds of the motion mask (eqs. (10)-(12)): hand counts, the synthetic world's frames, errors."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from umdepth.config.scene import SceneConfig
+from umdepth.config.synthetic import SyntheticConfig, SyntheticKittiRawConfig
+from umdepth.evaluation.mechanisms import (
+    FLOW_SOURCES,
+    MotionFrame,
+    format_table,
+    layout_frames,
+    motion_mechanisms,
+    moving_fraction,
+    world_frames,
+)
+
+#: a small world whose test drive has a same-speed car close ahead (the ego lane, 8-10 m)
+NEAR = SceneConfig(same_speed_gap=(8.0, 10.0))
+TINY = SyntheticKittiRawConfig(
+    dates=("2011_09_26",),
+    drives_per_date=2,
+    frames_per_drive=6,
+    width=384,
+    height=128,
+    test_drives=1,
+    stereo=False,
+    lidar="none",
+)
+
+
+def _frame(scale: int) -> MotionFrame:
+    """An 8x12 (x ``scale``) frame of a plane 10 m away: block A moves (dynamic, 6 px at 8x12), block B has a flow
+    error (static, 4 px), region C is dynamic with the rigid flow (2 px). With ``scale`` 2 the camera also moves
+    back 0.5 m (a rigid flow that contracts, affine in the pixel, so resizing it is exact up to the half-pixel
+    shift of the grids, 0.012 px)."""
+    h, w = 8 * scale, 12 * scale
+    K = np.array([[10.0 * scale, 0.0, 6.0 * scale], [0.0, 10.0 * scale, 4.0 * scale], [0.0, 0.0, 1.0]])
+    T = np.eye(4)
+    if scale > 1:
+        T[2, 3] = 0.5
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    z = 10.0
+    flow = np.stack([(u - K[0, 2]) * (z / (z + T[2, 3]) - 1.0), (v - K[1, 2]) * (z / (z + T[2, 3]) - 1.0)], -1)
+    dynamic = np.zeros((h, w), bool)
+    s = scale
+    a = (slice(2 * s, 4 * s), slice(2 * s, 5 * s))
+    b = (slice(5 * s, 7 * s), slice(8 * s, 10 * s))
+    c = (slice(0, s), slice(0, 2 * s))
+    flow[a] += (3.0 * s, 4.0 * s)  # 5 px at 8x12
+    flow[b] += (-3.0 * s, 4.0 * s)
+    dynamic[a] = dynamic[c] = True
+    rgb = np.zeros((h, w, 3), np.uint8)
+    return MotionFrame(
+        name="constructed",
+        rgb_t=rgb,
+        rgb_s=rgb,
+        flow=flow.astype(np.float32),
+        depth=np.full((h, w), z, np.float32),
+        dynamic=dynamic,
+        K=K,
+        T_source_from_target=T,
+    )
+
+
+@pytest.mark.parametrize("scale", [1, 2])
+def test_counts_on_a_constructed_frame_match_the_hand_counts(scale):
+    result = motion_mechanisms([_frame(scale)] * 2, 8, 12, flow_sources=("oracle",))
+    assert [(r["flow"], r["depth_pose"], r["rule"]) for r in result["rows"]] == [
+        ("oracle", "truth", "paper"),
+        ("oracle", "truth", "relative"),
+    ]
+    for row in result["rows"]:
+        # both rules mark A and B (residual 5 px, far above the rest): TP = 6, FP = 4, FN = 2 per frame
+        assert (row["tp"], row["fp"], row["fn"], row["pixels"], row["n_images"]) == (12, 8, 4, 192, 2)
+        assert row["precision"] == pytest.approx(0.6) and row["recall"] == pytest.approx(0.75)
+        assert row["iou"] == pytest.approx(0.5)
+        assert row["truth_fraction"] == pytest.approx(8 / 96) and row["pred_fraction"] == pytest.approx(10 / 96)
+    assert result["moving_fraction"] == pytest.approx(8 / 96)
+    assert result["flow_error"]["oracle"] == {"epe_static": 0.0, "epe_moving": 0.0}
+    # a floor above the blocks' 5 px residual leaves nothing marked
+    floored = motion_mechanisms([_frame(scale)], 8, 12, flow_sources=("oracle",), min_threshold=5.5)
+    assert all(r["tp"] == r["fp"] == 0 and r["fn"] == 8 for r in floored["rows"])
+
+
+def test_oracle_flow_with_the_relative_rule_finds_the_moving_vehicles():
+    frames = world_frames(SyntheticConfig(seed=0, scene=NEAR, kitti_raw=TINY))
+    assert len(frames) == TINY.frames_per_drive - 2 and frames[0].rgb_t.shape == (128, 384, 3)
+    assert moving_fraction(frames) > 0.03
+    result = motion_mechanisms(frames, 64, 192)
+    rows = {(r["flow"], r["rule"]): r for r in result["rows"]}
+    assert sorted(rows) == sorted((s, r) for s in FLOW_SOURCES for r in ("paper", "relative"))
+    oracle = rows[("oracle", "relative")]
+    assert oracle["iou"] > 0.85 and oracle["precision"] > 0.95  # measured 0.92 / 0.98
+    assert oracle["iou"] > rows[("oracle", "paper")]["iou"]  # measured 0.82: the mean marks flow round-off too
+    for row in rows.values():
+        assert 0.0 <= row["iou"] <= 1.0 and row["truth_fraction"] == pytest.approx(oracle["truth_fraction"])
+    assert result["flow_error"]["oracle"]["epe_static"] == 0.0
+    assert 0.0 < result["flow_error"]["dis_native"]["epe_static"] < 3.0
+    table = format_table(result)
+    assert len(table.splitlines()) == 2 + 6 + 1 and "dis_native  truth      relative" in table
+
+
+def test_layout_frames_read_what_the_renderer_gives(tmp_path):
+    from umdepth.data.splits import read_split
+    from umdepth.data.synthetic.truth import TruthError
+    from umdepth.data.synthetic.write_kitti_raw import write_kitti_raw
+
+    raw = SyntheticKittiRawConfig(
+        dates=("2011_09_26",), drives_per_date=2, frames_per_drive=4, width=128, height=64, test_drives=1,
+        stereo=False, lidar="none",
+    )  # fmt: skip
+    write_kitti_raw(tmp_path / "kitti", tmp_path / "splits", raw, NEAR, seed=3, workers=0, progress=False)
+    lines = read_split(tmp_path / "splits" / "test_files.txt")
+    disk = layout_frames(tmp_path / "kitti", lines)
+    memory = world_frames(SyntheticConfig(seed=3, scene=NEAR, kitti_raw=raw))
+    assert (
+        [f.name for f in disk]
+        == [f.name for f in memory]
+        == [
+            "2011_09_26/2011_09_26_drive_0002_sync 0000000001 l",
+            "2011_09_26/2011_09_26_drive_0002_sync 0000000002 l",
+        ]
+    )
+    for a, b in zip(disk, memory):
+        for key in ("rgb_t", "rgb_s", "flow", "depth", "dynamic"):
+            np.testing.assert_array_equal(getattr(a, key), getattr(b, key), err_msg=key)
+        np.testing.assert_allclose(a.K, b.K, atol=1e-9)
+        # the OXTS packets round the poses (< 1 cm over a drive): the frame-to-frame pose agrees to 1e-6
+        np.testing.assert_allclose(a.T_source_from_target, b.T_source_from_target, atol=1e-6)
+    assert abs(a.T_source_from_target[2, 3]) > 0.3  # the camera moves forward between frames
+    no_flow = dataclasses.replace(raw, truth_flow=False)
+    write_kitti_raw(tmp_path / "noflow", tmp_path / "s2", no_flow, NEAR, seed=3, workers=0, progress=False)
+    with pytest.raises(TruthError, match=r"0000000001.npz: the sidecar holds no flow"):
+        layout_frames(tmp_path / "noflow", lines)
+
+
+def test_bad_inputs_are_errors():
+    frame = _frame(1)
+    with pytest.raises(ValueError, match=r"frames: expected at least one frame"):
+        motion_mechanisms([], 8, 12)
+    with pytest.raises(ValueError, match=r"flow_sources: expected a subset of .*'oracle'.*got \['raft'\]"):
+        motion_mechanisms([frame], 8, 12, flow_sources=("oracle", "raft"))
+    with pytest.raises(ValueError, match=r"rules: expected a subset of \['paper', 'relative'\], got \['median'\]"):
+        motion_mechanisms([frame], 8, 12, flow_sources=("oracle",), rules=("median",))
+    with pytest.raises(ValueError, match="moving_fraction: no frames"):
+        moving_fraction([])
+
+
+def test_the_evaluation_reads_the_runs_threshold_rule():
+    from umdepth.config import Params
+    from umdepth.stages.evaluate import _run_flow_settings
+
+    meta = {"config": {"objective": {"terms": ["photometric", "triplet"]}, "student_step": {}}}
+    assert _run_flow_settings(meta, Params())[3:] == (None, "paper", 2.0)  # a run stored before the rule
+    meta["config"]["student_step"] = {
+        "motion_threshold": "relative",
+        "motion_min_threshold": 0.5,
+        "motion_relative_stds": 1.0,
+    }
+    assert _run_flow_settings(meta, Params())[3:] == (0.5, "relative", 1.0)
+    meta["config"]["objective"]["terms"] = ["photometric"]
+    assert _run_flow_settings(meta, Params()) is None  # no triplet term: no motion mask
+
+
+def test_the_student_step_builds_its_labels_with_the_configured_rule(monkeypatch, tmp_path):
+    import torch
+
+    import umdepth.training.student_step as student_step
+    from tests.test_student_step import RAW, CountingDIS, H, W, _one_batch, tiny_system, train_items
+    from umdepth.config.training import StudentStepConfig
+    from umdepth.data.kitti_raw import KittiRawDataset
+    from umdepth.data.splits import read_split
+    from umdepth.data.synthetic.write_kitti_raw import write_kitti_raw
+    from umdepth.training.flow_cache import compute_flow_cache
+    from umdepth.training.loop import StepContext
+
+    write_kitti_raw(tmp_path / "kitti", tmp_path / "splits", RAW, SceneConfig(), seed=3, workers=0, progress=False)
+    lines = read_split(tmp_path / "splits" / "train_files.txt")
+    flow_ds = KittiRawDataset(tmp_path / "kitti", lines, H, W, frame_ids=(0, -1, 1), load_truth=False)
+    compute_flow_cache(flow_ds, CountingDIS(), tmp_path / "flow", progress=False)
+    seen = []
+    real = student_step.rigid_motion
+
+    def recording(*a, **k):
+        out = real(*a, **k)
+        seen.append((k["rule"], k["min_threshold"], k["relative_stds"], int(out.mask.sum())))
+        return out
+
+    monkeypatch.setattr(student_step, "rigid_motion", recording)
+    batch = _one_batch(train_items((tmp_path, None, lines), is_train=False))
+    ctx = StepContext(0, 0, 10, False, torch.device("cpu"))
+    for rule, k in (("paper", 2.0), ("relative", 2.0), ("relative", 0.0)):
+        cfg = StudentStepConfig(motion_threshold=rule, motion_min_threshold=0.0, motion_relative_stds=k)
+        total, _ = student_step.make_student_step(tiny_system(), step_cfg=cfg)(batch, ctx)
+        assert torch.isfinite(total)
+    assert [s[:3] for s in seen] == [("paper", 0.0, 2.0), ("relative", 0.0, 2.0), ("relative", 0.0, 0.0)]
+    assert seen[0][3] > seen[1][3]  # the mean marks more pixels than mean + 2 std of the relative residual
+    assert seen[2][3] > seen[1][3]  # and k = 0 (the relative residual's mean) more than k = 2
+
+
+def test_same_speed_gap_places_the_ego_lane_vehicle_and_is_validated():
+    from umdepth.data.synthetic import Rig, make_drive
+    from umdepth.data.synthetic.traffic import MODE_FOLLOW
+    from umdepth.schema import ConfigError, from_dict, to_dict
+
+    for gap in ((8.0, 9.0), (30.0, 31.0)):
+        drive = make_drive(SceneConfig(same_speed_gap=gap), Rig.kitti_like(96, 32), 3, seed=5)
+        t = drive.world.traffic
+        follow = (t.mode == MODE_FOLLOW) & (np.abs(t.lane_d) < 0.5)
+        assert follow.sum() == 1 and gap[0] <= t.s_ref[follow][0] <= gap[1]
+        # it moves at the ego's speed: its pose relative to the camera is the same in every frame
+        moving = drive.vehicle_poses(0)[2]
+        rel = [np.linalg.inv(drive.poses[i]) @ drive.vehicle_poses(i)[1][follow][0] for i in range(3)]
+        assert moving[follow].all() and np.allclose(rel[0][:3, 3], rel[2][:3, 3], atol=0.05)
+    with pytest.raises(ConfigError, match=r"same_speed_gap: expected \(min, max\) with min <= max"):
+        from_dict(SceneConfig, {**to_dict(SceneConfig()), "same_speed_gap": [16.0, 8.0]})
+    with pytest.raises(ConfigError, match="same_speed_gap"):
+        from_dict(SceneConfig, {**to_dict(SceneConfig()), "same_speed_gap": [5.0, 8.0]})  # would touch the ego
+
+
+def test_world_frames_of_the_training_drives_leave_the_test_drive_out():
+    syn = SyntheticConfig(seed=0, scene=NEAR, kitti_raw=TINY)
+    train = world_frames(syn, split="train", max_frames=2)
+    assert [f.name for f in train] == [
+        "2011_09_26/2011_09_26_drive_0001_sync 0000000001 l",
+        "2011_09_26/2011_09_26_drive_0001_sync 0000000002 l",
+    ]
+    assert all("drive_0002" in f.name for f in world_frames(syn, max_frames=1))  # the test drive
+    np.testing.assert_array_equal(train[1].rgb_s, train[0].rgb_t)  # frame t-1 of line 2 is line 1's frame
+    with pytest.raises(ValueError, match=r"world_frames: split: expected 'test' or 'train', got 'val'"):
+        world_frames(syn, split="val")
