@@ -497,11 +497,8 @@ stages:
       - umdepth/config
       - umdepth/data
       - umdepth/evaluation/__init__.py
-      - umdepth/evaluation/depth_metrics.py
-      - umdepth/evaluation/depth_protocol.py
+      - umdepth/evaluation/errors.py
       - umdepth/evaluation/odometry.py
-      - umdepth/evaluation/regions.py
-      - umdepth/evaluation/uncertainty.py
       - umdepth/geometry
       - umdepth/losses
       - umdepth/models/__init__.py
@@ -1285,13 +1282,14 @@ stages:
       - umdepth/evaluation/cli.py
       - umdepth/evaluation/depth_metrics.py
       - umdepth/evaluation/depth_protocol.py
+      - umdepth/evaluation/errors.py
       - umdepth/evaluation/odometry.py
-      - umdepth/evaluation/regions.py
       - umdepth/evaluation/uncertainty.py
       - umdepth/paths.py
       - umdepth/reporting/__init__.py
       - umdepth/reporting/artifacts.py
       - umdepth/reporting/build.py
+      - umdepth/reporting/claims.py
       - umdepth/reporting/figures.py
       - umdepth/reporting/headline.py
       - umdepth/reporting/latex_pdf.py

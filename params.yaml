@@ -42,10 +42,11 @@ data:
       pitch_per_accel_deg: 0.3  # body pitch per m/s^2 of acceleration (deg)
       roll_per_lat_accel_deg: 0.25  # body roll per m/s^2 of lateral acceleration (deg)
       bump_deg: 0.15  # amplitude of road-bump pitch and roll (deg)
-      oncoming_per_100m: 2.5  # oncoming vehicles met per 100 m of ego travel
+      oncoming_per_100m: 5.0  # oncoming vehicles met per 100 m of ego travel
       overtaking_per_100m: 1.0  # vehicles that overtake (or are overtaken) per 100 m
       crossing_probability: 0.9  # chance that a vehicle crosses ahead at a cross street
       same_speed_vehicles: 1  # vehicles ahead that move exactly at the ego's speed
+      same_speed_gap: [8.0, 16.0]  # (min, max) distance ahead (m) of the same-speed vehicle in the ego lane
       parked_per_100m: 7.0  # parked vehicles per 100 m of street (both kerbs)
       building_density: 0.85  # fraction of the frontage lined with buildings
       building_height: [6.0, 22.0]  # (min, max) building height (m)
@@ -217,7 +218,7 @@ models:
 flow_cache:
   source_ids: [-1]  # source frame ids per item (eq. (10): t -> t-1)
   dtype: float16  # stored precision (float16: 0.06 px steps at 100 px, half the disk)
-  resolution: train  # train: flow of the height x width frames; native: of the frames as read, resized
+  resolution: native  # train: flow of the height x width frames; native: of the frames as read, resized
   workers: 0  # DataLoader processes that read and resize the frames (the provider runs in the main process)
 # one section per training run (resolution, schedule, objective, step, validation)
 training:
@@ -336,6 +337,8 @@ training:
       lookup_id: -1  # frame id of the cost volume's lookup frame (ManyDepth: -1; Cityscapes: -1 with frame_stride 2)
       flow_source: -1  # frame id of the cached flow and rigid flow of eqs. (10)-(12) (paper: t -> t-1)
       motion_min_threshold: null  # absolute floor (pixels) on tau of eq. (12); null = the paper's per-image mean
+      motion_threshold: relative  # tau of eq. (12): paper = per-image mean of ||F - F_hat||; relative (extension) = ||F - F_hat|| / (||F_hat|| + 1) > mean + k std
+      motion_relative_stds: 1.0  # k of the relative rule's tau = mean + k std (measured best: 1; docs/decisions.md)
       triplet_scales: [1, 2, 3]  # decoder scales whose features enter eq. (15) (TriDepth: H/2, H/4, H/8)
       teacher_loss: true  # train teacher + pose on their own objective until the freeze (ManyDepth: yes; off: they get no gradient, the student's loss never trains them)
     # val-split scoring during training (null: none)
@@ -365,6 +368,8 @@ training:
       lookup_id: -1  # frame id of the cost volume's lookup frame (ManyDepth: -1; Cityscapes: -1 with frame_stride 2)
       flow_source: -1  # frame id of the cached flow and rigid flow of eqs. (10)-(12) (paper: t -> t-1)
       motion_min_threshold: null  # absolute floor (pixels) on tau of eq. (12); null = the paper's per-image mean
+      motion_threshold: relative  # tau of eq. (12): paper = per-image mean of ||F - F_hat||; relative (extension) = ||F - F_hat|| / (||F_hat|| + 1) > mean + k std
+      motion_relative_stds: 1.0  # k of the relative rule's tau = mean + k std (measured best: 1; docs/decisions.md)
       triplet_scales: [1, 2, 3]  # decoder scales whose features enter eq. (15) (TriDepth: H/2, H/4, H/8)
       teacher_loss: true  # train teacher + pose on their own objective until the freeze (ManyDepth: yes; off: they get no gradient, the student's loss never trains them)
     validation: null  # val-split scoring during training (null: none)
@@ -386,6 +391,8 @@ training:
       lookup_id: -1  # frame id of the cost volume's lookup frame (ManyDepth: -1; Cityscapes: -1 with frame_stride 2)
       flow_source: -1  # frame id of the cached flow and rigid flow of eqs. (10)-(12) (paper: t -> t-1)
       motion_min_threshold: null  # absolute floor (pixels) on tau of eq. (12); null = the paper's per-image mean
+      motion_threshold: relative  # tau of eq. (12): paper = per-image mean of ||F - F_hat||; relative (extension) = ||F - F_hat|| / (||F_hat|| + 1) > mean + k std
+      motion_relative_stds: 1.0  # k of the relative rule's tau = mean + k std (measured best: 1; docs/decisions.md)
       triplet_scales: [1, 2, 3]  # decoder scales whose features enter eq. (15) (TriDepth: H/2, H/4, H/8)
       teacher_loss: true  # train teacher + pose on their own objective until the freeze (ManyDepth: yes; off: they get no gradient, the student's loss never trains them)
     validation: null  # val-split scoring during training (null: none)

@@ -36,31 +36,36 @@ models:
     pbu: {channels: [16, 32, 64, 128, 256, 256], uncertainty_detach: false, bin_range: cost_volume, n_bins: 128, bin_width_hidden: 256, bin_logit_hidden: 64, refine_hidden: 32}
     plain_channels: [16, 32, 64, 128, 256]
   flow: {method: rpknet, rpknet_weights: data/weights/rpknet-kitti.ckpt, device: cuda}
-flow_cache: {workers: 8}
+# the paper's motion mask: tau = the image mean of ||F - F_hat|| (eq. (12)), flow at the training size
+flow_cache: {workers: 8, resolution: train}
 # Adam 1e-4, batch 12, 20 epochs (5 on Cityscapes), lr x0.1 for the last quarter, teacher + pose frozen
 # from epoch 15 of 20 (ManyDepth), 640x192 KITTI / KITTI Odometry, 416x128 Cityscapes.
 # bf16 autocast + channels_last (weights, gradients and Adam in fp32): the fastest training step measured
 # at 192x640 (docs/decisions.md, "The paper profile trains in bf16"); the profile paper-fp32 is this one in exact fp32.
 training:
+  defaults:
+    train: {epochs: 20, max_steps: null, batch_size: 12, lr: 0.0001, teacher_lr: null, freeze_at: 0.75, checkpoint_every: 2000, log_every: 50, val_every: 5000, threads: 8, num_workers: 8, progress: true, precision: bf16, channels_last: true}
   teacher:
     height: 192
     width: 640
-    train: {epochs: 20, batch_size: 12, lr: 0.0001, freeze_at: null, checkpoint_every: 2000, log_every: 50, val_every: 5000, threads: 8, num_workers: 8, progress: true, precision: bf16, channels_last: true}
+    train: {freeze_at: null}
     validation: {max_items: 1000, batch_size: 12}
   student:
     height: 192
     width: 640
-    train: {epochs: 20, max_steps: null, batch_size: 12, lr: 0.0001, teacher_lr: null, freeze_at: 0.75, checkpoint_every: 2000, log_every: 50, val_every: 5000, threads: 8, num_workers: 8, progress: true, precision: bf16, channels_last: true}
+    step: {motion_threshold: paper}
     validation: {max_items: 1000, batch_size: 12}
   odometry:
     height: 192
     width: 640
-    train: {epochs: 20, max_steps: null, batch_size: 12, lr: 0.0001, teacher_lr: null, freeze_at: 0.75, checkpoint_every: 2000, log_every: 50, threads: 8, num_workers: 8, progress: true, precision: bf16, channels_last: true}
+    step: {motion_threshold: paper}
+    train: {val_every: null}
   cityscapes:
     height: 128
     width: 416
     init_student_from_kitti: false  # the paper trains Cityscapes from the ImageNet weights
-    train: {epochs: 5, max_steps: null, batch_size: 12, lr: 0.0001, teacher_lr: null, freeze_at: 0.75, checkpoint_every: 2000, log_every: 50, threads: 8, num_workers: 8, progress: true, precision: bf16, channels_last: true}
+    step: {motion_threshold: paper}
+    train: {epochs: 5, val_every: null}
 # Table IV rows at the paper's widths (the ResNet34 encoder with its ImageNet weights).
 ablations:
   no_flow: {model: {}, terms: [photometric, smoothness, consistency, uncertainty]}

@@ -10,7 +10,18 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
-TRACKED = ["dvc.yaml", "pipelines", "profiles", "umdepth", ".dvc/config", ".dvcignore", "pyproject.toml", "dvc_plots"]
+TRACKED = [
+    "dvc.yaml",
+    "pipelines",
+    "profiles",
+    "umdepth",
+    ".dvc/config",
+    ".dvc/plots",
+    ".dvcignore",
+    ".gitignore",
+    "pyproject.toml",
+    "dvc_plots",
+]
 
 
 def copy_repo(dst: Path) -> None:

@@ -32,6 +32,9 @@ RAW = SyntheticKittiRawConfig(dates=("2011_09_26",), drives_per_date=2, frames_p
                               test_drives=1, val_fraction=0.0, stereo=False, lidar="none", truth="test",
                               truth_flow=False)  # fmt: skip
 
+#: the flow of the training-size frames (the tests' expected sizes; the embedded default is "native")
+TRAIN_SIZE = FlowCacheConfig(resolution="train")
+
 
 class Recording(FlowProvider):
     """Constant flow (1.5, -0.5) px; records the image sizes and frames it was called with."""
@@ -95,7 +98,7 @@ def test_file_names_are_safe_and_distinct():
 def test_computed_once_read_back_and_resumed(world, tmp_path):
     ds = _dataset(world)
     provider = Recording()
-    summary = compute_flow_cache(ds, provider, tmp_path, progress=False)
+    summary = compute_flow_cache(ds, provider, tmp_path, config=TRAIN_SIZE, progress=False)
     assert summary.computed == summary.pairs == len(ds) == len(provider.calls) and summary.invalid == 0
     assert {size for size, _ in provider.calls} == {(32, 64)}  # the training size ("train" resolution)
     manifest = json.loads((tmp_path / MANIFEST).read_text())
@@ -106,7 +109,7 @@ def test_computed_once_read_back_and_resumed(world, tmp_path):
     flow = cache.load(ds[0]["name"], -1)
     assert flow.dtype == np.float32 and np.allclose(flow[..., 0], 1.5) and np.allclose(flow[..., 1], -0.5)
     # a second run finds every pair: no provider call
-    again = compute_flow_cache(ds, provider, tmp_path, progress=False)
+    again = compute_flow_cache(ds, provider, tmp_path, config=TRAIN_SIZE, progress=False)
     assert again.computed == 0 and len(provider.calls) == len(ds)
     # a killed run (manifest incomplete, one file lost) resumes with exactly the missing pair
     files[0].unlink()
@@ -114,7 +117,7 @@ def test_computed_once_read_back_and_resumed(world, tmp_path):
     (tmp_path / MANIFEST).write_text(json.dumps(manifest))
     with pytest.raises(FlowCacheError, match="incomplete"):
         FlowCache(tmp_path)
-    assert compute_flow_cache(ds, provider, tmp_path, progress=False).computed == 1
+    assert compute_flow_cache(ds, provider, tmp_path, config=TRAIN_SIZE, progress=False).computed == 1
     with pytest.raises(FlowCacheError, match="no cached flow"):
         FlowCache(tmp_path).load("2011_09_26/not_a_drive 1 l", -1)
     with pytest.raises(FlowCacheError, match="32x64"):
@@ -123,9 +126,10 @@ def test_computed_once_read_back_and_resumed(world, tmp_path):
 
 def test_other_settings_are_refused_and_native_resolution_resizes(world, tmp_path):
     ds = _dataset(world)
-    compute_flow_cache(ds, Recording(), tmp_path / "a", progress=False)
+    compute_flow_cache(ds, Recording(), tmp_path / "a", config=TRAIN_SIZE, progress=False)
     with pytest.raises(FlowCacheError, match="other settings"):
-        compute_flow_cache(ds, Recording(), tmp_path / "a", config=FlowCacheConfig(dtype="float32"), progress=False)
+        other = FlowCacheConfig(resolution="train", dtype="float32")
+        compute_flow_cache(ds, Recording(), tmp_path / "a", config=other, progress=False)
     provider = Recording()
     compute_flow_cache(ds, provider, tmp_path / "b", config=FlowCacheConfig(resolution="native", dtype="float32"),
                        progress=False, frames_of=lambda i, f: (ds.lines[i].frame, ds.lines[i].frame + f))  # fmt: skip
@@ -142,7 +146,7 @@ def test_missing_neighbour_has_no_file_and_student_items_mirror_the_flow(world, 
     folder = read_split(world / "splits" / "train_files.txt")[0].folder
     lines = [SplitLine(folder, 0, "l"), SplitLine(folder, 1, "l")]  # frame 0 has no frame -1
     ds = _dataset(world, lines, missing_neighbour="blank")
-    summary = compute_flow_cache(ds, Recording(), tmp_path, progress=False)
+    summary = compute_flow_cache(ds, Recording(), tmp_path, config=TRAIN_SIZE, progress=False)
     assert summary.pairs == 1 and summary.invalid == 1 and len(list(tmp_path.glob("*.npy"))) == 1
     cache = FlowCache(tmp_path)
     assert cache.load(ds[0]["name"], -1) is None

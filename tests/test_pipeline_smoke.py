@@ -73,7 +73,7 @@ def test_every_stage_ran_and_the_report_has_every_table_and_row(smoke_repo):
     mapping = default_mapping(params.report)
     for row in mapping.rows:
         assert f"| {row.label} |" in md, row.label
-    assert "not run" not in md
+    assert "| not run" not in md  # no row of any table (the claims' note names the word)
     for name in ("tables.tex", "tables.csv", "README.md", "plots/rows.json"):
         assert (root / "reports" / name).is_file()
     assert (root / "reports" / "figures" / "training_curves.png").is_file()
@@ -191,7 +191,8 @@ def test_metrics_diff_reads_the_committed_reference_and_exp_show_only_changed_st
     `dvc metrics diff` and `dvc exp show --only-changed` compare against."""
     root, _ = smoke_repo
     shown = json.loads(_run(["dvc", "metrics", "show", "--json"], root))
-    files = shown["workspace"]["data"]
+    (workspace,) = shown.values()  # one revision: the workspace
+    files = workspace["data"]
     assert list(files) == ["reports/metrics.json"], list(files)
 
     def leaves(node):
@@ -306,7 +307,7 @@ def test_every_plot_renders_in_a_real_browser_with_its_axes_and_no_chart_twice(s
     for entry in yaml.safe_load((root / "dvc.yaml").read_text())["plots"]:
         ((name, props),) = entry.items()
         declared.append(props)
-    svgs = re.findall(r"<svg.*?</svg>", dom, flags=re.S)
+    svgs = re.findall(r'<svg[^>]*class="marks".*?</svg>', dom, flags=re.S)  # the charts, not the menu icons
     assert len(svgs) == len(declared), (len(svgs), len(declared))
     titles = []
     for svg in svgs:

@@ -144,7 +144,7 @@ class FlowCacheConfig:
         "float16", doc="stored precision (float16: 0.06 px steps at 100 px, half the disk)"
     )
     resolution: Literal["train", "native"] = spec(
-        "train", doc="train: flow of the height x width frames; native: of the frames as read, resized"
+        "native", doc="train: flow of the height x width frames; native: of the frames as read, resized"
     )
     workers: int = spec(
         0,
@@ -189,12 +189,12 @@ class StudentStepConfig:
         None, min=0.0, doc="absolute floor (pixels) on tau of eq. (12); null = the paper's per-image mean"
     )
     motion_threshold: Literal["paper", "relative"] = spec(
-        "paper",
+        "relative",
         doc="tau of eq. (12): paper = per-image mean of ||F - F_hat||; "
         "relative (extension) = ||F - F_hat|| / (||F_hat|| + 1) > mean + k std",
     )
     motion_relative_stds: float = spec(
-        2.0, min=0.0, max=10.0, doc="k of the relative rule's tau = mean + k std (measured best: 1; docs/decisions.md)"
+        1.0, min=0.0, max=10.0, doc="k of the relative rule's tau = mean + k std (measured best: 1; docs/decisions.md)"
     )
     triplet_scales: tuple[int, ...] = spec(
         (1, 2, 3), min=0, max=3, doc="decoder scales whose features enter eq. (15) (TriDepth: H/2, H/4, H/8)"

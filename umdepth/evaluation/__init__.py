@@ -6,34 +6,37 @@ Modules: :mod:`.depth_metrics` (the seven errors), :mod:`.depth_protocol` (resiz
 :mod:`.odometry`, :mod:`.regions`, :mod:`.uncertainty`, :mod:`.cli` (``umdepth evaluate ...``).
 """
 
-from umdepth.evaluation.depth_metrics import METRIC_NAMES, compute_errors
-from umdepth.evaluation.depth_protocol import (
-    DepthEvalConfig,
-    DepthEvalResult,
-    EvaluationInputError,
-    depth_eval_config,
-    evaluate_depth,
-    merge_results,
-)
-from umdepth.evaluation.odometry import OdometryEvalConfig, chain_relative_poses, evaluate_odometry
-from umdepth.evaluation.regions import RegionEvalConfig, region_depth_metrics
-from umdepth.evaluation.uncertainty import UncertaintyEvalConfig, evaluate_uncertainty, sparsification
+from __future__ import annotations
 
-__all__ = [
-    "METRIC_NAMES",
-    "compute_errors",
-    "DepthEvalConfig",
-    "DepthEvalResult",
-    "EvaluationInputError",
-    "depth_eval_config",
-    "evaluate_depth",
-    "merge_results",
-    "OdometryEvalConfig",
-    "chain_relative_poses",
-    "evaluate_odometry",
-    "RegionEvalConfig",
-    "region_depth_metrics",
-    "UncertaintyEvalConfig",
-    "evaluate_uncertainty",
-    "sparsification",
-]
+import importlib
+from typing import Any
+
+# Exported lazily: importing one protocol (``umdepth.evaluation.odometry`` for the odometry run's trajectories)
+# runs this file, and must not import the others, or every stage that writes trajectories would depend on the
+# depth protocol's code (umdepth.stages.graph follows these names to the module that defines them).
+_EXPORTS = {
+    "METRIC_NAMES": "depth_metrics",
+    "compute_errors": "depth_metrics",
+    "DepthEvalConfig": "depth_protocol",
+    "DepthEvalResult": "depth_protocol",
+    "EvaluationInputError": "depth_protocol",
+    "depth_eval_config": "depth_protocol",
+    "evaluate_depth": "depth_protocol",
+    "merge_results": "depth_protocol",
+    "OdometryEvalConfig": "odometry",
+    "chain_relative_poses": "odometry",
+    "evaluate_odometry": "odometry",
+    "RegionEvalConfig": "regions",
+    "region_depth_metrics": "regions",
+    "UncertaintyEvalConfig": "uncertainty",
+    "evaluate_uncertainty": "uncertainty",
+    "sparsification": "uncertainty",
+}
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'umdepth.evaluation' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"umdepth.evaluation.{_EXPORTS[name]}"), name)

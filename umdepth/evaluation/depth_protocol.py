@@ -39,6 +39,7 @@ import numpy as np
 from umdepth.config.evaluation import PROTOCOLS, DepthEvalConfig, depth_config_from_dict, depth_eval_config
 from umdepth.data.depth_gt import DepthGT
 from umdepth.evaluation.depth_metrics import METRIC_NAMES, error_row, errors_to_dict
+from umdepth.evaluation.errors import EvaluationInputError
 
 __all__ = [
     "GARG_CROP",
@@ -83,10 +84,6 @@ STEREO_SCALE_FACTOR = 5.4
 #: truth's that is scored without ``allow_resize``: the KITTI dates' image sizes (1224x370 to
 #: 1242x375 and 1241x376) are within 0.99 % of the 640x192 network input; 1024x320 is 3.1-3.4 % off.
 ASPECT_TOLERANCE = 0.01
-
-
-class EvaluationInputError(ValueError):
-    """Predictions or ground truth handed to an evaluation have the wrong shape, count or content."""
 
 
 def kept_height(height: int, cfg: DepthEvalConfig) -> int:

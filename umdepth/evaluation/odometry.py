@@ -36,7 +36,7 @@ import numpy as np
 
 from umdepth.config.evaluation import DEVKIT_SEGMENT_LENGTHS, OdometryEvalConfig
 from umdepth.data.kitti_poses import ROTATION_TOLERANCE
-from umdepth.evaluation.depth_protocol import EvaluationInputError
+from umdepth.evaluation.errors import EvaluationInputError
 
 __all__ = [
     "DEVKIT_SEGMENT_LENGTHS",
