@@ -234,3 +234,117 @@ def test_world_frames_of_the_training_drives_leave_the_test_drive_out():
     np.testing.assert_array_equal(train[1].rgb_s, train[0].rgb_t)  # frame t-1 of line 2 is line 1's frame
     with pytest.raises(ValueError, match=r"world_frames: split: expected 'test' or 'train', got 'val'"):
         world_frames(syn, split="val")
+
+
+# ---- the evaluation's mechanism metrics ------------------------------------------------------------------------
+
+
+class _Items:
+    """A stand-in test split: network-size tensors (as the loaders give them), raw frames and sidecar paths."""
+
+    def __init__(self, root, lines, h, w):
+        import torch
+
+        self.root, self.lines, self.h, self.w = root, lines, h, w
+        K = torch.eye(4)
+        K[0, 0], K[1, 1], K[0, 2], K[1, 2] = 10.0, 10.0, w / 2, h / 2
+        self.K = K
+        g = torch.Generator().manual_seed(0)
+        self.colors = [torch.rand(2, 3, h, w, generator=g) for _ in lines]
+
+    def __len__(self):
+        return len(self.lines)
+
+    def __getitem__(self, i):
+        import torch
+
+        return {
+            ("color", 0, 0): self.colors[i][0],
+            ("color", -1, 0): self.colors[i][1],
+            ("K", 0): self.K,
+            ("inv_K", 0): torch.linalg.inv(self.K),
+            ("valid", -1): torch.tensor(True),
+        }
+
+    def load_frames(self, i):
+        rgb = [(c.permute(1, 2, 0).numpy() * 255).astype(np.uint8) for c in self.colors[i]]
+        return {0: rgb[0], -1: rgb[1]}, {}
+
+
+def test_predict_split_returns_d_pre_equal_to_the_output_outside_m_u():
+    """Eq. (22): D = M_u D_post + (1 - M_u) D_pre, so 1 / D_pre is the output's disparity outside M_u exactly; with a
+    refiner that is not the identity (its zero-initialised last conv set to random weights, and so the
+    uncertainty head's) it differs inside."""
+    import torch
+
+    from tests.test_student_step import tiny_system
+    from umdepth.stages.evaluate import predict_split
+
+    system = tiny_system().eval()
+    heads = system.student.decoder.heads["0"]
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():  # both start constant: sigma^2 flat (M_u empty) and D_post = D_pre
+        for conv in (heads.refiner.residual[-1].pointwise, heads.uncertainty.out.conv):
+            conv.weight.copy_(torch.randn(conv.weight.shape, generator=g))
+    ds = _Items(None, [None, None, None], 64, 64)
+    pred = predict_split(system, ds, "student", batch_size=2, device=torch.device("cpu"))
+    assert pred.disp.shape == pred.disp_pre.shape == pred.refine_mask.shape == pred.variance.shape == (3, 64, 64)
+    m = pred.refine_mask
+    assert 0.15 < m.mean() < 0.25  # the top 20 % of sigma^2 (eq. (20))
+    assert np.array_equal(pred.disp[~m], pred.disp_pre[~m])
+    assert not np.allclose(pred.disp[m], pred.disp_pre[m])
+
+
+def _sidecar(path, h, w, flow=None):
+    from types import SimpleNamespace
+
+    from umdepth.data.synthetic.truth import save_frame_truth
+
+    frame = SimpleNamespace(
+        depth=np.full((h, w), 10.0, np.float32),
+        sky=np.zeros((h, w), bool),
+        dynamic=np.zeros((h, w), bool),
+        textureless=np.zeros((h, w), bool),
+        instance=np.zeros((h, w), np.int32),
+    )
+    save_frame_truth(path, frame, flow, None if flow is None else np.ones((h, w), bool))
+
+
+def test_the_evaluation_scores_m_flow_with_the_runs_flow_and_the_oracle_flow(monkeypatch, tmp_path):
+    """A static camera before a plane (rigid flow 0, tests.test_report_figures' stand-in system); the true flow
+    moves a 4 x 6 patch of the 16 x 24 render by 10 px (5 px at the network's 8 x 12), the run's provider sees
+    no motion. Under the paper rule (tau = the mean residual) the oracle flow finds exactly the patch, the run's
+    flow nothing; a sidecar without flow leaves the oracle out and says why."""
+    import torch
+
+    import umdepth.models.flow as flow_module
+    import umdepth.stages.evaluate as evaluate
+    from tests.test_report_figures import _System
+    from umdepth.config import Params
+    from umdepth.data.splits import SplitLine
+    from umdepth.data.synthetic.truth import kitti_truth_path
+
+    h, w, H, W = 8, 12, 16, 24
+    lines = [SplitLine("2011_09_26/drive_0001_sync", f, "l") for f in (1, 2)]
+    true_flow = np.zeros((H, W, 2), np.float32)
+    true_flow[4:8, 6:12, 0] = 10.0
+    for ln in lines:
+        _sidecar(kitti_truth_path(tmp_path, ln.folder, ln.frame), H, W, true_flow)
+    dynamic = np.zeros((2, H, W), bool)
+    dynamic[:, 4:8, 6:18] = True  # the patch and, right of it, 4 x 6 moving pixels the flow misses
+    monkeypatch.setattr(evaluate, "kitti_split_dataset", lambda *a, **k: _Items(tmp_path, lines, h, w))
+    monkeypatch.setattr(flow_module, "build_flow_provider", lambda cfg: lambda a, b: np.zeros((*a.shape[:2], 2)))
+    meta = {"config": {"objective": {"terms": ["triplet"]}, "student_step": {"motion_threshold": "paper"}}}
+    src = type("Src", (), {"artifact": "student@seed0", "dataset": "kitti"})()
+    args = (Params(), src, _System(h, w), meta, 2, h, w, torch.device("cpu"))
+    arrays, agreement, sources = evaluate._motion_arrays(*args, dynamic)
+    assert sources["run"] is agreement and agreement["tp"] == 0 and agreement["fn"] == 2 * 12
+    oracle = sources["oracle"]
+    assert (oracle["tp"], oracle["fp"], oracle["fn"]) == (2 * 6, 0, 2 * 6)
+    assert (oracle["precision"], oracle["recall"], oracle["iou"]) == (1.0, 0.5, 0.5)
+    assert oracle["rule"] == "paper" and oracle["flow_provider"] == "truth" and "skipped" not in sources
+    assert arrays["motion_mask"].shape == arrays["truth_dynamic"].shape == (2, h, w)
+    _sidecar(kitti_truth_path(tmp_path, lines[1].folder, lines[1].frame), H, W)  # no flow to frame -1
+    _, _, sources = evaluate._motion_arrays(*args, dynamic)
+    assert "oracle" not in sources and "no flow to the previous frame" in sources["skipped"]["oracle"]
+    assert evaluate._motion_arrays(*args, None)[2] == {}  # no truth: nothing to score against

@@ -41,6 +41,7 @@ __all__ = [
     "motion_mechanisms",
     "moving_fraction",
     "format_table",
+    "refinement_effect",
 ]
 
 #: Flow sources of eq. (10) compared by :func:`motion_mechanisms`.
@@ -131,6 +132,44 @@ def resize_mask(mask: np.ndarray, height: int, width: int) -> np.ndarray:
         if len(m)
         else np.zeros((0, height, width), bool)
     )
+
+
+def refinement_effect(
+    gt: Any, disp_pre: np.ndarray, disp_post: np.ndarray, refine_mask: np.ndarray, config: Any = None
+) -> dict[str, float | int]:
+    """Abs Rel of D_pre (eq. (19)) and of the refined D (eq. (22)) on the pixels M_u (eq. (20)) replaces.
+
+    Each depth passes the evaluation protocol on its own (:func:`umdepth.evaluation.depth_protocol.protocol_pixels`:
+    crop, range, the per-image median-scaling ratio from *all* its valid pixels, clamp), so the numbers are the
+    protocol's Abs Rel restricted to M_u. M_u (network size) is resized to the GT size as the protocol resizes a
+    companion map (bilinear); a GT pixel is in M_u when the interpolated mask is >= 0.5.
+
+    Args:
+        gt: the split's GT (as :func:`umdepth.evaluation.evaluate_depth` takes it).
+        disp_pre, disp_post: (N, h, w) disparities 1 / D_pre and 1 / D.
+        refine_mask: (N, h, w) bool M_u.
+        config: the depth protocol (:class:`umdepth.evaluation.depth_protocol.DepthEvalConfig`).
+
+    Returns:
+        ``abs_rel_pre`` and ``abs_rel_post`` (per-image means over the M_u pixels with GT, averaged over the
+        images that have any; NaN when none), ``gain`` = pre - post (positive: the refinement helps there),
+        ``pixels`` (M_u pixels with GT) and ``n_images``.
+    """
+    from umdepth.evaluation.depth_protocol import protocol_pixels
+
+    mask = np.asarray(refine_mask, dtype=np.float32)
+    pre_rows, post_rows, pixels = [], [], 0
+    for a, b in zip(protocol_pixels(gt, disp_pre, config, aux=mask), protocol_pixels(gt, disp_post, config, aux=mask)):
+        sel = a.aux >= 0.5 if a.aux is not None else np.zeros(0, bool)
+        if not sel.any():
+            continue
+        g = a.gt[sel]
+        pre_rows.append(float(np.mean(np.abs(g - a.pred[sel]) / g)))
+        post_rows.append(float(np.mean(np.abs(g - b.pred[sel]) / g)))
+        pixels += int(sel.sum())
+    pre = float(np.mean(pre_rows)) if pre_rows else float("nan")
+    post = float(np.mean(post_rows)) if post_rows else float("nan")
+    return {"abs_rel_pre": pre, "abs_rel_post": post, "gain": pre - post, "pixels": pixels, "n_images": len(pre_rows)}
 
 
 # ---------------------------------------------------------------- frames

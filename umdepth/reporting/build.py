@@ -34,6 +34,7 @@ from umdepth.reporting.headline import HEADLINE_FILE, headline_metrics, write_he
 from umdepth.reporting.latex_pdf import compile_tables_pdf, find_pdflatex
 from umdepth.reporting.map_figures import motion_figure, uncertainty_figure
 from umdepth.reporting.mapping import ReportConfig, ReportMapping, default_mapping, mapping_to_yaml
+from umdepth.reporting.mechanisms_table import mechanisms_csv_rows, mechanisms_markdown, resolve_mechanisms
 from umdepth.reporting.plot_data import write_plot_data
 from umdepth.reporting.published import PublishedTable, load_published
 from umdepth.reporting.resolve import ResolvedTable, resolve_tables
@@ -292,10 +293,11 @@ def build_report(
         "resolution and artifact. Measured values: 3 decimals as the paper (2 for odometry); mean ± std over seeds."
     )
     claims = resolve_claims(declare_claims(mapping), mapping, tables)
+    mech = resolve_mechanisms(mapping, store)
     texts = {
-        "tables.md": render_markdown(tables, warnings, preamble, [claims_markdown(claims)]),
+        "tables.md": render_markdown(tables, warnings, preamble, [claims_markdown(claims), mechanisms_markdown(mech)]),
         "tables.tex": render_latex(tables, warnings, [claims_latex(claims)]),
-        "tables.csv": render_csv(tables, claims_csv_rows(claims)),
+        "tables.csv": render_csv(tables, [*claims_csv_rows(claims), *mechanisms_csv_rows(mech)]),
         "mapping.yaml": "# The declared mapping this report was built from "
         "(umdepth report build --mapping accepts it).\n" + mapping_to_yaml(mapping),
     }

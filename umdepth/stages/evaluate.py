@@ -17,6 +17,13 @@
   ``flow_residual`` (||F - F_hat||, float16), ``motion_tau``, and, where the synthetic truth exists,
   ``truth_dynamic`` (the truth's moving objects at the network size) with the pooled agreement
   (IoU / precision / recall) in ``metrics.json["motion_mask"]``;
+- ``metrics.json["mechanisms"]`` (the report's Mechanisms section, :mod:`umdepth.reporting.mechanisms_table`):
+  ``motion.<source>`` the same agreement of M_flow per flow source, ``run`` (the run's provider, as
+  ``motion_mask``) and ``oracle`` (the truth sidecar's flow to frame -1, resized), both under the run's rule
+  and floor with the teacher's depth and pose (``motion.skipped``: why a source is missing); ``refine``
+  (decoders that refine): Abs Rel of D_pre (eq. (19)) and of the refined D (eq. (22)) on the M_u pixels,
+  each median-scaled by the protocol (:func:`umdepth.evaluation.mechanisms.refinement_effect`);
+  ``uncertainty.pre`` / ``.post`` (an uncertainty head): AUSE / AURG of sigma^2 on D_pre and on D;
 - pose models (``odometry``, ``odometry_teacher``): ``odometry.json`` (one entry per test sequence,
   :func:`umdepth.evaluation.evaluate_odometry`, + provenance) and ``trajectories/<NN>_pred.txt`` /
   ``<NN>_gt.txt``.
@@ -39,7 +46,7 @@ import torch
 
 from umdepth.atomic import save_npz, write_json
 from umdepth.config import Params
-from umdepth.evaluation.mechanisms import mask_agreement, resize_mask
+from umdepth.evaluation.mechanisms import mask_agreement, refinement_effect, resize_mask
 from umdepth.stages.common import cityscapes_test_dataset, kitti_split_dataset, manifest_of
 from umdepth.stages.runs import ModelSource, evaluate_dir, model_source, prepare_dir
 from umdepth.tracking import git_commit, start_run
@@ -112,18 +119,21 @@ class SplitPrediction:
         disp: (N, h, w) float32 disparities ``1 / D``.
         variance: (N, h, w) float32 sigma^2 = exp(log_var) of eq. (16); None without an uncertainty head.
         refine_mask: (N, h, w) bool M_u of eq. (20); None where the decoder does not refine.
+        disp_pre: (N, h, w) float32 ``1 / D_pre`` (eq. (19), before the refinement); None where the decoder
+            does not refine (then ``disp`` is already D_pre's).
     """
 
     disp: np.ndarray
     variance: np.ndarray | None = None
     refine_mask: np.ndarray | None = None
+    disp_pre: np.ndarray | None = None
 
 
 @torch.no_grad()
 def predict_split(
     system: Any, dataset: Any, network: str, *, batch_size: int, device: torch.device, lookup_id: int = -1
 ) -> SplitPrediction:
-    """Disparities ``1 / D`` at scale 0 of every item, and sigma^2 / M_u where the student returns them.
+    """Disparities ``1 / D`` at scale 0 of every item, and sigma^2 / M_u / ``1 / D_pre`` where the student returns them.
 
     The same predictions as training-time validation (:mod:`umdepth.training.validation`): the
     student reads the un-augmented (target, lookup) pair; a missing lookup frame gets the zero cost
@@ -138,6 +148,7 @@ def predict_split(
     disps: list[np.ndarray] = []
     variances: list[np.ndarray] = []
     masks: list[np.ndarray] = []
+    pres: list[np.ndarray] = []
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=_collate)
     for batch in loader:
         batch = to_device(batch, device)
@@ -155,9 +166,14 @@ def predict_split(
             variances.append(torch.exp(out[0].log_var).float().cpu().numpy()[:, 0])
         if out[0].uncertainty_mask is not None:
             masks.append(out[0].uncertainty_mask.cpu().numpy()[:, 0] > 0.5)
+            if out[0].depth_pre is not None:
+                pres.append((1.0 / out[0].depth_pre).float().cpu().numpy()[:, 0])
     disp = np.concatenate(disps) if disps else np.zeros((0, 1, 1), np.float32)
     return SplitPrediction(
-        disp, np.concatenate(variances) if variances else None, np.concatenate(masks) if masks else None
+        disp,
+        np.concatenate(variances) if variances else None,
+        np.concatenate(masks) if masks else None,
+        np.concatenate(pres) if pres else None,
     )
 
 
@@ -245,6 +261,32 @@ def _run_flow_settings(meta: dict[str, Any], params: Params) -> tuple[Any, str, 
     return provider, resolution, int(step.get("flow_source", -1)), step.get("motion_min_threshold"), rule, k
 
 
+def _oracle_flow(ds: Any, index: int, source_id: int, h: int, w: int) -> tuple[np.ndarray | None, str]:
+    """The truth sidecar's flow F_{t->s} of test item ``index`` at the network size (vectors scaled), or why not.
+
+    The sidecars hold the flow to the previous frame only, so another ``source_id`` (or a dataset without
+    KITTI-raw split lines) has no oracle flow.
+    """
+    from umdepth.data.splits import SIDE_TO_CAMERA
+    from umdepth.data.synthetic.truth import TruthError, kitti_truth_path, load_frame_truth
+    from umdepth.training.flow_cache import resize_flow
+
+    if source_id != -1:
+        return None, f"the truth holds the flow to frame -1 only, the run's flow source is {source_id}"
+    lines, root = getattr(ds, "lines", None), getattr(ds, "root", None)
+    if lines is None or root is None:
+        return None, "no KITTI-raw split lines to find the truth sidecars"
+    ln = lines[index]
+    path = kitti_truth_path(root, ln.folder, ln.frame, SIDE_TO_CAMERA[ln.side])
+    try:
+        truth = load_frame_truth(path)
+    except (OSError, TruthError) as exc:
+        return None, f"{path}: {exc}"
+    if truth.flow is None:
+        return None, f"{path}: no flow to the previous frame (a drive's first frame, or truth_flow: false)"
+    return resize_flow(truth.flow, h, w), ""
+
+
 def _motion_arrays(
     params: Params,
     src: ModelSource,
@@ -255,8 +297,15 @@ def _motion_arrays(
     w: int,
     device: torch.device,
     truth_dynamic: np.ndarray | None,
-) -> tuple[dict[str, np.ndarray], dict[str, Any] | None]:
-    """The motion-mask arrays of the first ``n`` test items and their agreement with the truth."""
+) -> tuple[dict[str, np.ndarray], dict[str, Any] | None, dict[str, Any]]:
+    """The motion-mask arrays of the first ``n`` test items, their agreement with the truth, and per flow source.
+
+    Returns:
+        (arrays for ``predictions.npz``, the run flow's agreement (``metrics.json["motion_mask"]``), the
+        agreement of M_flow per flow source ``{"run": ..., "oracle": ...}`` under the run's rule and floor,
+        each with the teacher's depth and pose; a source that cannot be computed is left out, with the
+        reason under ``"skipped"``).
+    """
     from umdepth.data.images import resize_image
     from umdepth.models.flow import build_flow_provider
     from umdepth.training.flow_cache import resize_flow
@@ -264,32 +313,27 @@ def _motion_arrays(
 
     settings = _run_flow_settings(meta, params)
     if settings is None or n == 0:
-        return {}, None
+        return {}, None, {}
     flow_cfg, resolution, source_id, floor, rule, k = settings
+    provider = None
+    skipped: dict[str, str] = {}
     if flow_cfg.method == "oracle":
         print(
-            f"evaluate {src.artifact}: motion mask not computed "
+            f"evaluate {src.artifact}: motion mask of the run's flow not computed "
             "(the oracle flow provider needs the synthetic truth's flow per frame pair)"
         )
-        return {}, None
-    provider = build_flow_provider(flow_cfg)
+        skipped["run"] = "the run's flow provider is the oracle (see the oracle source)"
+    else:
+        provider = build_flow_provider(flow_cfg)
+    if provider is None and truth_dynamic is None:
+        return {}, None, {}
     frames = (0, source_id)
     if src.dataset == "kitti":
         ds = kitti_split_dataset("test", height=h, width=w, frame_ids=frames, with_gt=False)
     else:
         ds = cityscapes_test_dataset(height=h, width=w, frame_ids=frames)
-    masks, valids, residuals, taus = [], [], [], []
-    for i in range(n):
-        raw, _ = ds.load_frames(i)
-        if raw.get(source_id) is None:
-            raw[source_id] = raw[0]  # a blank neighbour: the item's ("valid", f) is False, the mask empty
-        # The flow cache's rule: the provider sees the network-size frames ("train") or the frames as read.
-        pair = [
-            np.ascontiguousarray(resize_image(raw[f], h, w)) if resolution == "train" else raw[f]
-            for f in (0, source_id)
-        ]
-        flow = resize_flow(provider(pair[0], pair[1]), h, w)
-        batch = to_device(_collate([ds[i]]), device)
+
+    def maps_of(batch: Any, flow: np.ndarray) -> dict[str, np.ndarray]:
         maps = motion_maps(
             system,
             batch,
@@ -299,29 +343,67 @@ def _motion_arrays(
             rule=rule,
             relative_stds=k,
         )
-        masks.append(maps["mask"][0, 0].cpu().numpy())
-        valids.append(maps["valid"][0, 0].cpu().numpy())
-        residuals.append(maps["residual"][0, 0].cpu().numpy())
-        taus.append(float(maps["tau"][0]))
-    arrays = {
-        "motion_mask": np.stack(masks),
-        "motion_valid": np.stack(valids),
-        "flow_residual": np.stack(residuals).astype(np.float16),
-        "motion_tau": np.asarray(taus, np.float32),
-    }
+        return {
+            "mask": maps["mask"][0, 0].cpu().numpy(),
+            "valid": maps["valid"][0, 0].cpu().numpy(),
+            "residual": maps["residual"][0, 0].cpu().numpy(),
+            "tau": np.float32(maps["tau"][0]),
+        }
+
+    run: list[dict[str, np.ndarray]] = []
+    oracle: list[dict[str, np.ndarray]] | None = [] if truth_dynamic is not None else None
+    for i in range(n):
+        batch = to_device(_collate([ds[i]]), device)
+        if provider is not None:
+            raw, _ = ds.load_frames(i)
+            if raw.get(source_id) is None:
+                raw[source_id] = raw[0]  # a blank neighbour: the item's ("valid", f) is False, the mask empty
+            # The flow cache's rule: the provider sees the network-size frames ("train") or the frames as read.
+            pair = [
+                np.ascontiguousarray(resize_image(raw[f], h, w)) if resolution == "train" else raw[f]
+                for f in (0, source_id)
+            ]
+            run.append(maps_of(batch, resize_flow(provider(pair[0], pair[1]), h, w)))
+        if oracle is not None:
+            true_flow, why = _oracle_flow(ds, i, source_id, h, w)
+            if true_flow is None:
+                oracle, skipped["oracle"] = None, why
+            else:
+                oracle.append(maps_of(batch, true_flow))
+    arrays: dict[str, np.ndarray] = {}
+    if run:
+        arrays = {
+            "motion_mask": np.stack([m["mask"] for m in run]),
+            "motion_valid": np.stack([m["valid"] for m in run]),
+            "flow_residual": np.stack([m["residual"] for m in run]).astype(np.float16),
+            "motion_tau": np.asarray([m["tau"] for m in run], np.float32),
+        }
     agreement = None
+    sources: dict[str, Any] = {}
     if truth_dynamic is not None:
-        arrays["truth_dynamic"] = resize_mask(truth_dynamic[:n], h, w)
-        agreement = {
-            **mask_agreement(arrays["motion_mask"], arrays["truth_dynamic"], arrays["motion_valid"]),
-            "flow_provider": str(getattr(provider, "name", flow_cfg.method)),
+        truth = resize_mask(truth_dynamic[:n], h, w)
+        settings_keys = {
             "flow_source": source_id,
             "min_threshold": floor,
             "rule": rule,
             "relative_stds": k,
+            "depth_pose": "teacher",
             "images": "figure images (the first evaluation.figure_images test items)",
         }
-    return arrays, agreement
+        if run:
+            arrays["truth_dynamic"] = truth
+            agreement = {
+                **mask_agreement(arrays["motion_mask"], truth, arrays["motion_valid"]),
+                "flow_provider": str(getattr(provider, "name", flow_cfg.method)),
+                **settings_keys,
+            }
+            sources["run"] = agreement
+        if oracle:
+            mask, valid = np.stack([m["mask"] for m in oracle]), np.stack([m["valid"] for m in oracle])
+            sources["oracle"] = {**mask_agreement(mask, truth, valid), "flow_provider": "truth", **settings_keys}
+        if skipped:
+            sources["skipped"] = skipped
+    return arrays, agreement, sources
 
 
 def _names(dataset: Any) -> list[str]:
@@ -380,10 +462,23 @@ def _evaluate_depth(params: Params, src: ModelSource, out: Path, device: torch.d
         "gt_path": _relative(gt_path),
     }
     curves: dict[str, np.ndarray] = {}
+    mechanisms: dict[str, Any] = {}
+    if pred.disp_pre is not None and pred.refine_mask is not None:
+        mechanisms["refine"] = {
+            **refinement_effect(gt, pred.disp_pre, disp, pred.refine_mask, cfg),
+            "protocol": cfg.protocol,
+            "images": "test split",
+        }
     if var is not None and ev.uncertainty:
         unc = evaluate_uncertainty(gt, disp, var, cfg, ev.sparsification)
-        metrics["uncertainty"] = {
-            k: unc[k] for k in ("ause_abs_rel", "aurg_abs_rel", "ause_rmse", "aurg_rmse", "n_images")
+        keys = ("ause_abs_rel", "aurg_abs_rel", "ause_rmse", "aurg_rmse", "n_images")
+        metrics["uncertainty"] = {k: unc[k] for k in keys}
+        # sigma^2 ranks the errors of D_pre too: without refinement D is D_pre and the two are one computation
+        pre = unc if pred.disp_pre is None else evaluate_uncertainty(gt, pred.disp_pre, var, cfg, ev.sparsification)
+        mechanisms["uncertainty"] = {
+            "pre": {k: pre[k] for k in keys},
+            "post": {k: unc[k] for k in keys},
+            "refined": pred.disp_pre is not None,
         }
         # the split's mean sparsification curves, for the uncertainty figure (lists would clutter DVC's metrics)
         curves["sparse_fractions"] = np.asarray(unc["fractions"], np.float32)
@@ -423,12 +518,16 @@ def _evaluate_depth(params: Params, src: ModelSource, out: Path, device: torch.d
         arrays["refine_mask"] = pred.refine_mask[:n_fig]
     arrays.update(curves)
     if src.network == "student":
-        motion, agreement = _motion_arrays(
+        motion, agreement, sources = _motion_arrays(
             params, src, system, meta, n_fig, h, w, device, None if truth is None else truth["dynamic"]
         )
         arrays.update(motion)
         if agreement is not None:
             metrics["motion_mask"] = agreement
+        if sources:
+            mechanisms["motion"] = sources
+    if mechanisms:
+        metrics["mechanisms"] = mechanisms
     save_npz(out / "predictions.npz", **arrays)
     metrics = json_ready(metrics)
     write_json(out / "metrics.json", metrics)
