@@ -57,7 +57,10 @@ def run_prepare(
         run.log_artifact(out_dir / "manifest.json")
     render_txt = ""
     if render.get("frames_rendered"):
-        render_txt = f", rendered {render['frames_rendered']} frames in {render['seconds']:.1f} s ({render['frames_per_s']:.1f} frames/s)"
+        render_txt = (
+            f", rendered {render['frames_rendered']} frames in {render['seconds']:.1f} s "
+            f"({render['frames_per_s']:.1f} frames/s)"
+        )
     print(
         f"prepare {dataset}: {manifest['source']} -> {out_dir}{render_txt}, total {manifest['seconds']:.1f} s",
         file=sys.stderr,

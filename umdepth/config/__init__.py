@@ -108,7 +108,8 @@ class Params:
     )
     ablations: dict[str, VariantConfig] = spec(
         default_factory=default_ablations,
-        doc="Table IV rows: stage train_ablation@<row>-<seed> = training.student with these overrides (report model ablation_<row>)",
+        doc="Table IV rows: stage train_ablation@<row>-<seed> = training.student with these overrides (report model "
+        "ablation_<row>)",
     )
     baselines: BaselinesSection = spec(
         default_factory=BaselinesSection, doc="baselines under the same conditions (Monodepth2-like = the teacher run)"
@@ -118,7 +119,8 @@ class Params:
     )
     report: ReportConfig = spec(
         default_factory=lambda: ReportConfig(seeds=(0,)),
-        doc="report rows and figures; report.seeds are THE seeds of the compared runs (student, manydepth, ablations) and report.extra_resolutions the extra KITTI training sizes",
+        doc="report rows and figures; report.seeds are THE seeds of the compared runs (student, manydepth, ablations) "
+        "and report.extra_resolutions the extra KITTI training sizes",
     )
 
     def to_dict(self) -> dict[str, Any]:
@@ -132,16 +134,18 @@ class Params:
         rep = self.report
         if not rep.seeds:
             raise ConfigError(
-                "report.seeds: the pipeline runs every compared row once per seed, expected at least one seed (e.g. [0]), got []"
+                "report.seeds: the pipeline runs every compared row once per seed, expected at least one seed (e.g. "
+                "[0]), got []"
             )
         if self.training.student.init_student_from_kitti:
             raise ConfigError(
-                "training.student.init_student_from_kitti: the KITTI runs are what the other runs start from; expected false"
+                "training.student.init_student_from_kitti: the KITTI runs are what the other runs start from; expected "
+                "false"
             )
         if self.training.odometry.init_student_from_kitti:
             raise ConfigError(
-                "training.odometry.init_student_from_kitti: not wired in dvc.yaml (only the Cityscapes runs depend on the "
-                "KITTI runs' weights); expected false"
+                "training.odometry.init_student_from_kitti: not wired in dvc.yaml (only the Cityscapes runs depend on "
+                "the KITTI runs' weights); expected false"
             )
         if self.training.cityscapes.init_student_from_kitti and 0 not in rep.seeds:
             raise ConfigError(
@@ -150,17 +154,20 @@ class Params:
             )
         if sorted(rep.seeded_models) != sorted(SEEDED_MODELS):
             raise ConfigError(
-                f"report.seeded_models: dvc.yaml seeds exactly {list(SEEDED_MODELS)} (and the ablations), got {list(rep.seeded_models)}"
+                f"report.seeded_models: dvc.yaml seeds exactly {list(SEEDED_MODELS)} (and the ablations), got "
+                f"{list(rep.seeded_models)}"
             )
         if rep.ablation_reference != "student":
             raise ConfigError(
-                f"report.ablation_reference: the Table IV reference is the student run, expected 'student', got {rep.ablation_reference!r}"
+                "report.ablation_reference: the Table IV reference is the student run, expected 'student', got "
+                f"{rep.ablation_reference!r}"
             )
         declared = {r.model for r in rep.ablation_rows} - {rep.ablation_reference}
         produced = {f"ablation_{row}" for row in self.ablations}
         for model in sorted(produced - declared):
             raise ConfigError(
-                f"report.ablation_rows: no row for {model} (ablations.{model[len('ablation_') :]}); add {{model: {model}, label: ..., train: ''}}"
+                f"report.ablation_rows: no row for {model} (ablations.{model[len('ablation_') :]}); add {{model: "
+                f"{model}, label: ..., train: ''}}"
             )
         for model in sorted(declared - produced):
             raise ConfigError(
@@ -192,7 +199,8 @@ def _check_variant(where: str, variant: VariantConfig, params: Params) -> None:
         raise ConfigError(f"{where}.{exc}") from None
     if "uncertainty" in variant.terms and not (student.decoder == "pbu_hrnet" and student.pbu.uncertainty):
         raise ConfigError(
-            f"{where}.terms: 'uncertainty' needs a student with an uncertainty head (decoder pbu_hrnet, pbu.uncertainty: true)"
+            f"{where}.terms: 'uncertainty' needs a student with an uncertainty head (decoder pbu_hrnet, "
+            "pbu.uncertainty: true)"
         )
 
 
@@ -327,7 +335,8 @@ def _profile_overlay(name: str, params_path: str | os.PathLike[str], chain: tupl
     else:
         where = f"{EXTENDS_KEY} of profile {chain[-1]!r}" if chain else "profile"
         raise ConfigError(
-            f'{where}: no overlay {overlay_path} (available: {", ".join(available_profiles(params_path))}), got "{name}"'
+            f"{where}: no overlay {overlay_path} (available: {', '.join(available_profiles(params_path))}), got "
+            f'"{name}"'
         )
     base_name = data.pop(EXTENDS_KEY, None)
     if base_name is None:
@@ -417,7 +426,8 @@ def render_params_yaml(params: Params) -> str:
     """``params.yaml`` text for ``params``: every knob explicit, each with its documentation."""
     lines = [
         "# umdepth params: the single source of truth for every knob (parsed by umdepth.config).",
-        f"# Generated by `umdepth config apply-profile {params.profile}`; edit freely or use `dvc exp run -S key=value`.",
+        f"# Generated by `umdepth config apply-profile {params.profile}`; edit freely or use `dvc exp run -S "
+        "key=value`.",
         "# Unknown keys, wrong types and out-of-range values are errors naming the dotted key.",
     ]
     _emit(params, 0, lines)
@@ -454,7 +464,8 @@ def render_params_doc(params: Params) -> str:
     lines = [
         "# params.yaml keys",
         "",
-        f"Generated by `umdepth config doc` from the `{params.profile}` profile (the dataclasses of `umdepth/config/`).",
+        f"Generated by `umdepth config doc` from the `{params.profile}` profile "
+        "(the dataclasses of `umdepth/config/`).",
         "`training.defaults` holds the knobs every training run shares; `training.<run>` holds the run's own keys and",
         "overrides any shared one (the teacher reads only the photometric part of the objective: "
         "`umdepth.config.sections.RUN_READS`).",

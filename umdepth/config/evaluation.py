@@ -127,7 +127,8 @@ class RegionEvalConfig:
     boundary_px: int = spec(5, min=0, doc="half-width k of the boundary band (pixels each side of a dynamic-mask edge)")
     aggregate: Literal["per_image", "pooled"] = spec(
         "per_image",
-        doc="per_image: mean of per-image errors over images where the region is non-empty; pooled: one error over all region pixels",
+        doc="per_image: mean of per-image errors over images where the region is non-empty; pooled: one error over all "
+        "region pixels",
     )
 
 

@@ -104,7 +104,8 @@ class EncoderConfig:
             for i, d in enumerate(self.groupmamba_shape()["dims"]):  # type: ignore[arg-type]
                 if d % 4 or d < 16:
                     raise ConfigError(
-                        f"dims[{i}]: expected a multiple of 4 (four scan groups) and >= 16 (the C//16 affinity bottleneck), got {d}"
+                        f"dims[{i}]: expected a multiple of 4 (four scan groups) and >= 16 (the C//16 affinity "
+                        f"bottleneck), got {d}"
                     )
 
     def groupmamba_shape(self) -> dict[str, object]:
@@ -144,7 +145,8 @@ class PBUHRNetConfig:
     scales: tuple[int, ...] = spec(DEFAULT_SCALES, min=0, max=3, doc="output scales (s -> H / 2**s)")
     bin_range: Literal["fixed", "cost_volume"] = spec(
         "fixed",
-        doc="fixed: bins over [min_depth, max_depth]; cost_volume: over the student's adaptive matching range (the teacher's scale)",
+        doc="fixed: bins over [min_depth, max_depth]; cost_volume: over the student's adaptive matching range (the "
+        "teacher's scale)",
     )
     min_depth: float = spec(
         0.1, min=0.0, min_exclusive=True, doc="d_min of the bins (ManyDepth range 0.1; bin_range fixed)"
@@ -164,8 +166,9 @@ class PBUHRNetConfig:
     uncertainty_floor: float = spec(1e-6, min=0.0, min_exclusive=True, doc="soft floor of sigma^2")
     uncertainty_detach: bool = spec(
         True,
-        doc="true: the variance head reads the decoder feature through a stop-gradient (eq. (16) still moves depth through "
-        "its residual; embedded: val abs_rel 0.320 vs 0.423 attached, decisions.md); false (paper profile): eq. (16) also shapes the shared feature",
+        doc="true: the variance head reads the decoder feature through a stop-gradient (eq. (16) still moves depth "
+        "through its residual; embedded: val abs_rel 0.320 vs 0.423 attached, decisions.md); false (paper profile): "
+        "eq. (16) also shapes the shared feature",
     )
     refine: bool = spec(True, doc="uncertainty-masked refinement, eqs. (20)-(22) (Table IV 'no refine')")
     refine_mode: Literal["residual_logits", "neighbourhood"] = spec(
@@ -193,7 +196,8 @@ class PBUHRNetConfig:
             )
         if self.uncertainty_floor >= self.uncertainty_init_var:
             raise ConfigError(
-                f"uncertainty_floor: expected < uncertainty_init_var ({self.uncertainty_init_var}), got {self.uncertainty_floor}"
+                f"uncertainty_floor: expected < uncertainty_init_var ({self.uncertainty_init_var}), got "
+                f"{self.uncertainty_floor}"
             )
         if len(set(self.scales)) != len(self.scales):
             raise ConfigError(f"scales: expected distinct scales, got {list(self.scales)}")
@@ -223,7 +227,8 @@ class TeacherConfig:
     def validate(self) -> None:
         if self.encoder.num_input_images != 1:
             raise ConfigError(
-                f"encoder.num_input_images: the teacher encodes one frame, expected 1, got {self.encoder.num_input_images}"
+                "encoder.num_input_images: the teacher encodes one frame, expected 1, got "
+                f"{self.encoder.num_input_images}"
             )
         if not self.min_depth < self.max_depth:
             raise ConfigError(f"max_depth: expected > min_depth ({self.min_depth}), got {self.max_depth}")
@@ -243,7 +248,8 @@ class PoseConfig:
     def validate(self) -> None:
         if self.encoder.num_input_images != 2:
             raise ConfigError(
-                f"encoder.num_input_images: the pose net stacks two frames, expected 2, got {self.encoder.num_input_images}"
+                "encoder.num_input_images: the pose net stacks two frames, expected 2, got "
+                f"{self.encoder.num_input_images}"
             )
 
 
@@ -293,7 +299,8 @@ class StudentConfig:
     def validate(self) -> None:
         if self.encoder.num_input_images != 1:
             raise ConfigError(
-                f"encoder.num_input_images: the student encodes one frame at a time, expected 1, got {self.encoder.num_input_images}"
+                "encoder.num_input_images: the student encodes one frame at a time, expected 1, got "
+                f"{self.encoder.num_input_images}"
             )
         if not self.plain_min_depth < self.plain_max_depth:
             raise ConfigError(

@@ -149,8 +149,8 @@ class ObjectiveConfig:
     triplet: TripletConfig = spec(default_factory=TripletConfig, doc="isolated triplet loss switches")
     uncertainty_residual: Literal["gradient", "detached"] = spec(
         "gradient",
-        doc="gradient: eq. (16)'s residual carries gradient, so L_u re-weights the photometric error on depth by 1/sigma^2 "
-        "(paper); detached: L_u trains only sigma^2",
+        doc="gradient: eq. (16)'s residual carries gradient, so L_u re-weights the photometric error on depth by "
+        "1/sigma^2 (paper); detached: L_u trains only sigma^2",
     )
 
     def validate(self) -> None:

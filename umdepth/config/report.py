@@ -83,7 +83,8 @@ class ReportConfig:
     )
     motion_models: tuple[str, ...] = spec(
         ("student",),
-        doc="models in the motion-mask table and figure (their evaluation stores M_flow: students trained with the triplet term)",
+        doc="models in the motion-mask table and figure (their evaluation stores M_flow: students trained with the "
+        "triplet term)",
     )
     qualitative_images: tuple[int, ...] = spec((0, 1, 2), min=0, doc="fixed test images of the qualitative figures")
     curve_stages: tuple[str, ...] = spec(

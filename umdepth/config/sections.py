@@ -238,11 +238,13 @@ class TeacherRunConfig:
         _check_size(self.height, self.width)
         if self.train.freeze_at is not None:
             raise ConfigError(
-                f"train.freeze_at: the teacher run trains teacher and pose together, expected null, got {self.train.freeze_at}"
+                "train.freeze_at: the teacher run trains teacher and pose together, expected null, got "
+                f"{self.train.freeze_at}"
             )
         if self.validation is not None and self.validation.network != "teacher":
             raise ConfigError(
-                f"validation.network: the teacher run has no student, expected 'teacher', got {self.validation.network!r}"
+                "validation.network: the teacher run has no student, expected 'teacher', got "
+                f"{self.validation.network!r}"
             )
         if not self.source_ids or 0 in self.source_ids:
             raise ConfigError(f"source_ids: expected non-zero frame offsets, got {list(self.source_ids)}")
@@ -279,7 +281,8 @@ class StudentRunConfig:
     init_student_from_kitti: bool = spec(
         False,
         doc="Cityscapes runs: initialise the student from the KITTI run of seed 0 (train_student, or the baseline's "
-        "train_baseline) instead of its own init (embedded Cityscapes: a pretrained start in place of ImageNet weights)",
+        "train_baseline) instead of its own init (embedded Cityscapes: a pretrained start in place of ImageNet "
+        "weights)",
     )
 
     def validate(self) -> None:
@@ -290,7 +293,8 @@ class StudentRunConfig:
             and self.validation.lookup_id != self.step.lookup_id
         ):
             raise ConfigError(
-                f"validation.lookup_id: expected the step's lookup_id {self.step.lookup_id}, got {self.validation.lookup_id}"
+                f"validation.lookup_id: expected the step's lookup_id {self.step.lookup_id}, got "
+                f"{self.validation.lookup_id}"
             )
 
 
@@ -313,7 +317,8 @@ class TrainingSection:
         default_factory=lambda: StudentRunConfig(
             validation=None, train=_short_student_train(), init_student_from_kitti=True
         ),
-        doc="train_cityscapes (and its ManyDepth-like baseline): the student recipe on Cityscapes (paper: 416x128, 5 epochs)",
+        doc="train_cityscapes (and its ManyDepth-like baseline): the student recipe on Cityscapes (paper: 416x128, 5 "
+        "epochs)",
     )
 
 

@@ -55,7 +55,8 @@ class SyntheticKittiRawConfig:
             raise ConfigError(f"dates: repeated date in {list(self.dates)}")
         if self.test_drives >= len(self.dates) * self.drives_per_date:
             raise ConfigError(
-                f"test_drives: expected fewer than the {len(self.dates) * self.drives_per_date} drives, got {self.test_drives}"
+                f"test_drives: expected fewer than the {len(self.dates) * self.drives_per_date} drives, got "
+                f"{self.test_drives}"
             )
 
 
@@ -94,7 +95,8 @@ class SyntheticCityscapesConfig:
             raise ConfigError(f"width: expected 2 x height = {2 * self.height} (Cityscapes is 2:1), got {self.width}")
         if self.annotated_frame >= self.frames_per_sequence:
             raise ConfigError(
-                f"annotated_frame: expected < frames_per_sequence ({self.frames_per_sequence}), got {self.annotated_frame}"
+                f"annotated_frame: expected < frames_per_sequence ({self.frames_per_sequence}), got "
+                f"{self.annotated_frame}"
             )
         cities = self.train_cities + self.val_cities + self.test_cities
         if not self.test_cities or not self.train_cities:

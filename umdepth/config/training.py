@@ -1,4 +1,6 @@
-"""The training sections: one run's schedule, the student step, matching and item augmentation, validation, flow cache."""
+"""The training sections: one run's schedule, the student step, matching and item augmentation, validation,
+flow cache.
+"""
 
 from __future__ import annotations
 
@@ -57,7 +59,8 @@ class TrainConfig:
     weight_decay: float = spec(0.0, min=0.0, max=1.0, doc="Adam L2 weight decay (ManyDepth: 0)")
     adam_impl: Literal["fused", "for_loop"] = spec(
         "fused",
-        doc="Adam's implementation: fused (one kernel per parameter; 3x faster on CPU) or for_loop (torch's per-tensor loop, as earlier runs; rounding differs by ~1 ulp)",
+        doc="Adam's implementation: fused (one kernel per parameter; 3x faster on CPU) or for_loop (torch's per-tensor "
+        "loop, as earlier runs; rounding differs by ~1 ulp)",
     )
     lr_decay_factor: float = spec(
         0.1, min=0.0, min_exclusive=True, max=1.0, doc="lr multiplier for the final part of the run (paper: 0.1)"
@@ -66,13 +69,15 @@ class TrainConfig:
         0.75,
         min=0.0,
         max=1.0,
-        doc="fraction of the run after which lr is multiplied by lr_decay_factor (paper: last 5 of 20 epochs = 0.75; 1 = never)",
+        doc="fraction of the run after which lr is multiplied by lr_decay_factor (paper: last 5 of 20 epochs = 0.75; 1 "
+        "= never)",
     )
     freeze_at: float | None = spec(
         0.75,
         min=0.0,
         max=1.0,
-        doc="fraction of the run from which the freeze_groups (teacher + pose) stop training (ManyDepth: epoch 15 of 20); null = never",
+        doc="fraction of the run from which the freeze_groups (teacher + pose) stop training (ManyDepth: epoch 15 of "
+        "20); null = never",
     )
     freeze_groups: tuple[str, ...] = spec(("teacher", "pose"), doc="parameter groups frozen at freeze_at")
     checkpoint_every: int = spec(100, min=1, doc="steps between checkpoints (one is always written at the end)")
@@ -95,7 +100,8 @@ class TrainConfig:
     channels_last: bool = spec(False, doc="channels-last memory format for the model and the 4-D inputs")
     retain_freed_memory: bool = spec(
         True,
-        doc="keep freed CPU memory for reuse (glibc: no mmap per large tensor; the 192x640 student step 1.07-1.36x faster on CPU, no change at the embedded size; results unchanged)",
+        doc="keep freed CPU memory for reuse (glibc: no mmap per large tensor; the 192x640 student step 1.07-1.36x "
+        "faster on CPU, no change at the embedded size; results unchanged)",
     )
     num_workers: int = spec(0, min=0, max=128, doc="DataLoader worker processes (results do not depend on it)")
     grad_clip: float | None = spec(
@@ -108,21 +114,25 @@ class TrainConfig:
         10.0,
         min=0.0,
         min_exclusive=True,
-        doc="longest silence between plain progress lines (no bar: a pipe, CI, DVC's log, progress false), seconds; the last step always gets one; null = no lines",
+        doc="longest silence between plain progress lines (no bar: a pipe, CI, DVC's log, progress false), seconds; "
+        "the last step always gets one; null = no lines",
     )
     sync_batchnorm: bool = spec(
         False,
-        doc="under torchrun with >1 process: BatchNorm statistics over the global batch (SyncBatchNorm, CUDA only); false = per process, as monodepth2/ManyDepth",
+        doc="under torchrun with >1 process: BatchNorm statistics over the global batch (SyncBatchNorm, CUDA only); "
+        "false = per process, as monodepth2/ManyDepth",
     )
     find_unused_parameters: bool = spec(
         False,
-        doc="under torchrun: let DDP skip trainable parameters unused in a step (needed e.g. with student_step.teacher_loss: false); the teacher freeze needs no such switch",
+        doc="under torchrun: let DDP skip trainable parameters unused in a step (needed e.g. with "
+        "student_step.teacher_loss: false); the teacher freeze needs no such switch",
     )
     dist_timeout_s: float = spec(
         1800.0,
         min=10.0,
         max=86_400.0,
-        doc="under torchrun: how long a process waits for the others (process 0 validates and writes checkpoints meanwhile)",
+        doc="under torchrun: how long a process waits for the others (process 0 validates and writes checkpoints "
+        "meanwhile)",
     )
 
     def validate(self) -> None:
@@ -172,7 +182,8 @@ class MatchingAugmentationConfig:
     def validate(self) -> None:
         if self.static_camera_prob + self.zero_cost_volume_prob > 1.0:
             raise ConfigError(
-                f"zero_cost_volume_prob: the two exclusive probabilities must sum to <= 1, got {self.static_camera_prob} + {self.zero_cost_volume_prob}"
+                "zero_cost_volume_prob: the two exclusive probabilities must sum to <= 1, got "
+                f"{self.static_camera_prob} + {self.zero_cost_volume_prob}"
             )
 
 

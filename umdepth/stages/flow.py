@@ -69,7 +69,8 @@ def run_prepare_flow(params: Params, flow_set: str, *, progress: bool = False) -
         raise KeyError(f"flow set: expected one of {', '.join(FLOW_SETS)}, got {flow_set!r}")
     if params.models.flow.method == "oracle":
         raise ValueError(
-            "models.flow.method: the pipeline's flow cache needs a flow teacher that reads images (dis or rpknet), got 'oracle'"
+            "models.flow.method: the pipeline's flow cache needs a flow teacher that reads images (dis or rpknet), got "
+            "'oracle'"
         )
     dataset, section = FLOW_SETS[flow_set]
     cfg = getattr(params.training, section)
@@ -114,7 +115,8 @@ def run_prepare_flow(params: Params, flow_set: str, *, progress: bool = False) -
                 {f"{key}/pairs": result.pairs, f"{key}/computed": result.computed, f"{key}/seconds": seconds}
             )
             print(
-                f"{stage}: {key}: {result.pairs} pairs ({result.computed} computed, {result.invalid} without a source frame) in {seconds:.1f} s"
+                f"{stage}: {key}: {result.pairs} pairs ({result.computed} computed, {result.invalid} without a source "
+                f"frame) in {seconds:.1f} s"
             )
         keep = {f"{w}x{h}" for w, h in sizes}
         root = ARTIFACTS / "prepare_flow" / flow_set
