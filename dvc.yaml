@@ -1295,6 +1295,7 @@ stages:
       - umdepth/reporting/latex_pdf.py
       - umdepth/reporting/map_figures.py
       - umdepth/reporting/mapping.py
+      - umdepth/reporting/mechanisms_table.py
       - umdepth/reporting/paper_tex.py
       - umdepth/reporting/plot_data.py
       - umdepth/reporting/published.py

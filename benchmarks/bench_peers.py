@@ -92,6 +92,13 @@ def _trained_parameters(modules: list[Any]) -> int:
     return sum(p.numel() for m in modules for p in m.parameters() if p.grad is not None)
 
 
+def _peak_rss_mb() -> float:
+    """This process's peak resident memory so far (Linux reports ``ru_maxrss`` in KiB)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
 def worker_main(argv: list[str]) -> int:
     """``python -m benchmarks.bench_peers --worker IMPL ...``: build one step, print ``ready {json}``, then
     answer each ``step`` line with ``done <seconds> <loss> <parameters that got a gradient>``."""
@@ -125,7 +132,7 @@ def worker_main(argv: list[str]) -> int:
         loss = step()
         elapsed = time.perf_counter() - t0
         trained = trained or _trained_parameters(modules)
-        print(f"done {elapsed:.6f} {float(loss):.6g} {trained}", flush=True)
+        print(f"done {elapsed:.6f} {float(loss):.6g} {trained} {_peak_rss_mb():.1f}", flush=True)
     return 0
 
 
@@ -140,6 +147,7 @@ class _Worker:
         )
         atexit.register(self.close)
         self.info: dict[str, Any] = {}
+        self.peak_rss_mb = 0.0
 
     def _read(self) -> str:
         assert self.proc.stdout is not None
@@ -161,7 +169,8 @@ class _Worker:
         line = self._read()
         if not line.startswith("done "):
             raise RuntimeError(f"bench_peers: worker {self.name!r} failed a step (said {line!r}; its stderr is above)")
-        _, secs, loss, trained = line.split()
+        _, secs, loss, trained, peak = line.split()
+        self.peak_rss_mb = float(peak)
         return float(secs), float(loss), int(trained)
 
     def close(self) -> None:
@@ -367,5 +376,45 @@ def cases(quick: bool) -> list[Case]:
     ]
 
 
+#: memory table variants: (name, worker, profile); the paper profile's widths for ours (like for like)
+MEMORY_VARIANTS = ((OFFICIAL, "official", "paper"), ("ours ManyDepth-like", "manydepth", "paper"),
+                   ("ours UM-Depth student", "student", "paper"))  # fmt: skip
+
+
+def memory_main(argv: list[str]) -> int:
+    """``python -m benchmarks.bench_peers --memory``: peak RSS of one training step of each variant at
+    192 x 640, batch 1 and 4, each in a fresh worker (two steps: the second reuses the first's buffers), and a
+    linear estimate for the paper's batch 12 (``rss(1) + 11 * (rss(4) - rss(1)) / 3``)."""
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.bench_peers --memory")
+    parser.add_argument("--memory", action="store_true")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--json", default="reports/benchmarks-peers-memory.json")
+    args = parser.parse_args(argv)
+    import tempfile
+
+    rows: dict[str, dict[str, float]] = {}
+    with tempfile.TemporaryDirectory(prefix="umdepth-peers-") as workdir:
+        for name, impl, profile in MEMORY_VARIANTS:
+            for batch in (1, 4):
+                cmd = [sys.executable, "-m", "benchmarks.bench_peers", "--worker", impl, "--profile", profile,
+                       "--size", f"{batch}x192x640", "--threads", str(args.threads), "--workdir", workdir]  # fmt: skip
+                worker = _Worker(name, cmd)
+                worker.wait_ready()
+                for _ in range(2):
+                    worker.step()
+                rows.setdefault(name, {})[f"batch{batch}_mb"] = worker.peak_rss_mb
+                worker.close()
+            r = rows[name]
+            r["batch12_estimate_mb"] = r["batch1_mb"] + 11.0 * (r["batch4_mb"] - r["batch1_mb"]) / 3.0
+    print(f"{'peak RSS of one step at 192x640 (MB)':<40} {'batch 1':>9} {'batch 4':>9} {'batch 12 (est.)':>16}")
+    for name, r in rows.items():
+        print(f"{name:<40} {r['batch1_mb']:9.0f} {r['batch4_mb']:9.0f} {r['batch12_estimate_mb']:16.0f}")
+    from benchmarks.harness import environment
+
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps({"rows": rows, "environment": environment()}, indent=2) + "\n")
+    return 0
+
+
 if __name__ == "__main__":
-    sys.exit(worker_main(sys.argv[1:]))
+    sys.exit(memory_main(sys.argv[1:]) if "--memory" in sys.argv[1:] else worker_main(sys.argv[1:]))

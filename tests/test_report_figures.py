@@ -195,8 +195,9 @@ def test_report_tables_tex_is_structurally_sound(fig_tree):
     tex = (root / "reports/tables.tex").read_text()
     assert brace_balance_errors(tex) == [] and _math_delimiters_balanced(tex) == [] and tex.isascii()
     assert r"\usepackage{booktabs}" in tex  # said in the header comment: the one package needed
-    bodies = _tabular_bodies(tex)
-    assert len(bodies) == len(result.tables) == len(find_tables(tex))
+    found = [t for t in find_tables(tex) if t.label != "tab:umdepth_claims"]  # the claims: tests/test_report_claims.py
+    bodies = _tabular_bodies(tex)[: len(found)]  # the claims table comes last
+    assert len(bodies) == len(result.tables) == len(found)
     for body, t in zip(bodies, result.tables):
         assert body.count(r"\toprule") == 1 and body.count(r"\bottomrule") == 1
         assert body.count(r"\midrule") == 1 + len({r.block for r in t.rows}) - 1
