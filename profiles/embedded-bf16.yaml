@@ -6,7 +6,4 @@
 # Apply with `umdepth config apply-profile embedded-bf16`.
 extends: embedded
 training:
-  teacher: {train: {precision: bf16, channels_last: true}}
-  student: {train: {precision: bf16, channels_last: true}}
-  odometry: {train: {precision: bf16, channels_last: true}}
-  cityscapes: {train: {precision: bf16, channels_last: true}}
+  defaults: {train: {precision: bf16, channels_last: true}}

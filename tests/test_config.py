@@ -27,7 +27,7 @@ def test_repo_params_yaml_parses():
     assert params.profile in available_profiles(REPO / "params.yaml")
 
 
-@pytest.mark.parametrize("name", ["embedded", "embedded-bf16", "smoke", "paper", "paper-fp32"])
+@pytest.mark.parametrize("name", ["embedded", "embedded-bf16", "smoke", "paper", "paper-fp32", "claims"])
 def test_every_profile_instantiates_and_round_trips(name, tmp_path):
     params = profile_params(name, REPO / "params.yaml")
     assert params.profile == name
@@ -180,3 +180,9 @@ def test_config_doc_prints_the_params_documentation(capsys):
 
     assert main(["config", "doc", "--params", str(REPO / "params.yaml")]) == 0
     assert capsys.readouterr().out == (REPO / "docs" / "params.md").read_text()
+
+
+def test_claims_profile_is_the_embedded_default_with_three_seeds():
+    base, claims = profile_params("embedded", REPO / "params.yaml"), profile_params("claims", REPO / "params.yaml")
+    assert claims.report.seeds == (0, 1, 2)
+    assert dataclasses.replace(claims, profile="embedded", report=base.report) == base

@@ -348,3 +348,14 @@ def test_the_evaluation_scores_m_flow_with_the_runs_flow_and_the_oracle_flow(mon
     _, _, sources = evaluate._motion_arrays(*args, dynamic)
     assert "oracle" not in sources and "no flow to the previous frame" in sources["skipped"]["oracle"]
     assert evaluate._motion_arrays(*args, None)[2] == {}  # no truth: nothing to score against
+
+
+def test_the_oracle_flow_is_skipped_with_a_reason_for_cityscapes_split_lines(tmp_path):
+    from types import SimpleNamespace
+
+    from umdepth.data.splits import CityscapesSplitLine
+    from umdepth.stages.evaluate import _oracle_flow
+
+    line = CityscapesSplitLine(*(["berlin"] + [0] * (len(CityscapesSplitLine._fields) - 1)))
+    flow, why = _oracle_flow(SimpleNamespace(lines=[line], root=tmp_path), 0, -1, 32, 64)
+    assert flow is None and "KITTI-raw split lines" in why

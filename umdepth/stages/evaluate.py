@@ -273,8 +273,10 @@ def _oracle_flow(ds: Any, index: int, source_id: int, h: int, w: int) -> tuple[n
 
     if source_id != -1:
         return None, f"the truth holds the flow to frame -1 only, the run's flow source is {source_id}"
+    from umdepth.data.splits import SplitLine
+
     lines, root = getattr(ds, "lines", None), getattr(ds, "root", None)
-    if lines is None or root is None:
+    if lines is None or root is None or not isinstance(lines[index], SplitLine):  # Cityscapes lines: no oracle here
         return None, "no KITTI-raw split lines to find the truth sidecars"
     ln = lines[index]
     path = kitti_truth_path(root, ln.folder, ln.frame, SIDE_TO_CAMERA[ln.side])
