@@ -46,7 +46,7 @@ import yaml
 
 from umdepth.config.data import CityscapesSource, DataConfig, KittiRawSource, OdometrySource
 from umdepth.config.report import ReportConfig
-from umdepth.config.schema import ConfigError, from_dict, replace_path, spec, to_dict
+from umdepth.config.schema import ConfigError, deep_merge, from_dict, replace_path, spec, to_dict
 from umdepth.config.sections import (
     BaselinesSection,
     EvaluationSection,
@@ -311,16 +311,6 @@ def available_profiles(params_path: str | os.PathLike[str] = "params.yaml") -> l
 EXTENDS_KEY = "extends"
 
 
-def _merge_overlays(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
-    """``top`` over ``base``: mappings merge key by key, anything else (lists included) is replaced."""
-    out = dict(base)
-    for key, value in top.items():
-        out[key] = (
-            _merge_overlays(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
-        )
-    return out
-
-
 def _profile_overlay(name: str, params_path: str | os.PathLike[str], chain: tuple[str, ...] = ()) -> dict[str, Any]:
     """The overlay of profile ``name`` with the overlays it ``extends`` (transitively) merged under it."""
     overlay_path = profile_dir(params_path) / f"{name}.yaml"
@@ -343,7 +333,7 @@ def _profile_overlay(name: str, params_path: str | os.PathLike[str], chain: tupl
         return data
     if not isinstance(base_name, str):
         raise ConfigError(f"{overlay_path}: {EXTENDS_KEY}: expected the name of another profile, got {base_name!r}")
-    return _merge_overlays(_profile_overlay(base_name, params_path, (*chain, name)), data)
+    return deep_merge(_profile_overlay(base_name, params_path, (*chain, name)), data)
 
 
 def profile_params(
@@ -364,6 +354,12 @@ def profile_params(
         return from_dict(Params, merge_onto_defaults(Params, data))
     except ConfigError as exc:
         raise ConfigError(f"{overlay_path}: {exc}") from None
+
+
+def _yaml_value(value: Any) -> str:
+    """One value as flow-style YAML on one line (a scalar without its ``...`` document end)."""
+    text = yaml.safe_dump(to_dict(value), default_flow_style=True, width=10_000).strip()
+    return text.removesuffix("...").strip()
 
 
 def _emit(obj: Any, indent: int, lines: list[str], mask: Mapping[str, Any] | None = None) -> None:
@@ -396,11 +392,7 @@ def _emit(obj: Any, indent: int, lines: list[str], mask: Mapping[str, Any] | Non
                 lines.append(f"{pad}  {key}:")
                 _emit(section, indent + 2, lines)
             continue
-        text = yaml.safe_dump(to_dict(value), default_flow_style=True, width=10_000).strip()
-        if text.endswith("\n..."):
-            text = text[: -len("\n...")]
-        text = text.removesuffix("...").strip()
-        lines.append(f"{pad}{fld.name}: {text}" + (f"  # {doc}" if doc else ""))
+        lines.append(f"{pad}{fld.name}: {_yaml_value(value)}" + (f"  # {doc}" if doc else ""))
 
 
 def _emit_training(section: TrainingSection, indent: int, lines: list[str]) -> None:
@@ -453,8 +445,7 @@ def _doc_rows(obj: Any, prefix: str, rows: list[tuple[str, str, str]], keys: Seq
             for key, section in value.items():
                 _doc_rows(section, f"{dotted}.{key}.", rows)
         else:
-            text = yaml.safe_dump(to_dict(value), default_flow_style=True, width=10_000).strip()
-            rows.append((dotted, text.removesuffix("...").strip(), doc))
+            rows.append((dotted, _yaml_value(value), doc))
 
 
 def render_params_doc(params: Params) -> str:

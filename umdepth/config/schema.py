@@ -20,7 +20,7 @@ import types
 from collections.abc import Mapping
 from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_hints
 
-__all__ = ["ConfigError", "spec", "from_dict", "collect_errors", "to_dict", "replace_path"]
+__all__ = ["ConfigError", "spec", "from_dict", "collect_errors", "to_dict", "replace_path", "deep_merge"]
 
 T = TypeVar("T")
 _MISSING = dataclasses.MISSING
@@ -272,6 +272,15 @@ def to_dict(obj: Any) -> Any:
     if isinstance(obj, dict):
         return {k: to_dict(v) for k, v in obj.items()}
     return obj
+
+
+def deep_merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
+    """``top`` over ``base``: mappings merge key by key, anything else (lists included) is replaced."""
+    out = dict(base)
+    for key, value in top.items():
+        both = isinstance(value, Mapping) and isinstance(out.get(key), Mapping)
+        out[key] = deep_merge(out[key], value) if both else value
+    return out
 
 
 def replace_path(data: dict[str, Any], dotted: str, value: Any) -> None:

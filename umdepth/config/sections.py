@@ -43,7 +43,7 @@ from umdepth.config.models import (
     with_overrides,
 )
 from umdepth.config.objective import TEACHER_OBJECTIVE_KEYS, TERM_NAMES, ObjectiveConfig, TermName
-from umdepth.config.schema import ConfigError, spec
+from umdepth.config.schema import ConfigError, deep_merge, from_dict, spec, to_dict
 from umdepth.config.training import (
     AugmentConfig,
     MatchingAugmentationConfig,
@@ -358,15 +358,6 @@ def _pick(mapping: Mapping[str, Any], prefixes: tuple[str, ...]) -> dict[str, An
     return out
 
 
-def _deep_merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
-    """``top`` over ``base``: mappings merge key by key, anything else is replaced."""
-    out = dict(base)
-    for key, value in top.items():
-        both = isinstance(value, Mapping) and isinstance(out.get(key), Mapping)
-        out[key] = _deep_merge(out[key], value) if both else value
-    return out
-
-
 def expand_training_defaults(training: Mapping[str, Any]) -> dict[str, Any]:
     """The ``training`` mapping with ``training.defaults`` merged under each run's own section.
 
@@ -389,24 +380,16 @@ def expand_training_defaults(training: Mapping[str, Any]) -> dict[str, Any]:
                 f"{TRAINING_DEFAULTS}.{key}: not a shared knob (shared: {', '.join(_STUDENT_READS)}; "
                 f"per-run keys go in training.<run>.{key})"
             )
-    from umdepth.config.schema import from_dict
-
     try:  # checked once against the student run's schema, so an error names training.defaults, not each run
-        from_dict(StudentRunConfig, _deep_merge(_plain(StudentRunConfig()), shared))
+        from_dict(StudentRunConfig, deep_merge(to_dict(StudentRunConfig()), shared))
     except ConfigError as exc:
         raise ConfigError(f"{TRAINING_DEFAULTS}.{exc}") from None
     for run, reads in RUN_READS.items():
         own = out.get(run) or {}
         if not isinstance(own, Mapping):
             raise ConfigError(f"{run}: expected a mapping, got {own!r}")
-        out[run] = _deep_merge(_pick(shared, reads), own)
+        out[run] = deep_merge(_pick(shared, reads), own)
     return out
-
-
-def _plain(obj: Any) -> Any:
-    from umdepth.config.schema import to_dict
-
-    return to_dict(obj)
 
 
 _SAME = object()
@@ -434,12 +417,13 @@ def training_layout(section: TrainingSection) -> tuple[dict[str, Any], dict[str,
         and of the shared ones only those whose value differs from what it would take from the defaults.
         Parsing the written file (:func:`expand_training_defaults`) gives ``section`` back exactly.
     """
-    defaults = _pick(_plain(section.student), _STUDENT_READS)
+    defaults = _pick(to_dict(section.student), _STUDENT_READS)
+    code_defaults = TrainingSection()
     masks: dict[str, dict[str, Any]] = {}
     for run, reads in RUN_READS.items():
         cfg = getattr(section, run)
-        full = _plain(cfg)
-        baseline = _deep_merge(_plain(getattr(TrainingSection(), run)), _pick(defaults, reads))
+        full = to_dict(cfg)
+        baseline = deep_merge(to_dict(getattr(code_defaults, run)), _pick(defaults, reads))
         delta = _diff(full, baseline)
         mask = {} if delta is _SAME else _mask(delta)
         for fld in dataclasses.fields(cfg):
