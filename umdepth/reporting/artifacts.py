@@ -14,11 +14,14 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Iterator, Literal
 
 from umdepth.reporting.mapping import EVALUATE_DIR
 
-__all__ = ["Status", "Lookup", "ArtifactStore", "normalise_resolution", "PROVENANCE_KEYS"]
+__all__ = ["Status", "Lookup", "ArtifactStore", "normalise_resolution", "PROVENANCE_KEYS", "TRAIN_LOG", "log_records"]
+
+#: A training run's log: one JSON object per logged step (``umdepth.stages.common.TrainLog``).
+TRAIN_LOG = "train_log.jsonl"
 
 Status = Literal["ok", "not run", "no key", "NaN", "unreadable"]
 PROVENANCE_KEYS = ("dataset", "resolution", "profile", "seed", "params_hash", "git_commit")
@@ -123,3 +126,15 @@ class ArtifactStore:
         if "resolution" in out:
             out["resolution"] = normalise_resolution(out["resolution"]) or str(out["resolution"])
         return out
+
+
+def log_records(path: str | os.PathLike[str]) -> Iterator[dict[str, Any]]:
+    """The records of a ``train_log.jsonl``: JSON objects with an int ``step``; other lines (one cut by a kill)
+    are skipped."""
+    for line in Path(path).read_text(encoding="utf-8").splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(rec, dict) and isinstance(rec.get("step"), int):
+            yield rec

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from umdepth.atomic import remove_stale_temporaries, write_bytes, write_json, write_text
-from umdepth.reporting.artifacts import ArtifactStore
+from umdepth.reporting.artifacts import TRAIN_LOG, ArtifactStore
 from umdepth.reporting.claims import claims_csv_rows, claims_latex, claims_markdown, declare_claims, resolve_claims
 from umdepth.reporting.figures import bars_figure, curves_figure, qualitative_figure, seed_summary, trajectory_figure
 from umdepth.reporting.headline import HEADLINE_FILE, headline_metrics, write_headline_metrics
@@ -54,7 +54,6 @@ __all__ = [
 FIGURES_DIR = "figures"
 PLOTS_FILE = Path("plots") / "rows.json"
 TABLES_PDF = "tables.pdf"
-_LOG = "train_log.jsonl"
 
 
 def resolve_curve_stages(
@@ -64,7 +63,11 @@ def resolve_curve_stages(
     artifacts = Path(artifacts)
     out = []
     for s in stages:
-        if not (artifacts / s / _LOG).is_file() and seeds and (artifacts / s / f"seed{seeds[0]}" / _LOG).is_file():
+        if (
+            not (artifacts / s / TRAIN_LOG).is_file()
+            and seeds
+            and (artifacts / s / f"seed{seeds[0]}" / TRAIN_LOG).is_file()
+        ):
             out.append(f"{s}/seed{seeds[0]}")
         else:
             out.append(s)

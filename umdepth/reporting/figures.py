@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 from matplotlib.figure import Figure
 
-from umdepth.reporting.artifacts import ArtifactStore
+from umdepth.reporting.artifacts import TRAIN_LOG, ArtifactStore, log_records
 from umdepth.reporting.mapping import QualitativeSpec
 from umdepth.reporting.resolve import ResolvedTable
 
@@ -50,7 +50,6 @@ __all__ = [
     "TRAIN_LOG",
 ]
 
-TRAIN_LOG = "train_log.jsonl"
 _DPI = 100
 
 
@@ -327,13 +326,7 @@ def read_training_log(stage_dir: str | Path) -> tuple[dict[str, list[tuple[int, 
     log = d / TRAIN_LOG
     curves: dict[str, list[tuple[int, float]]] = {}
     if log.is_file():
-        for line in log.read_text(encoding="utf-8").splitlines():
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            if not isinstance(rec, dict) or not isinstance(rec.get("step"), int):
-                continue
+        for rec in log_records(log):
             for k, v in rec.items():
                 if k.startswith("loss/") and isinstance(v, (int, float)) and math.isfinite(v):
                     curves.setdefault(k, []).append((rec["step"], float(v)))

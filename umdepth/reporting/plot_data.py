@@ -21,16 +21,14 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Iterator
 
 from umdepth.atomic import write_text
+from umdepth.reporting.artifacts import TRAIN_LOG, log_records
 
 __all__ = ["PLOT_FILES", "run_logs", "curve_rows", "write_plot_data"]
-
-_LOG = "train_log.jsonl"
 
 #: chart file -> (family, the logged key it plots)
 PLOT_FILES: dict[str, tuple[str, str]] = {
@@ -45,22 +43,22 @@ PLOT_FILES: dict[str, tuple[str, str]] = {
 def _seeded(folder: Path, name: str) -> Iterator[tuple[str, Path]]:
     for sub in sorted(folder.glob("seed*")):
         if sub.name[4:].isdigit():
-            yield f"{name}@{sub.name}", sub / _LOG
+            yield f"{name}@{sub.name}", sub / TRAIN_LOG
 
 
 def run_logs(artifacts: Path) -> dict[str, list[tuple[str, Path]]]:
     """``{family: [(run, train_log.jsonl path), ...]}`` of the runs found under ``artifacts`` (layout of
     :mod:`umdepth.stages.runs`); ``validated`` lists every run."""
     fam: dict[str, list[tuple[str, Path]]] = {"teacher": [], "manydepth": [], "umdepth": [], "table_iv": []}
-    fam["teacher"].append(("teacher", artifacts / "train_teacher" / _LOG))
+    fam["teacher"].append(("teacher", artifacts / "train_teacher" / TRAIN_LOG))
     students = list(_seeded(artifacts / "train_student", "student"))
     fam["umdepth"] += students
-    fam["umdepth"] += [("odometry", artifacts / "train_odometry" / _LOG)]
-    fam["umdepth"] += [("cityscapes_student", artifacts / "train_cityscapes" / _LOG)]
+    fam["umdepth"] += [("odometry", artifacts / "train_odometry" / TRAIN_LOG)]
+    fam["umdepth"] += [("cityscapes_student", artifacts / "train_cityscapes" / TRAIN_LOG)]
     for base in sorted(p for p in (artifacts / "train_baseline").glob("*") if p.is_dir()):
         fam.setdefault(base.name, []).extend(_seeded(base, base.name))
     for base in sorted(p for p in (artifacts / "train_cityscapes_baseline").glob("*") if p.is_dir()):
-        fam.setdefault(base.name, []).append((f"cityscapes_{base.name}", base / _LOG))
+        fam.setdefault(base.name, []).append((f"cityscapes_{base.name}", base / TRAIN_LOG))
     fam["table_iv"] += students
     for row in sorted(p for p in (artifacts / "train_ablation").glob("*") if p.is_dir()):
         fam["table_iv"].extend(_seeded(row, f"ablation_{row.name}"))
@@ -72,22 +70,12 @@ def run_logs(artifacts: Path) -> dict[str, list[tuple[str, Path]]]:
     return found
 
 
-def _records(path: Path) -> Iterator[dict[str, Any]]:
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if isinstance(rec, dict) and isinstance(rec.get("step"), int):
-            yield rec
-
-
 def curve_rows(runs: list[tuple[str, Path]], key: str) -> list[tuple[str, int, float]]:
     """``(run, step, value)`` of ``key`` in each run's log, in step order; non-finite values left out."""
     out: list[tuple[str, int, float]] = []
     for run, path in runs:
         points = {}
-        for rec in _records(path):
+        for rec in log_records(path):
             value = rec.get(key)
             if isinstance(value, (int, float)) and math.isfinite(value):
                 points[rec["step"]] = float(value)  # a resumed run logs a step again: the last one wins
