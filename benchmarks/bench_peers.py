@@ -101,7 +101,7 @@ def _peak_rss_mb() -> float:
 
 def worker_main(argv: list[str]) -> int:
     """``python -m benchmarks.bench_peers --worker IMPL ...``: build one step, print ``ready {json}``, then
-    answer each ``step`` line with ``done <seconds> <loss> <parameters that got a gradient>``."""
+    answer each ``step`` line with ``done <seconds> <loss> <parameters that got a gradient> <peak RSS in MB>``."""
     parser = argparse.ArgumentParser(prog="python -m benchmarks.bench_peers")
     parser.add_argument("--worker", required=True, choices=("official", "manydepth", "student"))
     parser.add_argument("--profile", choices=("paper", "embedded", "tiny"), default="paper")
@@ -137,6 +137,12 @@ def worker_main(argv: list[str]) -> int:
 
 
 # ------------------------------------------------------------------------- bench side ----
+def _worker_cmd(impl: str, profile: str, size: str, threads: int, workdir: str) -> list[str]:
+    """The command of one :func:`worker_main` process (``profile`` is ignored by the official worker)."""
+    return [sys.executable, "-m", "benchmarks.bench_peers", "--worker", impl, "--profile", profile,
+            "--size", size, "--threads", str(threads), "--workdir", workdir]  # fmt: skip
+
+
 class _Worker:
     def __init__(self, name: str, cmd: list[str]) -> None:
         env = dict(os.environ)
@@ -303,12 +309,9 @@ def peers_case(size: tuple[int, int, int], ours: list[tuple[str, str, str]], *, 
     b, h, w = size
     threads = torch.get_num_threads()
     workdir = tempfile.mkdtemp(prefix="bench_peers_")
-    common = ["--size", f"{b}x{h}x{w}", "--threads", str(threads), "--workdir", workdir]
-    specs = [(OFFICIAL, [sys.executable, "-m", "benchmarks.bench_peers", "--worker", "official", *common])]
-    specs += [
-        (name, [sys.executable, "-m", "benchmarks.bench_peers", "--worker", model, "--profile", profile, *common])
-        for name, model, profile in ours
-    ]
+    size = f"{b}x{h}x{w}"
+    specs = [(OFFICIAL, _worker_cmd("official", "paper", size, threads, workdir))]
+    specs += [(name, _worker_cmd(model, profile, size, threads, workdir)) for name, model, profile in ours]
     case = Case(
         name=f"peers train step {b}x{h}x{w}",
         variants=[],
@@ -396,9 +399,7 @@ def memory_main(argv: list[str]) -> int:
     with tempfile.TemporaryDirectory(prefix="umdepth-peers-") as workdir:
         for name, impl, profile in MEMORY_VARIANTS:
             for batch in (1, 4):
-                cmd = [sys.executable, "-m", "benchmarks.bench_peers", "--worker", impl, "--profile", profile,
-                       "--size", f"{batch}x192x640", "--threads", str(args.threads), "--workdir", workdir]  # fmt: skip
-                worker = _Worker(name, cmd)
+                worker = _Worker(name, _worker_cmd(impl, profile, f"{batch}x192x640", args.threads, workdir))
                 worker.wait_ready()
                 for _ in range(2):
                     worker.step()
