@@ -1290,6 +1290,7 @@ stages:
       - umdepth/reporting/artifacts.py
       - umdepth/reporting/build.py
       - umdepth/reporting/claims.py
+      - umdepth/reporting/comoving_figure.py
       - umdepth/reporting/figures.py
       - umdepth/reporting/headline.py
       - umdepth/reporting/latex_pdf.py

@@ -182,7 +182,11 @@ def test_config_doc_prints_the_params_documentation(capsys):
     assert capsys.readouterr().out == (REPO / "docs" / "params.md").read_text()
 
 
-def test_claims_profile_is_the_embedded_default_with_three_seeds():
+def test_claims_profile_is_the_embedded_default_with_three_seeds_and_twice_the_student_budget():
     base, claims = profile_params("embedded", REPO / "params.yaml"), profile_params("claims", REPO / "params.yaml")
     assert claims.report.seeds == (0, 1, 2)
-    assert dataclasses.replace(claims, profile="embedded", report=base.report) == base
+    student = claims.training.student
+    assert (student.train.max_steps, student.train.epochs) == (2 * base.training.student.train.max_steps, 4)
+    same_runs = dataclasses.replace(claims.training, student=base.training.student)
+    assert same_runs == base.training  # the teacher, odometry and Cityscapes budgets are the embedded ones
+    assert dataclasses.replace(claims, profile="embedded", report=base.report, training=base.training) == base

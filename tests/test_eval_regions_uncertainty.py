@@ -98,6 +98,20 @@ def test_per_image_vs_pooled_aggregation():
     assert per["dynamic"]["count"] == pooled["dynamic"]["count"] == 52 and per["dynamic"]["n_images"] == 2
 
 
+def test_comoving_region_is_scored_only_when_its_mask_is_given():
+    gt, disp, dyn, sky, tex = _scene()
+    com = np.zeros_like(dyn)
+    com[0, 8:14, 10:12] = True  # 12 px of the object (error 1) ...
+    com[0, 0:2, 0:3] = True  # ... and 6 sky pixels, which have no GT
+    out = region_depth_metrics(gt, disp, dyn, sky, tex, _NO_SCALE, comoving=com)
+    assert set(out) == {*REGION_NAMES, "comoving"}
+    assert out["comoving"]["count"] == 12 and out["comoving"]["abs_rel"] == pytest.approx(1.0)
+    assert out["dynamic"] == region_depth_metrics(gt, disp, dyn, sky, tex, _NO_SCALE)["dynamic"]
+    assert "comoving" not in region_depth_metrics(gt, disp, dyn, sky, tex, _NO_SCALE)
+    with pytest.raises(EvaluationInputError, match="comoving: expected a mask of shape"):
+        region_depth_metrics(gt, disp, dyn, sky, tex, comoving=com[:, :5])
+
+
 def test_region_input_errors():
     gt, disp, dyn, sky, tex = _scene()
     with pytest.raises(EvaluationInputError, match="dynamic: expected a mask of shape"):

@@ -342,12 +342,84 @@ def test_the_evaluation_scores_m_flow_with_the_runs_flow_and_the_oracle_flow(mon
     oracle = sources["oracle"]
     assert (oracle["tp"], oracle["fp"], oracle["fn"]) == (2 * 6, 0, 2 * 6)
     assert (oracle["precision"], oracle["recall"], oracle["iou"]) == (1.0, 0.5, 0.5)
-    assert oracle["rule"] == "paper" and oracle["flow_provider"] == "truth" and "skipped" not in sources
+    assert oracle["rule"] == "paper" and oracle["flow_provider"] == "truth"
+    # no calibration or OXTS in this stand-in layout: the true-geometry bound is left out, naming the file
+    assert sorted(sources["skipped"]) == ["truth_oracle", "truth_run"] and "truth_run" not in sources
+    assert "calib_cam_to_cam.txt" in sources["skipped"]["truth_oracle"]
     assert arrays["motion_mask"].shape == arrays["truth_dynamic"].shape == (2, h, w)
     _sidecar(kitti_truth_path(tmp_path, lines[1].folder, lines[1].frame), H, W)  # no flow to frame -1
     _, _, sources = evaluate._motion_arrays(*args, dynamic)
     assert "oracle" not in sources and "no flow to the previous frame" in sources["skipped"]["oracle"]
     assert evaluate._motion_arrays(*args, None)[2] == {}  # no truth: nothing to score against
+    stored, _, _ = evaluate._motion_arrays(*args, dynamic, keep=1)  # scored on 2 items, maps of the first kept
+    assert stored["motion_mask"].shape == stored["truth_dynamic"].shape == (1, h, w)
+
+
+def test_the_true_geometry_bound_of_the_run_flow_and_the_oracle_flow(tmp_path):
+    """On a written layout (calibration, OXTS, sidecars) the evaluation's bound is motion_mechanisms' rows for the
+    run's DIS resolution and the oracle under the run's rule; another provider leaves the run flow out."""
+    from types import SimpleNamespace
+
+    from umdepth.data.splits import read_split
+    from umdepth.data.synthetic.write_kitti_raw import write_kitti_raw
+    from umdepth.models.flow.base import FlowConfig
+    from umdepth.stages.evaluate import _truth_frames, _truth_geometry_bound
+
+    write_kitti_raw(tmp_path / "kitti", tmp_path / "splits", TINY, NEAR, seed=0, workers=0, progress=False)
+    ds = SimpleNamespace(lines=read_split(tmp_path / "splits" / "test_files.txt"), root=tmp_path / "kitti")
+    n = len(ds.lines)
+    frames, why = _truth_frames(ds, n)
+    assert why == "" and len(frames) == n
+    bound, skipped = _truth_geometry_bound(frames, why, 64, 192, FlowConfig(), "native", -1, None, "relative", 1.0)
+    assert skipped == {} and sorted(bound) == ["truth_oracle", "truth_run"]
+    direct = motion_mechanisms(frames, 64, 192, flow_sources=("dis_native", "oracle"), rules=("relative",),
+                               relative_stds=1.0)  # fmt: skip
+    by_flow = {r["flow"]: r for r in direct["rows"]}
+    for name, flow in (("truth_run", "dis_native"), ("truth_oracle", "oracle")):
+        assert bound[name]["iou"] == by_flow[flow]["iou"] and bound[name]["tp"] == by_flow[flow]["tp"]
+        assert bound[name]["depth_pose"] == "truth" and bound[name]["n_images"] == n
+    assert bound["truth_oracle"]["iou"] > 0.5 and bound["truth_oracle"]["flow_epe_static"] == 0.0
+    assert bound["truth_oracle"]["iou"] > bound["truth_run"]["iou"]
+    oracle_cfg = FlowConfig(method="oracle")
+    other, skipped = _truth_geometry_bound(frames, why, 64, 192, oracle_cfg, "native", -1, None, "relative", 1.0)
+    assert sorted(other) == ["truth_oracle"] and "DIS flow only" in skipped["truth_run"]
+    assert _truth_geometry_bound(frames, why, 64, 192, FlowConfig(), "native", 1, None, "paper", 2.0)[0] == {}
+    missing, why = _truth_frames(SimpleNamespace(lines=ds.lines, root=tmp_path / "nowhere"), n)
+    assert missing is None and "could not be read" in why and "nowhere" in why
+    assert _truth_geometry_bound(missing, why, 64, 192, FlowConfig(), "native", -1, None, "paper", 2.0)[1] == {
+        "truth_run": why,
+        "truth_oracle": why,
+    }
+
+
+def test_comoving_mask_marks_the_moving_pixels_whose_flow_is_the_flow_at_infinity():
+    """Camera turning about its y axis and driving forward: a static plane has parallax, a moving block whose true
+    flow equals K R K^-1 p - p is co-moving, a moving block with other flow is not, static pixels never are."""
+    from umdepth.evaluation.mechanisms import comoving_mask, infinite_depth_flow
+
+    h, w = 16, 24
+    K = np.array([[20.0, 0.0, 12.0], [0.0, 20.0, 8.0], [0.0, 0.0, 1.0]])
+    a = np.deg2rad(2.0)
+    T = np.eye(4)
+    T[:3, :3] = [[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]]
+    T[2, 3] = -1.0
+    inf_flow = infinite_depth_flow(K, T, h, w)
+    # closed form at the principal point: u' = cx + fx tan(a), v' = cy
+    assert inf_flow[8, 12, 0] == pytest.approx(20.0 * np.tan(a), abs=1e-4) and inf_flow[8, 12, 1] == pytest.approx(0)
+    pure_rotation = T.copy()
+    pure_rotation[:3, 3] = 0.0
+    np.testing.assert_allclose(infinite_depth_flow(K, pure_rotation, h, w), inf_flow, atol=1e-6)
+    flow = inf_flow + 3.0  # the static plane: parallax on top of the rotation
+    dynamic = np.zeros((h, w), bool)
+    dynamic[2:6, 2:8] = dynamic[10:14, 14:20] = True
+    flow[2:6, 2:8] = inf_flow[2:6, 2:8] + 0.5  # keeps its distance (within 1 px)
+    frame = MotionFrame("t", np.zeros((h, w, 3), np.uint8), np.zeros((h, w, 3), np.uint8), flow.astype(np.float32),
+                        np.full((h, w), 10.0, np.float32), dynamic, K, T)  # fmt: skip
+    m = comoving_mask(frame)
+    expected = np.zeros((h, w), bool)
+    expected[2:6, 2:8] = True
+    np.testing.assert_array_equal(m, expected)
+    assert not comoving_mask(frame, max_px=0.5).any()  # the block's gap is 0.707 px
 
 
 def test_the_oracle_flow_is_skipped_with_a_reason_for_cityscapes_split_lines(tmp_path):

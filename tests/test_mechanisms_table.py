@@ -26,7 +26,12 @@ from umdepth.reporting.mechanisms_table import (
 def _mech(p: float, r: float, iou: float, pre: float, post: float, ause: float) -> dict:
     agree = {"precision": p, "recall": r, "iou": iou, "tp": 1, "fp": 1, "fn": 1}
     return {
-        "motion": {"run": dict(agree), "oracle": {**agree, "iou": iou + 0.5}},
+        "motion": {
+            "run": dict(agree),
+            "oracle": {**agree, "iou": iou + 0.5},
+            "truth_run": {**agree, "iou": iou + 0.1},
+            "truth_oracle": {**agree, "precision": 0.9, "recall": 0.8, "iou": 0.75},
+        },
         "refine": {"abs_rel_pre": pre, "abs_rel_post": post, "gain": pre - post, "pixels": 10, "n_images": 2},
         "uncertainty": {
             "pre": {"ause_abs_rel": ause, "aurg_abs_rel": 0.01},
@@ -95,15 +100,17 @@ def test_markdown_prints_n_a_and_not_run_and_mean_pm_std(tree):
         "| UM-Depth (ours) | mean ± std | 0.600 ± 0.141 | 0.500 ± 0.354 | 0.300 ± 0.141 | 0.600 ± 0.141 "
         "| 0.500 ± 0.354 | 0.800 ± 0.141 | evaluate/student@seed0/metrics.json; evaluate/student@seed1/metrics.json |"
     )
-    assert rows[1].split(" | ")[2:8] == ["0.500 ± 0.141", "0.300 ± 0.000", "0.060 ± 0.028", "0.030 ± 0.014",
+    # true depth and pose: run-flow IoU (0.3, 0.5), oracle P / R / IoU constant
+    assert rows[1].split(" | ")[4:8] == ["0.400 ± 0.141", "0.900 ± 0.000", "0.800 ± 0.000", "0.750 ± 0.000"]
+    assert rows[2].split(" | ")[2:8] == ["0.500 ± 0.141", "0.300 ± 0.000", "0.060 ± 0.028", "0.030 ± 0.014",
                                         "0.010 ± 0.000", "0.020 ± 0.000"]  # fmt: skip
-    assert rows[2].split(" | ")[2:6] == ["0.300 ± 0.141", "0.300 ± 0.000", "0.100 ± 0.000", "n/a"]
+    assert rows[3].split(" | ")[2:7] == ["0.300 ± 0.141", "0.300 ± 0.000", "0.100 ± 0.000", "n/a", "n/a"]
     refine = [ln for ln in text.splitlines() if ln.startswith("| w/o Refine | 0 |")]
     assert refine[0].split(" | ")[2:5] == ["n/a", "n/a", "n/a"]
-    assert refine[2].split(" | ")[2:6] == ["0.300", "0.300", "0.100", "n/a"]
+    assert refine[3].split(" | ")[2:6] == ["0.300", "0.300", "0.100", "n/a"]
     missing = [ln for ln in text.splitlines() if ln.startswith("| w/o Refine | 1 |")]
     assert missing[0].split(" | ")[2] == "not run"
-    assert [ln for ln in text.splitlines() if ln.startswith("| w/o Refine | mean ± std |")][2].split(" | ")[2] == (
+    assert [ln for ln in text.splitlines() if ln.startswith("| w/o Refine | mean ± std |")][3].split(" | ")[2] == (
         "0.300 (n=1)"
     )
     assert mechanisms_markdown([]) == ""

@@ -614,3 +614,55 @@ def test_motion_table_explains_zeros_and_prints_empty_sets_as_na(tmp_path):
     assert "'still': M_flow marks no valid pixel; no valid pixel of these images truly moves." in notes
     md = render_markdown([t])
     assert "| n/a |" in md and "NaN" not in md
+
+
+# ---- co-moving figure -------------------------------------------------------------------------------
+
+
+def test_comoving_figure_picks_the_images_with_most_comoving_pixels_and_quotes_the_regions(tmp_path):
+    from umdepth.reporting.comoving_figure import comoving_figure, comoving_images, comoving_ratio
+
+    n, h, w = 4, 16, 48
+    com = np.zeros((n, h, w), bool)
+    com[1, 6:10, 20:28] = True  # 32 px
+    com[3, 6:10, 20:24] = True  # 16 px; image 0 and 2 have none
+    assert comoving_images(com, 3) == [1, 3] and comoving_images(com, 1) == [1]
+    depth = np.full((n, h, w), 20.0, np.float32)
+    depth[com] = 10.0  # the vehicle ahead at 10 m ...
+    for model, far in (("teacher", 1.0), ("manydepth", 4.0)):
+        pred = depth.copy()
+        pred[com] *= far  # ... which the multi-frame model puts 4x too far
+        save_npz(
+            tmp_path / f"evaluate/{model}/predictions.npz",
+            disp=(1.0 / pred).astype(np.float32),
+            names=np.asarray([f"img{i}" for i in range(n)]),
+            truth_comoving=com,
+            truth_depth=depth.astype(np.float16),
+        )
+        write_json(
+            tmp_path / f"evaluate/{model}/metrics.json",
+            {"regions": {"comoving": {"abs_rel": far - 1.0}, "dynamic": {"abs_rel": 0.5}}, "protocol": "dense"},
+        )
+    gt = depth[1].astype(np.float32)
+    scaled = np.where(com[1], 40.0, 20.0)  # the median (20 m) needs no scaling
+    assert comoving_ratio(scaled, gt, com[1]) == pytest.approx(4.0)
+    warnings: list[str] = []
+    spec = QualitativeSpec("kitti", ("teacher", "manydepth", "missing"), ("Teacher", "ManyDepth-like", "X"), (0, 1))
+    png, caption = comoving_figure(spec, ArtifactStore(tmp_path), tmp_path, warnings)
+    assert png.startswith(PNG_MAGIC)
+    assert "test images [1, 3]" in caption
+    assert "Teacher: co-moving Abs Rel 0.000 vs all moving objects 0.500" in caption
+    assert "ManyDepth-like: co-moving Abs Rel 3.000" in caption
+    assert any("'missing'" in m for m in warnings)
+    empty = tmp_path / "none"
+    save_npz(empty / "evaluate/teacher/predictions.npz", disp=np.ones((1, h, w), np.float32), names=np.asarray(["a"]))
+    warnings = []
+    assert comoving_figure(QualitativeSpec("k", ("teacher",)), ArtifactStore(empty), empty, warnings) is None
+    assert any("has 'truth_comoving'" in m for m in warnings)
+
+
+def test_default_mapping_draws_the_comoving_figure_of_the_region_models():
+    from umdepth.reporting.mapping import ReportConfig, default_mapping
+
+    (q,) = default_mapping(ReportConfig(seeds=(0, 1))).figures.comoving_maps
+    assert q.models == ("teacher", "manydepth@seed0", "student@seed0")

@@ -42,12 +42,18 @@ __all__ = [
     "moving_fraction",
     "format_table",
     "refinement_effect",
+    "COMOVING_PX",
+    "infinite_depth_flow",
+    "comoving_mask",
 ]
 
 #: Flow sources of eq. (10) compared by :func:`motion_mechanisms`.
 FLOW_SOURCES: tuple[str, ...] = ("dis_train", "dis_native", "oracle")
 #: Depth (m) given to sky pixels (infinite in the truth): their rigid flow is then the rotation's alone.
 SKY_DEPTH = 1e5
+#: Largest distance (px, at the rendered size) of a moving pixel's true flow from the flow it would have at
+#: infinite depth for it to count as moving with the camera (:func:`comoving_mask`).
+COMOVING_PX = 1.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -170,6 +176,38 @@ def refinement_effect(
     pre = float(np.mean(pre_rows)) if pre_rows else float("nan")
     post = float(np.mean(post_rows)) if post_rows else float("nan")
     return {"abs_rel_pre": pre, "abs_rel_post": post, "gain": pre - post, "pixels": pixels, "n_images": len(pre_rows)}
+
+
+def infinite_depth_flow(K: np.ndarray, T_source_from_target: np.ndarray, height: int, width: int) -> np.ndarray:
+    """(H, W, 2) rigid flow of eq. (11) in the limit D -> inf: ``K R K^-1 p - p``, the camera's rotation alone.
+
+    A point at infinite depth moves in the image by the rotation only; the translation's parallax vanishes.
+    This is the flow the photometric loss of eq. (4) explains with an infinitely far surface.
+
+    Args:
+        K: (3, 3) intrinsics of the (height, width) image.
+        T_source_from_target: (4, 4) pose of eq. (11); only its rotation enters.
+        height, width: the image size.
+    """
+    R = np.asarray(T_source_from_target, dtype=np.float64)[:3, :3]
+    Kd = np.asarray(K, dtype=np.float64)[:3, :3]
+    H = Kd @ R @ np.linalg.inv(Kd)
+    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
+    p = np.stack([u, v, np.ones_like(u)], -1) @ H.T
+    return np.stack([p[..., 0] / p[..., 2] - u, p[..., 1] / p[..., 2] - v], -1).astype(np.float32)
+
+
+def comoving_mask(frame: MotionFrame, max_px: float = COMOVING_PX) -> np.ndarray:
+    """(H, W) bool: pixels of moving objects that move with the camera, at the rendered size.
+
+    A moving pixel whose true flow lies within ``max_px`` of :func:`infinite_depth_flow`: the photometric
+    loss is satisfied there by an infinite depth: the failure on vehicles that keep their distance that
+    ManyDepth's consistency loss (the single-frame teacher's depth where the cost volume disagrees) and
+    UM-Depth's M_flow (eq. (12)) address. Sky is not a moving object, so it is never marked.
+    """
+    h, w = frame.dynamic.shape
+    gap = np.hypot(*(frame.flow - infinite_depth_flow(frame.K, frame.T_source_from_target, h, w)).transpose(2, 0, 1))
+    return np.asarray(frame.dynamic, dtype=bool) & (gap <= max_px)
 
 
 # ---------------------------------------------------------------- frames

@@ -10,7 +10,9 @@ all intersected with the protocol's valid GT pixels:
   (Chebyshev distance: dilation minus erosion with a (2k+1)x(2k+1) square; the image border is
   not an edge);
 - ``static``: valid pixels not on a moving object;
-- ``textureless``: texture-less pixels that are not sky (sky has no depth).
+- ``textureless``: texture-less pixels that are not sky (sky has no depth);
+- ``comoving`` (when its mask is given): moving-object pixels that move with the camera, where an infinite
+  depth explains the photometric loss (:func:`umdepth.evaluation.mechanisms.comoving_mask`).
 
 Scaling follows the main protocol: the per-image median-scaling ratio comes from *all* valid pixels of
 the image, then each region's errors are computed on the scaled, clamped prediction. A region empty in
@@ -37,9 +39,11 @@ from umdepth.evaluation.depth_protocol import (
     valid_mask,
 )
 
-__all__ = ["REGION_NAMES", "RegionEvalConfig", "boundary_band", "region_depth_metrics"]
+__all__ = ["REGION_NAMES", "OPTIONAL_REGIONS", "RegionEvalConfig", "boundary_band", "region_depth_metrics"]
 
 REGION_NAMES: tuple[str, ...] = ("all", "dynamic", "boundary", "static", "textureless")
+#: Regions scored only when the caller gives their mask.
+OPTIONAL_REGIONS: tuple[str, ...] = ("comoving",)
 
 
 def boundary_band(dynamic: np.ndarray, k: int) -> np.ndarray:
@@ -83,6 +87,7 @@ def region_depth_metrics(
     textureless: np.ndarray,
     depth_config: DepthEvalConfig | None = None,
     config: RegionEvalConfig | None = None,
+    comoving: np.ndarray | None = None,
 ) -> dict[str, dict[str, float | int]]:
     """Depth errors per region over a set of images with dense GT.
 
@@ -96,9 +101,11 @@ def region_depth_metrics(
         depth_config: protocol (default ``depth_eval_config("dense")``: no crop, 1e-3 < gt < 80,
             median scaling).
         config: boundary width and aggregation.
+        comoving: optional (N, H, W) bool, moving pixels that move with the camera (region ``comoving``).
 
     Returns:
-        ``{region: {"abs_rel", ..., "a3", "count", "n_images"}}`` for each of :data:`REGION_NAMES`;
+        ``{region: {"abs_rel", ..., "a3", "count", "n_images"}}`` for each of :data:`REGION_NAMES` (and
+        ``comoving`` when its mask is given);
         ``count`` = region pixels over all images, ``n_images`` = images where the region is non-empty.
 
     Raises:
@@ -115,13 +122,15 @@ def region_depth_metrics(
     dyn = _check_masks("dynamic", dynamic, g.shape)
     sky_m = _check_masks("sky", sky, g.shape)
     tex = _check_masks("textureless", textureless, g.shape)
+    com = None if comoving is None else _check_masks("comoving", comoving, g.shape)
+    names = REGION_NAMES if com is None else (*REGION_NAMES, "comoving")
     n, h, w = g.shape
     hk = kept_height(h, dcfg)
     r0, r1, c0, c1 = crop_box(h, w, dcfg)
     crop = np.zeros((h, w), dtype=bool)
     crop[r0:r1, c0:c1] = True
-    per_region_gt: dict[str, list[np.ndarray]] = {r: [] for r in REGION_NAMES}
-    per_region_pd: dict[str, list[np.ndarray]] = {r: [] for r in REGION_NAMES}
+    per_region_gt: dict[str, list[np.ndarray]] = {r: [] for r in names}
+    per_region_pd: dict[str, list[np.ndarray]] = {r: [] for r in names}
     for i in range(n):
         valid = valid_mask(g[i], dcfg) & crop
         pd_full = np.zeros((h, w), dtype=np.float32)
@@ -138,11 +147,13 @@ def region_depth_metrics(
             "static": valid & ~dyn[i],
             "textureless": valid & tex[i] & ~sky_m[i],
         }
+        if com is not None:
+            masks["comoving"] = valid & com[i]
         for name, m in masks.items():
             per_region_gt[name].append(g[i][m].astype(np.float64))
             per_region_pd[name].append(pd_full[m])
     out: dict[str, dict[str, float | int]] = {}
-    for name in REGION_NAMES:
+    for name in names:
         counts = np.array([a.size for a in per_region_gt[name]], dtype=np.int64)
         if rcfg.aggregate == "pooled":
             cat_g = np.concatenate(per_region_gt[name]) if n else np.zeros(0)

@@ -29,6 +29,7 @@ from typing import Any
 from umdepth.atomic import remove_stale_temporaries, write_bytes, write_json, write_text
 from umdepth.reporting.artifacts import TRAIN_LOG, ArtifactStore
 from umdepth.reporting.claims import claims_csv_rows, claims_latex, claims_markdown, declare_claims, resolve_claims
+from umdepth.reporting.comoving_figure import comoving_figure
 from umdepth.reporting.figures import bars_figure, curves_figure, qualitative_figure, seed_summary, trajectory_figure
 from umdepth.reporting.headline import HEADLINE_FILE, headline_metrics, write_headline_metrics
 from umdepth.reporting.latex_pdf import compile_tables_pdf, find_pdflatex
@@ -259,6 +260,10 @@ def build_report(
         out_fig = motion_figure(q, store, repo, warnings)
         if out_fig is not None:
             add(f"motion_{q.name}.png", *out_fig)
+    for q in mapping.figures.comoving_maps:
+        out_fig = comoving_figure(q, store, repo, warnings)
+        if out_fig is not None:
+            add(f"comoving_{q.name}.png", *out_fig)
     curves = curves_figure(mapping.figures.curve_stages, root, warnings)
     add(
         "training_curves.png",

@@ -16,8 +16,8 @@ artifacts (never typed), and names the artifacts it came from. Deterministic lik
 - **Motion masks**: one row per (model, image): input | ||F - F_hat|| in pixels (with tau of eq. (12))
   | M_flow (white = moving) | the synthetic truth's moving objects | agreement (green: both, red: M_flow
   only, blue: truth only, grey: outside the mask's valid pixels). The caption quotes the pooled IoU /
-  precision / recall of the model's ``metrics.json["motion_mask"]`` (the evaluate stage computed them on
-  the same arrays) and each image's IoU is in its row label.
+  precision / recall of the model's ``metrics.json["motion_mask"]`` (the evaluate stage computed them over
+  the whole test split; the drawn arrays are its first images) and each image's IoU is in its row label.
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ Artifact schema (what the pipeline stages write; paths relative to the artifacts
       "gt_path": "artifacts/prepare_data/.../gt_depth.npz", # optional: the GT the model was scored on
                                                      #   (relative to the repo root) — error maps
       "regions": {                                     # optional (synthetic world only)
-        "all" | "dynamic" | "boundary" | "static" | "textureless":
+        "all" | "dynamic" | "boundary" | "static" | "textureless" | "comoving":
             {"abs_rel": ..., ..., "a3": ..., "count": int, "n_images": int}
       },
       "uncertainty": {                                 # optional (models with an uncertainty head)
@@ -29,7 +29,7 @@ Artifact schema (what the pipeline stages write; paths relative to the artifacts
       "motion_mask": {                                 # optional (students trained with M_flow, synthetic truth)
         "iou": float, "precision": float, "recall": float,   # M_flow (eqs. (10)-(12)) vs the truth's
         "pred_fraction": float, "truth_fraction": float,     #   moving objects, pooled over the valid
-        "tp": int, "fp": int, "fn": int, "pixels": int, "n_images": int, ...  # pixels of the figure images
+        "tp": int, "fp": int, "fn": int, "pixels": int, "n_images": int, ...  # pixels of the test split
       }
     }
 
@@ -140,10 +140,11 @@ _ODOM = tuple(
     for k, h in (("t_err", "t_err (%) ↓"), ("r_err", "r_err (°/100 m) ↓"), ("ate", "ATE (m) ↓"))
 )
 _REGIONS = tuple(
-    Column(r, f"{r} Abs Rel ↓", f"regions.{r}.abs_rel") for r in ("all", "dynamic", "boundary", "static", "textureless")
+    Column(r, f"{r} Abs Rel ↓", f"regions.{r}.abs_rel")
+    for r in ("all", "dynamic", "boundary", "static", "textureless", "comoving")
 )
 # ``umdepth evaluate depth --out`` writes the AUSE/AURG keys flat at the top level: the fallback.
-# The motion mask M_flow (eqs. (10)-(12)) against the synthetic truth's moving objects (evaluate: figure images).
+# The motion mask M_flow (eqs. (10)-(12)) against the synthetic truth's moving objects (evaluate: the test split).
 _MOTION = (
     Column("iou", "IoU ↑", "motion_mask.iou", False),
     Column("precision", "Precision ↑", "motion_mask.precision", False),
@@ -183,17 +184,19 @@ TABLES: dict[str, TableSpec] = {
         "Every region, 'all' included, is scored against the synthetic world's dense truth (every pixel in the "
         "depth range, no crop); Table I scores against the sparse LiDAR GT of the Eigen protocol (its crop, the "
         "LiDAR points only). The two measure different pixels, so 'all' Abs Rel differs from Table I's and can "
-        "rank the models differently.",
+        "rank the models differently. 'comoving': moving objects whose true flow is within 1 px of the flow at "
+        "infinite depth (vehicles that keep their distance, where the photometric loss is satisfied by an "
+        "infinite depth; umdepth.evaluation.mechanisms.comoving_mask).",
     ),
     "motion": TableSpec(
         "motion",
-        "Per-region: motion mask M_flow (eqs. (10)-(12)) vs the synthetic truth's moving objects (figure images)",
+        "Per-region: motion mask M_flow (eqs. (10)-(12)) vs the synthetic truth's moving objects (test split)",
         "metrics.json",
         _MOTION,
         3,
         False,
         ("iou", "precision", "recall"),
-        "Pooled over the valid pixels of the first evaluation.figure_images test images (the figure's); "
+        "Pooled over the valid pixels of the whole test split (the figure draws its first images); "
         "M_flow as training builds it (the run's flow provider, its teacher depth and pose). "
         "'Truly moving' is also the precision a random mask would reach. "
         "n/a: an empty set (precision when M_flow marks no pixel, recall when no pixel truly moves, IoU when neither).",
@@ -280,6 +283,12 @@ class FigureSpec:
         "per model and image; "
         "models whose predictions.npz has no 'motion_mask' are skipped",
     )
+    comoving_maps: tuple[QualitativeSpec, ...] = spec(
+        (),
+        doc="figures/comoving_<name>.png: input | true inverse depth | error per model on vehicles that move with "
+        "the camera, for the stored images with the most such pixels; models whose predictions.npz has no "
+        "'truth_comoving' are skipped",
+    )
     curve_stages: tuple[str, ...] = spec((), doc="training stages whose loss curves are drawn (artifacts/<stage>/)")
     trajectory_models: tuple[str, ...] = spec(
         (), doc="evaluate/<model> folders with trajectories/ for the odometry figure"
@@ -298,7 +307,7 @@ class ReportMapping:
     figures: FigureSpec = spec(default_factory=FigureSpec)
 
     def validate(self) -> None:
-        for kind in ("qualitative", "uncertainty_maps", "motion_masks"):
+        for kind in ("qualitative", "uncertainty_maps", "motion_masks", "comoving_maps"):
             for i, q in enumerate(getattr(self.figures, kind)):
                 try:
                     q.validate()
@@ -417,10 +426,18 @@ def default_mapping(cfg: ReportConfig | None = None) -> ReportMapping:
         tuple(labels.get(m, m) for m in cfg.motion_models),
         tuple(cfg.qualitative_images),
     )
+    # Vehicles moving with the camera: the per-region models (the single-frame teacher, ManyDepth-like, UM-Depth).
+    comoving_q = QualitativeSpec(
+        "kitti",
+        tuple(first(m, m in cfg.seeded_models or m in abl) for m in cfg.region_models),
+        tuple(labels.get(m, m) for m in cfg.region_models),
+        tuple(cfg.qualitative_images),
+    )
     figures = FigureSpec(
         qualitative=tuple(q for q in (kitti_q, abl_q, city_q) if q.models),
         uncertainty_maps=tuple(q for q in (unc_q,) if q.models),
         motion_masks=tuple(q for q in (motion_q,) if q.models),
+        comoving_maps=tuple(q for q in (comoving_q,) if q.models),
         curve_stages=tuple(cfg.curve_stages),
         trajectory_models=tuple(first(d.model, d.model in cfg.seeded_models) for d in cfg.odometry_rows),
         error_max=cfg.error_max,

@@ -1,12 +1,13 @@
 """The "Mechanisms" section of the report: what each mechanism of UM-Depth does, per Table IV row and seed.
 
 Read from each row's ``evaluate/<model>[@seed<k>]/metrics.json`` (:mod:`umdepth.stages.evaluate`); nothing here
-computes a metric. Three tables, one line per seed artifact and, where a row has several seeds with a value,
+computes a metric. Four tables, one line per seed artifact and, where a row has several seeds with a value,
 a ``mean ± std`` line (sample std, :func:`umdepth.reporting.seeds.aggregate`):
 
 - motion mask M_flow (eq. (12)) against the truth's moving objects: precision / recall / IoU with the run's
-  own flow and with the oracle (true) flow, both under the run's threshold rule and with its teacher's depth
-  and pose (``mechanisms.motion.<source>``);
+  own flow and with the oracle (true) flow, both under the run's threshold rule, once with its teacher's depth
+  and pose (``mechanisms.motion.run`` / ``.oracle``: what training gets) and once with the true depth and pose
+  (``mechanisms.motion.truth_run`` / ``.truth_oracle``: the upper bound of the flow source and rule);
 - refinement and uncertainty: Abs Rel of D_pre (eq. (19)) and of the refined D (eq. (22)) on the pixels M_u
   (eq. (20)) replaces (``mechanisms.refine``), and AUSE / AURG (Abs Rel) of sigma^2 ranking the errors of
   D_pre and of D (``mechanisms.uncertainty.pre`` / ``.post``);
@@ -60,6 +61,14 @@ MECHANISM_GROUPS: tuple[tuple[str, tuple[MechanismColumn, ...]], ...] = (
         ),
     ),
     (
+        "motion mask M_flow (eq. (12)) with the true depth and pose: the upper bound of each flow under the run's rule",
+        tuple(
+            MechanismColumn(f"mflow_{src}_{m}", f"{label} {head}", f"mechanisms.motion.{src}.{m}")
+            for src, label in (("truth_run", "run flow"), ("truth_oracle", "oracle flow"))
+            for m, head in (("precision", "P"), ("recall", "R"), ("iou", "IoU"))
+        ),
+    ),
+    (
         "refinement on M_u (eq. (20)) and uncertainty calibration of sigma^2 on D_pre / D_post",
         (
             MechanismColumn("refine_abs_rel_pre", "M_u Abs Rel D_pre", "mechanisms.refine.abs_rel_pre"),
@@ -79,6 +88,7 @@ MECHANISM_GROUPS: tuple[tuple[str, tuple[MechanismColumn, ...]], ...] = (
                 ("boundary", "boundary"),
                 ("static", "static"),
                 ("textureless", "texture-less"),
+                ("comoving", "co-moving"),
             )
         ),
     ),
@@ -169,7 +179,7 @@ def mechanisms_markdown(lines: Sequence[MechanismLine]) -> str:
         "",
         "Per Table IV row and seed, from each evaluation's `metrics.json` (mean ± std: sample std over the seeds "
         "with a value; `n/a`: the artifact lacks the key, e.g. a model without the head or the triplet term). "
-        "M_flow is scored on the figure images; the refinement and AUSE / AURG on the test split's protocol; "
+        "M_flow is scored on the whole test split; the refinement and AUSE / AURG on the test split's protocol; "
         "D_post is the refined output D of eq. (22) (D_post of eq. (21) on M_u, D_pre elsewhere).",
         "",
     ]

@@ -11,16 +11,18 @@
   for a network with an uncertainty head also sigma^2 ``uncert``, the refinement mask ``refine_mask``
   M_u of eq. (20) where the decoder refines, and the split's mean sparsification curves
   ``sparse_fractions`` / ``sparse_curve_<m>`` / ``sparse_oracle_<m>``);
-- students trained with the motion mask (objective term ``triplet``): on the figure images, the motion
-  mask M_flow of eqs. (10)-(12) as training builds it (the run's own flow provider and floor, the
-  student's teacher depth and pose net), stored as ``motion_mask``, ``motion_valid``,
+- students trained with the motion mask (objective term ``triplet``): on the test split (the figure images'
+  maps stored), the motion mask M_flow of eqs. (10)-(12) as training builds it (the run's own flow provider
+  and floor, the student's teacher depth and pose net), stored as ``motion_mask``, ``motion_valid``,
   ``flow_residual`` (||F - F_hat||, float16), ``motion_tau``, and, where the synthetic truth exists,
   ``truth_dynamic`` (the truth's moving objects at the network size) with the pooled agreement
   (IoU / precision / recall) in ``metrics.json["motion_mask"]``;
 - ``metrics.json["mechanisms"]`` (the report's Mechanisms section, :mod:`umdepth.reporting.mechanisms_table`):
   ``motion.<source>`` the same agreement of M_flow per flow source, ``run`` (the run's provider, as
   ``motion_mask``) and ``oracle`` (the truth sidecar's flow to frame -1, resized), both under the run's rule
-  and floor with the teacher's depth and pose (``motion.skipped``: why a source is missing); ``refine``
+  and floor with the teacher's depth and pose, and ``truth_run`` / ``truth_oracle``, the same two flows with
+  the true depth and pose (the upper bound of the flow source and rule; synthetic KITTI raw), all over the
+  whole test split (``motion.skipped``: why a source is missing); ``refine``
   (decoders that refine): Abs Rel of D_pre (eq. (19)) and of the refined D (eq. (22)) on the M_u pixels,
   each median-scaled by the protocol (:func:`umdepth.evaluation.mechanisms.refinement_effect`);
   ``uncertainty.pre`` / ``.post`` (an uncertainty head): AUSE / AURG of sigma^2 on D_pre and on D;
@@ -46,7 +48,7 @@ import torch
 
 from umdepth.atomic import save_npz, write_json
 from umdepth.config import Params
-from umdepth.evaluation.mechanisms import mask_agreement, refinement_effect, resize_mask
+from umdepth.evaluation.mechanisms import comoving_mask, mask_agreement, refinement_effect, resize_mask
 from umdepth.stages.common import cityscapes_test_dataset, kitti_split_dataset, manifest_of
 from umdepth.stages.runs import ModelSource, evaluate_dir, model_source, prepare_dir
 from umdepth.tracking import git_commit, start_run
@@ -289,6 +291,79 @@ def _oracle_flow(ds: Any, index: int, source_id: int, h: int, w: int) -> tuple[n
     return resize_flow(truth.flow, h, w), ""
 
 
+def _truth_frames(ds: Any, n: int) -> tuple[list[Any] | None, str]:
+    """The first ``n`` test items as :class:`umdepth.evaluation.mechanisms.MotionFrame` (true flow to frame -1,
+    depth, moving mask, intrinsics and pose at the rendered size), or None and why not.
+
+    They need a synthetic KITTI-raw layout: the split lines, the sidecars with flow, the calibration and OXTS.
+    """
+    from umdepth.data.splits import SplitLine
+    from umdepth.data.synthetic.truth import TruthError
+    from umdepth.evaluation.mechanisms import layout_frames
+
+    lines, root = getattr(ds, "lines", None), getattr(ds, "root", None)
+    if lines is None or root is None or not all(isinstance(ln, SplitLine) for ln in lines[:n]):
+        return None, "no KITTI-raw split lines to find the truth sidecars, calibration and poses"
+    try:
+        return layout_frames(root, lines[:n]), ""
+    except (OSError, KeyError, ValueError, TruthError) as exc:
+        return None, f"the true flow, depth and pose could not be read: {exc}"
+
+
+def _truth_geometry_bound(
+    frames: list[Any] | None,
+    frames_why: str,
+    h: int,
+    w: int,
+    flow_cfg: Any,
+    resolution: str,
+    source_id: int,
+    floor: Any,
+    rule: str,
+    k: float,
+) -> tuple[dict[str, Any], dict[str, str]]:
+    """M_flow (eq. (12)) of ``frames`` with the *true* depth and pose: the upper bound of the run's flow and of
+    the oracle flow under the run's rule (:func:`umdepth.evaluation.mechanisms.motion_mechanisms`).
+
+    Args:
+        frames, frames_why: :func:`_truth_frames`' result.
+        h, w: the network size; flow_cfg, resolution, source_id, floor, rule, k: the run's flow settings.
+
+    Returns:
+        ``({"truth_run": agreement, "truth_oracle": agreement}, {source: why it is missing})``; the run's
+        flow needs the DIS provider.
+    """
+    from umdepth.evaluation.mechanisms import motion_mechanisms
+
+    if source_id != -1:
+        why = f"the truth holds the flow to frame -1 only, the run's flow source is {source_id}"
+        return {}, {"truth_run": why, "truth_oracle": why}
+    if not frames:
+        return {}, {"truth_run": frames_why, "truth_oracle": frames_why}
+    run_source = f"dis_{resolution}" if flow_cfg.method == "dis" else None
+    result = motion_mechanisms(
+        frames,
+        h,
+        w,
+        flow_sources=("oracle",) if run_source is None else (run_source, "oracle"),
+        rules=(rule,),
+        dis_preset=getattr(flow_cfg, "dis_preset", "medium"),
+        min_threshold=floor,
+        relative_stds=k,
+    )
+    out: dict[str, Any] = {}
+    for row in result["rows"]:
+        name = "truth_oracle" if row["flow"] == "oracle" else "truth_run"
+        out[name] = {
+            **{key: v for key, v in row.items() if key not in ("flow", "rule")},
+            "flow_provider": "truth" if row["flow"] == "oracle" else row["flow"],
+            "flow_epe_static": result["flow_error"][row["flow"]]["epe_static"],
+            "flow_epe_moving": result["flow_error"][row["flow"]]["epe_moving"],
+        }
+    skipped = {} if run_source else {"truth_run": f"the bound covers DIS flow only, the run's is {flow_cfg.method!r}"}
+    return out, skipped
+
+
 def _motion_arrays(
     params: Params,
     src: ModelSource,
@@ -299,14 +374,20 @@ def _motion_arrays(
     w: int,
     device: torch.device,
     truth_dynamic: np.ndarray | None,
+    *,
+    keep: int | None = None,
+    truth_frames: tuple[list[Any] | None, str] | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, Any] | None, dict[str, Any]]:
-    """The motion-mask arrays of the first ``n`` test items, their agreement with the truth, and per flow source.
+    """The motion-mask arrays of the first ``keep`` test items, the agreement of the first ``n`` with the truth,
+    and per flow source.
 
     Returns:
-        (arrays for ``predictions.npz``, the run flow's agreement (``metrics.json["motion_mask"]``), the
-        agreement of M_flow per flow source ``{"run": ..., "oracle": ...}`` under the run's rule and floor,
-        each with the teacher's depth and pose; a source that cannot be computed is left out, with the
-        reason under ``"skipped"``).
+        (arrays for ``predictions.npz`` (the first ``keep`` items; default ``n``), the run flow's agreement
+        (``metrics.json["motion_mask"]``), the agreement of M_flow per flow source: ``run`` and ``oracle`` under
+        the run's rule and floor with the teacher's depth and pose, ``truth_run`` and ``truth_oracle`` with the
+        true depth and pose (:func:`_truth_geometry_bound`, KITTI only); a source that cannot be computed is
+        left out, with the reason under ``"skipped"``). ``truth_frames``: :func:`_truth_frames` of the split
+        if the caller read them (default: read here).
     """
     from umdepth.data.images import resize_image
     from umdepth.models.flow import build_flow_provider
@@ -372,13 +453,14 @@ def _motion_arrays(
                 oracle, skipped["oracle"] = None, why
             else:
                 oracle.append(maps_of(batch, true_flow))
+    keep = n if keep is None else min(keep, n)
     arrays: dict[str, np.ndarray] = {}
     if run:
         arrays = {
-            "motion_mask": np.stack([m["mask"] for m in run]),
-            "motion_valid": np.stack([m["valid"] for m in run]),
-            "flow_residual": np.stack([m["residual"] for m in run]).astype(np.float16),
-            "motion_tau": np.asarray([m["tau"] for m in run], np.float32),
+            "motion_mask": np.stack([m["mask"] for m in run[:keep]]),
+            "motion_valid": np.stack([m["valid"] for m in run[:keep]]),
+            "flow_residual": np.stack([m["residual"] for m in run[:keep]]).astype(np.float16),
+            "motion_tau": np.asarray([m["tau"] for m in run[:keep]], np.float32),
         }
     agreement = None
     sources: dict[str, Any] = {}
@@ -390,12 +472,13 @@ def _motion_arrays(
             "rule": rule,
             "relative_stds": k,
             "depth_pose": "teacher",
-            "images": "figure images (the first evaluation.figure_images test items)",
+            "images": f"the first {n} test items",
         }
         if run:
-            arrays["truth_dynamic"] = truth
+            arrays["truth_dynamic"] = truth[:keep]
+            mask, valid = np.stack([m["mask"] for m in run]), np.stack([m["valid"] for m in run])
             agreement = {
-                **mask_agreement(arrays["motion_mask"], truth, arrays["motion_valid"]),
+                **mask_agreement(mask, truth, valid),
                 "flow_provider": str(getattr(provider, "name", flow_cfg.method)),
                 **settings_keys,
             }
@@ -403,6 +486,12 @@ def _motion_arrays(
         if oracle:
             mask, valid = np.stack([m["mask"] for m in oracle]), np.stack([m["valid"] for m in oracle])
             sources["oracle"] = {**mask_agreement(mask, truth, valid), "flow_provider": "truth", **settings_keys}
+        if src.dataset == "kitti":
+            got, got_why = _truth_frames(ds, n) if truth_frames is None else truth_frames
+            bound, why = _truth_geometry_bound(got, got_why, h, w, flow_cfg, resolution, source_id, floor, rule, k)
+            for name, agreement_of in bound.items():
+                sources[name] = {**agreement_of, **settings_keys, "depth_pose": "truth"}
+            skipped.update(why)
         if skipped:
             sources["skipped"] = skipped
     return arrays, agreement, sources
@@ -492,6 +581,16 @@ def _evaluate_depth(params: Params, src: ModelSource, out: Path, device: torch.d
         truth = load_truth_artifact(prepare_dir(prepared) / m["truth"])
         if tuple(str(n) for n in truth["names"]) != tuple(names):
             raise ValueError(f"{prepare_dir(prepared) / m['truth']}: its frames are not the test split's")
+    # the true flow, depth and pose of the split (synthetic KITTI raw): the co-moving region, the M_flow bound
+    truth_frames: tuple[list[Any] | None, str] = (None, "no synthetic KITTI-raw truth")
+    comoving = None
+    if truth is not None and src.dataset == "kitti":
+        truth_frames = _truth_frames(ds, len(names))
+        if truth_frames[0] is not None:
+            comoving = np.stack([comoving_mask(f) for f in truth_frames[0]])
+            if comoving.shape != truth["dynamic"].shape:
+                print(f"evaluate {src.artifact}: co-moving masks {comoving.shape} are not the truth's; region left out")
+                comoving = None
     if ev.per_region and truth is not None:
         # dense truth: no crop, the protocol's range, scaling and top-fraction (Cityscapes' bonnet)
         dense = depth_config_from_dict(
@@ -505,7 +604,7 @@ def _evaluate_depth(params: Params, src: ModelSource, out: Path, device: torch.d
             "evaluation",
         )
         metrics["regions"] = region_depth_metrics(
-            truth["depth"], disp, truth["dynamic"], truth["sky"], truth["textureless"], dense, ev.regions
+            truth["depth"], disp, truth["dynamic"], truth["sky"], truth["textureless"], dense, ev.regions, comoving
         )
         metrics["regions_protocol"] = "dense"
     n_fig = min(ev.figure_images, len(names))
@@ -518,10 +617,25 @@ def _evaluate_depth(params: Params, src: ModelSource, out: Path, device: torch.d
         arrays["uncert"] = var[:n_fig].astype(np.float32)
     if pred.refine_mask is not None:
         arrays["refine_mask"] = pred.refine_mask[:n_fig]
+    if comoving is not None:  # the dense truth of the figure images, for the co-moving figure
+        arrays["truth_comoving"] = comoving[:n_fig]
+        depth = truth["depth"][:n_fig]
+        arrays["truth_depth"] = np.where(np.isfinite(depth) & (depth < 6e4), depth, np.inf).astype(np.float16)
     arrays.update(curves)
     if src.network == "student":
+        # M_flow is scored on the whole split; predictions.npz keeps the figure images' maps
         motion, agreement, sources = _motion_arrays(
-            params, src, system, meta, n_fig, h, w, device, None if truth is None else truth["dynamic"]
+            params,
+            src,
+            system,
+            meta,
+            len(names),
+            h,
+            w,
+            device,
+            None if truth is None else truth["dynamic"],
+            keep=n_fig,
+            truth_frames=truth_frames,
         )
         arrays.update(motion)
         if agreement is not None:
