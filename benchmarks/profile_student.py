@@ -1,6 +1,7 @@
-"""Where one training step of the UM-Depth student goes, by module: ``python -m benchmarks.profile_student``.
+"""Where one training step of the UM-Depth student (or the ManyDepth-like baseline) goes, by module:
+``python -m benchmarks.profile_student``.
 
-Builds the student's loop step as its stage does (:func:`benchmarks.bench_training.build_setup`), runs
+Builds the model's loop step as its stage does (:func:`benchmarks.bench_training.build_setup`), runs
 ``--warmup`` untimed steps, then times ``--steps`` steps with forward and backward hooks on the networks'
 parts (teacher and pose nets, the student's GroupMamba encoder, its PBU-HRNet decoder by part, the matching
 cost volume) as ``record_function`` ranges of the PyTorch profiler, the whole backward pass and Adam, scaled
@@ -8,7 +9,13 @@ from the profiled step to the unprofiled one. "rest" is the forward of the objec
 consistency, triplet, uncertainty), the warps and the glue. Prints a table (ms per step and share) and writes JSON.
 On CPU a module's forward and backward run in the calling thread, so the hook times add up.
 
-Usage: ``python -m benchmarks.profile_student [--size embedded|paper] [--steps N] [--json PATH]``.
+``--ops N`` also prints the N operators of largest self CPU time of the step (forward and backward alike, the
+profiler's ``key_averages``), and with ``--official`` the same for the official ManyDepth training step (its
+``Trainer``, as :mod:`benchmarks.bench_peers` times it; needs the peers): where the two steps spend their time
+operator by operator.
+
+Usage: ``python -m benchmarks.profile_student [--model student|manydepth] [--size embedded|paper] [--steps N]
+[--ops N] [--official] [--json PATH]``.
 """
 
 from __future__ import annotations
@@ -27,6 +34,16 @@ _FORWARD_PARTS = {
     "student decoder features (PBU-HRNet) fwd": ("student.decoder", "decode_features"),
     "student decoder heads (bins, prompt, sigma^2, refine) fwd": ("student.decoder", "forward"),
 }
+#: The ManyDepth-like baseline's parts: a ResNet18 encoder around the cost volume and monodepth2's decoder.
+_BASELINE_PARTS = {
+    "teacher (ResNet18 + decoder) fwd": ("teacher", "forward"),
+    "pose net fwd": ("pose", "forward"),
+    "student encoder (ResNet18) fwd": ("student.encoder", ("forward_until", "forward_after")),
+    "student decoder (monodepth2) fwd": ("student.decoder", "forward"),
+}
+_COST_VOLUME = "cost volume (eq. (1)) fwd"
+_HEADS = "student decoder heads (bins, prompt, sigma^2, refine) fwd"
+_FEATURES = "student decoder features (PBU-HRNet) fwd"
 
 
 def _wrap(obj, method: str, label: str, record) -> None:
@@ -39,7 +56,22 @@ def _wrap(obj, method: str, label: str, record) -> None:
     setattr(obj, method, wrapped)
 
 
-def profile(size: str, steps: int, warmup: int) -> dict:
+def _top_ops(prof, steps: int, n: int) -> list[dict]:
+    """The ``n`` operators of largest self CPU time per step (``aten::`` and the like, not our ranges)."""
+    ops = [
+        e
+        for e in prof.key_averages()
+        if not e.key.startswith(("autograd::engine", "Optimizer.")) and "fwd" not in e.key
+    ]
+    ops.sort(key=lambda e: -e.self_cpu_time_total)
+    return [{"op": e.key, "self_s": e.self_cpu_time_total / 1e6 / steps, "calls": e.count // steps} for e in ops[:n]]
+
+
+def _size_args(size: str) -> dict:
+    return {"height": 192, "width": 640, "batch_size": 1} if size == "paper" else {}
+
+
+def profile(size: str, steps: int, warmup: int, model: str = "student", ops: int = 0) -> dict:
     """Forward time per part (``record_function`` ranges around the parts' methods), the backward pass, Adam."""
     import torch
     from torch.profiler import ProfilerActivity, record_function
@@ -47,19 +79,18 @@ def profile(size: str, steps: int, warmup: int) -> dict:
     import umdepth.models.student as student_module
     from benchmarks.bench_training import LoopStep, build_setup, embedded_params, paper_params
 
-    if size == "paper":
-        setup = build_setup(paper_params(), "student", height=192, width=640, batch_size=1)
-    else:
-        setup = build_setup(embedded_params(), "student")
+    params = paper_params() if size == "paper" else embedded_params()
+    setup = build_setup(params, model, **_size_args(size))
     step = LoopStep(setup, precision="fp32", channels_last=False)
     system = setup.system
-    for label, (path, methods) in _FORWARD_PARTS.items():
+    forward_parts = _FORWARD_PARTS if model == "student" else _BASELINE_PARTS
+    for label, (path, methods) in forward_parts.items():
         obj = system
         for attr in path.split("."):
             obj = getattr(obj, attr)
         for method in (methods,) if isinstance(methods, str) else methods:
             _wrap(obj, method, label, record_function)
-    _wrap(student_module, "matching_cost_volume", "cost volume (eq. (1)) fwd", record_function)
+    _wrap(student_module, "matching_cost_volume", _COST_VOLUME, record_function)
     torch.set_num_threads(setup.train.threads)
     for _ in range(warmup):
         step()
@@ -72,7 +103,7 @@ def profile(size: str, steps: int, warmup: int) -> dict:
         for _ in range(steps):
             step()
     profiled = (time.perf_counter() - t0) / steps
-    labels = {*_FORWARD_PARTS, "cost volume (eq. (1)) fwd"}
+    labels = {*forward_parts, _COST_VOLUME}
     parts: dict[str, float] = defaultdict(float)
     for event in prof.key_averages():
         name = event.key
@@ -83,11 +114,11 @@ def profile(size: str, steps: int, warmup: int) -> dict:
             parts["backward (all parts)"] += total
         elif name.startswith("Optimizer.step"):
             parts["Adam"] += total
-    # the heads' range holds the features' one (decode_features is called from forward): report them disjoint
-    heads = "student decoder heads (bins, prompt, sigma^2, refine) fwd"
-    parts[heads] -= parts.get("student decoder features (PBU-HRNet) fwd", 0.0)
+    if _HEADS in parts:  # the heads' range holds the features' one (decode_features is called from forward)
+        parts[_HEADS] -= parts.get(_FEATURES, 0.0)
     rows = sorted(((k, v * wall / profiled) for k, v in parts.items()), key=lambda kv: -kv[1])
     return {
+        "model": model,
         "size": size,
         "batch": setup.images_per_step,
         "steps": steps,
@@ -96,30 +127,78 @@ def profile(size: str, steps: int, warmup: int) -> dict:
         "parts_s": dict(rows),
         "rest_s": wall - sum(v for _, v in rows),
         "profiled_step_s": profiled,
+        "top_ops": _top_ops(prof, steps, ops) if ops else [],
     }
+
+
+def profile_official(size: str, steps: int, warmup: int, ops: int, threads: int) -> dict:
+    """The official ManyDepth training step's wall time and its top operators (the profiler, as above)."""
+    import tempfile
+
+    import torch
+    from torch.profiler import ProfilerActivity
+
+    from benchmarks.bench_peers import _official_step
+
+    b, h, w = (1, 192, 640) if size == "paper" else (4, 64, 192)
+    with tempfile.TemporaryDirectory() as work:
+        step, _ = _official_step(b, h, w, work)
+        torch.set_num_threads(threads)  # after the peer's import, which sets OMP_NUM_THREADS=1 for its loaders
+        for _ in range(warmup):
+            step()
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            step()
+        wall = (time.perf_counter() - t0) / steps
+        with torch.profiler.profile(activities=[ProfilerActivity.CPU]) as prof:
+            for _ in range(steps):
+                step()
+    return {
+        "model": "official ManyDepth",
+        "size": size,
+        "batch": b,
+        "step_s": wall,
+        "top_ops": _top_ops(prof, steps, ops),
+    }
+
+
+def _print_ops(title: str, result: dict) -> None:
+    print(f"{title}: {result['step_s'] * 1e3:.0f} ms per step; operators by self CPU time")
+    print(f"{'operator':<48} {'ms':>8} {'calls':>6}")
+    for op in result["top_ops"]:
+        print(f"{op['op'][:48]:<48} {op['self_s'] * 1e3:8.1f} {op['calls']:6d}")
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.profile_student", description=__doc__)
+    parser.add_argument("--model", choices=("student", "manydepth"), default="student")
     parser.add_argument("--size", choices=("embedded", "paper"), default="embedded")
     parser.add_argument("--steps", type=int, default=5)
     parser.add_argument("--warmup", type=int, default=2)
-    parser.add_argument("--json", default="reports/benchmarks-profile-student.json")
+    parser.add_argument("--ops", type=int, default=0, help="also list the N operators of largest self CPU time")
+    parser.add_argument("--official", action="store_true", help="and those of the official ManyDepth step")
+    parser.add_argument("--json", default=None, help="default: reports/benchmarks-profile-<model>.json")
     args = parser.parse_args(argv)
-    result = profile(args.size, args.steps, args.warmup)
+    result = profile(args.size, args.steps, args.warmup, args.model, args.ops)
     from benchmarks.harness import environment
 
     result["environment"] = environment()
     wall = result["step_s"]
-    print(f"student step ({args.size}, batch {result['batch']}): {wall * 1e3:.0f} ms")
+    print(f"{args.model} step ({args.size}, batch {result['batch']}): {wall * 1e3:.0f} ms")
     print(f"{'part':<48} {'ms':>8} {'share':>7}")
     for key, value in [
         *result["parts_s"].items(),
         ("rest (objective terms, warps, glue)", result["rest_s"]),
     ]:
         print(f"{key:<48} {value * 1e3:8.1f} {value / wall:7.1%}")
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
+    if args.ops:
+        _print_ops(f"ours ({args.model})", result)
+    if args.official:
+        result["official"] = profile_official(args.size, args.steps, args.warmup, args.ops or 15, result["threads"])
+        _print_ops("official ManyDepth", result["official"])
+    path = Path(args.json or f"reports/benchmarks-profile-{args.model}.json")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
     return 0
 
 
