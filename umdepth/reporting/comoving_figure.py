@@ -78,9 +78,6 @@ def comoving_figure(
     fig_name = f"comoving_{spec.name}"
     drawn, skipped = _candidates(spec, store, warnings, fig_name, "truth_comoving", "no co-moving truth stored")
     if not drawn:
-        warnings.append(
-            f"figure {fig_name}: not drawn, none of {list(spec.models)} has 'truth_comoving' in predictions.npz"
-        )
         return None
     truth = _arrays(store, drawn[0][0], COMOVING_KEYS)
     if any(k not in truth for k in COMOVING_KEYS):

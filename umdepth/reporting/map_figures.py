@@ -104,9 +104,18 @@ def _disparity(ax: Any, preds: dict[str, Any], j: int) -> None:
 
 
 def _candidates(
-    spec: QualitativeSpec, store: ArtifactStore, warnings: list[str], fig_name: str, required: str, why: str
+    spec: QualitativeSpec,
+    store: ArtifactStore,
+    warnings: list[str],
+    fig_name: str,
+    required: str,
+    why: str,
+    what: str | None = None,
 ) -> tuple[list[tuple[str, str, dict[str, Any]]], list[str]]:
-    """(model, label, predictions) of the models whose predictions hold ``required``; labels of the others."""
+    """(model, label, predictions) of the models whose predictions hold ``required``; labels of the others.
+
+    With none, the figure is not drawn: a warning says so, naming the array (``what``, default ``'<required>'``).
+    """
     labels = spec.labels or spec.models
     drawn, skipped = [], []
     for model, label in zip(spec.models, labels):
@@ -117,6 +126,10 @@ def _candidates(
             skipped.append(f"{label} ({why})")
             continue
         drawn.append((model, label, preds))
+    if not drawn:
+        warnings.append(
+            f"figure {fig_name}: not drawn, none of {list(spec.models)} has {what or repr(required)} in predictions.npz"
+        )
     return drawn, skipped
 
 
@@ -151,11 +164,10 @@ def uncertainty_plot(
     """:func:`uncertainty_figure` as a matplotlib figure (not yet rendered) and its caption."""
     root = Path(repo_root)
     fig_name = f"uncertainty_{spec.name}"
-    drawn, skipped = _candidates(spec, store, warnings, fig_name, "uncert", "no uncertainty head")
+    drawn, skipped = _candidates(
+        spec, store, warnings, fig_name, "uncert", "no uncertainty head", what="sigma^2 ('uncert')"
+    )
     if not drawn:
-        warnings.append(
-            f"figure {fig_name}: not drawn, none of {list(spec.models)} has sigma^2 ('uncert') in predictions.npz"
-        )
         return None
     rows: list[tuple[str, str, dict[str, Any], dict[str, np.ndarray], int]] = []
     extra: dict[str, dict[str, np.ndarray]] = {}
@@ -315,9 +327,6 @@ def motion_figure(
     fig_name = f"motion_{spec.name}"
     drawn, skipped = _candidates(spec, store, warnings, fig_name, "motion_mask", "no motion mask stored")
     if not drawn:
-        warnings.append(
-            f"figure {fig_name}: not drawn, none of {list(spec.models)} has 'motion_mask' in predictions.npz"
-        )
         return None
     rows = []
     extra: dict[str, dict[str, np.ndarray]] = {}
