@@ -364,6 +364,7 @@ def test_the_true_geometry_bound_of_the_run_flow_and_the_oracle_flow(tmp_path):
     from umdepth.data.synthetic.write_kitti_raw import write_kitti_raw
     from umdepth.models.flow.base import FlowConfig
     from umdepth.stages.evaluate import _truth_frames, _truth_geometry_bound
+    from umdepth.training.flow_cache import resize_flow
 
     write_kitti_raw(tmp_path / "kitti", tmp_path / "splits", TINY, NEAR, seed=0, workers=0, progress=False)
     ds = SimpleNamespace(lines=read_split(tmp_path / "splits" / "test_files.txt"), root=tmp_path / "kitti")
@@ -380,6 +381,12 @@ def test_the_true_geometry_bound_of_the_run_flow_and_the_oracle_flow(tmp_path):
         assert bound[name]["depth_pose"] == "truth" and bound[name]["n_images"] == n
     assert bound["truth_oracle"]["iou"] > 0.5 and bound["truth_oracle"]["flow_epe_static"] == 0.0
     assert bound["truth_oracle"]["iou"] > bound["truth_run"]["iou"]
+    # the run's flow as the evaluation computed it is used as it is, not computed again
+    given = np.stack([resize_flow(f.flow, 64, 192) for f in frames])  # the true flow as the run's
+    reused, _ = _truth_geometry_bound(frames, why, 64, 192, FlowConfig(), "native", -1, None, "relative", 1.0, given)
+    assert reused["truth_run"]["iou"] == reused["truth_oracle"]["iou"] and reused["truth_run"]["flow_epe_static"] == 0
+    with pytest.raises(ValueError, match=r"flows\['dis_native'\]: expected shape"):
+        motion_mechanisms(frames, 64, 192, flow_sources=("dis_native",), flows={"dis_native": given[:, :8]})
     oracle_cfg = FlowConfig(method="oracle")
     other, skipped = _truth_geometry_bound(frames, why, 64, 192, oracle_cfg, "native", -1, None, "relative", 1.0)
     assert sorted(other) == ["truth_oracle"] and "DIS flow only" in skipped["truth_run"]

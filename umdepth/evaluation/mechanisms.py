@@ -25,7 +25,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -370,6 +370,7 @@ def motion_mechanisms(
     dis_preset: str = "medium",
     min_threshold: float | None = None,
     relative_stds: float | None = None,
+    flows: Mapping[str, np.ndarray] | None = None,
 ) -> dict[str, Any]:
     """``M_flow`` (eq. (12)) of every flow source x rule, with the true depth and pose, against the truth.
 
@@ -386,6 +387,8 @@ def motion_mechanisms(
         dis_preset: the DIS preset (``models.flow.dis_preset``).
         min_threshold: the floor of eq. (12) in pixels (None: none).
         relative_stds: ``k`` of the relative rule's ``mean + k std`` (None: the rule's 2).
+        flows: source -> (N, height, width, 2) flows already computed as :func:`_flow_of` computes them (the
+            evaluation's run flow), used instead of computing them again.
 
     Returns:
         ``rows``: one dict per (flow source, rule) with ``flow``, ``depth_pose`` ("truth"), ``rule`` and the
@@ -412,8 +415,9 @@ def motion_mechanisms(
     bad = [r for r in rules if r not in MOTION_RULES]
     if bad or not rules:
         raise ValueError(f"motion_mechanisms: rules: expected a subset of {list(MOTION_RULES)}, got {bad}")
+    given = dict(flows or {})
     dis = None
-    if any(s.startswith("dis") for s in flow_sources):
+    if any(s.startswith("dis") and s not in given for s in flow_sources):
         from umdepth.models.flow import DISFlow
 
         dis = DISFlow(dis_preset)
@@ -431,7 +435,16 @@ def motion_mechanisms(
     oracle = np.stack([_flow_of("oracle", f, height, width, None) for f in frames])
     rows, flow_error = [], {}
     for source in flow_sources:
-        flow = oracle if source == "oracle" else np.stack([_flow_of(source, f, height, width, dis) for f in frames])
+        if source == "oracle":
+            flow = oracle
+        elif source in given:
+            flow = np.asarray(given[source], dtype=np.float32)
+            if flow.shape != oracle.shape:
+                raise ValueError(
+                    f"motion_mechanisms: flows[{source!r}]: expected shape {oracle.shape}, got {flow.shape}"
+                )
+        else:
+            flow = np.stack([_flow_of(source, f, height, width, dis) for f in frames])
         epe = np.hypot(*(flow - oracle).transpose(3, 0, 1, 2))
         flow_error[source] = {
             "epe_static": float(epe[~dynamic].mean()) if (~dynamic).any() else float("nan"),

@@ -321,6 +321,7 @@ def _truth_geometry_bound(
     floor: Any,
     rule: str,
     k: float,
+    run_flow: np.ndarray | None = None,
 ) -> tuple[dict[str, Any], dict[str, str]]:
     """M_flow (eq. (12)) of ``frames`` with the *true* depth and pose: the upper bound of the run's flow and of
     the oracle flow under the run's rule (:func:`umdepth.evaluation.mechanisms.motion_mechanisms`).
@@ -328,6 +329,7 @@ def _truth_geometry_bound(
     Args:
         frames, frames_why: :func:`_truth_frames`' result.
         h, w: the network size; flow_cfg, resolution, source_id, floor, rule, k: the run's flow settings.
+        run_flow: (N, h, w, 2) the run's flow of these frames, if the caller computed it (else computed here).
 
     Returns:
         ``({"truth_run": agreement, "truth_oracle": agreement}, {source: why it is missing})``; the run's
@@ -350,6 +352,7 @@ def _truth_geometry_bound(
         dis_preset=getattr(flow_cfg, "dis_preset", "medium"),
         min_threshold=floor,
         relative_stds=k,
+        flows={run_source: run_flow} if run_source is not None and run_flow is not None else None,
     )
     out: dict[str, Any] = {}
     for row in result["rows"]:
@@ -434,6 +437,7 @@ def _motion_arrays(
         }
 
     run: list[dict[str, np.ndarray]] = []
+    run_flows: list[np.ndarray] = []
     oracle: list[dict[str, np.ndarray]] | None = [] if truth_dynamic is not None else None
     for i in range(n):
         batch = to_device(_collate([ds[i]]), device)
@@ -446,7 +450,8 @@ def _motion_arrays(
                 np.ascontiguousarray(resize_image(raw[f], h, w)) if resolution == "train" else raw[f]
                 for f in (0, source_id)
             ]
-            run.append(maps_of(batch, resize_flow(provider(pair[0], pair[1]), h, w)))
+            run_flows.append(resize_flow(provider(pair[0], pair[1]), h, w))
+            run.append(maps_of(batch, run_flows[-1]))
         if oracle is not None:
             true_flow, why = _oracle_flow(ds, i, source_id, h, w)
             if true_flow is None:
@@ -488,7 +493,19 @@ def _motion_arrays(
             sources["oracle"] = {**mask_agreement(mask, truth, valid), "flow_provider": "truth", **settings_keys}
         if src.dataset == "kitti":
             got, got_why = _truth_frames(ds, n) if truth_frames is None else truth_frames
-            bound, why = _truth_geometry_bound(got, got_why, h, w, flow_cfg, resolution, source_id, floor, rule, k)
+            bound, why = _truth_geometry_bound(
+                got,
+                got_why,
+                h,
+                w,
+                flow_cfg,
+                resolution,
+                source_id,
+                floor,
+                rule,
+                k,
+                np.stack(run_flows) if run else None,
+            )
             for name, agreement_of in bound.items():
                 sources[name] = {**agreement_of, **settings_keys, "depth_pose": "truth"}
             skipped.update(why)
