@@ -11,9 +11,13 @@ round-robin by the harness; the official step is the baseline):
   same work every step. One timed call is its loop body: ``process_batch`` (poses, teacher, cost volume,
   student, both losses, the adaptive bins) + ``zero_grad`` + ``backward`` + Adam;
 - ``ours ManyDepth-like`` and ``ours UM-Depth student``: our loop step of ``baselines.manydepth`` and of the
-  full student (:class:`benchmarks.bench_training.LoopStep`, fp32, as :mod:`benchmarks.bench_step_settings`
+  full student (:class:`benchmarks.bench_training.LoopStep`, as :mod:`benchmarks.bench_step_settings`
   runs it), with the paper profile's widths (the like-for-like comparison: full-width ResNet18s) and, at
-  4 x 64 x 192, also with the embedded profile's (what the embedded pipeline trains).
+  4 x 64 x 192, also with the embedded profile's (what the embedded pipeline trains). The paper-width
+  variants run in fp32 and in the loop's other settings (:data:`SETTINGS`): fp32 + ``channels_last``
+  always, bf16 autocast + ``channels_last`` only where the CPU computes bf16 natively
+  (:func:`umdepth.training.precision.bf16_support`; elsewhere it is emulated and left out, with the reason
+  in the case info).
 
 Cases: 4 x 64 x 192 (the embedded training size) and 1 x 192 x 640 (the paper's). All variants get the same
 synthetic frames (:func:`benchmarks.bench_training.synthetic_batch`), the harness's thread count and
@@ -21,7 +25,8 @@ umdepth's allocator setting (:func:`umdepth.allocator.retain_freed_memory`; ours
 ``train.retain_freed_memory``). Reported per variant: its parameters (all, and those that received a
 gradient: ManyDepth's encoders keep torchvision's unused ImageNet classifier), the step time the worker
 measured, and the paired ratio ``official / ours`` of each round, median [q25-q75] (> 1: ours is faster).
-The case info records the CPU's bf16 support (``cpu_bf16``).
+The case info records the CPU's bf16 support (``cpu_bf16``) and, under ``targets``, each model's fp32
+ratio and its fastest measured setting against the step-time targets (:data:`TARGETS`).
 
 Run: ``.venv/bin/python -m benchmarks --only peers`` (``--quick``: 1 x 64 x 64, ours with tiny networks;
 the official networks cannot shrink). Needs the peers (``make setup``).
@@ -49,6 +54,18 @@ OFFICIAL = "official ManyDepth"
 OFFICIAL_OPTIONS = ("--no_matching_augmentation",)
 #: frames of ManyDepth's default run: sources -1, +1; lookup -1
 FRAME_IDS = (-1, 0, 1)
+#: our step's settings: name -> (train.precision, train.channels_last, label)
+SETTINGS = {
+    "fp32": ("fp32", False, "fp32"),
+    "fp32-cl": ("fp32", True, "fp32 + channels_last"),
+    "bf16-cl": ("bf16", True, "bf16 + channels_last"),
+}
+#: step-time targets as the least paired ratio official / ours: (model, settings it applies to, ratio)
+TARGETS = (
+    ("manydepth", "fp32", 2.0),  # ManyDepth-like fp32 <= 0.5x the official step
+    ("manydepth", "fastest", 3.0),  # ... <= 0.33x with the fastest measured setting
+    ("student", "fastest", 1.0),  # UM-Depth student with the fastest setting <= 1.0x
+)
 
 
 # ------------------------------------------------------------------------- worker side ----
@@ -75,16 +92,20 @@ def _official_step(batch_size: int, height: int, width: int, workdir: str) -> tu
     return (lambda: manydepth_train_step(trainer, inputs)), {"modules": modules, **info}
 
 
-def _our_step(model: str, profile: str, batch_size: int, height: int, width: int) -> tuple[Any, dict[str, Any]]:
+def _our_step(
+    model: str, profile: str, batch_size: int, height: int, width: int, settings: str = "fp32"
+) -> tuple[Any, dict[str, Any]]:
     from benchmarks.bench_training import LoopStep, build_setup, embedded_params, paper_params
 
     params = paper_params() if profile == "paper" else embedded_params()
     setup = build_setup(params, model, height=height, width=width, batch_size=batch_size, tiny=profile == "tiny")
-    step = LoopStep(setup, precision="fp32", channels_last=False)
+    precision, channels_last, _ = SETTINGS[settings]
+    step = LoopStep(setup, precision=precision, channels_last=channels_last)
     return step, {
         "modules": [setup.system],
         "profile": params.profile if profile != "tiny" else "tiny",
         "deterministic": setup.train.deterministic,
+        "settings": settings,
     }
 
 
@@ -108,6 +129,7 @@ def worker_main(argv: list[str]) -> int:
     parser.add_argument("--size", required=True, help="BxHxW")
     parser.add_argument("--threads", type=int, required=True)
     parser.add_argument("--workdir", required=True)
+    parser.add_argument("--settings", choices=tuple(SETTINGS), default="fp32", help="ours only")
     args = parser.parse_args(argv)
     import torch
 
@@ -115,7 +137,7 @@ def worker_main(argv: list[str]) -> int:
     if args.worker == "official":
         step, info = _official_step(b, h, w, args.workdir)
     else:
-        step, info = _our_step(args.worker, args.profile, b, h, w)
+        step, info = _our_step(args.worker, args.profile, b, h, w, args.settings)
     torch.set_num_threads(args.threads)  # after the peer's import, which sets OMP_NUM_THREADS=1 for its loaders
     modules = info.pop("modules")
     # requires_grad: ManyDepth's geometry layers hold their pixel grids as frozen nn.Parameters
@@ -137,10 +159,10 @@ def worker_main(argv: list[str]) -> int:
 
 
 # ------------------------------------------------------------------------- bench side ----
-def _worker_cmd(impl: str, profile: str, size: str, threads: int, workdir: str) -> list[str]:
-    """The command of one :func:`worker_main` process (``profile`` is ignored by the official worker)."""
+def _worker_cmd(impl: str, profile: str, size: str, threads: int, workdir: str, settings: str = "fp32") -> list[str]:
+    """The command of one :func:`worker_main` process (the official worker ignores ``profile`` and ``settings``)."""
     return [sys.executable, "-m", "benchmarks.bench_peers", "--worker", impl, "--profile", profile,
-            "--size", size, "--threads", str(threads), "--workdir", workdir]  # fmt: skip
+            "--size", size, "--threads", str(threads), "--workdir", workdir, "--settings", settings]  # fmt: skip
 
 
 class _Worker:
@@ -194,8 +216,15 @@ def _quartiles(values: list[float]) -> tuple[float, float, float]:
 class _Pool:
     """The workers of one case: started together (their start-up overlaps), closed together."""
 
-    def __init__(self, case: Case, specs: list[tuple[str, list[str]]], workdir: str) -> None:
+    def __init__(
+        self,
+        case: Case,
+        specs: list[tuple[str, list[str]]],
+        workdir: str,
+        ours: dict[str, tuple[str, str, str]] | None = None,
+    ) -> None:
         self.case, self.specs, self.workdir = case, specs, workdir
+        self.ours = ours or {}  # variant name -> (model, profile, settings)
         self.workers: dict[str, _Worker] = {}
         self.times: dict[str, list[float]] = {name: [] for name, _ in specs}
         self.closed: set[str] = set()
@@ -246,6 +275,7 @@ class _Pool:
                 row.update(paired_ratio_official_over_ours={"median": med, "q25": q25, "q75": q75, "rounds": ratios})
             rows.append(row)
         self.case.info["summary"] = rows
+        self.case.info["targets"] = target_verdicts(rows, self.ours)
         print(f"[bench] {self.case.name}: paired ratio = official step / ours per round (> 1: ours faster)")
         for r in rows:
             ratio = r.get("paired_ratio_official_over_ours")
@@ -255,6 +285,41 @@ class _Pool:
                 f"(trained {r['trained_parameters'] or 0:>11,})  "
                 f"step {r['median_step_s'] or float('nan'):8.3f} s  ratio {text}"
             )
+        for t in self.case.info["targets"]:
+            print(
+                f"  target: {t['model']} {t['settings']} step <= {1 / t['least_ratio']:.2f}x official: "
+                f"{t['variant']} {t['ratio']:.2f} -> {'met' if t['met'] else 'not met'}"
+            )
+
+
+def target_verdicts(rows: list[dict[str, Any]], ours: dict[str, tuple[str, str, str]]) -> list[dict[str, Any]]:
+    """Each :data:`TARGETS` entry against the paper-width rows: the fp32 row or, for ``fastest``, the row of
+    the model's highest median ratio (the fastest setting measured here). Empty where no paper-width row ran."""
+    out = []
+    for model, which, least in TARGETS:
+        cands = [
+            r
+            for r in rows
+            if r["variant"] in ours
+            and ours[r["variant"]][:2] == (model, "paper")
+            and (which == "fastest" or ours[r["variant"]][2] == which)
+            and "paired_ratio_official_over_ours" in r
+        ]
+        if not cands:
+            continue
+        best = max(cands, key=lambda r: r["paired_ratio_official_over_ours"]["median"])
+        ratio = best["paired_ratio_official_over_ours"]["median"]
+        out.append(
+            {
+                "model": model,
+                "settings": which,
+                "least_ratio": least,
+                "variant": best["variant"],
+                "ratio": ratio,
+                "met": ratio >= least,
+            }
+        )
+    return out
 
 
 class _Handle:
@@ -300,8 +365,12 @@ def cpu_bf16_support() -> dict[str, Any]:
     }
 
 
-def peers_case(size: tuple[int, int, int], ours: list[tuple[str, str, str]], *, repeats: int, warmup: int) -> Case:
-    """One size: the official step (baseline) and ``ours`` = [(variant name, model, profile)]."""
+#: an ``ours`` variant of a case: (variant name, model, profile, settings)
+Ours = tuple[str, str, str, str]
+
+
+def peers_case(size: tuple[int, int, int], ours: list[Ours], *, repeats: int, warmup: int) -> Case:
+    """One size: the official step (baseline) and ``ours`` = [(variant name, model, profile, settings)]."""
     import tempfile
 
     import torch
@@ -311,7 +380,7 @@ def peers_case(size: tuple[int, int, int], ours: list[tuple[str, str, str]], *, 
     workdir = tempfile.mkdtemp(prefix="bench_peers_")
     size = f"{b}x{h}x{w}"
     specs = [(OFFICIAL, _worker_cmd("official", "paper", size, threads, workdir))]
-    specs += [(name, _worker_cmd(model, profile, size, threads, workdir)) for name, model, profile in ours]
+    specs += [(name, _worker_cmd(model, profile, size, threads, workdir, st)) for name, model, profile, st in ours]
     case = Case(
         name=f"peers train step {b}x{h}x{w}",
         variants=[],
@@ -326,7 +395,7 @@ def peers_case(size: tuple[int, int, int], ours: list[tuple[str, str, str]], *, 
         },
         target="ratios only (shared machine); paired ratio official / ours > 1 means ours is faster",
     )
-    pool = _Pool(case, specs, workdir)
+    pool = _Pool(case, specs, workdir, {name: (model, profile, st) for name, model, profile, st in ours})
 
     def variant(name: str) -> Variant:
         info: dict[str, Any] = {"worker_step_s": [], "loss": []}
@@ -345,6 +414,27 @@ def peers_case(size: tuple[int, int, int], ours: list[tuple[str, str, str]], *, 
     return case
 
 
+def settings_here() -> tuple[list[str], str]:
+    """The settings our paper-width variants run with on this machine, and why any is left out."""
+    from umdepth.training.precision import bf16_support
+
+    support = bf16_support("cpu")
+    if support.native:
+        return list(SETTINGS), ""
+    return [k for k, (precision, _, _) in SETTINGS.items() if precision != "bf16"], (
+        f"bf16 left out: not native on this CPU ({support.detail}), so autocast would emulate it"
+    )
+
+
+def _paper_variants(settings: list[str]) -> list[Ours]:
+    names = {"manydepth": "ours ManyDepth-like", "student": "ours UM-Depth student"}
+    return [
+        (f"{label} (paper widths{'' if st == 'fp32' else ', ' + SETTINGS[st][2]})", model, "paper", st)
+        for model, label in names.items()
+        for st in settings
+    ]
+
+
 def cases(quick: bool) -> list[Case]:
     from umdepth.peers import peers_missing
 
@@ -358,25 +448,28 @@ def cases(quick: bool) -> list[Case]:
             peers_case(
                 (1, 64, 64),
                 [
-                    ("ours ManyDepth-like (tiny)", "manydepth", "tiny"),
-                    ("ours UM-Depth student (tiny)", "student", "tiny"),
+                    ("ours ManyDepth-like (tiny)", "manydepth", "tiny", "fp32"),
+                    ("ours UM-Depth student (tiny)", "student", "tiny", "fp32"),
                 ],
                 repeats=1,
                 warmup=0,
             )
         ]
-    paper = [
-        ("ours ManyDepth-like (paper widths)", "manydepth", "paper"),
-        ("ours UM-Depth student (paper widths)", "student", "paper"),
+    settings, left_out = settings_here()
+    paper = _paper_variants(settings)
+    embedded: list[Ours] = [
+        ("ours ManyDepth-like (embedded profile)", "manydepth", "embedded", "fp32"),
+        ("ours UM-Depth student (embedded profile)", "student", "embedded", "fp32"),
     ]
-    embedded = [
-        ("ours ManyDepth-like (embedded profile)", "manydepth", "embedded"),
-        ("ours UM-Depth student (embedded profile)", "student", "embedded"),
+    out = [
+        peers_case((4, 64, 192), paper + embedded, repeats=6, warmup=2),
+        peers_case((1, 192, 640), paper, repeats=6, warmup=2),
     ]
-    return [
-        peers_case((4, 64, 192), paper + embedded, repeats=3, warmup=1),
-        peers_case((1, 192, 640), paper, repeats=3, warmup=1),
-    ]
+    for case in out:
+        case.info["settings"] = [SETTINGS[st][2] for st in settings]
+        if left_out:
+            case.info["settings_left_out"] = left_out
+    return out
 
 
 #: memory table variants: (name, worker, profile); the paper profile's widths for ours (like for like)

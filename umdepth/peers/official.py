@@ -237,25 +237,29 @@ def build_manydepth_trainer(
     *,
     options: Sequence[str] = (),
     quiet: bool = True,
+    cuda: bool = False,
 ) -> Any:
-    """ManyDepth's ``Trainer`` at its default options, on the CPU, from scratch, without data.
+    """ManyDepth's ``Trainer`` at its default options, on the CPU (or the GPU), from scratch, without data.
 
     ``Trainer.__init__`` runs unchanged: it reads ``splits/<split>/{train,val}_files.txt`` relative to the
     working directory (written here, ``batch_size`` placeholder lines each), builds its dataset objects
     (:class:`_NoDataset` when the wheel's ``datasets`` package is missing, as it is in 1.0.0) and writes
-    its options and logs under ``workdir``. Options changed from ManyDepth's defaults: ``--no_cuda``,
-    ``--weights_init scratch`` (ImageNet weights cannot be fetched), ``--num_workers 0``, the size and the
-    paths, then ``options``.
+    its options and logs under ``workdir``. Options changed from ManyDepth's defaults: ``--no_cuda`` (unless
+    ``cuda``), ``--weights_init scratch`` (ImageNet weights cannot be fetched), ``--num_workers 0``, the size
+    and the paths, then ``options``.
 
     Args:
         height, width, batch_size: the training size (multiples of 32).
         workdir: a directory for the split files, options and (stand-in) logs.
         options: further ManyDepth command-line options, e.g. ``("--no_matching_augmentation",)``.
         quiet: swallow what the constructor prints (a worker's stdout may be a protocol pipe).
+        cuda: build it on ManyDepth's default device, the GPU (its ``process_batch`` moves the inputs there).
 
     Returns:
         The ``manydepth.trainer.Trainer``, its models in train mode.
     """
+    if cuda and not torch.cuda.is_available():
+        raise RuntimeError("build_manydepth_trainer: cuda=True, but torch sees no CUDA device")
     trainer_mod = import_manydepth("trainer")
     options_mod = import_manydepth("options")
     work = Path(workdir).resolve()
@@ -266,7 +270,7 @@ def build_manydepth_trainer(
         str(width),
         "--batch_size",
         str(batch_size),
-        "--no_cuda",
+        *(() if cuda else ("--no_cuda",)),
         "--weights_init",
         "scratch",
         "--num_workers",
