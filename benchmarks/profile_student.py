@@ -14,8 +14,13 @@ profiler's ``key_averages``), and with ``--official`` the same for the official 
 ``Trainer``, as :mod:`benchmarks.bench_peers` times it; needs the peers): where the two steps spend their time
 operator by operator.
 
+``--memory`` also reports, per part, the activations the step's forward saved for its backward (the bulk of a
+training step's peak memory): every tensor autograd packs (``torch.autograd.graph.saved_tensors_hooks``) is
+counted once per storage and charged to the innermost part running when it was first saved; the networks'
+parameters are left out.
+
 Usage: ``python -m benchmarks.profile_student [--model student|manydepth] [--size embedded|paper] [--steps N]
-[--ops N] [--official] [--json PATH]``.
+[--ops N] [--official] [--memory] [--json PATH]``.
 """
 
 from __future__ import annotations
@@ -71,26 +76,83 @@ def _size_args(size: str) -> dict:
     return {"height": 192, "width": 640, "batch_size": 1} if size == "paper" else {}
 
 
-def profile(size: str, steps: int, warmup: int, model: str = "student", ops: int = 0) -> dict:
-    """Forward time per part (``record_function`` ranges around the parts' methods), the backward pass, Adam."""
-    import torch
-    from torch.profiler import ProfilerActivity, record_function
-
+def _install_parts(system, model: str, record) -> dict:
+    """Wrap each part's methods in ``record(label)``; returns the parts used."""
     import umdepth.models.student as student_module
-    from benchmarks.bench_training import LoopStep, build_setup, embedded_params, paper_params
 
-    params = paper_params() if size == "paper" else embedded_params()
-    setup = build_setup(params, model, **_size_args(size))
-    step = LoopStep(setup, precision="fp32", channels_last=False)
-    system = setup.system
     forward_parts = _FORWARD_PARTS if model == "student" else _BASELINE_PARTS
     for label, (path, methods) in forward_parts.items():
         obj = system
         for attr in path.split("."):
             obj = getattr(obj, attr)
         for method in (methods,) if isinstance(methods, str) else methods:
-            _wrap(obj, method, label, record_function)
-    _wrap(student_module, "matching_cost_volume", _COST_VOLUME, record_function)
+            _wrap(obj, method, label, record)
+    _wrap(student_module, "matching_cost_volume", _COST_VOLUME, record)
+    return forward_parts
+
+
+def saved_memory(size: str, model: str = "student") -> dict:
+    """Bytes saved for backward by one training step, per part (the innermost part running when a storage was
+    first packed; "rest" outside every part), parameters excluded."""
+    import contextlib
+    import resource
+
+    import torch
+
+    from benchmarks.bench_training import LoopStep, build_setup, embedded_params, paper_params
+
+    params = paper_params() if size == "paper" else embedded_params()
+    setup = build_setup(params, model, **_size_args(size))
+    step = LoopStep(setup, precision="fp32", channels_last=False)
+    stack: list[str] = []
+
+    @contextlib.contextmanager
+    def record(label: str):
+        stack.append(label.removesuffix(" fwd"))
+        try:
+            yield
+        finally:
+            stack.pop()
+
+    _install_parts(setup.system, model, record)
+    step()  # warm-up: lazily built buffers are not activations
+    weights = {p.untyped_storage().data_ptr() for p in setup.system.parameters()}
+    seen: dict[int, tuple[str, int]] = {}
+
+    def pack(t: torch.Tensor) -> torch.Tensor:
+        storage = t.untyped_storage()
+        key = storage.data_ptr()
+        if key not in weights and key not in seen:
+            seen[key] = (stack[-1] if stack else "rest (objective terms, warps, glue)", storage.nbytes())
+        return t
+
+    with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+        step()
+    parts: dict[str, float] = defaultdict(float)
+    for label, nbytes in seen.values():
+        parts[label] += nbytes / 2**20
+    rows = sorted(parts.items(), key=lambda kv: -kv[1])
+    return {
+        "model": model,
+        "size": size,
+        "batch": setup.images_per_step,
+        "saved_mb": dict(rows),
+        "saved_total_mb": sum(parts.values()),
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
+
+
+def profile(size: str, steps: int, warmup: int, model: str = "student", ops: int = 0) -> dict:
+    """Forward time per part (``record_function`` ranges around the parts' methods), the backward pass, Adam."""
+    import torch
+    from torch.profiler import ProfilerActivity, record_function
+
+    from benchmarks.bench_training import LoopStep, build_setup, embedded_params, paper_params
+
+    params = paper_params() if size == "paper" else embedded_params()
+    setup = build_setup(params, model, **_size_args(size))
+    step = LoopStep(setup, precision="fp32", channels_last=False)
+    forward_parts = _install_parts(setup.system, model, record_function)
     torch.set_num_threads(setup.train.threads)
     for _ in range(warmup):
         step()
@@ -177,8 +239,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--ops", type=int, default=0, help="also list the N operators of largest self CPU time")
     parser.add_argument("--official", action="store_true", help="and those of the official ManyDepth step")
+    parser.add_argument("--memory", action="store_true", help="also the activations saved for backward, by part")
     parser.add_argument("--json", default=None, help="default: reports/benchmarks-profile-<model>.json")
     args = parser.parse_args(argv)
+    # first, so that its peak RSS is one model's (the timing below builds a second one)
+    memory = saved_memory(args.size, args.model) if args.memory else None
     result = profile(args.size, args.steps, args.warmup, args.model, args.ops)
     from benchmarks.harness import environment
 
@@ -196,6 +261,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.official:
         result["official"] = profile_official(args.size, args.steps, args.warmup, args.ops or 15, result["threads"])
         _print_ops("official ManyDepth", result["official"])
+    if memory is not None:
+        mem = result["memory"] = memory
+        print(f"saved for backward by one step: {mem['saved_total_mb']:.0f} MB (peak RSS {mem['peak_rss_mb']:.0f} MB)")
+        print(f"{'part':<48} {'MB':>8} {'share':>7}")
+        for key, value in mem["saved_mb"].items():
+            print(f"{key:<48} {value:8.0f} {value / mem['saved_total_mb']:7.1%}")
     path = Path(args.json or f"reports/benchmarks-profile-{args.model}.json")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")

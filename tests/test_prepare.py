@@ -83,6 +83,20 @@ def test_second_prepare_is_a_no_op(kitti_out, tiny):
     assert {p: p.stat().st_mtime_ns for p in (out / "dataset").rglob("*.png")} == before
 
 
+def test_the_manifest_holds_the_data_not_the_run_so_the_same_data_hashes_the_same(kitti_out, tiny):
+    from umdepth.data.prepare import MANIFEST, RUN_FIELDS
+
+    out, first = kitti_out  # this run rendered every frame; the next renders none
+    written = (out / MANIFEST).read_bytes()
+    again = prepare_kitti_raw(tiny.data, out, progress=False)
+    assert (out / MANIFEST).read_bytes() == written
+    assert first["render"]["frames_rendered"] == 10 and again["render"]["frames_rendered"] == 0
+    on_disk = read_manifest(out)
+    for section, key in RUN_FIELDS:
+        assert key not in (on_disk if section is None else on_disk.get(section, {}))
+    assert on_disk["render"] == {"frames_total": 10} and "seconds" in again and "seconds" in again["gt"]
+
+
 def test_other_config_is_refused_and_nothing_deleted(kitti_out, tiny):
     out, _ = kitti_out
     files = sorted(p for p in out.rglob("*") if p.is_file())

@@ -757,3 +757,16 @@ def test_region_table_note_says_which_truth_it_uses(tree):
     assert "dense truth" in note and "sparse LiDAR GT" in note and "rank the models differently" in note
     md = (root / "reports/tables.md").read_text()
     assert f"- {note}" in md.split(f"## {TABLES['regions'].title}", 1)[1].split("\n## ", 1)[0]
+
+
+def test_an_input_read_by_absolute_path_is_listed_relative_to_the_repository(tmp_path, monkeypatch):
+    gt = tmp_path / "artifacts" / "prepare_kitti_raw" / "gt_depths.npz"
+    gt.parent.mkdir(parents=True)
+    gt.write_bytes(b"gt")
+    outside = tmp_path.parent / f"{tmp_path.name}-outside.npz"
+    outside.write_bytes(b"x")
+    monkeypatch.chdir(tmp_path)
+    store = ArtifactStore("artifacts")  # relative, as the report stage builds it
+    store.record(gt)  # absolute, as a manifest's resolved paths are
+    store.record(outside)
+    assert set(store.digests) == {"artifacts/prepare_kitti_raw/gt_depths.npz", str(outside)}

@@ -14,7 +14,10 @@ One function per dataset, each writing one output folder (a DVC output, ``persis
 
 ``manifest.json`` names the dataset root (relative to the output folder when it lies inside it, so
 a moved checkout keeps working) and everything downstream stages need; they read it with
-:func:`read_manifest` instead of re-deriving paths from params.
+:func:`read_manifest` instead of re-deriving paths from params. It holds only what the data is: the run's
+timings and how much of the output this run rendered (none when it was complete already) are in the returned
+dict, the stage's log and its MLflow run, so the folder's DVC hash is the same for the same data, and
+``dvc repro`` does not re-run every downstream stage after a prepare stage that wrote identical data.
 
 Nothing already prepared is deleted: inputs are validated before anything is written, renderers are
 idempotent (a complete output with the same config is a no-op, a partial one is completed, another
@@ -37,6 +40,15 @@ __all__ = ["prepare_kitti_raw", "prepare_odometry", "prepare_cityscapes", "read_
 
 MANIFEST = "manifest.json"
 MANIFEST_VERSION = 1
+#: what a prepare run reports about itself rather than about the data: (section or None for the top level, key)
+RUN_FIELDS = (
+    (None, "seconds"),
+    ("gt", "seconds"),
+    ("render", "frames_rendered"),
+    ("render", "images_written"),
+    ("render", "seconds"),
+    ("render", "frames_per_s"),
+)
 
 
 class PrepareError(RuntimeError):
@@ -153,7 +165,7 @@ def prepare_kitti_raw(data: DataConfig, out_dir: str | os.PathLike[str], *, prog
         gather_kitti_truth(root, read_split(splits / "test_files.txt"), out / "truth.npz")
         manifest["truth"] = "truth.npz"
     manifest["seconds"] = round(time.perf_counter() - t0, 3)
-    write_json(out / MANIFEST, manifest)
+    _write_manifest(out, manifest)
     return manifest
 
 
@@ -196,7 +208,7 @@ def prepare_odometry(data: DataConfig, out_dir: str | os.PathLike[str], *, progr
         test_frames=frames,
         seconds=round(time.perf_counter() - t0, 3),
     )
-    write_json(out / MANIFEST, manifest)
+    _write_manifest(out, manifest)
     return manifest
 
 
@@ -237,8 +249,16 @@ def prepare_cityscapes(data: DataConfig, out_dir: str | os.PathLike[str], *, pro
         gather_cityscapes_truth(root, src.test_split, lines, out / "truth.npz")
         manifest["truth"] = "truth.npz"
     manifest["seconds"] = round(time.perf_counter() - t0, 3)
-    write_json(out / MANIFEST, manifest)
+    _write_manifest(out, manifest)
     return manifest
+
+
+def _write_manifest(out: Path, manifest: dict[str, Any]) -> None:
+    """``manifest.json`` without :data:`RUN_FIELDS` (the same data gives the same file)."""
+    data = {k: dict(v) if isinstance(v, dict) else v for k, v in manifest.items()}
+    for section, key in RUN_FIELDS:
+        (data if section is None else data.get(section, {})).pop(key, None)
+    write_json(out / MANIFEST, data)
 
 
 def _summary_dict(summary: Any) -> dict[str, Any]:

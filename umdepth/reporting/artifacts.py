@@ -63,9 +63,10 @@ class ArtifactStore:
         return self.root / EVALUATE_DIR / model / file
 
     def record(self, path: Path) -> None:
-        """Remember that ``path`` was read (its SHA-256 goes into the README)."""
+        """Remember that ``path`` was read (its SHA-256 goes into the README, under its path relative to the
+        repository when it lies inside: the report reads the same wherever the checkout is)."""
         try:
-            rel = str(path.relative_to(self.root.parent))
+            rel = str(Path(os.path.abspath(path)).relative_to(Path(os.path.abspath(self.root)).parent))
         except ValueError:
             rel = str(path)
         if rel not in self.digests and path.is_file():
