@@ -119,7 +119,20 @@ stages:
         - umdepth/allocator.py
         - umdepth/atomic.py
         - umdepth/config
-        - umdepth/data
+        - umdepth/data/__init__.py
+        - umdepth/data/augment.py
+        - umdepth/data/cityscapes.py
+        - umdepth/data/depth_gt.py
+        - umdepth/data/images.py
+        - umdepth/data/kitti_calib.py
+        - umdepth/data/kitti_odometry.py
+        - umdepth/data/kitti_poses.py
+        - umdepth/data/kitti_raw.py
+        - umdepth/data/manifest.py
+        - umdepth/data/splits.py
+        - umdepth/data/synthetic/__init__.py
+        - umdepth/data/synthetic/truth.py
+        - umdepth/data/velodyne.py
         - umdepth/models/__init__.py
         - umdepth/models/flow
         - umdepth/paths.py
@@ -164,7 +177,20 @@ stages:
       - umdepth/allocator.py
       - umdepth/atomic.py
       - umdepth/config
-      - umdepth/data
+      - umdepth/data/__init__.py
+      - umdepth/data/augment.py
+      - umdepth/data/cityscapes.py
+      - umdepth/data/depth_gt.py
+      - umdepth/data/images.py
+      - umdepth/data/kitti_calib.py
+      - umdepth/data/kitti_odometry.py
+      - umdepth/data/kitti_poses.py
+      - umdepth/data/kitti_raw.py
+      - umdepth/data/manifest.py
+      - umdepth/data/splits.py
+      - umdepth/data/synthetic/__init__.py
+      - umdepth/data/synthetic/truth.py
+      - umdepth/data/velodyne.py
       - umdepth/geometry
       - umdepth/losses
       - umdepth/models/__init__.py
@@ -253,7 +279,20 @@ stages:
       - umdepth/allocator.py
       - umdepth/atomic.py
       - umdepth/config
-      - umdepth/data
+      - umdepth/data/__init__.py
+      - umdepth/data/augment.py
+      - umdepth/data/cityscapes.py
+      - umdepth/data/depth_gt.py
+      - umdepth/data/images.py
+      - umdepth/data/kitti_calib.py
+      - umdepth/data/kitti_odometry.py
+      - umdepth/data/kitti_poses.py
+      - umdepth/data/kitti_raw.py
+      - umdepth/data/manifest.py
+      - umdepth/data/splits.py
+      - umdepth/data/synthetic/__init__.py
+      - umdepth/data/synthetic/truth.py
+      - umdepth/data/velodyne.py
       - umdepth/geometry
       - umdepth/losses
       - umdepth/models/__init__.py
@@ -334,7 +373,20 @@ stages:
       - umdepth/allocator.py
       - umdepth/atomic.py
       - umdepth/config
-      - umdepth/data
+      - umdepth/data/__init__.py
+      - umdepth/data/augment.py
+      - umdepth/data/cityscapes.py
+      - umdepth/data/depth_gt.py
+      - umdepth/data/images.py
+      - umdepth/data/kitti_calib.py
+      - umdepth/data/kitti_odometry.py
+      - umdepth/data/kitti_poses.py
+      - umdepth/data/kitti_raw.py
+      - umdepth/data/manifest.py
+      - umdepth/data/splits.py
+      - umdepth/data/synthetic/__init__.py
+      - umdepth/data/synthetic/truth.py
+      - umdepth/data/velodyne.py
       - umdepth/geometry
       - umdepth/losses
       - umdepth/models/__init__.py
@@ -416,7 +468,20 @@ stages:
       - umdepth/allocator.py
       - umdepth/atomic.py
       - umdepth/config
-      - umdepth/data
+      - umdepth/data/__init__.py
+      - umdepth/data/augment.py
+      - umdepth/data/cityscapes.py
+      - umdepth/data/depth_gt.py
+      - umdepth/data/images.py
+      - umdepth/data/kitti_calib.py
+      - umdepth/data/kitti_odometry.py
+      - umdepth/data/kitti_poses.py
+      - umdepth/data/kitti_raw.py
+      - umdepth/data/manifest.py
+      - umdepth/data/splits.py
+      - umdepth/data/synthetic/__init__.py
+      - umdepth/data/synthetic/truth.py
+      - umdepth/data/velodyne.py
       - umdepth/geometry
       - umdepth/losses
       - umdepth/models/__init__.py
@@ -495,7 +560,20 @@ stages:
       - umdepth/allocator.py
       - umdepth/atomic.py
       - umdepth/config
-      - umdepth/data
+      - umdepth/data/__init__.py
+      - umdepth/data/augment.py
+      - umdepth/data/cityscapes.py
+      - umdepth/data/depth_gt.py
+      - umdepth/data/images.py
+      - umdepth/data/kitti_calib.py
+      - umdepth/data/kitti_odometry.py
+      - umdepth/data/kitti_poses.py
+      - umdepth/data/kitti_raw.py
+      - umdepth/data/manifest.py
+      - umdepth/data/splits.py
+      - umdepth/data/synthetic/__init__.py
+      - umdepth/data/synthetic/truth.py
+      - umdepth/data/velodyne.py
       - umdepth/evaluation/__init__.py
       - umdepth/evaluation/errors.py
       - umdepth/evaluation/odometry.py
@@ -580,7 +658,20 @@ stages:
       - umdepth/allocator.py
       - umdepth/atomic.py
       - umdepth/config
-      - umdepth/data
+      - umdepth/data/__init__.py
+      - umdepth/data/augment.py
+      - umdepth/data/cityscapes.py
+      - umdepth/data/depth_gt.py
+      - umdepth/data/images.py
+      - umdepth/data/kitti_calib.py
+      - umdepth/data/kitti_odometry.py
+      - umdepth/data/kitti_poses.py
+      - umdepth/data/kitti_raw.py
+      - umdepth/data/manifest.py
+      - umdepth/data/splits.py
+      - umdepth/data/synthetic/__init__.py
+      - umdepth/data/synthetic/truth.py
+      - umdepth/data/velodyne.py
       - umdepth/geometry
       - umdepth/losses
       - umdepth/models/__init__.py
@@ -659,7 +750,20 @@ stages:
         - umdepth/allocator.py
         - umdepth/atomic.py
         - umdepth/config
-        - umdepth/data
+        - umdepth/data/__init__.py
+        - umdepth/data/augment.py
+        - umdepth/data/cityscapes.py
+        - umdepth/data/depth_gt.py
+        - umdepth/data/images.py
+        - umdepth/data/kitti_calib.py
+        - umdepth/data/kitti_odometry.py
+        - umdepth/data/kitti_poses.py
+        - umdepth/data/kitti_raw.py
+        - umdepth/data/manifest.py
+        - umdepth/data/splits.py
+        - umdepth/data/synthetic/__init__.py
+        - umdepth/data/synthetic/truth.py
+        - umdepth/data/velodyne.py
         - umdepth/geometry
         - umdepth/losses
         - umdepth/models/__init__.py
@@ -738,7 +842,20 @@ stages:
         - umdepth/allocator.py
         - umdepth/atomic.py
         - umdepth/config
-        - umdepth/data
+        - umdepth/data/__init__.py
+        - umdepth/data/augment.py
+        - umdepth/data/cityscapes.py
+        - umdepth/data/depth_gt.py
+        - umdepth/data/images.py
+        - umdepth/data/kitti_calib.py
+        - umdepth/data/kitti_odometry.py
+        - umdepth/data/kitti_poses.py
+        - umdepth/data/kitti_raw.py
+        - umdepth/data/manifest.py
+        - umdepth/data/splits.py
+        - umdepth/data/synthetic/__init__.py
+        - umdepth/data/synthetic/truth.py
+        - umdepth/data/velodyne.py
         - umdepth/geometry
         - umdepth/losses
         - umdepth/models/__init__.py
@@ -822,7 +939,20 @@ stages:
       - umdepth/allocator.py
       - umdepth/atomic.py
       - umdepth/config
-      - umdepth/data
+      - umdepth/data/__init__.py
+      - umdepth/data/augment.py
+      - umdepth/data/cityscapes.py
+      - umdepth/data/depth_gt.py
+      - umdepth/data/images.py
+      - umdepth/data/kitti_calib.py
+      - umdepth/data/kitti_odometry.py
+      - umdepth/data/kitti_poses.py
+      - umdepth/data/kitti_raw.py
+      - umdepth/data/manifest.py
+      - umdepth/data/splits.py
+      - umdepth/data/synthetic/__init__.py
+      - umdepth/data/synthetic/truth.py
+      - umdepth/data/velodyne.py
       - umdepth/geometry
       - umdepth/losses
       - umdepth/models/__init__.py
@@ -898,7 +1028,20 @@ stages:
       - umdepth/allocator.py
       - umdepth/atomic.py
       - umdepth/config
-      - umdepth/data
+      - umdepth/data/__init__.py
+      - umdepth/data/augment.py
+      - umdepth/data/cityscapes.py
+      - umdepth/data/depth_gt.py
+      - umdepth/data/images.py
+      - umdepth/data/kitti_calib.py
+      - umdepth/data/kitti_odometry.py
+      - umdepth/data/kitti_poses.py
+      - umdepth/data/kitti_raw.py
+      - umdepth/data/manifest.py
+      - umdepth/data/splits.py
+      - umdepth/data/synthetic/__init__.py
+      - umdepth/data/synthetic/truth.py
+      - umdepth/data/velodyne.py
       - umdepth/geometry
       - umdepth/losses
       - umdepth/models/__init__.py
@@ -972,8 +1115,30 @@ stages:
         - umdepth/allocator.py
         - umdepth/atomic.py
         - umdepth/config
-        - umdepth/data
-        - umdepth/evaluation
+        - umdepth/data/__init__.py
+        - umdepth/data/augment.py
+        - umdepth/data/cityscapes.py
+        - umdepth/data/depth_gt.py
+        - umdepth/data/images.py
+        - umdepth/data/kitti_calib.py
+        - umdepth/data/kitti_odometry.py
+        - umdepth/data/kitti_poses.py
+        - umdepth/data/kitti_raw.py
+        - umdepth/data/manifest.py
+        - umdepth/data/oxts.py
+        - umdepth/data/splits.py
+        - umdepth/data/synthetic/__init__.py
+        - umdepth/data/synthetic/truth.py
+        - umdepth/data/velodyne.py
+        - umdepth/evaluation/__init__.py
+        - umdepth/evaluation/cli.py
+        - umdepth/evaluation/depth_metrics.py
+        - umdepth/evaluation/depth_protocol.py
+        - umdepth/evaluation/errors.py
+        - umdepth/evaluation/mechanisms.py
+        - umdepth/evaluation/odometry.py
+        - umdepth/evaluation/regions.py
+        - umdepth/evaluation/uncertainty.py
         - umdepth/geometry
         - umdepth/losses
         - umdepth/models
@@ -1022,8 +1187,30 @@ stages:
       - umdepth/allocator.py
       - umdepth/atomic.py
       - umdepth/config
-      - umdepth/data
-      - umdepth/evaluation
+      - umdepth/data/__init__.py
+      - umdepth/data/augment.py
+      - umdepth/data/cityscapes.py
+      - umdepth/data/depth_gt.py
+      - umdepth/data/images.py
+      - umdepth/data/kitti_calib.py
+      - umdepth/data/kitti_odometry.py
+      - umdepth/data/kitti_poses.py
+      - umdepth/data/kitti_raw.py
+      - umdepth/data/manifest.py
+      - umdepth/data/oxts.py
+      - umdepth/data/splits.py
+      - umdepth/data/synthetic/__init__.py
+      - umdepth/data/synthetic/truth.py
+      - umdepth/data/velodyne.py
+      - umdepth/evaluation/__init__.py
+      - umdepth/evaluation/cli.py
+      - umdepth/evaluation/depth_metrics.py
+      - umdepth/evaluation/depth_protocol.py
+      - umdepth/evaluation/errors.py
+      - umdepth/evaluation/mechanisms.py
+      - umdepth/evaluation/odometry.py
+      - umdepth/evaluation/regions.py
+      - umdepth/evaluation/uncertainty.py
       - umdepth/geometry
       - umdepth/losses
       - umdepth/models
@@ -1073,8 +1260,30 @@ stages:
       - umdepth/allocator.py
       - umdepth/atomic.py
       - umdepth/config
-      - umdepth/data
-      - umdepth/evaluation
+      - umdepth/data/__init__.py
+      - umdepth/data/augment.py
+      - umdepth/data/cityscapes.py
+      - umdepth/data/depth_gt.py
+      - umdepth/data/images.py
+      - umdepth/data/kitti_calib.py
+      - umdepth/data/kitti_odometry.py
+      - umdepth/data/kitti_poses.py
+      - umdepth/data/kitti_raw.py
+      - umdepth/data/manifest.py
+      - umdepth/data/oxts.py
+      - umdepth/data/splits.py
+      - umdepth/data/synthetic/__init__.py
+      - umdepth/data/synthetic/truth.py
+      - umdepth/data/velodyne.py
+      - umdepth/evaluation/__init__.py
+      - umdepth/evaluation/cli.py
+      - umdepth/evaluation/depth_metrics.py
+      - umdepth/evaluation/depth_protocol.py
+      - umdepth/evaluation/errors.py
+      - umdepth/evaluation/mechanisms.py
+      - umdepth/evaluation/odometry.py
+      - umdepth/evaluation/regions.py
+      - umdepth/evaluation/uncertainty.py
       - umdepth/geometry
       - umdepth/losses
       - umdepth/models
@@ -1124,8 +1333,30 @@ stages:
       - umdepth/allocator.py
       - umdepth/atomic.py
       - umdepth/config
-      - umdepth/data
-      - umdepth/evaluation
+      - umdepth/data/__init__.py
+      - umdepth/data/augment.py
+      - umdepth/data/cityscapes.py
+      - umdepth/data/depth_gt.py
+      - umdepth/data/images.py
+      - umdepth/data/kitti_calib.py
+      - umdepth/data/kitti_odometry.py
+      - umdepth/data/kitti_poses.py
+      - umdepth/data/kitti_raw.py
+      - umdepth/data/manifest.py
+      - umdepth/data/oxts.py
+      - umdepth/data/splits.py
+      - umdepth/data/synthetic/__init__.py
+      - umdepth/data/synthetic/truth.py
+      - umdepth/data/velodyne.py
+      - umdepth/evaluation/__init__.py
+      - umdepth/evaluation/cli.py
+      - umdepth/evaluation/depth_metrics.py
+      - umdepth/evaluation/depth_protocol.py
+      - umdepth/evaluation/errors.py
+      - umdepth/evaluation/mechanisms.py
+      - umdepth/evaluation/odometry.py
+      - umdepth/evaluation/regions.py
+      - umdepth/evaluation/uncertainty.py
       - umdepth/geometry
       - umdepth/losses
       - umdepth/models
@@ -1174,8 +1405,30 @@ stages:
         - umdepth/allocator.py
         - umdepth/atomic.py
         - umdepth/config
-        - umdepth/data
-        - umdepth/evaluation
+        - umdepth/data/__init__.py
+        - umdepth/data/augment.py
+        - umdepth/data/cityscapes.py
+        - umdepth/data/depth_gt.py
+        - umdepth/data/images.py
+        - umdepth/data/kitti_calib.py
+        - umdepth/data/kitti_odometry.py
+        - umdepth/data/kitti_poses.py
+        - umdepth/data/kitti_raw.py
+        - umdepth/data/manifest.py
+        - umdepth/data/oxts.py
+        - umdepth/data/splits.py
+        - umdepth/data/synthetic/__init__.py
+        - umdepth/data/synthetic/truth.py
+        - umdepth/data/velodyne.py
+        - umdepth/evaluation/__init__.py
+        - umdepth/evaluation/cli.py
+        - umdepth/evaluation/depth_metrics.py
+        - umdepth/evaluation/depth_protocol.py
+        - umdepth/evaluation/errors.py
+        - umdepth/evaluation/mechanisms.py
+        - umdepth/evaluation/odometry.py
+        - umdepth/evaluation/regions.py
+        - umdepth/evaluation/uncertainty.py
         - umdepth/geometry
         - umdepth/losses
         - umdepth/models
@@ -1226,8 +1479,30 @@ stages:
       - umdepth/allocator.py
       - umdepth/atomic.py
       - umdepth/config
-      - umdepth/data
-      - umdepth/evaluation
+      - umdepth/data/__init__.py
+      - umdepth/data/augment.py
+      - umdepth/data/cityscapes.py
+      - umdepth/data/depth_gt.py
+      - umdepth/data/images.py
+      - umdepth/data/kitti_calib.py
+      - umdepth/data/kitti_odometry.py
+      - umdepth/data/kitti_poses.py
+      - umdepth/data/kitti_raw.py
+      - umdepth/data/manifest.py
+      - umdepth/data/oxts.py
+      - umdepth/data/splits.py
+      - umdepth/data/synthetic/__init__.py
+      - umdepth/data/synthetic/truth.py
+      - umdepth/data/velodyne.py
+      - umdepth/evaluation/__init__.py
+      - umdepth/evaluation/cli.py
+      - umdepth/evaluation/depth_metrics.py
+      - umdepth/evaluation/depth_protocol.py
+      - umdepth/evaluation/errors.py
+      - umdepth/evaluation/mechanisms.py
+      - umdepth/evaluation/odometry.py
+      - umdepth/evaluation/regions.py
+      - umdepth/evaluation/uncertainty.py
       - umdepth/geometry
       - umdepth/losses
       - umdepth/models

@@ -60,7 +60,8 @@ def _variant(source: str, frames: list, height: int, width: int) -> Variant:
 
 
 def cases(quick: bool) -> list[Case]:
-    from umdepth.evaluation.mechanisms import FLOW_SOURCES, world_frames
+    from umdepth.evaluation.mechanisms import FLOW_SOURCES
+    from umdepth.evaluation.world_frames import world_frames
 
     syn = _small_world(quick)
     frames = world_frames(syn)
@@ -107,8 +108,8 @@ def main(argv: list[str] | None = None) -> int:
         motion_mechanisms,
         moving_fraction,
         prepared_frames,
-        world_frames,
     )
+    from umdepth.evaluation.world_frames import world_frames
     from umdepth.schema import to_dict
 
     params = load_params(args.params)

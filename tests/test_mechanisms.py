@@ -16,8 +16,8 @@ from umdepth.evaluation.mechanisms import (
     layout_frames,
     motion_mechanisms,
     moving_fraction,
-    world_frames,
 )
+from umdepth.evaluation.world_frames import world_frames
 
 #: a small world whose test drive has a same-speed car close ahead (the ego lane, 8-10 m)
 NEAR = SceneConfig(same_speed_gap=(8.0, 10.0))

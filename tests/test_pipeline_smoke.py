@@ -143,6 +143,10 @@ def test_dvc_plots_show_renders_with_the_offline_template_by_default(smoke_repo)
     assert html.count("vegaEmbed(") >= 3  # the training curves and per-row metric plots are there
 
 
+#: the stages that render or index the datasets
+PREPARE_STAGES = ("prepare_kitti_raw", "prepare_odometry", "prepare_cityscapes")
+
+
 def _changed_stages(root) -> set[str]:
     return set(json.loads(_run(["dvc", "status", "--json"], root) or "{}"))
 
@@ -154,6 +158,8 @@ def _changed_stages(root) -> set[str]:
         ("umdepth/reporting/mapping.py", lambda stage: stage == "report"),
         # the depth protocol: the evaluations and the report; no training (its validation cannot change weights)
         ("umdepth/evaluation/depth_protocol.py", lambda stage: stage == "report" or stage.startswith("evaluate")),
+        # the renderer: the prepare stages; the ones below re-run only if the prepared data changes
+        ("umdepth/data/synthetic/world.py", lambda stage: stage in PREPARE_STAGES),
     ],
 )
 def test_touching_one_module_marks_only_the_stages_whose_outputs_it_can_change(smoke_repo, path, expected):

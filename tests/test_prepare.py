@@ -84,7 +84,7 @@ def test_second_prepare_is_a_no_op(kitti_out, tiny):
 
 
 def test_the_manifest_holds_the_data_not_the_run_so_the_same_data_hashes_the_same(kitti_out, tiny):
-    from umdepth.data.prepare import MANIFEST, RUN_FIELDS
+    from umdepth.data.manifest import MANIFEST, RUN_FIELDS
 
     out, first = kitti_out  # this run rendered every frame; the next renders none
     written = (out / MANIFEST).read_bytes()

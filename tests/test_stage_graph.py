@@ -54,6 +54,16 @@ def test_report_lists_what_it_reads(stages):
         assert _lists(stages["report"]["deps"], path), path
 
 
+def test_the_renderer_and_the_prepare_logic_are_deps_of_the_prepare_stages_alone(stages):
+    # the stages below read the prepared folders (and their manifests), whose DVC hashes carry any change
+    prepare = {"prepare_kitti_raw", "prepare_odometry", "prepare_cityscapes"}
+    for path in ("umdepth/data/prepare.py", "umdepth/data/synthetic/world.py", "umdepth/data/synthetic/render.py"):
+        listing = {n for n, st in stages.items() if _lists(st["deps"], path)}
+        assert listing == prepare, (path, sorted(listing))
+    manifest = {n for n, st in stages.items() if _lists(st["deps"], "umdepth/data/manifest.py")}
+    assert manifest >= prepare | {"train_teacher", "train_student", "evaluate"}
+
+
 def test_depth_protocol_reaches_evaluation_not_training(stages):
     protocol = "umdepth/evaluation/depth_protocol.py"
     for name, st in stages.items():

@@ -51,7 +51,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
 _USER_ERRORS = (
     ("umdepth.schema", "ConfigError"),
     ("umdepth.data.depth_gt", "DepthGTError"),
-    ("umdepth.data.prepare", "PrepareError"),
+    ("umdepth.data.manifest", "PrepareError"),
     ("umdepth.data.kitti_poses", "PoseFileError"),
     ("umdepth.data.images", "ImageError"),
     ("umdepth.data.kitti_calib", "CalibError"),

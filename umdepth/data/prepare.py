@@ -14,10 +14,11 @@ One function per dataset, each writing one output folder (a DVC output, ``persis
 
 ``manifest.json`` names the dataset root (relative to the output folder when it lies inside it, so
 a moved checkout keeps working) and everything downstream stages need; they read it with
-:func:`read_manifest` instead of re-deriving paths from params. It holds only what the data is: the run's
-timings and how much of the output this run rendered (none when it was complete already) are in the returned
-dict, the stage's log and its MLflow run, so the folder's DVC hash is the same for the same data, and
-``dvc repro`` does not re-run every downstream stage after a prepare stage that wrote identical data.
+:func:`umdepth.data.manifest.read_manifest` instead of re-deriving paths from params. It holds only what the
+data is: the run's timings and how much of the output this run rendered (none when it was complete already) are
+in the returned dict, the stage's log and its MLflow run (:data:`umdepth.data.manifest.RUN_FIELDS`), so the
+folder's DVC hash is the same for the same data, and ``dvc repro`` does not re-run the stages below a prepare
+stage that wrote identical data.
 
 Nothing already prepared is deleted: inputs are validated before anything is written, renderers are
 idempotent (a complete output with the same config is a no-op, a partial one is completed, another
@@ -26,33 +27,17 @@ config's output is refused), and every artifact is replaced atomically.
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from pathlib import Path
 from typing import Any
 
-from umdepth.atomic import write_bytes, write_json
+from umdepth.atomic import write_bytes
 from umdepth.config.data import CityscapesSource, DataConfig, KittiRawSource, OdometrySource
+from umdepth.data.manifest import MANIFEST_VERSION, PrepareError, read_manifest, write_manifest
 from umdepth.data.splits import read_cityscapes_split, read_split
 
 __all__ = ["prepare_kitti_raw", "prepare_odometry", "prepare_cityscapes", "read_manifest", "PrepareError", "PREPARERS"]
-
-MANIFEST = "manifest.json"
-MANIFEST_VERSION = 1
-#: what a prepare run reports about itself rather than about the data: (section or None for the top level, key)
-RUN_FIELDS = (
-    (None, "seconds"),
-    ("gt", "seconds"),
-    ("render", "frames_rendered"),
-    ("render", "images_written"),
-    ("render", "seconds"),
-    ("render", "frames_per_s"),
-)
-
-
-class PrepareError(RuntimeError):
-    """A dataset cannot be prepared (missing root, split naming a missing file, ...)."""
 
 
 def _root_ref(root: Path, out_dir: Path) -> str:
@@ -61,23 +46,6 @@ def _root_ref(root: Path, out_dir: Path) -> str:
         return str(root.relative_to(out_dir))
     except ValueError:
         return str(root)
-
-
-def read_manifest(out_dir: str | os.PathLike[str]) -> dict[str, Any]:
-    """The manifest of a prepared dataset, with ``dataset_root`` resolved to an absolute path."""
-    path = Path(out_dir) / MANIFEST
-    if not path.is_file():
-        raise PrepareError(f"{path}: not found (run the prepare stage first, e.g. `dvc repro {Path(out_dir).name}`)")
-    try:
-        manifest = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise PrepareError(f"{path}: not valid JSON ({exc})") from None
-    for key in ("dataset", "source", "dataset_root"):
-        if key not in manifest:
-            raise PrepareError(f"{path}: missing key {key!r}")
-    root = Path(manifest["dataset_root"])
-    manifest["dataset_root"] = str(root if root.is_absolute() else (Path(out_dir) / root).resolve())
-    return manifest
 
 
 def _require_dir(path: str | None, what: str, key: str) -> Path:
@@ -165,7 +133,7 @@ def prepare_kitti_raw(data: DataConfig, out_dir: str | os.PathLike[str], *, prog
         gather_kitti_truth(root, read_split(splits / "test_files.txt"), out / "truth.npz")
         manifest["truth"] = "truth.npz"
     manifest["seconds"] = round(time.perf_counter() - t0, 3)
-    _write_manifest(out, manifest)
+    write_manifest(out, manifest)
     return manifest
 
 
@@ -208,7 +176,7 @@ def prepare_odometry(data: DataConfig, out_dir: str | os.PathLike[str], *, progr
         test_frames=frames,
         seconds=round(time.perf_counter() - t0, 3),
     )
-    _write_manifest(out, manifest)
+    write_manifest(out, manifest)
     return manifest
 
 
@@ -249,16 +217,8 @@ def prepare_cityscapes(data: DataConfig, out_dir: str | os.PathLike[str], *, pro
         gather_cityscapes_truth(root, src.test_split, lines, out / "truth.npz")
         manifest["truth"] = "truth.npz"
     manifest["seconds"] = round(time.perf_counter() - t0, 3)
-    _write_manifest(out, manifest)
+    write_manifest(out, manifest)
     return manifest
-
-
-def _write_manifest(out: Path, manifest: dict[str, Any]) -> None:
-    """``manifest.json`` without :data:`RUN_FIELDS` (the same data gives the same file)."""
-    data = {k: dict(v) if isinstance(v, dict) else v for k, v in manifest.items()}
-    for section, key in RUN_FIELDS:
-        (data if section is None else data.get(section, {})).pop(key, None)
-    write_json(out / MANIFEST, data)
 
 
 def _summary_dict(summary: Any) -> dict[str, Any]:

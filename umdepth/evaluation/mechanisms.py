@@ -16,8 +16,10 @@ mask (:func:`mask_agreement`: precision, recall, IoU, the fraction of truly movi
 the pixels whose rigid flow lands inside the image (the mask's ``valid`` pixels).
 
 Frames come from a KITTI-raw layout on disk (:func:`layout_frames`: images, sidecar truth, calibration and
-OXTS poses, as ``umdepth prepare kitti_raw`` writes them) or straight from the renderer (:func:`world_frames`:
-the same test drives, without writing them). Both give :class:`MotionFrame` at the rendered size.
+OXTS poses, as ``umdepth prepare kitti_raw`` writes them) or straight from the renderer
+(:func:`umdepth.evaluation.world_frames.world_frames`: the same test drives, without writing them; its own
+module, so that the evaluation stages, which read the prepared layout, do not depend on the renderer). Both give
+:class:`MotionFrame` at the rendered size.
 """
 
 from __future__ import annotations
@@ -36,7 +38,6 @@ __all__ = [
     "mask_agreement",
     "resize_mask",
     "layout_frames",
-    "world_frames",
     "prepared_frames",
     "motion_mechanisms",
     "moving_fraction",
@@ -266,7 +267,7 @@ def layout_frames(root: str | os.PathLike[str], lines: Sequence[Any]) -> list[Mo
 
 def prepared_frames(out_dir: str | os.PathLike[str]) -> list[MotionFrame]:
     """:func:`layout_frames` of the test split of a prepared synthetic KITTI raw (``artifacts/prepare_kitti_raw``)."""
-    from umdepth.data.prepare import read_manifest
+    from umdepth.data.manifest import read_manifest
     from umdepth.data.splits import read_split
 
     manifest = read_manifest(out_dir)
@@ -276,59 +277,6 @@ def prepared_frames(out_dir: str | os.PathLike[str]) -> list[MotionFrame]:
             f"dataset {manifest.get('dataset')!r}, source {manifest.get('source')!r}"
         )
     return layout_frames(manifest["dataset_root"], read_split(Path(out_dir) / manifest["splits"]["test"]))
-
-
-def world_frames(synthetic: Any, *, split: str = "test", max_frames: int | None = None) -> list[MotionFrame]:
-    """Frames of the synthetic KITTI raw rendered in memory (the drives ``umdepth prepare kitti_raw`` writes).
-
-    Args:
-        synthetic: a :class:`umdepth.config.synthetic.SyntheticConfig` (seed, scene, kitti_raw sizes).
-        split: ``"test"``: the test split's lines; ``"train"``: every interior frame of the other drives on the
-            left camera (to choose a setting without looking at the test split).
-        max_frames: keep only the first this many lines (None: all).
-
-    Raises:
-        ValueError: an unknown ``split``.
-    """
-    from umdepth.data.splits import SplitLine, format_split_line
-    from umdepth.data.synthetic import Rig, make_drive
-    from umdepth.data.synthetic.write_kitti_raw import kitti_raw_drives, kitti_raw_splits
-    from umdepth.seeding import derive_seed
-
-    cfg = synthetic.kitti_raw
-    if split == "test":
-        lines = kitti_raw_splits(cfg, synthetic.seed)["test"]
-    elif split == "train":
-        interior = range(1, cfg.frames_per_drive - 1)
-        lines = [SplitLine(p.folder, i, "l") for p in kitti_raw_drives(cfg) if not p.is_test for i in interior]
-    else:
-        raise ValueError(f"world_frames: split: expected 'test' or 'train', got {split!r}")
-    lines = lines[:max_frames]
-    rig = Rig.kitti_like(cfg.width, cfg.height)
-    drives = {}
-    for plan in kitti_raw_drives(cfg):
-        if any(ln.folder == plan.folder for ln in lines):
-            seed = derive_seed(synthetic.seed, "kitti_raw", plan.folder)
-            drives[plan.folder] = make_drive(synthetic.scene, rig, cfg.frames_per_drive, seed, fps=cfg.fps)
-    out, previous = [], {}
-    for ln in lines:
-        drive = drives[ln.folder]
-        source = previous.get((ln.folder, ln.frame - 1)) or drive.render(ln.frame - 1)
-        target = drive.render(ln.frame)
-        previous = {(ln.folder, ln.frame): target}  # consecutive lines reuse the render
-        out.append(
-            MotionFrame(
-                name=format_split_line(ln, 10),
-                rgb_t=target.rgb,
-                rgb_s=source.rgb,
-                flow=drive.flow(ln.frame, ln.frame - 1),
-                depth=target.depth,
-                dynamic=target.dynamic,
-                K=np.asarray(rig.K, dtype=np.float64)[:3, :3],
-                T_source_from_target=np.linalg.inv(drive.poses[ln.frame - 1]) @ drive.poses[ln.frame],
-            )
-        )
-    return out
 
 
 def moving_fraction(frames: Sequence[MotionFrame]) -> float:
@@ -380,7 +328,7 @@ def motion_mechanisms(
     mask is :func:`umdepth.losses.motion.rigid_motion`'s, as the training step builds it.
 
     Args:
-        frames: the frames (:func:`layout_frames`, :func:`world_frames`).
+        frames: the frames (:func:`layout_frames`, :func:`umdepth.evaluation.world_frames.world_frames`).
         height, width: the training size.
         flow_sources: a subset of :data:`FLOW_SOURCES`.
         rules: threshold rules of eq. (12) (default: all of ``MOTION_RULES``).

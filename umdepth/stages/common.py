@@ -1,6 +1,6 @@
 """What the stages share: the datasets of each run, run params for hashing, and the training logs.
 
-Datasets are built from the prepare stages' manifests (:func:`umdepth.data.prepare.read_manifest`),
+Datasets are built from the prepare stages' manifests (:func:`umdepth.data.manifest.read_manifest`),
 never from paths re-derived from params. The flow cache, the training items and the evaluation
 items of one run use the same split, size and frame ids.
 """
@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from umdepth.atomic import write_text
-from umdepth.data.prepare import read_manifest
+from umdepth.data.manifest import read_manifest
 from umdepth.schema import to_dict
 from umdepth.stages.runs import prepare_dir
 from umdepth.stages.sections import StudentRunConfig, TeacherRunConfig

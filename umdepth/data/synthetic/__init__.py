@@ -8,7 +8,27 @@ depth, sky / dynamic / texture-less / instance masks; ``Drive.lidar`` a 64-beam 
 world; ``Drive.flow`` the true optical flow. ``Rig`` holds KITTI-style calibration.
 """
 
-from umdepth.data.synthetic.rig import CAMERAS, Rig
-from umdepth.data.synthetic.scene import SENSORS, Drive, Frame, SceneConfig, make_drive
+from __future__ import annotations
 
-__all__ = ["Rig", "CAMERAS", "SENSORS", "SceneConfig", "Drive", "Frame", "make_drive"]
+import importlib
+from typing import Any
+
+# Lazy exports: a module that reads the world's sidecars (``umdepth.data.synthetic.truth``) imports this
+# package first; eager imports here would make the whole renderer a code dependency of every stage that
+# reads prepared data, so editing the world would re-run them even where the prepared data is unchanged.
+_EXPORTS = {
+    "Rig": "rig",
+    "CAMERAS": "rig",
+    "SENSORS": "scene",
+    "SceneConfig": "scene",
+    "Drive": "scene",
+    "Frame": "scene",
+    "make_drive": "scene",
+}
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'umdepth.data.synthetic' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"umdepth.data.synthetic.{_EXPORTS[name]}"), name)
