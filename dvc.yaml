@@ -36,6 +36,7 @@ stages:
       - umdepth/commands/prepare_cmd.py
       - umdepth/config
       - umdepth/data
+      - umdepth/lazy.py
       - umdepth/paths.py
       - umdepth/schema.py
       - umdepth/seeding.py
@@ -63,6 +64,7 @@ stages:
       - umdepth/commands/prepare_cmd.py
       - umdepth/config
       - umdepth/data
+      - umdepth/lazy.py
       - umdepth/paths.py
       - umdepth/schema.py
       - umdepth/seeding.py
@@ -90,6 +92,7 @@ stages:
       - umdepth/commands/prepare_cmd.py
       - umdepth/config
       - umdepth/data
+      - umdepth/lazy.py
       - umdepth/paths.py
       - umdepth/schema.py
       - umdepth/seeding.py
@@ -133,6 +136,7 @@ stages:
         - umdepth/data/synthetic/__init__.py
         - umdepth/data/synthetic/truth.py
         - umdepth/data/velodyne.py
+        - umdepth/lazy.py
         - umdepth/models/__init__.py
         - umdepth/models/flow
         - umdepth/paths.py
@@ -192,6 +196,7 @@ stages:
       - umdepth/data/synthetic/truth.py
       - umdepth/data/velodyne.py
       - umdepth/geometry
+      - umdepth/lazy.py
       - umdepth/losses
       - umdepth/models/__init__.py
       - umdepth/models/bins.py
@@ -294,6 +299,7 @@ stages:
       - umdepth/data/synthetic/truth.py
       - umdepth/data/velodyne.py
       - umdepth/geometry
+      - umdepth/lazy.py
       - umdepth/losses
       - umdepth/models/__init__.py
       - umdepth/models/bins.py
@@ -388,6 +394,7 @@ stages:
       - umdepth/data/synthetic/truth.py
       - umdepth/data/velodyne.py
       - umdepth/geometry
+      - umdepth/lazy.py
       - umdepth/losses
       - umdepth/models/__init__.py
       - umdepth/models/bins.py
@@ -483,6 +490,7 @@ stages:
       - umdepth/data/synthetic/truth.py
       - umdepth/data/velodyne.py
       - umdepth/geometry
+      - umdepth/lazy.py
       - umdepth/losses
       - umdepth/models/__init__.py
       - umdepth/models/bins.py
@@ -578,6 +586,7 @@ stages:
       - umdepth/evaluation/errors.py
       - umdepth/evaluation/odometry.py
       - umdepth/geometry
+      - umdepth/lazy.py
       - umdepth/losses
       - umdepth/models/__init__.py
       - umdepth/models/bins.py
@@ -673,6 +682,7 @@ stages:
       - umdepth/data/synthetic/truth.py
       - umdepth/data/velodyne.py
       - umdepth/geometry
+      - umdepth/lazy.py
       - umdepth/losses
       - umdepth/models/__init__.py
       - umdepth/models/bins.py
@@ -765,6 +775,7 @@ stages:
         - umdepth/data/synthetic/truth.py
         - umdepth/data/velodyne.py
         - umdepth/geometry
+        - umdepth/lazy.py
         - umdepth/losses
         - umdepth/models/__init__.py
         - umdepth/models/bins.py
@@ -857,6 +868,7 @@ stages:
         - umdepth/data/synthetic/truth.py
         - umdepth/data/velodyne.py
         - umdepth/geometry
+        - umdepth/lazy.py
         - umdepth/losses
         - umdepth/models/__init__.py
         - umdepth/models/bins.py
@@ -954,6 +966,7 @@ stages:
       - umdepth/data/synthetic/truth.py
       - umdepth/data/velodyne.py
       - umdepth/geometry
+      - umdepth/lazy.py
       - umdepth/losses
       - umdepth/models/__init__.py
       - umdepth/models/bins.py
@@ -1043,6 +1056,7 @@ stages:
       - umdepth/data/synthetic/truth.py
       - umdepth/data/velodyne.py
       - umdepth/geometry
+      - umdepth/lazy.py
       - umdepth/losses
       - umdepth/models/__init__.py
       - umdepth/models/bins.py
@@ -1140,6 +1154,7 @@ stages:
         - umdepth/evaluation/regions.py
         - umdepth/evaluation/uncertainty.py
         - umdepth/geometry
+        - umdepth/lazy.py
         - umdepth/losses
         - umdepth/models
         - umdepth/paths.py
@@ -1212,6 +1227,7 @@ stages:
       - umdepth/evaluation/regions.py
       - umdepth/evaluation/uncertainty.py
       - umdepth/geometry
+      - umdepth/lazy.py
       - umdepth/losses
       - umdepth/models
       - umdepth/paths.py
@@ -1285,6 +1301,7 @@ stages:
       - umdepth/evaluation/regions.py
       - umdepth/evaluation/uncertainty.py
       - umdepth/geometry
+      - umdepth/lazy.py
       - umdepth/losses
       - umdepth/models
       - umdepth/paths.py
@@ -1358,6 +1375,7 @@ stages:
       - umdepth/evaluation/regions.py
       - umdepth/evaluation/uncertainty.py
       - umdepth/geometry
+      - umdepth/lazy.py
       - umdepth/losses
       - umdepth/models
       - umdepth/paths.py
@@ -1430,6 +1448,7 @@ stages:
         - umdepth/evaluation/regions.py
         - umdepth/evaluation/uncertainty.py
         - umdepth/geometry
+        - umdepth/lazy.py
         - umdepth/losses
         - umdepth/models
         - umdepth/paths.py
@@ -1504,6 +1523,7 @@ stages:
       - umdepth/evaluation/regions.py
       - umdepth/evaluation/uncertainty.py
       - umdepth/geometry
+      - umdepth/lazy.py
       - umdepth/losses
       - umdepth/models
       - umdepth/paths.py
@@ -1560,6 +1580,7 @@ stages:
       - umdepth/evaluation/errors.py
       - umdepth/evaluation/odometry.py
       - umdepth/evaluation/uncertainty.py
+      - umdepth/lazy.py
       - umdepth/paths.py
       - umdepth/reporting/__init__.py
       - umdepth/reporting/artifacts.py

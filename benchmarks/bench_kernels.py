@@ -54,13 +54,10 @@ def _variant(name: str, conv: Conv, shape: tuple[int, int, int, int], dilation: 
     return Variant(name=name, fn=run, setup=setup, info={"dilation": dilation})
 
 
-def dilated_case(shape: tuple[int, int, int, int], dilation: int, repeats: int) -> Case:
-    variants = [
-        _variant("conv2d dilated (before)", dilated_conv_before, shape, dilation),
-        _variant("sub-grid", dilated_depthwise_conv3x3, shape, dilation),
-    ]
+def _case(name: str, variants: list[Variant], shape: tuple[int, int, int, int], repeats: int) -> Case:
+    """A forward + backward case of ``variants`` on one fp32 input ``shape`` (the shape ends the name)."""
     return Case(
-        name=f"dilated depthwise 3x3 d={dilation} {'x'.join(map(str, shape))}",
+        name=f"{name} {'x'.join(map(str, shape))}",
         variants=variants,
         repeats=repeats,
         warmup=1,
@@ -69,8 +66,12 @@ def dilated_case(shape: tuple[int, int, int, int], dilation: int, repeats: int) 
     )
 
 
-def _depthwise(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None, d: int) -> torch.Tensor:
-    return F.conv2d(x, w, b, padding=d, dilation=d, groups=x.shape[1])
+def dilated_case(shape: tuple[int, int, int, int], dilation: int, repeats: int) -> Case:
+    variants = [
+        _variant("conv2d dilated (before)", dilated_conv_before, shape, dilation),
+        _variant("sub-grid", dilated_depthwise_conv3x3, shape, dilation),
+    ]
+    return _case(f"dilated depthwise 3x3 d={dilation}", variants, shape, repeats)
 
 
 def _depthwise_slices(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None, d: int) -> torch.Tensor:
@@ -80,17 +81,10 @@ def _depthwise_slices(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None, 
 
 def refiner_depthwise_case(shape: tuple[int, int, int, int], repeats: int) -> Case:
     variants = [
-        _variant("conv2d (shipped)", _depthwise, shape, 1),
+        _variant("conv2d (shipped)", dilated_conv_before, shape, 1),  # at d = 1: the plain depthwise conv
         _variant("16-channel slices", _depthwise_slices, shape, 1),
     ]
-    return Case(
-        name=f"refiner depthwise 3x3 {'x'.join(map(str, shape))}",
-        variants=variants,
-        repeats=repeats,
-        warmup=1,
-        info={"input": list(shape), "dtype": "float32", "pass": "forward + backward (input, weight, bias grads)"},
-        target="ratios only (shared machine)",
-    )
+    return _case("refiner depthwise 3x3", variants, shape, repeats)
 
 
 def _pointwise_variant(name: str, matmul: bool, shape: tuple[int, int, int, int], out_channels: int) -> Variant:
@@ -120,17 +114,11 @@ def _pointwise_variant(name: str, matmul: bool, shape: tuple[int, int, int, int]
 
 
 def refiner_pointwise_case(shape: tuple[int, int, int, int], out_channels: int, repeats: int) -> Case:
-    return Case(
-        name=f"refiner pointwise 1x1 {shape[1]}->{out_channels} {'x'.join(map(str, shape))}",
-        variants=[
-            _pointwise_variant("conv2d (shipped)", False, shape, out_channels),
-            _pointwise_variant("batched matmul", True, shape, out_channels),
-        ],
-        repeats=repeats,
-        warmup=1,
-        info={"input": list(shape), "dtype": "float32", "pass": "forward + backward (input, weight, bias grads)"},
-        target="ratios only (shared machine)",
-    )
+    variants = [
+        _pointwise_variant("conv2d (shipped)", False, shape, out_channels),
+        _pointwise_variant("batched matmul", True, shape, out_channels),
+    ]
+    return _case(f"refiner pointwise 1x1 {shape[1]}->{out_channels}", variants, shape, repeats)
 
 
 def cases(quick: bool) -> list[Case]:

@@ -46,7 +46,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from benchmarks.harness import Case, Variant, stop_worker
+from benchmarks.harness import Case, Variant, peak_rss_mb, stop_worker
 
 REPO = Path(__file__).resolve().parents[1]
 OFFICIAL = "official ManyDepth"
@@ -69,13 +69,15 @@ TARGETS = (
 
 
 # ------------------------------------------------------------------------- worker side ----
-def _official_step(batch_size: int, height: int, width: int, workdir: str) -> tuple[Any, dict[str, Any]]:
+def _official_step(
+    batch_size: int, height: int, width: int, workdir: str, *, cuda: bool = False
+) -> tuple[Any, dict[str, Any]]:
     from benchmarks.bench_training import synthetic_batch
     from umdepth.allocator import retain_freed_memory
     from umdepth.peers import build_manydepth_trainer, manydepth_inputs, manydepth_train_step
 
     retain_freed_memory()
-    trainer = build_manydepth_trainer(height, width, batch_size, workdir, options=OFFICIAL_OPTIONS)
+    trainer = build_manydepth_trainer(height, width, batch_size, workdir, options=OFFICIAL_OPTIONS, cuda=cuda)
     batch = synthetic_batch(batch_size, height, width, FRAME_IDS)
     inputs = manydepth_inputs(
         {f: batch[("color", f, 0)] for f in FRAME_IDS},
@@ -89,7 +91,9 @@ def _official_step(batch_size: int, height: int, width: int, workdir: str) -> tu
         "weights_init": trainer.opt.weights_init,
         "num_depth_bins": trainer.opt.num_depth_bins,
     }
-    return (lambda: manydepth_train_step(trainer, inputs)), {"modules": modules, **info}
+    # a copy per step: process_batch moves the dict's tensors to its device in place, and each step should
+    # pay that copy as training from a loader does (on the CPU it is a no-op)
+    return (lambda: manydepth_train_step(trainer, dict(inputs))), {"modules": modules, **info}
 
 
 def _our_step(
@@ -111,13 +115,6 @@ def _our_step(
 
 def _trained_parameters(modules: list[Any]) -> int:
     return sum(p.numel() for m in modules for p in m.parameters() if p.grad is not None)
-
-
-def _peak_rss_mb() -> float:
-    """This process's peak resident memory so far (Linux reports ``ru_maxrss`` in KiB)."""
-    import resource
-
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def worker_main(argv: list[str]) -> int:
@@ -154,7 +151,7 @@ def worker_main(argv: list[str]) -> int:
         loss = step()
         elapsed = time.perf_counter() - t0
         trained = trained or _trained_parameters(modules)
-        print(f"done {elapsed:.6f} {float(loss):.6g} {trained} {_peak_rss_mb():.1f}", flush=True)
+        print(f"done {elapsed:.6f} {float(loss):.6g} {trained} {peak_rss_mb():.1f}", flush=True)
     return 0
 
 

@@ -43,16 +43,16 @@ TINY_SIZE = (64, 64, 1)
 
 
 def _peak_memory(device: Any) -> dict[str, float]:
-    import resource
-
     import torch
+
+    from benchmarks.harness import peak_rss_mb
 
     if device.type == "cuda":
         return {
             "peak_allocated_mb": torch.cuda.max_memory_allocated(device) / 2**20,
             "peak_reserved_mb": torch.cuda.max_memory_reserved(device) / 2**20,
         }
-    return {"peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+    return {"peak_rss_mb": peak_rss_mb()}
 
 
 def _sync(device: Any) -> None:
@@ -75,19 +75,10 @@ def _our_step(model: str, precision: str, device: str, h: int, w: int, b: int, t
 def _official_step(device: str, h: int, w: int, b: int, workdir: str) -> tuple[Any, Any, list]:
     import torch
 
-    from benchmarks.bench_peers import FRAME_IDS, OFFICIAL_OPTIONS
-    from benchmarks.bench_training import synthetic_batch
-    from umdepth.peers import build_manydepth_trainer, manydepth_inputs, manydepth_train_step
+    from benchmarks.bench_peers import _official_step as official_step
 
-    trainer = build_manydepth_trainer(h, w, b, workdir, options=OFFICIAL_OPTIONS, cuda=device == "cuda")
-    batch = synthetic_batch(b, h, w, FRAME_IDS)
-    inputs = manydepth_inputs(
-        {f: batch[("color", f, 0)] for f in FRAME_IDS},
-        {f: batch[("color_aug", f, 0)] for f in FRAME_IDS},
-        batch[("K", 0)],
-        scales=tuple(trainer.opt.scales),
-    )
-    return (lambda: manydepth_train_step(trainer, dict(inputs))), torch.device(device), list(trainer.models.values())
+    step, info = official_step(b, h, w, workdir, cuda=device == "cuda")
+    return step, torch.device(device), info["modules"]
 
 
 def worker_main(argv: list[str]) -> int:

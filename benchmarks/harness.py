@@ -21,7 +21,7 @@ from typing import Any, Callable
 
 from umdepth.allocator import retains_freed_memory
 
-__all__ = ["Variant", "Case", "run_case", "print_table", "environment"]
+__all__ = ["Variant", "Case", "run_case", "print_table", "environment", "peak_rss_mb"]
 
 
 @dataclass
@@ -42,6 +42,13 @@ class Case:
     warmup: int = 1
     info: dict[str, Any] = field(default_factory=dict)  # shapes, dtype, ... recorded in the JSON
     target: str = ""  # human-readable target, e.g. "fast >= 2x mambapy"
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident memory so far, in MB (Linux reports ``ru_maxrss`` in KiB)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def environment() -> dict[str, Any]:

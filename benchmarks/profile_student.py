@@ -95,11 +95,11 @@ def saved_memory(size: str, model: str = "student") -> dict:
     """Bytes saved for backward by one training step, per part (the innermost part running when a storage was
     first packed; "rest" outside every part), parameters excluded."""
     import contextlib
-    import resource
 
     import torch
 
     from benchmarks.bench_training import LoopStep, build_setup, embedded_params, paper_params
+    from benchmarks.harness import peak_rss_mb
 
     params = paper_params() if size == "paper" else embedded_params()
     setup = build_setup(params, model, **_size_args(size))
@@ -138,7 +138,7 @@ def saved_memory(size: str, model: str = "student") -> dict:
         "batch": setup.images_per_step,
         "saved_mb": dict(rows),
         "saved_total_mb": sum(parts.values()),
-        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "peak_rss_mb": peak_rss_mb(),
     }
 
 

@@ -8,8 +8,7 @@ Modules: :mod:`.depth_metrics` (the seven errors), :mod:`.depth_protocol` (resiz
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from umdepth.lazy import lazy_exports
 
 # Exported lazily: importing one protocol (``umdepth.evaluation.odometry`` for the odometry run's trajectories)
 # runs this file, and must not import the others, or every stage that writes trajectories would depend on the
@@ -34,9 +33,4 @@ _EXPORTS = {
 }
 
 __all__ = list(_EXPORTS)
-
-
-def __getattr__(name: str) -> Any:
-    if name not in _EXPORTS:
-        raise AttributeError(f"module 'umdepth.evaluation' has no attribute {name!r}")
-    return getattr(importlib.import_module(f"umdepth.evaluation.{_EXPORTS[name]}"), name)
+__getattr__ = lazy_exports(__name__, _EXPORTS)

@@ -15,8 +15,7 @@ LaTeX with best-per-block bold / CSV),
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from umdepth.lazy import lazy_exports
 
 # Lazy exports: `umdepth --help` imports `umdepth.reporting.cli`, which must not pull in matplotlib.
 _EXPORTS = {
@@ -36,9 +35,4 @@ _EXPORTS = {
     "compare": "seeds",
 }
 __all__ = list(_EXPORTS)
-
-
-def __getattr__(name: str) -> Any:
-    if name not in _EXPORTS:
-        raise AttributeError(f"module 'umdepth.reporting' has no attribute {name!r}")
-    return getattr(importlib.import_module(f"umdepth.reporting.{_EXPORTS[name]}"), name)
+__getattr__ = lazy_exports(__name__, _EXPORTS)

@@ -10,8 +10,7 @@ world; ``Drive.flow`` the true optical flow. ``Rig`` holds KITTI-style calibrati
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from umdepth.lazy import lazy_exports
 
 # Lazy exports: a module that reads the world's sidecars (``umdepth.data.synthetic.truth``) imports this
 # package first; eager imports here would make the whole renderer a code dependency of every stage that
@@ -26,9 +25,4 @@ _EXPORTS = {
     "make_drive": "scene",
 }
 __all__ = list(_EXPORTS)
-
-
-def __getattr__(name: str) -> Any:
-    if name not in _EXPORTS:
-        raise AttributeError(f"module 'umdepth.data.synthetic' has no attribute {name!r}")
-    return getattr(importlib.import_module(f"umdepth.data.synthetic.{_EXPORTS[name]}"), name)
+__getattr__ = lazy_exports(__name__, _EXPORTS)
